@@ -1,0 +1,234 @@
+//! Cutting (SPEC §4): which springs a blade step breaks, three ways.
+//!
+//! - [`CutAlgorithm::Brute`], the paper's test over every particle: particle i is
+//!   *analysed* when its projection on the blade plane falls inside the blade rectangle
+//!   A B B' A' (at the step's end); a spring is broken when one of its ends is analysed and
+//!   its two ends lie in different half-spaces of the plane.
+//! - [`CutAlgorithm::BoundingVolume`], the paper's optimisation, breaking exactly the same
+//!   springs: only particles inside an axis-aligned box around the blade are looked at,
+//!   then only those close enough to the plane. The paper's thresholds (p√2 for shear,
+//!   p/2 for the others) miss bend springs (length 2p) and stretched springs; ours is the
+//!   *reach*, a bound of every alive spring's current length that the step maintains
+//!   (an analysed end of a broken spring is never farther from the plane than the spring
+//!   is long). Rows whose bounds miss the box are skipped without touching their particles.
+//! - [`CutAlgorithm::Swept`] (the default), exact: a spring is broken iff it crosses the
+//!   plane at a point inside the area the edge swept during the step. It does not depend
+//!   on Δs: one step or many give the same cut on a resting lattice.
+//!
+//! Every predicate is a function of the two end positions evaluated in a fixed order (the
+//! lower particle index first), so both ends of a spring reach the same verdict, and a
+//! broken spring's two bits are always cleared together. A retracting move (travel going
+//! down) never cuts.
+
+use glam::Vec3;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::blade::Blade;
+use crate::lattice::Lattice;
+use crate::state::State;
+
+/// Which test decides the broken springs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CutAlgorithm {
+    Brute,
+    BoundingVolume,
+    #[default]
+    Swept,
+}
+
+impl CutAlgorithm {
+    pub const NAMES: [&'static str; 3] = ["brute", "bounding-volume", "swept"];
+    pub const ALL: [CutAlgorithm; 3] = [CutAlgorithm::Brute, CutAlgorithm::BoundingVolume, CutAlgorithm::Swept];
+
+    pub fn from_name(s: &str) -> Option<Self> {
+        match s {
+            "brute" => Some(Self::Brute),
+            "bounding-volume" => Some(Self::BoundingVolume),
+            "swept" => Some(Self::Swept),
+            _ => None,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        Self::NAMES[self as usize]
+    }
+}
+
+/// What one blade step did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct CutReport {
+    /// Springs broken by this step.
+    pub springs_cut: u64,
+    /// Particles whose springs were tested.
+    pub particles_analysed: u64,
+}
+
+/// One blade step: the blade and the travel interval it covered.
+#[derive(Clone, Copy, Debug)]
+pub struct BladeStep<'a> {
+    pub blade: &'a Blade,
+    pub from: f32,
+    pub to: f32,
+}
+
+impl BladeStep<'_> {
+    /// Paper: is a point (in blade frame coordinates) inside the blade rectangle at the
+    /// step's end?
+    #[inline]
+    fn analysed(&self, f: Vec3) -> bool {
+        f.x >= 0.0 && f.x <= self.blade.length() && f.y <= self.to && f.y >= self.to - self.blade.width()
+    }
+
+    /// Paper's predicate for a spring whose ends have frame coordinates `fi`, `fj`.
+    #[inline]
+    fn paper_cuts(&self, fi: Vec3, fj: Vec3) -> bool {
+        opposite(fi.z, fj.z) && (self.analysed(fi) || self.analysed(fj))
+    }
+
+    /// Exact predicate; `lo` is the end with the lower particle index.
+    #[inline]
+    fn swept_cuts(&self, lo: Vec3, hi: Vec3) -> bool {
+        if !opposite(lo.z, hi.z) {
+            return false;
+        }
+        let t = lo.z / (lo.z - hi.z);
+        let x = lo + (hi - lo) * t;
+        x.x >= 0.0 && x.x <= self.blade.length() && x.y >= self.from && x.y < self.to
+    }
+
+    fn cuts(&self, algorithm: CutAlgorithm, i: usize, fi: Vec3, j: usize, fj: Vec3) -> bool {
+        match algorithm {
+            CutAlgorithm::Swept if i < j => self.swept_cuts(fi, fj),
+            CutAlgorithm::Swept => self.swept_cuts(fj, fi),
+            _ => self.paper_cuts(fi, fj),
+        }
+    }
+
+    /// Region the tested particles can lie in: the blade rectangle at the step's end
+    /// (paper) or the swept area (swept), as a box grown by `reach`.
+    fn query_box(&self, algorithm: CutAlgorithm, reach: f32) -> (Vec3, Vec3) {
+        let (from, to) = match algorithm {
+            CutAlgorithm::Swept => (self.from, self.to),
+            _ => (self.to - self.blade.width(), self.to),
+        };
+        let corners = self.blade.swept_corners(from, to);
+        let mut lo = corners[0];
+        let mut hi = corners[0];
+        for c in corners {
+            lo = lo.min(c);
+            hi = hi.max(c);
+        }
+        let grow = Vec3::splat(reach);
+        (lo - grow, hi + grow)
+    }
+}
+
+/// Both ends on different sides (a point on the plane counts as the positive side).
+#[inline]
+fn opposite(si: f32, sj: f32) -> bool {
+    (si >= 0.0) != (sj >= 0.0)
+}
+
+/// Break the springs that one blade step cuts. A step with `to <= from` (a retraction or no
+/// move) cuts nothing.
+pub fn cut(lattice: &Lattice, state: &mut State, step: BladeStep<'_>, algorithm: CutAlgorithm) -> CutReport {
+    if !(step.to > step.from) {
+        return CutReport::default();
+    }
+    match algorithm {
+        CutAlgorithm::Brute => cut_brute(lattice, state, step),
+        _ => cut_bounded(lattice, state, step, algorithm),
+    }
+}
+
+/// Every particle tests its own alive springs and clears its own bits; the predicate is
+/// symmetric, so the other end clears the twin bit.
+fn cut_brute(lattice: &Lattice, state: &mut State, step: BladeStep<'_>) -> CutReport {
+    let nz = lattice.row_len();
+    let offsets: [isize; 24] = std::array::from_fn(|b| lattice.index_offset(b));
+    let pos = &state.pos;
+    let bits_cut: u64 = state
+        .alive
+        .par_chunks_mut(nz)
+        .enumerate()
+        .map(|(row, masks)| {
+            let mut cleared = 0u64;
+            for (k, mask) in masks.iter_mut().enumerate() {
+                let i = row * nz + k;
+                let fi = step.blade.frame(pos.get(i));
+                let mut m = *mask;
+                let mut bits = m;
+                while bits != 0 {
+                    let b = bits.trailing_zeros() as usize;
+                    bits &= bits - 1;
+                    let j = (i as isize + offsets[b]) as usize;
+                    if step.paper_cuts(fi, step.blade.frame(pos.get(j))) {
+                        m &= !(1 << b);
+                        cleared += 1;
+                    }
+                }
+                *mask = m;
+            }
+            cleared
+        })
+        .sum();
+    CutReport { springs_cut: bits_cut / 2, particles_analysed: state.len() as u64 }
+}
+
+/// Bounding volume (paper predicate) and swept (exact predicate): candidates from the box,
+/// then the distance to the plane, then the predicate; broken springs are collected in
+/// parallel and applied to both ends.
+fn cut_bounded(lattice: &Lattice, state: &mut State, step: BladeStep<'_>, algorithm: CutAlgorithm) -> CutReport {
+    let nz = lattice.row_len();
+    let offsets: [isize; 24] = std::array::from_fn(|b| lattice.index_offset(b));
+    // Grow the reach a little so that rounding never excludes a particle the exact test
+    // would take (the tests compare with brute force bit for bit).
+    let scale = step.blade.anchor().abs().max_element() + step.blade.length() + step.to.abs() + 1.0;
+    let reach = state.reach * (1.0 + 1e-4) + 1e-6 * scale;
+    let (lo, hi) = step.query_box(algorithm, reach);
+    let (pos, alive, bounds) = (&state.pos, &state.alive, &state.row_bounds);
+    let found: Vec<(u32, u32, u8)> = (0..lattice.rows())
+        .into_par_iter()
+        .filter(|&r| bounds[r].max.cmpge(lo).all() && bounds[r].min.cmple(hi).all())
+        .flat_map_iter(|r| {
+            let mut out = Vec::new();
+            for i in r * nz..(r + 1) * nz {
+                let p = pos.get(i);
+                if !(p.cmpge(lo).all() && p.cmple(hi).all()) {
+                    continue;
+                }
+                let fi = step.blade.frame(p);
+                if fi.z.abs() > reach {
+                    continue;
+                }
+                out.push((i as u32, u32::MAX, 0)); // marks an analysed particle
+                let mut bits = alive[i];
+                while bits != 0 {
+                    let b = bits.trailing_zeros() as usize;
+                    bits &= bits - 1;
+                    let j = (i as isize + offsets[b]) as usize;
+                    if step.cuts(algorithm, i, fi, j, step.blade.frame(pos.get(j))) {
+                        out.push((i as u32, j as u32, b as u8));
+                    }
+                }
+            }
+            out
+        })
+        .collect();
+    let mut report = CutReport::default();
+    for (i, j, b) in found {
+        if j == u32::MAX {
+            report.particles_analysed += 1;
+            continue;
+        }
+        let (i, j, b) = (i as usize, j as usize, u32::from(b));
+        if state.alive[i] & (1 << b) != 0 {
+            state.alive[i] &= !(1 << b);
+            state.alive[j] &= !(1 << (b ^ 1));
+            report.springs_cut += 1;
+        }
+    }
+    report
+}

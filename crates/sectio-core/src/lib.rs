@@ -1,0 +1,19 @@
+//! Sectio's core: the particle mass-spring lattice, its physics on all CPU cores, the blade
+//! and the cut, pieces and their metrics, scene files.
+//!
+//! Data flows one way: scene → [`Lattice`] + [`Params`] → [`State`] → step and cut stages →
+//! pieces, metrics, frames. Nothing here knows about screens or GPUs.
+
+pub mod bench;
+pub mod blade;
+pub mod cut;
+pub mod lattice;
+pub mod params;
+pub mod pieces;
+pub mod state;
+pub mod step;
+
+pub use lattice::{Lattice, SpringCounts, SpringKind};
+pub use params::{Integrator, Material, MaterialPreset, Params, Room, Solver, SpringParams, World};
+pub use state::{State, Vec3s};
+pub use step::{BlowUp, ExternalForce, Stepper};

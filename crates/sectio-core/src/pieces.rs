@@ -1,0 +1,384 @@
+//! Pieces: the connected components of the lattice over alive springs, with stable ids
+//! and per-piece metrics.
+//!
+//! # Method
+//!
+//! Union-find over the 12 even bits of each particle (every spring once), linking the
+//! larger root under the smaller, with path halving; the root of a component is its lowest
+//! particle index. Cuts only remove springs, so a piece can only split: each new component
+//! lies inside one old piece. The largest component of an old piece keeps its id (ties: the
+//! lower root), the others get fresh ids in order of their lowest particle. The tracker
+//! recomputes only after a blade step that broke a spring.
+//!
+//! Metrics compare a piece with its own rest shape (the grid): centroid shift, rotation of
+//! the best rigid alignment and the RMS distance left after it (Horn's closed form with
+//! quaternions, solved by Jacobi sweeps on a 4×4 symmetric matrix in f64), the distances
+//! divided by the diagonal of the piece's rest bounding box. Sums are taken per fixed block
+//! of rows and added in order, so the metrics too are the same for any thread count.
+
+use std::collections::HashMap;
+
+use glam::{DMat3, DVec3};
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::lattice::Lattice;
+use crate::state::State;
+
+/// Component roots (lowest particle index of each component) for every particle.
+pub fn component_roots(lattice: &Lattice, alive: &[u32]) -> Vec<u32> {
+    let n = lattice.len();
+    let mut parent: Vec<u32> = (0..n as u32).collect();
+    let offsets: [isize; 24] = std::array::from_fn(|b| lattice.index_offset(b));
+    fn find(parent: &mut [u32], mut x: u32) -> u32 {
+        while parent[x as usize] != x {
+            let gp = parent[parent[x as usize] as usize];
+            parent[x as usize] = gp;
+            x = gp;
+        }
+        x
+    }
+    const EVEN_BITS: u32 = 0x0055_5555;
+    for i in 0..n {
+        let mut bits = alive[i] & EVEN_BITS;
+        while bits != 0 {
+            let b = bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            let j = (i as isize + offsets[b]) as u32;
+            let (ri, rj) = (find(&mut parent, i as u32), find(&mut parent, j));
+            if ri != rj {
+                let (lo, hi) = if ri < rj { (ri, rj) } else { (rj, ri) };
+                parent[hi as usize] = lo;
+            }
+        }
+    }
+    for i in 0..n as u32 {
+        let r = find(&mut parent, i);
+        parent[i as usize] = r;
+    }
+    parent
+}
+
+/// One piece's id and size.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub struct Piece {
+    pub id: u32,
+    pub particles: u64,
+}
+
+/// Keeps `State::piece` up to date with stable ids.
+#[derive(Clone, Debug, Default)]
+pub struct PieceTracker {
+    next_id: u32,
+    pieces: Vec<Piece>,
+}
+
+impl PieceTracker {
+    /// Label the state's pieces from scratch (ids 0, 1, … in order of lowest particle).
+    pub fn new(lattice: &Lattice, state: &mut State) -> Self {
+        let roots = component_roots(lattice, &state.alive);
+        let mut ids: HashMap<u32, u32> = HashMap::new();
+        let mut pieces: Vec<Piece> = Vec::new();
+        for (i, &r) in roots.iter().enumerate() {
+            let next = ids.len() as u32;
+            let id = *ids.entry(r).or_insert(next);
+            if id as usize == pieces.len() {
+                pieces.push(Piece { id, particles: 0 });
+            }
+            pieces[id as usize].particles += 1;
+            state.piece[i] = id;
+        }
+        PieceTracker { next_id: pieces.len() as u32, pieces }
+    }
+
+    /// The pieces, largest first (ties: lower id).
+    pub fn pieces(&self) -> Vec<Piece> {
+        let mut p = self.pieces.clone();
+        p.sort_by(|a, b| b.particles.cmp(&a.particles).then(a.id.cmp(&b.id)));
+        p
+    }
+
+    pub fn count(&self) -> usize {
+        self.pieces.len()
+    }
+
+    /// Recompute after springs were cut; returns true if a piece split.
+    pub fn update(&mut self, lattice: &Lattice, state: &mut State) -> bool {
+        let roots = component_roots(lattice, &state.alive);
+        // Components by root, with their size and the old piece they came from.
+        let mut comps: HashMap<u32, (u64, u32)> = HashMap::new();
+        for (i, &r) in roots.iter().enumerate() {
+            let e = comps.entry(r).or_insert((0, state.piece[i]));
+            e.0 += 1;
+        }
+        if comps.len() == self.pieces.len() {
+            return false;
+        }
+        let mut by_old: HashMap<u32, Vec<(u32, u64)>> = HashMap::new();
+        for (&root, &(size, old)) in &comps {
+            by_old.entry(old).or_default().push((root, size));
+        }
+        let mut new_id: HashMap<u32, u32> = HashMap::new();
+        let mut fresh: Vec<u32> = Vec::new();
+        for (old, mut list) in by_old {
+            list.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(&b.0)));
+            new_id.insert(list[0].0, old);
+            fresh.extend(list[1..].iter().map(|c| c.0));
+        }
+        fresh.sort_unstable();
+        for root in fresh {
+            new_id.insert(root, self.next_id);
+            self.next_id += 1;
+        }
+        for (i, &r) in roots.iter().enumerate() {
+            state.piece[i] = new_id[&r];
+        }
+        self.pieces = comps.iter().map(|(r, c)| Piece { id: new_id[r], particles: c.0 }).collect();
+        self.pieces.sort_by_key(|p| p.id);
+        true
+    }
+}
+
+/// How a piece moved and deformed relative to its rest shape.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct PieceMetrics {
+    pub id: u32,
+    pub particles: u64,
+    /// |centroid − rest centroid| / rest bounding-box diagonal.
+    pub centroid_shift: f64,
+    /// Angle of the best rigid rotation from the rest shape [degrees].
+    pub rotation_deg: f64,
+    /// RMS distance after the best rigid alignment / rest bounding-box diagonal.
+    pub shape_error: f64,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Sums {
+    n: f64,
+    x: DVec3,
+    r: DVec3,
+    xx: f64,
+    rr: f64,
+    rx: DMat3,
+    rmin: DVec3,
+    rmax: DVec3,
+}
+
+impl Default for Sums {
+    fn default() -> Self {
+        Sums {
+            n: 0.0,
+            x: DVec3::ZERO,
+            r: DVec3::ZERO,
+            xx: 0.0,
+            rr: 0.0,
+            rx: DMat3::ZERO,
+            rmin: DVec3::splat(f64::INFINITY),
+            rmax: DVec3::splat(f64::NEG_INFINITY),
+        }
+    }
+}
+
+impl Sums {
+    fn add(&mut self, x: DVec3, r: DVec3) {
+        self.n += 1.0;
+        self.x += x;
+        self.r += r;
+        self.xx += x.length_squared();
+        self.rr += r.length_squared();
+        // rx = Σ r xᵀ, column j is r * x_j.
+        self.rx += DMat3::from_cols(r * x.x, r * x.y, r * x.z);
+        self.rmin = self.rmin.min(r);
+        self.rmax = self.rmax.max(r);
+    }
+
+    fn merge(&mut self, o: &Sums) {
+        self.n += o.n;
+        self.x += o.x;
+        self.r += o.r;
+        self.xx += o.xx;
+        self.rr += o.rr;
+        self.rx += o.rx;
+        self.rmin = self.rmin.min(o.rmin);
+        self.rmax = self.rmax.max(o.rmax);
+    }
+
+    fn metrics(&self, id: u32) -> PieceMetrics {
+        let n = self.n;
+        let (cx, cr) = (self.x / n, self.r / n);
+        let diag = (self.rmax - self.rmin).length().max(f64::MIN_POSITIVE);
+        // Centred sums.
+        let s = self.rx - DMat3::from_cols(cr * cx.x, cr * cx.y, cr * cx.z) * n;
+        let xx = self.xx - n * cx.length_squared();
+        let rr = self.rr - n * cr.length_squared();
+        let (lambda, q) = horn(&s);
+        let rms = ((xx + rr - 2.0 * lambda).max(0.0) / n).sqrt();
+        let angle = 2.0 * q[0].abs().min(1.0).acos();
+        PieceMetrics {
+            id,
+            particles: n as u64,
+            centroid_shift: (cx - cr).length() / diag,
+            rotation_deg: angle.to_degrees(),
+            shape_error: rms / diag,
+        }
+    }
+}
+
+/// Best rotation taking centred rest points onto centred current points, from
+/// S = Σ r xᵀ: the largest eigenvalue of Horn's 4×4 matrix and its unit quaternion (w first).
+fn horn(s: &DMat3) -> (f64, [f64; 4]) {
+    let e = |r: usize, c: usize| s.col(c)[r];
+    let (sxx, sxy, sxz) = (e(0, 0), e(0, 1), e(0, 2));
+    let (syx, syy, syz) = (e(1, 0), e(1, 1), e(1, 2));
+    let (szx, szy, szz) = (e(2, 0), e(2, 1), e(2, 2));
+    let mut m = [
+        [sxx + syy + szz, syz - szy, szx - sxz, sxy - syx],
+        [syz - szy, sxx - syy - szz, sxy + syx, szx + sxz],
+        [szx - sxz, sxy + syx, -sxx + syy - szz, syz + szy],
+        [sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz],
+    ];
+    let (values, vectors) = jacobi_eigen4(&mut m);
+    let best = (0..4).max_by(|&a, &b| values[a].total_cmp(&values[b])).unwrap_or(0);
+    let q = [vectors[0][best], vectors[1][best], vectors[2][best], vectors[3][best]];
+    (values[best], q)
+}
+
+/// Eigen-decomposition of a symmetric 4×4 matrix by cyclic Jacobi rotations.
+/// Returns the eigenvalues and the eigenvectors as columns.
+fn jacobi_eigen4(a: &mut [[f64; 4]; 4]) -> ([f64; 4], [[f64; 4]; 4]) {
+    let mut v = [[0.0; 4]; 4];
+    for (i, row) in v.iter_mut().enumerate() {
+        row[i] = 1.0;
+    }
+    for _sweep in 0..50 {
+        let off: f64 = (0..4).flat_map(|p| (p + 1..4).map(move |q| (p, q))).map(|(p, q)| a[p][q] * a[p][q]).sum();
+        let scale: f64 = (0..4).map(|i| a[i][i] * a[i][i]).sum::<f64>() + off;
+        if off <= 1e-30 * scale.max(1e-300) {
+            break;
+        }
+        for p in 0..4 {
+            for q in p + 1..4 {
+                if a[p][q] == 0.0 {
+                    continue;
+                }
+                let theta = (a[q][q] - a[p][p]) / (2.0 * a[p][q]);
+                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+                let t = if theta == 0.0 { 1.0 } else { t };
+                let c = 1.0 / (t * t + 1.0).sqrt();
+                let s = t * c;
+                for k in 0..4 {
+                    let (akp, akq) = (a[k][p], a[k][q]);
+                    a[k][p] = c * akp - s * akq;
+                    a[k][q] = s * akp + c * akq;
+                }
+                for k in 0..4 {
+                    let (apk, aqk) = (a[p][k], a[q][k]);
+                    a[p][k] = c * apk - s * aqk;
+                    a[q][k] = s * apk + c * aqk;
+                }
+                for row in v.iter_mut() {
+                    let (vkp, vkq) = (row[p], row[q]);
+                    row[p] = c * vkp - s * vkq;
+                    row[q] = s * vkp + c * vkq;
+                }
+            }
+        }
+    }
+    ([a[0][0], a[1][1], a[2][2], a[3][3]], v)
+}
+
+/// Metrics of every piece, largest first (ties: lower id).
+pub fn piece_metrics(lattice: &Lattice, state: &State) -> Vec<PieceMetrics> {
+    const BLOCK: usize = 4096;
+    let origin = lattice.origin.as_dvec3();
+    let blocks: Vec<HashMap<u32, Sums>> = (0..state.len().div_ceil(BLOCK))
+        .into_par_iter()
+        .map(|blk| {
+            let mut sums: HashMap<u32, Sums> = HashMap::new();
+            for i in blk * BLOCK..((blk + 1) * BLOCK).min(state.len()) {
+                let x = state.pos.get(i).as_dvec3() - origin;
+                let r = lattice.rest_position(i).as_dvec3() - origin;
+                sums.entry(state.piece[i]).or_default().add(x, r);
+            }
+            sums
+        })
+        .collect();
+    let mut total: HashMap<u32, Sums> = HashMap::new();
+    for blk in &blocks {
+        let mut ids: Vec<&u32> = blk.keys().collect();
+        ids.sort_unstable();
+        for id in ids {
+            total.entry(*id).or_default().merge(&blk[id]);
+        }
+    }
+    let mut out: Vec<PieceMetrics> = total.iter().map(|(id, s)| s.metrics(*id)).collect();
+    out.sort_by(|a, b| b.particles.cmp(&a.particles).then(a.id.cmp(&b.id)));
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::{Quat, Vec3};
+
+    #[test]
+    fn rigid_motion_has_no_shape_error() {
+        let lattice = Lattice::new([5, 4, 3], 0.1, Vec3::new(1.0, 0.0, 2.0));
+        let mut state = State::at_rest(&lattice);
+        let rot = Quat::from_axis_angle(Vec3::new(1.0, 2.0, 0.5).normalize(), 0.7);
+        let shift = Vec3::new(0.3, -0.2, 0.1);
+        for i in 0..lattice.len() {
+            let r = lattice.rest_position(i);
+            state.pos.set(i, rot * (r - Vec3::ONE) + Vec3::ONE + shift);
+        }
+        let _ = PieceTracker::new(&lattice, &mut state);
+        let m = piece_metrics(&lattice, &state);
+        assert_eq!(m.len(), 1);
+        assert!(m[0].shape_error < 1e-6, "{m:?}");
+        assert!((m[0].rotation_deg - 0.7f64.to_degrees()).abs() < 1e-3, "{m:?}");
+        // The centroid moved by the shift plus the rotation of the centroid about (1,1,1).
+        let rest_c = Vec3::new(1.2, 0.15, 2.1);
+        let moved = rot * (rest_c - Vec3::ONE) + Vec3::ONE + shift;
+        let diag = Vec3::new(0.4, 0.3, 0.2).length();
+        assert!((m[0].centroid_shift - f64::from((moved - rest_c).length() / diag)).abs() < 1e-5);
+    }
+
+    #[test]
+    fn a_stretch_is_a_shape_error() {
+        let lattice = Lattice::new([4, 4, 4], 0.1, Vec3::ZERO);
+        let mut state = State::at_rest(&lattice);
+        for i in 0..lattice.len() {
+            let r = lattice.rest_position(i);
+            state.pos.set(i, Vec3::new(r.x * 1.5, r.y, r.z));
+        }
+        let _ = PieceTracker::new(&lattice, &mut state);
+        let m = piece_metrics(&lattice, &state);
+        assert!(m[0].shape_error > 0.05, "{m:?}");
+        assert!(m[0].rotation_deg < 1e-3);
+    }
+
+    #[test]
+    fn splitting_keeps_the_larger_part_s_id() {
+        let lattice = Lattice::new([6, 2, 2], 0.1, Vec3::ZERO);
+        let mut state = State::at_rest(&lattice);
+        let mut tracker = PieceTracker::new(&lattice, &mut state);
+        assert_eq!(tracker.count(), 1);
+        // Cut every spring crossing between ix = 1 and ix = 2 (structural, shear and bend).
+        for i in 0..lattice.len() {
+            for b in 0..24 {
+                if let Some(j) = lattice.neighbour(i, b) {
+                    let (a, c) = (lattice.coords(i)[0], lattice.coords(j)[0]);
+                    if a.min(c) <= 1 && a.max(c) >= 2 {
+                        state.alive[i] &= !(1 << b);
+                    }
+                }
+            }
+        }
+        assert!(tracker.update(&lattice, &mut state));
+        let pieces = tracker.pieces();
+        assert_eq!(pieces, vec![Piece { id: 0, particles: 16 }, Piece { id: 1, particles: 8 }]);
+        assert_eq!(state.piece[0], 1, "the small end got the fresh id");
+        assert_eq!(state.piece[lattice.len() - 1], 0);
+        assert!(!tracker.update(&lattice, &mut state), "nothing more to split");
+    }
+}
