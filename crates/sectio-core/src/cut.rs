@@ -12,8 +12,19 @@
 //!   (an analysed end of a broken spring is never farther from the plane than the spring
 //!   is long). Rows whose bounds miss the box are skipped without touching their particles.
 //! - [`CutAlgorithm::Swept`] (the default), exact: a spring is broken iff it crosses the
-//!   plane at a point inside the area the edge swept during the step. It does not depend
-//!   on Δs: one step or many give the same cut on a resting lattice.
+//!   plane at a point inside the area the edge swept during the step, or inside the blade
+//!   itself (the rectangle between the edge and the back A'B') at the step's end. It does
+//!   not depend on Δs: on a resting lattice, with the blade starting outside the object,
+//!   one step or many give the same cut, every spring crossing the stroke's rectangle.
+//!
+//! # Decision: the blade's body cuts too
+//!
+//! The first version tested only the strip the edge swept in the step, which is exact for
+//! a body at rest. A soft body moves while it is cut: a crossing point that moves against
+//! the blade across the boundary between two steps' strips escapes both, and the halves
+//! stay joined by one spring (seen on `paper-soft`, where crossing points of shear
+//! springs sit at half-rows that fall on step boundaries). A spring cannot pass through
+//! steel either, so a crossing point behind the edge, within the width w, is cut as well.
 //!
 //! Every predicate is a function of the two end positions evaluated in a fixed order (the
 //! lower particle index first), so both ends of a spring reach the same verdict, and a
@@ -95,7 +106,14 @@ impl BladeStep<'_> {
         }
         let t = lo.z / (lo.z - hi.z);
         let x = lo + (hi - lo) * t;
-        x.x >= 0.0 && x.x <= self.blade.length() && x.y >= self.from && x.y < self.to
+        x.x >= 0.0 && x.x <= self.blade.length() && x.y >= self.swept_start() && x.y < self.to
+    }
+
+    /// Start of the travel range the exact test covers: the strip swept in this step and
+    /// the blade's own width behind the edge.
+    #[inline]
+    fn swept_start(&self) -> f32 {
+        self.from.min(self.to - self.blade.width())
     }
 
     fn cuts(&self, algorithm: CutAlgorithm, i: usize, fi: Vec3, j: usize, fj: Vec3) -> bool {
@@ -110,7 +128,7 @@ impl BladeStep<'_> {
     /// (paper) or the swept area (swept), as a box grown by `reach`.
     fn query_box(&self, algorithm: CutAlgorithm, reach: f32) -> (Vec3, Vec3) {
         let (from, to) = match algorithm {
-            CutAlgorithm::Swept => (self.from, self.to),
+            CutAlgorithm::Swept => (self.swept_start(), self.to),
             _ => (self.to - self.blade.width(), self.to),
         };
         let corners = self.blade.swept_corners(from, to);

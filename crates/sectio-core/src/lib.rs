@@ -10,6 +10,8 @@ pub mod cut;
 pub mod lattice;
 pub mod params;
 pub mod pieces;
+pub mod scene;
+pub mod sim;
 pub mod state;
 pub mod step;
 

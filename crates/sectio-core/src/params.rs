@@ -53,7 +53,7 @@ impl MaterialPreset {
         match self {
             Self::Rigid => (3.0e5, 0.08),
             Self::Soft => (3.0e4, 0.05),
-            Self::VerySoft => (2.0e3, 0.05),
+            Self::VerySoft => (4.0e2, 0.05),
         }
     }
 

@@ -203,17 +203,20 @@ impl Sums {
         self.rmax = self.rmax.max(o.rmax);
     }
 
-    fn metrics(&self, id: u32) -> PieceMetrics {
+    /// `step` is the grid step: a piece of one particle (or one row) has a degenerate
+    /// bounding box, so the size is never taken below one cell.
+    fn metrics(&self, id: u32, step: f64) -> PieceMetrics {
         let n = self.n;
         let (cx, cr) = (self.x / n, self.r / n);
-        let diag = (self.rmax - self.rmin).length().max(f64::MIN_POSITIVE);
+        let diag = (self.rmax - self.rmin).length().max(step);
         // Centred sums.
         let s = self.rx - DMat3::from_cols(cr * cx.x, cr * cx.y, cr * cx.z) * n;
         let xx = self.xx - n * cx.length_squared();
         let rr = self.rr - n * cr.length_squared();
         let (lambda, q) = horn(&s);
         let rms = ((xx + rr - 2.0 * lambda).max(0.0) / n).sqrt();
-        let angle = 2.0 * q[0].abs().min(1.0).acos();
+        // A single particle has no orientation.
+        let angle = if n < 2.0 { 0.0 } else { 2.0 * q[0].abs().min(1.0).acos() };
         PieceMetrics {
             id,
             particles: n as u64,
@@ -311,7 +314,7 @@ pub fn piece_metrics(lattice: &Lattice, state: &State) -> Vec<PieceMetrics> {
             total.entry(*id).or_default().merge(&blk[id]);
         }
     }
-    let mut out: Vec<PieceMetrics> = total.iter().map(|(id, s)| s.metrics(*id)).collect();
+    let mut out: Vec<PieceMetrics> = total.iter().map(|(id, s)| s.metrics(*id, f64::from(lattice.step))).collect();
     out.sort_by(|a, b| b.particles.cmp(&a.particles).then(a.id.cmp(&b.id)));
     out
 }

@@ -1,1 +1,49 @@
-fn main() {}
+//! `sectio`: the command line. `sectio run` simulates a scene headless, `sectio info`
+//! prints its derived lattice, `sectio bench` measures the step and the cut.
+//! Without arguments it runs the default scene headless and says where the summary went.
+
+mod bench;
+mod output;
+mod run;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "sectio", version, about = "Cut soft volumetric objects: particle mass-spring lattices with a virtual blade")]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Simulate a scene headless; write DIR/summary.json (and frames with --frames-every).
+    Run(run::RunArgs),
+    /// Print the derived lattice of a scene: particles, springs, rest lengths, mass, stable dt.
+    Info {
+        /// Scene file (TOML).
+        scene: PathBuf,
+    },
+    /// Measure particle-steps per second of the CPU step (the peers' model), or the cut.
+    Bench(bench::BenchArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        None => run::run_default(),
+        Some(Command::Run(args)) => run::run(&args),
+        Some(Command::Info { scene }) => run::info(&scene),
+        Some(Command::Bench(args)) => bench::bench(&args),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -1,0 +1,693 @@
+//! Scene files (TOML): object, material, world, solver, blades, scripted actions, output.
+//!
+//! Parsing happens in two passes: serde reads the text into plain `Raw*` structs that
+//! reject unknown keys and wrong types (toml reports the line and column), then
+//! [`Scene::from_raw`] checks every value against its allowed range and builds the
+//! lattice, the parameters and the blades. A value error names the field, the value and
+//! what is allowed, and points at the line and column where the field is written.
+//! Nothing here panics on any input.
+
+use std::path::{Path, PathBuf};
+
+use glam::Vec3;
+use serde::Deserialize;
+
+use crate::blade::{Blade, BladeError};
+use crate::cut::CutAlgorithm;
+use crate::lattice::Lattice;
+use crate::params::{Integrator, Material, MaterialPreset, Params, Room, Solver, SpringParams, World};
+use crate::sim::{Action, ActionKind, NamedBlade, Simulation};
+use crate::state::{State, flags};
+
+/// The most particles a scene may ask for (about 4 GB of state).
+pub const MAX_PARTICLES: usize = 64 << 20;
+
+/// A scene file error, with where it is.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{}:{line}:{column}: {field}: {message}", file.display())]
+pub struct SceneError {
+    pub file: PathBuf,
+    pub line: usize,
+    pub column: usize,
+    /// Dotted path of the field, e.g. `object.step` or `blades[1].width`.
+    pub field: String,
+    pub message: String,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawScene {
+    object: RawObject,
+    #[serde(default)]
+    material: RawMaterial,
+    #[serde(default)]
+    world: RawWorld,
+    #[serde(default)]
+    solver: RawSolver,
+    #[serde(default)]
+    blades: Vec<RawBlade>,
+    #[serde(default)]
+    actions: Vec<RawAction>,
+    #[serde(default)]
+    output: RawOutput,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawObject {
+    size: [f64; 3],
+    step: f64,
+    origin: Option<[f64; 3]>,
+    density: Option<f64>,
+    mass: Option<f64>,
+    #[serde(default)]
+    pin: Vec<RawPin>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawPin {
+    face: Option<String>,
+    min: Option<[f64; 3]>,
+    max: Option<[f64; 3]>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawMaterial {
+    preset: Option<String>,
+    youngs_modulus: Option<f64>,
+    damping_ratio: Option<f64>,
+    structural: Option<RawSpring>,
+    shear: Option<RawSpring>,
+    bend: Option<RawSpring>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSpring {
+    stiffness: Option<f64>,
+    damping: Option<f64>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawWorld {
+    gravity: Option<[f64; 3]>,
+    wind: Option<[f64; 3]>,
+    drag: Option<f64>,
+    room: Option<RawRoom>,
+    restitution: Option<f64>,
+    friction: Option<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRoom {
+    min: [f64; 3],
+    max: [f64; 3],
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSolver {
+    integrator: Option<String>,
+    dt: Option<f64>,
+    substeps: Option<i64>,
+    cut: Option<String>,
+    threads: Option<i64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawBlade {
+    name: String,
+    preset: Option<String>,
+    a: Option<[f64; 3]>,
+    b: Option<[f64; 3]>,
+    d: Option<[f64; 3]>,
+    width: Option<f64>,
+    step: Option<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawAction {
+    at: f64,
+    blade: String,
+    cut: Option<f64>,
+    retract: Option<f64>,
+    a: Option<[f64; 3]>,
+    b: Option<[f64; 3]>,
+    d: Option<[f64; 3]>,
+    aim: Option<[f64; 3]>,
+    step: Option<f64>,
+    every: Option<i64>,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawOutput {
+    duration: Option<f64>,
+    steps: Option<i64>,
+    frames_every: Option<i64>,
+}
+
+/// What a headless run of the scene does unless the command line says otherwise.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct OutputSettings {
+    pub duration: Option<f64>,
+    pub steps: Option<u64>,
+    pub frames_every: Option<u64>,
+}
+
+/// A loaded, validated scene.
+#[derive(Clone, Debug)]
+pub struct Scene {
+    pub name: String,
+    pub lattice: Lattice,
+    pub params: Params,
+    pub pinned: Vec<usize>,
+    pub blades: Vec<NamedBlade>,
+    pub actions: Vec<Action>,
+    pub cut_algorithm: CutAlgorithm,
+    pub threads: Option<usize>,
+    pub output: OutputSettings,
+    /// Name of the material preset, if one was used.
+    pub preset: Option<String>,
+}
+
+/// Builds errors that point into the text.
+struct Ctx<'a> {
+    file: &'a Path,
+    text: &'a str,
+}
+
+impl Ctx<'_> {
+    fn err(&self, field: &str, message: impl Into<String>) -> SceneError {
+        let (line, column) = locate(self.text, field);
+        SceneError { file: self.file.to_path_buf(), line, column, field: field.to_string(), message: message.into() }
+    }
+
+    fn finite(&self, field: &str, v: f64) -> Result<f64, SceneError> {
+        if v.is_finite() { Ok(v) } else { Err(self.err(field, format!("value {v} is not a finite number"))) }
+    }
+
+    fn vec3(&self, field: &str, v: [f64; 3]) -> Result<Vec3, SceneError> {
+        for c in v {
+            if !c.is_finite() {
+                return Err(self.err(field, format!("value {v:?} has a non-finite component")));
+            }
+        }
+        Ok(Vec3::new(v[0] as f32, v[1] as f32, v[2] as f32))
+    }
+
+    /// A number in [lo, hi] (hi may be infinite); `open_lo` excludes lo.
+    fn range(&self, field: &str, v: f64, lo: f64, open_lo: bool, hi: f64) -> Result<f64, SceneError> {
+        let v = self.finite(field, v)?;
+        let ok_lo = if open_lo { v > lo } else { v >= lo };
+        if ok_lo && v <= hi {
+            return Ok(v);
+        }
+        let lo_s = if open_lo { format!("> {lo}") } else { format!(">= {lo}") };
+        let allowed = if hi.is_finite() { format!("{lo_s} and <= {hi}") } else { lo_s };
+        Err(self.err(field, format!("value {v} is out of range: allowed {allowed}")))
+    }
+
+    fn int(&self, field: &str, v: i64, lo: i64, hi: i64) -> Result<i64, SceneError> {
+        if (lo..=hi).contains(&v) {
+            Ok(v)
+        } else {
+            Err(self.err(field, format!("value {v} is out of range: allowed {lo} to {hi}")))
+        }
+    }
+}
+
+/// Line and column (1-based) of a dotted field path like `blades[1].width` or
+/// `material.structural.stiffness`; falls back to the table header, then to 1:1.
+fn locate(text: &str, field: &str) -> (usize, usize) {
+    let parts: Vec<&str> = field.split('.').collect();
+    let (table, index) = match parts[0].split_once('[') {
+        Some((t, rest)) => (t, rest.trim_end_matches(']').parse::<usize>().ok()),
+        None => (parts[0], None),
+    };
+    let keys = &parts[1..];
+    let mut in_table = false;
+    let mut seen = 0usize;
+    let mut header = None;
+    for (ln, line) in text.lines().enumerate() {
+        let t = line.trim_start();
+        if t.starts_with('[') {
+            let name = t.trim_start_matches('[').split(']').next().unwrap_or("").trim();
+            let is_array = t.starts_with("[[");
+            in_table = name == table
+                && match index {
+                    Some(k) => is_array && {
+                        seen += 1;
+                        seen == k + 1
+                    },
+                    None => !is_array,
+                };
+            if in_table {
+                header = Some((ln + 1, line.len() - t.len() + 1));
+                if keys.is_empty() {
+                    return (ln + 1, line.len() - t.len() + 1);
+                }
+            }
+            continue;
+        }
+        if !in_table || keys.is_empty() {
+            continue;
+        }
+        if let Some(col) = find_key(line, keys) {
+            return (ln + 1, col);
+        }
+    }
+    // A top-level table written inline or dotted (`object.step = …`) is not handled; the
+    // header is the next best place.
+    header.unwrap_or((1, 1))
+}
+
+/// Column of the last of `keys` in a line like `a = { b = 1 }` or `a.b = 1`.
+fn find_key(line: &str, keys: &[&str]) -> Option<usize> {
+    let t = line.trim_start();
+    let indent = line.len() - t.len();
+    let dotted = keys.join(".");
+    let is_key_at = |s: &str, k: &str| {
+        s.starts_with(k) && s[k.len()..].trim_start().starts_with(['=', '.'])
+    };
+    if is_key_at(t, &dotted) {
+        return Some(indent + dotted.len() - keys[keys.len() - 1].len() + 1);
+    }
+    if !is_key_at(t, keys[0]) {
+        return None;
+    }
+    let mut pos = indent;
+    for k in &keys[1..] {
+        let rest = &line[pos..];
+        let found = rest.match_indices(k).find(|(i, _)| {
+            let before = rest[..*i].chars().last();
+            matches!(before, Some(' ' | '{' | ',')) && is_key_at(&rest[*i..], k)
+        })?;
+        pos += found.0;
+    }
+    Some(pos + 1)
+}
+
+impl Scene {
+    /// Load and validate a scene file.
+    pub fn load(path: &Path) -> Result<Scene, SceneError> {
+        let text = std::fs::read_to_string(path).map_err(|e| SceneError {
+            file: path.to_path_buf(),
+            line: 0,
+            column: 0,
+            field: "file".into(),
+            message: format!("cannot read the scene file: {e}"),
+        })?;
+        let name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        Scene::parse(&text, path, &name)
+    }
+
+    /// Parse and validate scene text; `file` only labels errors.
+    pub fn parse(text: &str, file: &Path, name: &str) -> Result<Scene, SceneError> {
+        let raw: RawScene = toml::from_str(text).map_err(|e| {
+            let (line, column) = e.span().map(|s| line_col(text, s.start)).unwrap_or((1, 1));
+            let msg = e.message().to_string();
+            let field = msg
+                .split('`')
+                .nth(1)
+                .filter(|_| msg.starts_with("unknown field") || msg.starts_with("missing field"))
+                .unwrap_or("syntax")
+                .to_string();
+            SceneError { file: file.to_path_buf(), line, column, field, message: msg.trim().to_string() }
+        })?;
+        let ctx = Ctx { file, text };
+        Scene::from_raw(raw, &ctx, name)
+    }
+
+    fn from_raw(raw: RawScene, ctx: &Ctx<'_>, name: &str) -> Result<Scene, SceneError> {
+        let o = &raw.object;
+        let step = ctx.range("object.step", o.step, 0.0, true, 10.0)?;
+        let mut dims = [0usize; 3];
+        for (axis, (&len, label)) in o.size.iter().zip(["L (x)", "h (y)", "l (z)"]).enumerate() {
+            let len = ctx.range("object.size", len, 0.0, false, 1000.0)?;
+            let cells = len / step;
+            let whole = cells.round();
+            if (cells - whole).abs() > 1e-6 * cells.max(1.0) {
+                let (below, above) = (cells.floor() * step, cells.ceil() * step);
+                return Err(ctx.err(
+                    "object.size",
+                    format!(
+                        "{label} = {len} is not a whole multiple of the step p = {step}: nearest valid sizes are {below} and {above}"
+                    ),
+                ));
+            }
+            dims[axis] = whole as usize + 1;
+        }
+        let n = dims.iter().product::<usize>();
+        if n > MAX_PARTICLES {
+            return Err(ctx.err(
+                "object.size",
+                format!("the lattice would have {n} particles; at most {MAX_PARTICLES} are allowed"),
+            ));
+        }
+        let world = world(&raw.world, ctx)?;
+        let size = Vec3::new((dims[0] - 1) as f32, (dims[1] - 1) as f32, (dims[2] - 1) as f32) * step as f32;
+        let origin = match o.origin {
+            Some(v) => ctx.vec3("object.origin", v)?,
+            None => {
+                let c = (world.room.min + world.room.max) * 0.5;
+                Vec3::new(c.x - size.x * 0.5, world.room.min.y, c.z - size.z * 0.5)
+            }
+        };
+        let lattice = Lattice::new(dims, step as f32, origin);
+        let lo = origin;
+        let hi = origin + size;
+        if !(world.room.contains(lo) && world.room.contains(hi)) {
+            return Err(ctx.err(
+                "object.origin",
+                format!(
+                    "the object spans {:?} to {:?}, which is not inside the room {:?} to {:?}",
+                    lo.to_array(),
+                    hi.to_array(),
+                    world.room.min.to_array(),
+                    world.room.max.to_array()
+                ),
+            ));
+        }
+        let particle_mass = match (o.density, o.mass) {
+            (Some(_), Some(_)) => {
+                return Err(ctx.err("object.mass", "give either object.mass (total) or object.density, not both"));
+            }
+            (None, Some(m)) => ctx.range("object.mass", m, 0.0, true, f64::INFINITY)? / n as f64,
+            (d, None) => {
+                let d = ctx.range("object.density", d.unwrap_or(1000.0), 0.0, true, f64::INFINITY)?;
+                d * step.powi(3)
+            }
+        } as f32;
+        let (material, preset) = material(&raw.material, ctx, step as f32, particle_mass)?;
+        let solver = solver(&raw.solver, ctx)?;
+        let cut_algorithm = match &raw.solver.cut {
+            None => CutAlgorithm::default(),
+            Some(s) => CutAlgorithm::from_name(s).ok_or_else(|| {
+                ctx.err("solver.cut", format!("value \"{s}\" is not a cut algorithm: allowed {:?}", CutAlgorithm::NAMES))
+            })?,
+        };
+        let threads = match raw.solver.threads {
+            None | Some(0) => None,
+            Some(t) => Some(ctx.int("solver.threads", t, 0, 1024)? as usize),
+        };
+        let params = Params { material, particle_mass, world, solver };
+        let pinned = pins(&o.pin, ctx, &lattice)?;
+        let blades = blades(&raw.blades, ctx, &lattice)?;
+        let actions = actions(&raw.actions, ctx, &blades)?;
+        let out = &raw.output;
+        let output = OutputSettings {
+            duration: out.duration.map(|d| ctx.range("output.duration", d, 0.0, true, 1e6)).transpose()?,
+            steps: out.steps.map(|s| ctx.int("output.steps", s, 1, i64::MAX).map(|v| v as u64)).transpose()?,
+            frames_every: out
+                .frames_every
+                .map(|s| ctx.int("output.frames_every", s, 1, i64::MAX).map(|v| v as u64))
+                .transpose()?,
+        };
+        Ok(Scene {
+            name: name.to_string(),
+            lattice,
+            params,
+            pinned,
+            blades,
+            actions,
+            cut_algorithm,
+            threads,
+            output,
+            preset,
+        })
+    }
+
+    /// The initial state: the lattice at rest with the scene's pins.
+    pub fn initial_state(&self) -> State {
+        let mut s = State::at_rest(&self.lattice);
+        for &i in &self.pinned {
+            s.flags[i] |= flags::PINNED;
+        }
+        s
+    }
+
+    /// A simulation of this scene (`threads` overrides the scene's).
+    pub fn simulation(&self, threads: Option<usize>) -> Result<Simulation, rayon::ThreadPoolBuildError> {
+        Simulation::new(
+            self.lattice.clone(),
+            self.params,
+            self.initial_state(),
+            self.blades.clone(),
+            self.actions.clone(),
+            self.cut_algorithm,
+            threads.or(self.threads),
+        )
+    }
+}
+
+fn line_col(text: &str, byte: usize) -> (usize, usize) {
+    let before = &text[..byte.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let col = before.rsplit('\n').next().map(|l| l.chars().count()).unwrap_or(0) + 1;
+    (line, col)
+}
+
+fn world(w: &RawWorld, ctx: &Ctx<'_>) -> Result<World, SceneError> {
+    let d = World::default();
+    let room = match &w.room {
+        None => d.room,
+        Some(r) => {
+            let (min, max) = (ctx.vec3("world.room.min", r.min)?, ctx.vec3("world.room.max", r.max)?);
+            if !min.cmplt(max).all() {
+                return Err(ctx.err(
+                    "world.room.max",
+                    format!("room max {:?} must exceed room min {:?} on every axis", max.to_array(), min.to_array()),
+                ));
+            }
+            Room { min, max }
+        }
+    };
+    Ok(World {
+        gravity: w.gravity.map(|g| ctx.vec3("world.gravity", g)).transpose()?.unwrap_or(d.gravity),
+        wind: w.wind.map(|g| ctx.vec3("world.wind", g)).transpose()?.unwrap_or(d.wind),
+        drag: w.drag.map(|v| ctx.range("world.drag", v, 0.0, false, 1e6)).transpose()?.map_or(d.drag, |v| v as f32),
+        room,
+        restitution: w
+            .restitution
+            .map(|v| ctx.range("world.restitution", v, 0.0, false, 1.0))
+            .transpose()?
+            .map_or(d.restitution, |v| v as f32),
+        friction: w
+            .friction
+            .map(|v| ctx.range("world.friction", v, 0.0, false, 100.0))
+            .transpose()?
+            .map_or(d.friction, |v| v as f32),
+    })
+}
+
+fn material(
+    m: &RawMaterial,
+    ctx: &Ctx<'_>,
+    step: f32,
+    mass: f32,
+) -> Result<(Material, Option<String>), SceneError> {
+    let mut preset = None;
+    let mut mat = match (&m.preset, m.youngs_modulus) {
+        (Some(_), Some(_)) => {
+            return Err(ctx.err("material.youngs_modulus", "give either material.preset or material.youngs_modulus, not both"));
+        }
+        (None, Some(e)) => {
+            let e = ctx.range("material.youngs_modulus", e, 0.0, false, 1e12)?;
+            let z = ctx.range("material.damping_ratio", m.damping_ratio.unwrap_or(0.05), 0.0, false, 10.0)?;
+            Material::from_modulus(e as f32, z as f32, step, mass)
+        }
+        (p, None) => {
+            let name = p.as_deref().unwrap_or("soft");
+            let pr = MaterialPreset::from_name(name).ok_or_else(|| {
+                ctx.err(
+                    "material.preset",
+                    format!("value \"{name}\" is not a material preset: allowed {:?}", MaterialPreset::NAMES),
+                )
+            })?;
+            if m.damping_ratio.is_some() {
+                return Err(ctx.err("material.damping_ratio", "damping_ratio goes with youngs_modulus, not with a preset"));
+            }
+            preset = Some(name.to_string());
+            pr.material(step, mass)
+        }
+    };
+    for (kind, raw) in [("structural", &m.structural), ("shear", &m.shear), ("bend", &m.bend)] {
+        let Some(raw) = raw else { continue };
+        let target: &mut SpringParams = match kind {
+            "structural" => &mut mat.structural,
+            "shear" => &mut mat.shear,
+            _ => &mut mat.bend,
+        };
+        if let Some(k) = raw.stiffness {
+            target.stiffness = ctx.range(&format!("material.{kind}.stiffness"), k, 0.0, false, 1e12)? as f32;
+        }
+        if let Some(c) = raw.damping {
+            target.damping = ctx.range(&format!("material.{kind}.damping"), c, 0.0, false, 1e9)? as f32;
+        }
+    }
+    Ok((mat, preset))
+}
+
+fn solver(s: &RawSolver, ctx: &Ctx<'_>) -> Result<Solver, SceneError> {
+    let d = Solver::default();
+    let integrator = match &s.integrator {
+        None => d.integrator,
+        Some(name) => Integrator::from_name(name).ok_or_else(|| {
+            ctx.err("solver.integrator", format!("value \"{name}\" is not an integrator: allowed {:?}", Integrator::NAMES))
+        })?,
+    };
+    Ok(Solver {
+        integrator,
+        dt: s.dt.map(|v| ctx.range("solver.dt", v, 0.0, true, 0.1)).transpose()?.map_or(d.dt, |v| v as f32),
+        substeps: s.substeps.map(|v| ctx.int("solver.substeps", v, 1, 1000)).transpose()?.map_or(d.substeps, |v| v as u32),
+    })
+}
+
+fn pins(list: &[RawPin], ctx: &Ctx<'_>, lattice: &Lattice) -> Result<Vec<usize>, SceneError> {
+    const FACES: [&str; 6] = ["bottom", "top", "left", "right", "back", "front"];
+    let mut out = Vec::new();
+    let last = lattice.dims.map(|d| d - 1);
+    for (k, pin) in list.iter().enumerate() {
+        let field = format!("object.pin[{k}]");
+        let keep: Box<dyn Fn(usize) -> bool> = match (&pin.face, pin.min, pin.max) {
+            (Some(face), None, None) => {
+                let (axis, at) = match face.as_str() {
+                    "bottom" => (1, 0),
+                    "top" => (1, last[1]),
+                    "left" => (0, 0),
+                    "right" => (0, last[0]),
+                    "back" => (2, 0),
+                    "front" => (2, last[2]),
+                    _ => {
+                        return Err(ctx.err(&format!("{field}.face"), format!("value \"{face}\" is not a face: allowed {FACES:?}")));
+                    }
+                };
+                Box::new(move |i| lattice.coords(i)[axis] == at)
+            }
+            (None, Some(min), Some(max)) => {
+                let (min, max) = (ctx.vec3(&format!("{field}.min"), min)?, ctx.vec3(&format!("{field}.max"), max)?);
+                Box::new(move |i| {
+                    let p = lattice.rest_position(i);
+                    p.cmpge(min).all() && p.cmple(max).all()
+                })
+            }
+            _ => return Err(ctx.err(&field, "a pin is either `face = \"…\"` or a box `min = [..], max = [..]`")),
+        };
+        out.extend((0..lattice.len()).filter(|&i| keep(i)));
+    }
+    out.sort_unstable();
+    out.dedup();
+    Ok(out)
+}
+
+/// The paper's predefined blade: over the top face, its edge along the top face's diagonal
+/// (reaching a quarter of its length past both corners, so that a body that bulged
+/// under its weight is still cut through), cutting downwards.
+///
+/// The diagonal of a grid of cx × cz cells passes through lattice points, and a particle
+/// lying on the blade plane sits on neither side: it wobbles across while the blade goes
+/// by and keeps the halves joined. So the plane is moved sideways by half the spacing of
+/// the lattice lines parallel to it, g·p / (2·√(cx² + cz²)) with g = gcd(cx, cz), which
+/// puts it as far as possible from every particle.
+pub fn above_diagonal(lattice: &Lattice) -> (Vec3, Vec3, Vec3) {
+    let lo = lattice.origin;
+    let hi = lo + lattice.size();
+    let y = hi.y + 0.5 * lattice.step;
+    let (c0, c1) = (Vec3::new(lo.x, y, lo.z), Vec3::new(hi.x, y, hi.z));
+    let ext = (c1 - c0) * 0.25;
+    let (cx, cz) = (lattice.dims[0] - 1, lattice.dims[2] - 1);
+    let g = gcd(cx, cz).max(1) as f32;
+    let diagonal = ((cx * cx + cz * cz) as f32).sqrt().max(1.0);
+    let along = (c1 - c0).normalize_or(Vec3::X);
+    let side = along.cross(Vec3::Y).normalize_or(Vec3::Z) * (0.5 * g * lattice.step / diagonal);
+    let (a, b) = (c0 - ext + side, c1 + ext + side);
+    (a, b, a + Vec3::Y)
+}
+
+fn gcd(a: usize, b: usize) -> usize {
+    if b == 0 { a } else { gcd(b, a % b) }
+}
+
+fn blades(list: &[RawBlade], ctx: &Ctx<'_>, lattice: &Lattice) -> Result<Vec<NamedBlade>, SceneError> {
+    let mut out: Vec<NamedBlade> = Vec::new();
+    for (k, rb) in list.iter().enumerate() {
+        let f = |name: &str| format!("blades[{k}].{name}");
+        if out.iter().any(|b| b.name == rb.name) {
+            return Err(ctx.err(&f("name"), format!("another blade is already named \"{}\"", rb.name)));
+        }
+        let (a, b, d) = match (&rb.preset, rb.a, rb.b, rb.d) {
+            (Some(p), None, None, None) if p == "above-diagonal" => above_diagonal(lattice),
+            (Some(p), None, None, None) => {
+                return Err(ctx.err(&f("preset"), format!("value \"{p}\" is not a blade preset: allowed [\"above-diagonal\"]")));
+            }
+            (None, Some(a), Some(b), Some(d)) => (ctx.vec3(&f("a"), a)?, ctx.vec3(&f("b"), b)?, ctx.vec3(&f("d"), d)?),
+            _ => return Err(ctx.err(&f("name"), "a blade needs either `preset` or all three points `a`, `b` and `d`")),
+        };
+        let p = f64::from(lattice.step);
+        let width = ctx.range(&f("width"), rb.width.unwrap_or(2.0 * p), 0.0, true, f64::INFINITY)?;
+        let step = ctx.finite(&f("step"), rb.step.unwrap_or(0.25 * p))?;
+        let blade = Blade::new(a, b, d, width as f32, step as f32).map_err(|e| {
+            let field = match e {
+                BladeError::Step { .. } => f("step"),
+                BladeError::Width(_) => f("width"),
+                BladeError::EdgeDegenerate { .. } => f("b"),
+                BladeError::DirectionDegenerate { .. } => f("d"),
+                BladeError::NotFinite { field, .. } => f(&field.to_lowercase()),
+            };
+            ctx.err(&field, e.to_string())
+        })?;
+        out.push(NamedBlade { name: rb.name.clone(), blade });
+    }
+    Ok(out)
+}
+
+fn actions(list: &[RawAction], ctx: &Ctx<'_>, blades: &[NamedBlade]) -> Result<Vec<Action>, SceneError> {
+    let mut out = Vec::new();
+    for (k, ra) in list.iter().enumerate() {
+        let f = |name: &str| format!("actions[{k}].{name}");
+        let at = ctx.range(&f("at"), ra.at, 0.0, false, 1e9)?;
+        let blade = blades.iter().position(|b| b.name == ra.blade).ok_or_else(|| {
+            let names: Vec<&str> = blades.iter().map(|b| b.name.as_str()).collect();
+            ctx.err(&f("blade"), format!("no blade named \"{}\": the scene's blades are {names:?}", ra.blade))
+        })?;
+        let kind = match (ra.cut, ra.retract, ra.a, ra.b, ra.d, ra.aim) {
+            (Some(c), None, None, None, None, None) => ActionKind::Cut(ctx.range(&f("cut"), c, 0.0, true, 1e6)? as f32),
+            (None, Some(r), None, None, None, None) => {
+                ActionKind::Retract(ctx.range(&f("retract"), r, 0.0, true, 1e6)? as f32)
+            }
+            (None, None, Some(a), Some(b), Some(d), None) => ActionKind::Reposition {
+                a: ctx.vec3(&f("a"), a)?,
+                b: ctx.vec3(&f("b"), b)?,
+                d: ctx.vec3(&f("d"), d)?,
+            },
+            (None, None, None, None, None, Some(d)) => ActionKind::Aim(ctx.vec3(&f("aim"), d)?),
+            _ => {
+                return Err(ctx.err(
+                    &f("at"),
+                    "an action does exactly one of: `cut = distance`, `retract = distance`, `a`/`b`/`d` (reposition) or `aim = D`",
+                ));
+            }
+        };
+        let step = match ra.step {
+            None => None,
+            Some(s) => {
+                let w = blades[blade].blade.width();
+                let s = ctx.finite(&f("step"), s)?;
+                if !(s > 0.0 && s < f64::from(w)) {
+                    return Err(ctx.err(&f("step"), format!("blade step Δs = {s} must satisfy 0 < Δs < width = {w}")));
+                }
+                Some(s as f32)
+            }
+        };
+        let every = ra.every.map(|e| ctx.int(&f("every"), e, 1, 1_000_000)).transpose()?.unwrap_or(1) as u32;
+        out.push(Action { at, blade, kind, step, every });
+    }
+    Ok(out)
+}

@@ -1,0 +1,266 @@
+//! The simulation: a lattice, its parameters and state, its blades, and the order things
+//! happen in during one step.
+//!
+//! # One step, in order
+//!
+//! 1. physics (`Stepper::step`: springs, integration, walls; `substeps` times);
+//! 2. scripted actions whose time has come (start a stroke, reposition, re-aim, change Δs);
+//! 3. strokes in progress advance their blade by one Δs every `every` steps and cut;
+//! 4. pieces are recomputed if a spring broke.
+//!
+//! The viewer and scripted actions use the same blade API ([`Simulation::move_blade`],
+//! [`Simulation::reposition_blade`], [`Simulation::aim_blade`], [`Simulation::set_blade_step`]).
+
+use glam::Vec3;
+
+use crate::blade::{Blade, BladeError};
+use crate::cut::{BladeStep, CutAlgorithm, CutReport, cut};
+use crate::lattice::{Lattice, SpringCounts};
+use crate::params::Params;
+use crate::pieces::{Piece, PieceMetrics, PieceTracker, piece_metrics};
+use crate::state::State;
+use crate::step::{BlowUp, ExternalForce, Stepper};
+
+/// A blade with the name scenes and actions refer to it by.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NamedBlade {
+    pub name: String,
+    pub blade: Blade,
+}
+
+/// What a scripted action does.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ActionKind {
+    /// A stroke of this length along −d, cutting.
+    Cut(f32),
+    /// A stroke of this length along +d, never cutting.
+    Retract(f32),
+    /// Put the blade somewhere else (never cuts).
+    Reposition { a: Vec3, b: Vec3, d: Vec3 },
+    /// New direction point D.
+    Aim(Vec3),
+}
+
+/// A scripted action of a scene.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Action {
+    /// Simulated time it starts at [s].
+    pub at: f64,
+    /// Index into the simulation's blades.
+    pub blade: usize,
+    pub kind: ActionKind,
+    /// New Δs, applied first.
+    pub step: Option<f32>,
+    /// Simulation steps per blade step of a stroke (≥ 1).
+    pub every: u32,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Stroke {
+    blade: usize,
+    /// Distance still to go; positive cuts, negative retracts.
+    remaining: f32,
+    every: u32,
+    wait: u32,
+}
+
+/// Errors of the blade API.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum SimError {
+    #[error("no blade number {0} (the scene has {1})")]
+    NoBlade(usize, usize),
+    #[error(transparent)]
+    Blade(#[from] BladeError),
+}
+
+/// Totals since the start, for summaries.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct CutTotals {
+    pub blade_steps: u64,
+    pub springs_cut: u64,
+}
+
+pub struct Simulation {
+    pub lattice: Lattice,
+    pub params: Params,
+    pub state: State,
+    pub blades: Vec<NamedBlade>,
+    pub cut_algorithm: CutAlgorithm,
+    /// Forces applied during every step until changed (the drag tool).
+    pub external: Vec<ExternalForce>,
+    pub totals: CutTotals,
+    actions: Vec<Action>,
+    next_action: usize,
+    strokes: Vec<Stroke>,
+    stepper: Stepper,
+    pieces: PieceTracker,
+    pool: Option<rayon::ThreadPool>,
+}
+
+impl Simulation {
+    /// A simulation on `threads` worker threads (None: one per core).
+    pub fn new(
+        lattice: Lattice,
+        params: Params,
+        mut state: State,
+        blades: Vec<NamedBlade>,
+        mut actions: Vec<Action>,
+        cut_algorithm: CutAlgorithm,
+        threads: Option<usize>,
+    ) -> Result<Self, rayon::ThreadPoolBuildError> {
+        let pool = match threads {
+            Some(t) => Some(rayon::ThreadPoolBuilder::new().num_threads(t).build()?),
+            None => None,
+        };
+        actions.sort_by(|a, b| a.at.total_cmp(&b.at));
+        let pieces = PieceTracker::new(&lattice, &mut state);
+        Ok(Simulation {
+            lattice,
+            params,
+            state,
+            blades,
+            cut_algorithm,
+            external: Vec::new(),
+            totals: CutTotals::default(),
+            actions,
+            next_action: 0,
+            strokes: Vec::new(),
+            stepper: Stepper::new(),
+            pieces,
+            pool,
+        })
+    }
+
+    fn run<R: Send>(pool: &Option<rayon::ThreadPool>, f: impl FnOnce() -> R + Send) -> R {
+        match pool {
+            Some(p) => p.install(f),
+            None => f(),
+        }
+    }
+
+    /// One simulation step (see the module docs for the order).
+    pub fn step(&mut self) -> Result<(), BlowUp> {
+        let (lattice, params, state, external, stepper) =
+            (&self.lattice, &self.params, &mut self.state, &self.external, &mut self.stepper);
+        Self::run(&self.pool, || stepper.step(lattice, params, state, external))?;
+        while self.next_action < self.actions.len() && self.actions[self.next_action].at <= self.state.time + 1e-9 {
+            let action = self.actions[self.next_action];
+            self.next_action += 1;
+            // Actions were validated against the blades when the scene was loaded.
+            let _ = self.start_action(action);
+        }
+        self.advance_strokes();
+        Ok(())
+    }
+
+    fn start_action(&mut self, a: Action) -> Result<(), SimError> {
+        if let Some(ds) = a.step {
+            self.set_blade_step(a.blade, ds)?;
+        }
+        let distance = match a.kind {
+            ActionKind::Cut(d) => d,
+            ActionKind::Retract(d) => -d,
+            ActionKind::Reposition { a: pa, b, d } => return self.reposition_blade(a.blade, pa, b, d),
+            ActionKind::Aim(d) => return self.aim_blade(a.blade, d),
+        };
+        self.blade(a.blade)?;
+        self.strokes.retain(|s| s.blade != a.blade);
+        self.strokes.push(Stroke { blade: a.blade, remaining: distance, every: a.every.max(1), wait: 0 });
+        Ok(())
+    }
+
+    fn advance_strokes(&mut self) {
+        let mut strokes = std::mem::take(&mut self.strokes);
+        for s in &mut strokes {
+            if s.wait > 0 {
+                s.wait -= 1;
+                continue;
+            }
+            s.wait = s.every - 1;
+            let ds = self.blades[s.blade].blade.step();
+            let d = s.remaining.signum() * s.remaining.abs().min(ds);
+            s.remaining -= d;
+            self.blade_move_once(s.blade, d);
+        }
+        strokes.retain(|s| s.remaining != 0.0);
+        self.strokes = strokes;
+    }
+
+    /// True while a scripted or started stroke is still moving a blade.
+    pub fn stroke_in_progress(&self) -> bool {
+        !self.strokes.is_empty() || self.next_action < self.actions.len()
+    }
+
+    fn blade(&self, i: usize) -> Result<&Blade, SimError> {
+        self.blades.get(i).map(|b| &b.blade).ok_or(SimError::NoBlade(i, self.blades.len()))
+    }
+
+    fn blade_mut(&mut self, i: usize) -> Result<&mut Blade, SimError> {
+        let n = self.blades.len();
+        self.blades.get_mut(i).map(|b| &mut b.blade).ok_or(SimError::NoBlade(i, n))
+    }
+
+    /// One blade step of at most Δs: cuts if `distance > 0`.
+    fn blade_move_once(&mut self, blade: usize, distance: f32) -> CutReport {
+        let b = &mut self.blades[blade].blade;
+        let (from, to) = b.advance(distance);
+        let b = &self.blades[blade].blade;
+        let (lattice, state, alg) = (&self.lattice, &mut self.state, self.cut_algorithm);
+        let report = Self::run(&self.pool, || cut(lattice, state, BladeStep { blade: b, from, to }, alg));
+        self.totals.blade_steps += 1;
+        if report.springs_cut > 0 {
+            self.totals.springs_cut += report.springs_cut;
+            let (lattice, state, pieces) = (&self.lattice, &mut self.state, &mut self.pieces);
+            Self::run(&self.pool, || pieces.update(lattice, state));
+        }
+        report
+    }
+
+    /// Move a blade by `distance` along −d in steps of at most Δs: cuts when positive, only
+    /// moves when negative. Returns what the steps cut together.
+    pub fn move_blade(&mut self, blade: usize, distance: f32) -> Result<CutReport, SimError> {
+        let ds = self.blade(blade)?.step();
+        let mut left = distance;
+        let mut total = CutReport::default();
+        while left != 0.0 {
+            let d = left.signum() * left.abs().min(ds);
+            left -= d;
+            let r = self.blade_move_once(blade, d);
+            total.springs_cut += r.springs_cut;
+            total.particles_analysed += r.particles_analysed;
+        }
+        Ok(total)
+    }
+
+    /// Place a blade anywhere (never cuts).
+    pub fn reposition_blade(&mut self, blade: usize, a: Vec3, b: Vec3, d: Vec3) -> Result<(), SimError> {
+        Ok(self.blade_mut(blade)?.reposition(a, b, d)?)
+    }
+
+    /// Re-aim a blade with a new direction point D.
+    pub fn aim_blade(&mut self, blade: usize, d: Vec3) -> Result<(), SimError> {
+        Ok(self.blade_mut(blade)?.aim(d)?)
+    }
+
+    /// Change a blade's Δs (0 < Δs < w).
+    pub fn set_blade_step(&mut self, blade: usize, ds: f32) -> Result<(), SimError> {
+        Ok(self.blade_mut(blade)?.set_step(ds)?)
+    }
+
+    pub fn pieces(&self) -> Vec<Piece> {
+        self.pieces.pieces()
+    }
+
+    pub fn piece_metrics(&self) -> Vec<PieceMetrics> {
+        Self::run(&self.pool, || piece_metrics(&self.lattice, &self.state))
+    }
+
+    pub fn spring_counts(&self) -> SpringCounts {
+        SpringCounts::of_masks(&self.state.alive)
+    }
+
+    /// Recount pieces from scratch (after editing masks by hand).
+    pub fn relabel_pieces(&mut self) {
+        self.pieces = PieceTracker::new(&self.lattice, &mut self.state);
+    }
+}

@@ -1,0 +1,221 @@
+//! `sectio bench`: particle-steps per second of the CPU step on an n³ lattice with the
+//! peers' model (`../shared/peers`), and with `--cut` the cost of one blade step for each
+//! cut algorithm. Timings are medians over repetitions; compare them only with figures
+//! measured in the same run on the same machine (see `scripts/bench-vs-peers.sh`).
+
+use std::process::ExitCode;
+use std::time::Instant;
+
+use clap::Args;
+use glam::Vec3;
+use sectio_core::bench::{PEER_STEP, peer_setup};
+use sectio_core::blade::Blade;
+use sectio_core::cut::{BladeStep, CutAlgorithm, cut};
+use sectio_core::{Lattice, State, Stepper};
+use serde::Serialize;
+
+use crate::run::CliResult;
+
+#[derive(Args)]
+pub struct BenchArgs {
+    /// Grid size n (n³ particles).
+    #[arg(long, default_value_t = 100)]
+    pub size: usize,
+    /// Steps per repetition.
+    #[arg(long, default_value_t = 15)]
+    pub steps: usize,
+    /// Repetitions (the median is reported).
+    #[arg(long, default_value_t = 3)]
+    pub reps: usize,
+    /// Worker threads (default: one per core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Print one JSON line instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// Measure the blade step of each cut algorithm instead of the physics step.
+    #[arg(long)]
+    pub cut: bool,
+}
+
+#[derive(Serialize)]
+struct StepBench {
+    bench: &'static str,
+    n: usize,
+    particles: usize,
+    threads: usize,
+    steps: usize,
+    times_s: Vec<f64>,
+    median_s: f64,
+    particle_steps_per_s: f64,
+    state_bytes_per_particle: usize,
+}
+
+#[derive(Serialize)]
+struct CutBench {
+    algorithm: &'static str,
+    blade_steps: usize,
+    median_ms: f64,
+    mean_ms: f64,
+    max_ms: f64,
+    springs_cut: u64,
+    mean_particles_analysed: f64,
+}
+
+#[derive(Serialize)]
+struct CutBenchAll {
+    bench: &'static str,
+    n: usize,
+    particles: usize,
+    threads: usize,
+    algorithms: Vec<CutBench>,
+    brute_over_bounding_volume: f64,
+    brute_over_swept: f64,
+}
+
+pub fn bench(args: &BenchArgs) -> CliResult {
+    if args.size < 2 || args.size > 400 {
+        return Err(format!("--size {}: allowed 2 to 400", args.size).into());
+    }
+    if args.steps == 0 || args.reps == 0 {
+        return Err("--steps and --reps must be at least 1".into());
+    }
+    let mut pool = rayon::ThreadPoolBuilder::new();
+    if let Some(t) = args.threads {
+        if t == 0 {
+            return Err("--threads 0: must be at least 1".into());
+        }
+        pool = pool.num_threads(t);
+    }
+    let pool = pool.build()?;
+    let threads = pool.current_num_threads();
+    pool.install(|| if args.cut { bench_cut(args, threads) } else { bench_step(args, threads) })
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    s[s.len() / 2]
+}
+
+fn bench_step(args: &BenchArgs, threads: usize) -> CliResult {
+    let (lattice, params, mut state) = peer_setup(args.size, 0);
+    let mut stepper = Stepper::new();
+    let mut step = |state: &mut State| stepper.step(&lattice, &params, state, &[]);
+    for _ in 0..5 {
+        step(&mut state)?;
+    }
+    let mut times = Vec::new();
+    for _ in 0..args.reps {
+        let t = Instant::now();
+        for _ in 0..args.steps {
+            step(&mut state)?;
+        }
+        times.push(t.elapsed().as_secs_f64());
+    }
+    let med = median(&times);
+    let r = StepBench {
+        bench: "step",
+        n: args.size,
+        particles: lattice.len(),
+        threads,
+        steps: args.steps,
+        particle_steps_per_s: (lattice.len() * args.steps) as f64 / med,
+        times_s: times,
+        median_s: med,
+        state_bytes_per_particle: State::bytes_per_particle(),
+    };
+    if args.json {
+        println!("{}", serde_json::to_string(&r)?);
+    } else {
+        println!(
+            "step  {}³ = {} particles, {} thread(s): {:.1} M particle-steps/s (median of {} × {} steps, {:.2} ms/step)",
+            r.n,
+            r.particles,
+            threads,
+            r.particle_steps_per_s / 1e6,
+            args.reps,
+            args.steps,
+            1e3 * med / args.steps as f64
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// A vertical blade through the middle of the lattice (off the grid planes), its edge
+/// across the whole depth, starting above the top and cutting down through everything.
+fn bench_blade(lattice: &Lattice) -> Blade {
+    let ext = lattice.size();
+    let p = PEER_STEP;
+    let x = 0.5 * ext.x + 0.37 * p;
+    let a = Vec3::new(x, ext.y + p, -0.05 * ext.z);
+    let b = Vec3::new(x, ext.y + p, 1.05 * ext.z);
+    // Width 2p and Δs = p/2 as in the shipped scenes (w = 2p, Δs = p/4 there).
+    match Blade::new(a, b, a + Vec3::Y, 2.0 * p, 0.5 * p) {
+        Ok(blade) => blade,
+        Err(e) => unreachable!("the bench blade is valid: {e}"),
+    }
+}
+
+fn bench_cut(args: &BenchArgs, threads: usize) -> CliResult {
+    let lattice = Lattice::new([args.size; 3], PEER_STEP, Vec3::ZERO);
+    let fresh = State::at_rest(&lattice);
+    let template = bench_blade(&lattice);
+    let total = lattice.size().y + 2.0 * PEER_STEP;
+    let mut results = Vec::new();
+    for alg in CutAlgorithm::ALL {
+        let mut state = fresh.clone();
+        let mut blade = template;
+        let mut times = Vec::new();
+        let (mut cut_total, mut analysed) = (0u64, 0u64);
+        while blade.travel() < total {
+            let (from, to) = blade.advance(blade.step());
+            let t = Instant::now();
+            let r = cut(&lattice, &mut state, BladeStep { blade: &blade, from, to }, alg);
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+            cut_total += r.springs_cut;
+            analysed += r.particles_analysed;
+        }
+        results.push(CutBench {
+            algorithm: alg.name(),
+            blade_steps: times.len(),
+            median_ms: median(&times),
+            mean_ms: times.iter().sum::<f64>() / times.len() as f64,
+            max_ms: times.iter().copied().fold(0.0, f64::max),
+            springs_cut: cut_total,
+            mean_particles_analysed: analysed as f64 / times.len() as f64,
+        });
+    }
+    let r = CutBenchAll {
+        bench: "cut",
+        n: args.size,
+        particles: lattice.len(),
+        threads,
+        brute_over_bounding_volume: results[0].median_ms / results[1].median_ms,
+        brute_over_swept: results[0].median_ms / results[2].median_ms,
+        algorithms: results,
+    };
+    if args.json {
+        println!("{}", serde_json::to_string(&r)?);
+    } else {
+        println!("cut   {}³ = {} particles, {} thread(s), one blade step (median / mean / max):", r.n, r.particles, threads);
+        for a in &r.algorithms {
+            println!(
+                "  {:<16} {:>8.3} / {:>8.3} / {:>8.3} ms   {} springs cut in {} steps, {:.0} particles analysed per step ({:.2} %)",
+                a.algorithm,
+                a.median_ms,
+                a.mean_ms,
+                a.max_ms,
+                a.springs_cut,
+                a.blade_steps,
+                a.mean_particles_analysed,
+                100.0 * a.mean_particles_analysed / r.particles as f64
+            );
+        }
+        println!(
+            "  brute / bounding-volume = {:.1}×, brute / swept = {:.1}×",
+            r.brute_over_bounding_volume, r.brute_over_swept
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,203 @@
+//! `sectio run` and `sectio info`.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use clap::Args;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use sectio_core::cut::CutAlgorithm;
+use sectio_core::lattice::SpringKind;
+use sectio_core::scene::Scene;
+
+use crate::output::{FrameLog, Summary, write_json, write_vtu};
+
+/// The default scene, built in so that `sectio` works from any directory.
+const DEFAULT_SCENE: &str = include_str!("../../../scenes/default.toml");
+
+#[derive(Args)]
+pub struct RunArgs {
+    /// Scene file (TOML).
+    pub scene: PathBuf,
+    /// Number of simulation steps.
+    #[arg(long, conflicts_with = "duration")]
+    pub steps: Option<u64>,
+    /// Simulated duration [s].
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Output directory (default: out/<scene name>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Write a VTK frame every K steps (and the first and last).
+    #[arg(long)]
+    pub frames_every: Option<u64>,
+    /// Worker threads (default: one per core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Cut algorithm: brute, bounding-volume or swept (default: the scene's).
+    #[arg(long)]
+    pub cut: Option<String>,
+}
+
+pub type CliResult = Result<ExitCode, Box<dyn std::error::Error + Send + Sync>>;
+
+pub fn run_default() -> CliResult {
+    let scene = Scene::parse(DEFAULT_SCENE, Path::new("scenes/default.toml"), "default")?;
+    eprintln!("sectio: no command given, so running the default scene headless (see `sectio --help`).");
+    simulate(&scene, &RunArgs {
+        scene: PathBuf::from("scenes/default.toml"),
+        steps: None,
+        duration: None,
+        out: None,
+        frames_every: None,
+        threads: None,
+        cut: None,
+    })
+}
+
+pub fn run(args: &RunArgs) -> CliResult {
+    let scene = Scene::load(&args.scene)?;
+    simulate(&scene, args)
+}
+
+fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
+    if let Some(d) = args.duration {
+        if !(d.is_finite() && d > 0.0) {
+            return Err(format!("--duration {d}: must be a finite number of seconds > 0").into());
+        }
+    }
+    if args.threads == Some(0) {
+        return Err("--threads 0: must be at least 1".into());
+    }
+    if args.frames_every == Some(0) {
+        return Err("--frames-every 0: must be at least 1".into());
+    }
+    let mut sim = scene.simulation(args.threads)?;
+    if let Some(name) = &args.cut {
+        sim.cut_algorithm = CutAlgorithm::from_name(name)
+            .ok_or_else(|| format!("--cut {name}: not a cut algorithm; allowed {:?}", CutAlgorithm::NAMES))?;
+    }
+    let dt = f64::from(sim.params.solver.dt);
+    let steps = args
+        .steps
+        .or(args.duration.map(|d| (d / dt).round() as u64))
+        .or(scene.output.steps)
+        .or(scene.output.duration.map(|d| (d / dt).round() as u64))
+        .unwrap_or((1.0 / dt).round() as u64)
+        .max(1);
+    let frames_every = args.frames_every.or(scene.output.frames_every);
+    let out = args.out.clone().unwrap_or_else(|| PathBuf::from("out").join(&scene.name));
+    std::fs::create_dir_all(&out).map_err(|e| format!("cannot create the output directory {}: {e}", out.display()))?;
+    let mut frames = FrameLog::default();
+    let frame = |sim: &sectio_core::sim::Simulation, frames: &mut FrameLog| -> std::io::Result<()> {
+        let rel = PathBuf::from("frames").join(format!("{:06}.vtu", sim.state.steps));
+        std::fs::create_dir_all(out.join("frames"))?;
+        write_vtu(&out.join(&rel), sim)?;
+        frames.entries.push((sim.state.time, rel));
+        Ok(())
+    };
+    if frames_every.is_some() {
+        frame(&sim, &mut frames)?;
+    }
+    let bar = ProgressBar::with_draw_target(Some(steps), ProgressDrawTarget::stderr());
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} steps  {per_sec}  eta {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let started = Instant::now();
+    let mut error = None;
+    for k in 1..=steps {
+        if let Err(e) = sim.step() {
+            error = Some(e.to_string());
+            break;
+        }
+        if let Some(every) = frames_every {
+            if k % every == 0 || k == steps {
+                frame(&sim, &mut frames)?;
+            }
+        }
+        if k % 64 == 0 {
+            bar.set_position(k);
+        }
+    }
+    bar.finish_and_clear();
+    let wall = started.elapsed().as_secs_f64();
+    if frames_every.is_some() {
+        frames.write_pvd(&out.join("frames.pvd"))?;
+    }
+    let summary = Summary::of(&sim, &scene.name, wall, error.clone());
+    let path = out.join("summary.json");
+    write_json(&path, &summary)?;
+    println!(
+        "{}: {} steps ({:.3} s simulated) in {:.2} s; {} piece(s); summary: {}",
+        scene.name,
+        sim.state.steps,
+        sim.state.time,
+        wall,
+        summary.pieces.len(),
+        path.display()
+    );
+    if let Some(e) = error {
+        eprintln!("error: {e}");
+        return Ok(ExitCode::from(1));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+pub fn info(path: &Path) -> CliResult {
+    let scene = Scene::load(path)?;
+    let l = &scene.lattice;
+    let p = &scene.params;
+    let counts = sectio_core::SpringCounts::of_masks(&scene.initial_state().alive);
+    let size = l.size();
+    println!("scene        {}", scene.name);
+    println!("box          L = {} m, h = {} m, l = {} m, step p = {} m", size.x, size.y, size.z, l.step);
+    println!("particles    N = {} × {} × {} = {}", l.dims[0], l.dims[1], l.dims[2], l.len());
+    println!(
+        "springs      {} structural, {} shear, {} bend ({} in all)",
+        counts.structural,
+        counts.shear,
+        counts.bend,
+        counts.total()
+    );
+    println!("rest length  structural {:.6} m, shear {:.6} m, bend {:.6} m", l.step, l.step * 2f32.sqrt(), 2.0 * l.step);
+    println!("mass         {:.6} kg per particle, {:.4} kg in all", p.particle_mass, f64::from(p.particle_mass) * l.len() as f64);
+    if let Some(preset) = &scene.preset {
+        println!("material     preset \"{preset}\"");
+    }
+    for kind in SpringKind::ALL {
+        let s = p.material.of_kind(kind);
+        println!("  {:<10} k = {:.4} N/m, c = {:.5} N·s/m", kind.name(), s.stiffness, s.damping);
+    }
+    println!("pinned       {} particles", scene.pinned.len());
+    let est = p.stability();
+    let h = p.solver.h();
+    println!(
+        "solver       {}, dt = {} s, {} substep(s): h = {:.3e} s",
+        p.solver.integrator.name(),
+        p.solver.dt,
+        p.solver.substeps,
+        h
+    );
+    println!(
+        "stability    ω_max ≈ {:.1} rad/s; stable h ≲ {:.3e} s for {} ({})",
+        est.omega_max,
+        est.max_h,
+        p.solver.integrator.name(),
+        if h <= est.max_h { "this scene is inside it" } else { "this scene is OUTSIDE it: lower dt or raise substeps" }
+    );
+    println!("cut          {}; {} blade(s), {} action(s)", scene.cut_algorithm.name(), scene.blades.len(), scene.actions.len());
+    for b in &scene.blades {
+        let bl = &b.blade;
+        println!(
+            "  blade \"{}\": A {:?} B {:?} d {:?} w = {} Δs = {}",
+            b.name,
+            bl.a().to_array(),
+            bl.b().to_array(),
+            bl.direction().to_array(),
+            bl.width(),
+            bl.step()
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
