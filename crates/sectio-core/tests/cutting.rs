@@ -1,0 +1,214 @@
+//! The cut: brute force and bounding volume agree bit for bit on deformed lattices; the
+//! swept cut does not depend on Δs; retracting never cuts; a stroke through a resting box
+//! cuts exactly the springs crossing its rectangle; the two bits of a spring always agree.
+
+use glam::{DVec3, Vec3};
+use proptest::prelude::*;
+use sectio_core::bench::SplitMix64;
+use sectio_core::blade::Blade;
+use sectio_core::cut::{BladeStep, CutAlgorithm, cut};
+use sectio_core::{Lattice, State};
+
+fn bits_agree(lattice: &Lattice, s: &State) {
+    for i in 0..lattice.len() {
+        for b in 0..24 {
+            if let Some(j) = lattice.neighbour(i, b) {
+                assert_eq!(s.alive[i] >> b & 1, s.alive[j] >> (b ^ 1) & 1, "spring {i} bit {b} disagrees with {j}");
+            } else {
+                assert_eq!(s.alive[i] >> b & 1, 0);
+            }
+        }
+    }
+}
+
+/// A lattice deformed by up to `amount`·p, stretched along x by `stretch`, with a few
+/// springs already cut.
+fn deformed(seed: u64, amount: f32, stretch: f32) -> (Lattice, State) {
+    let lattice = Lattice::new([6, 5, 7], 0.1, Vec3::new(-0.25, 0.0, -0.3));
+    let mut s = State::at_rest(&lattice);
+    let mut rng = SplitMix64(seed);
+    let a = amount * lattice.step;
+    for i in 0..lattice.len() {
+        let r = lattice.rest_position(i);
+        let j = Vec3::new(rng.uniform(-a, a), rng.uniform(-a, a), rng.uniform(-a, a));
+        s.pos.set(i, Vec3::new(r.x * stretch, r.y, r.z) + j);
+    }
+    for _ in 0..20 {
+        let i = (rng.next_u64() % lattice.len() as u64) as usize;
+        let b = (rng.next_u64() % 24) as usize;
+        if let Some(j) = lattice.neighbour(i, b) {
+            s.alive[i] &= !(1 << b);
+            s.alive[j] &= !(1 << (b ^ 1));
+        }
+    }
+    s.refresh_bounds(&lattice);
+    (lattice, s)
+}
+
+fn v3(a: [f32; 3]) -> Vec3 {
+    Vec3::from_array(a)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(300))]
+
+    #[test]
+    fn brute_and_bounding_volume_break_the_same_springs(
+        seed in any::<u64>(),
+        amount in 0.0f32..0.45,
+        stretch in 0.8f32..1.6,
+        a in prop::array::uniform3(-0.5f32..0.5),
+        b in prop::array::uniform3(-0.5f32..0.5),
+        d in prop::array::uniform3(-0.5f32..0.5),
+        width in 0.02f32..0.4,
+        steps in 1usize..6,
+    ) {
+        let Ok(mut blade) = Blade::new(v3(a), v3(b), v3(d), width, width * 0.5) else {
+            return Ok(()); // degenerate blades are tested elsewhere
+        };
+        let (lattice, s0) = deformed(seed, amount, stretch);
+        let (mut brute, mut bounded) = (s0.clone(), s0);
+        for _ in 0..steps {
+            let (from, to) = blade.advance(blade.step());
+            let step = BladeStep { blade: &blade, from, to };
+            let rb = cut(&lattice, &mut brute, step, CutAlgorithm::Brute);
+            let rv = cut(&lattice, &mut bounded, step, CutAlgorithm::BoundingVolume);
+            prop_assert_eq!(rb.springs_cut, rv.springs_cut);
+            prop_assert_eq!(&brute.alive, &bounded.alive);
+        }
+        bits_agree(&lattice, &bounded);
+    }
+
+    #[test]
+    fn swept_breaks_the_same_springs_whatever_the_step(
+        seed in any::<u64>(),
+        a in prop::array::uniform3(-0.5f32..0.5),
+        b in prop::array::uniform3(-0.5f32..0.5),
+        n_steps in 2usize..40,
+    ) {
+        // A resting lattice, a blade starting above it and cutting down.
+        let lattice = Lattice::new([6, 5, 7], 0.1, Vec3::new(-0.25, 0.0, -0.3));
+        let top = Vec3::new(0.0, 0.55, 0.0);
+        let (a, b) = (v3(a) * Vec3::new(1.0, 0.0, 1.0) + top, v3(b) * Vec3::new(1.0, 0.0, 1.0) + top);
+        let Ok(template) = Blade::new(a, b, a + Vec3::Y, 0.2, 0.05) else { return Ok(()); };
+        let _ = seed;
+        let total = 0.3f32;
+        let mut many = State::at_rest(&lattice);
+        let mut blade = template;
+        let ds = total / n_steps as f32;
+        let mut travelled = 0.0f32;
+        for k in 0..n_steps {
+            let to = if k + 1 == n_steps { total } else { travelled + ds };
+            blade.set_travel(travelled);
+            let (from, to) = (travelled, to);
+            blade.set_travel(to);
+            cut(&lattice, &mut many, BladeStep { blade: &blade, from, to }, CutAlgorithm::Swept);
+            travelled = to;
+        }
+        let mut one = State::at_rest(&lattice);
+        let mut blade = template;
+        blade.set_travel(total);
+        cut(&lattice, &mut one, BladeStep { blade: &blade, from: 0.0, to: total }, CutAlgorithm::Swept);
+        prop_assert_eq!(&many.alive, &one.alive);
+        bits_agree(&lattice, &one);
+    }
+}
+
+#[test]
+fn retracting_never_cuts() {
+    for alg in CutAlgorithm::ALL {
+        let (lattice, mut s) = deformed(9, 0.2, 1.0);
+        let before = s.alive.clone();
+        let mut blade = Blade::new(Vec3::new(-0.5, 0.2, 0.0), Vec3::new(0.5, 0.2, 0.0), Vec3::new(0.0, 0.5, 0.0), 0.3, 0.1)
+            .expect("valid");
+        for _ in 0..10 {
+            let (from, to) = blade.advance(-blade.step());
+            let r = cut(&lattice, &mut s, BladeStep { blade: &blade, from, to }, alg);
+            assert_eq!(r.springs_cut, 0, "{alg:?}");
+        }
+        assert_eq!(before, s.alive, "{alg:?}");
+    }
+}
+
+/// An independent computation in f64: the springs whose segment crosses the plane of the
+/// stroke at a point inside the rectangle it covers (edge length × travel).
+fn crossing_the_rectangle(lattice: &Lattice, s: &State, a: DVec3, b: DVec3, d: DVec3, travel: f64) -> Vec<(usize, usize)> {
+    let u = (b - a).normalize();
+    let n = u.cross(d).normalize();
+    let len = (b - a).length();
+    let mut out = Vec::new();
+    for i in 0..lattice.len() {
+        for bit in 0..24 {
+            let Some(j) = lattice.neighbour(i, bit) else { continue };
+            if i > j {
+                continue;
+            }
+            let (pi, pj) = (s.pos.get(i).as_dvec3(), s.pos.get(j).as_dvec3());
+            let (si, sj) = ((pi - a).dot(n), (pj - a).dot(n));
+            if si.signum() == sj.signum() {
+                continue;
+            }
+            let x = pi + (pj - pi) * (si / (si - sj));
+            let (along, down) = ((x - a).dot(u), -(x - a).dot(d));
+            if (0.0..=len).contains(&along) && (0.0..travel).contains(&down) {
+                out.push((i, bit));
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn a_stroke_through_a_resting_box_cuts_exactly_the_springs_crossing_it() {
+    let lattice = Lattice::new([9, 6, 8], 0.05, Vec3::ZERO);
+    // A slanted blade whose edge covers part of the box, starting above it.
+    let (a, b) = (Vec3::new(-0.013, 0.31, 0.07), Vec3::new(0.29, 0.33, 0.283));
+    let dp = Vec3::new(0.1, 0.9, 0.05);
+    for alg in [CutAlgorithm::Swept, CutAlgorithm::BoundingVolume, CutAlgorithm::Brute] {
+        let mut s = State::at_rest(&lattice);
+        let mut blade = Blade::new(a, b, dp, 0.06, 0.02).expect("valid");
+        let travel = 0.2f32;
+        while blade.travel() < travel {
+            let (from, to) = blade.advance(blade.step().min(travel - blade.travel()));
+            cut(&lattice, &mut s, BladeStep { blade: &blade, from, to }, alg);
+        }
+        bits_agree(&lattice, &s);
+        if alg != CutAlgorithm::Swept {
+            continue; // the paper's tests are approximations of this, checked against brute
+        }
+        let expected = crossing_the_rectangle(
+            &lattice,
+            &State::at_rest(&lattice),
+            a.as_dvec3(),
+            b.as_dvec3(),
+            blade.direction().as_dvec3(),
+            f64::from(travel),
+        );
+        assert!(!expected.is_empty());
+        let mut got = Vec::new();
+        for i in 0..lattice.len() {
+            for bit in 0..24 {
+                if let Some(j) = lattice.neighbour(i, bit) {
+                    if i < j && s.alive[i] & (1 << bit) == 0 {
+                        got.push((i, bit));
+                    }
+                }
+            }
+        }
+        assert_eq!(got, expected);
+    }
+}
+
+#[test]
+fn a_blade_that_misses_cuts_nothing() {
+    let (lattice, mut s) = deformed(1, 0.1, 1.0);
+    let before = s.alive.clone();
+    let mut blade = Blade::new(Vec3::new(5.0, 5.0, 5.0), Vec3::new(6.0, 5.0, 5.0), Vec3::new(5.0, 6.0, 5.0), 0.2, 0.1)
+        .expect("valid");
+    for alg in CutAlgorithm::ALL {
+        let (from, to) = blade.advance(0.1);
+        let r = cut(&lattice, &mut s, BladeStep { blade: &blade, from, to }, alg);
+        assert_eq!(r.springs_cut, 0);
+    }
+    assert_eq!(before, s.alive);
+}
