@@ -42,19 +42,33 @@ impl SplitMix64 {
 pub fn peer_params(n: usize) -> Params {
     let p = PEER_STEP;
     let ext = (n as f32 - 1.0) * p;
-    let spring = |k| SpringParams { stiffness: k, damping: 2.0 };
+    let spring = |k| SpringParams {
+        stiffness: k,
+        damping: 2.0,
+    };
     Params {
-        material: Material { structural: spring(5000.0), shear: spring(2500.0), bend: spring(1000.0) },
+        material: Material {
+            structural: spring(5000.0),
+            shear: spring(2500.0),
+            bend: spring(1000.0),
+        },
         particle_mass: 1.0,
         world: World {
             gravity: Vec3::new(0.0, -9.81, 0.0),
             wind: Vec3::ZERO,
             drag: 0.05,
-            room: Room { min: Vec3::new(0.2 * p, 0.0, 0.2 * p), max: Vec3::splat(ext - 0.2 * p) },
+            room: Room {
+                min: Vec3::new(0.2 * p, 0.0, 0.2 * p),
+                max: Vec3::splat(ext - 0.2 * p),
+            },
             restitution: 0.5,
             friction: 0.0,
         },
-        solver: Solver { integrator: Integrator::SymplecticEuler, dt: PEER_DT, substeps: 1 },
+        solver: Solver {
+            integrator: Integrator::SymplecticEuler,
+            dt: PEER_DT,
+            substeps: 1,
+        },
     }
 }
 
@@ -66,8 +80,16 @@ pub fn peer_setup(n: usize, seed: u64) -> (Lattice, Params, State) {
     let jitter = 0.1 * PEER_STEP;
     for i in 0..lattice.len() {
         let x = lattice.rest_position(i)
-            + Vec3::new(rng.uniform(-jitter, jitter), rng.uniform(-jitter, jitter), rng.uniform(-jitter, jitter));
-        let v = Vec3::new(rng.uniform(-0.1, 0.1), -1.0 + rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1));
+            + Vec3::new(
+                rng.uniform(-jitter, jitter),
+                rng.uniform(-jitter, jitter),
+                rng.uniform(-jitter, jitter),
+            );
+        let v = Vec3::new(
+            rng.uniform(-0.1, 0.1),
+            -1.0 + rng.uniform(-0.1, 0.1),
+            rng.uniform(-0.1, 0.1),
+        );
         state.pos.set(i, x);
         state.vel.set(i, v);
     }

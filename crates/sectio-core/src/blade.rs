@@ -22,10 +22,15 @@ use serde::Serialize;
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum BladeError {
     #[error("blade {field} is not finite: {value:?}")]
-    NotFinite { field: &'static str, value: [f32; 3] },
+    NotFinite {
+        field: &'static str,
+        value: [f32; 3],
+    },
     #[error("blade points A and B coincide ({a:?}): the edge needs two distinct points")]
     EdgeDegenerate { a: [f32; 3] },
-    #[error("blade point D {d:?} lies on the line through A and B: it must be off the edge to give a direction")]
+    #[error(
+        "blade point D {d:?} lies on the line through A and B: it must be off the edge to give a direction"
+    )]
     DirectionDegenerate { d: [f32; 3] },
     #[error("blade width is {0}: it must be a finite number > 0")]
     Width(f32),
@@ -55,12 +60,25 @@ pub struct Blade {
 }
 
 fn finite(field: &'static str, v: Vec3) -> Result<Vec3, BladeError> {
-    if v.is_finite() { Ok(v) } else { Err(BladeError::NotFinite { field, value: v.to_array() }) }
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(BladeError::NotFinite {
+            field,
+            value: v.to_array(),
+        })
+    }
 }
 
 impl Blade {
     /// Build a blade from A, B, D, width w and step Δs (SPEC §3).
-    pub fn new(a: Vec3, b: Vec3, d_point: Vec3, width: f32, step: f32) -> Result<Blade, BladeError> {
+    pub fn new(
+        a: Vec3,
+        b: Vec3,
+        d_point: Vec3,
+        width: f32,
+        step: f32,
+    ) -> Result<Blade, BladeError> {
         let (a, b, dp) = (finite("A", a)?, finite("B", b)?, finite("D", d_point)?);
         if !(width.is_finite() && width > 0.0) {
             return Err(BladeError::Width(width));
@@ -73,8 +91,18 @@ impl Blade {
             return Err(BladeError::EdgeDegenerate { a: a.to_array() });
         }
         let u = ab / length;
-        let d = direction(a, u, dp, scale).ok_or(BladeError::DirectionDegenerate { d: dp.to_array() })?;
-        Ok(Blade { anchor: a, length, u, d, n: u.cross(d).normalize(), width, step, travel: 0.0 })
+        let d = direction(a, u, dp, scale)
+            .ok_or(BladeError::DirectionDegenerate { d: dp.to_array() })?;
+        Ok(Blade {
+            anchor: a,
+            length,
+            u,
+            d,
+            n: u.cross(d).normalize(),
+            width,
+            step,
+            travel: 0.0,
+        })
     }
 
     /// Current edge start A.
@@ -187,7 +215,11 @@ impl Blade {
 }
 
 fn check_step(step: f32, width: f32) -> Result<(), BladeError> {
-    if step.is_finite() && step > 0.0 && step < width { Ok(()) } else { Err(BladeError::Step { ds: step, width }) }
+    if step.is_finite() && step > 0.0 && step < width {
+        Ok(())
+    } else {
+        Err(BladeError::Step { ds: step, width })
+    }
 }
 
 /// d = (D − C)/|D − C| with C the foot of the perpendicular from D on the line (a, u).
@@ -220,19 +252,33 @@ mod tests {
     #[test]
     fn degenerate_blades_say_why() {
         let p = Vec3::ONE;
-        assert!(matches!(Blade::new(p, p, Vec3::ZERO, 0.1, 0.01), Err(BladeError::EdgeDegenerate { .. })));
+        assert!(matches!(
+            Blade::new(p, p, Vec3::ZERO, 0.1, 0.01),
+            Err(BladeError::EdgeDegenerate { .. })
+        ));
         assert!(matches!(
             Blade::new(Vec3::ZERO, Vec3::X, Vec3::X * 3.0, 0.1, 0.01),
             Err(BladeError::DirectionDegenerate { .. })
         ));
-        assert!(matches!(Blade::new(Vec3::ZERO, Vec3::X, Vec3::Y, 0.0, 0.01), Err(BladeError::Width(_))));
-        assert!(matches!(Blade::new(Vec3::ZERO, Vec3::X, Vec3::Y, 0.1, 0.1), Err(BladeError::Step { .. })));
-        assert!(matches!(Blade::new(Vec3::ZERO, Vec3::X, Vec3::Y, 0.1, 0.0), Err(BladeError::Step { .. })));
+        assert!(matches!(
+            Blade::new(Vec3::ZERO, Vec3::X, Vec3::Y, 0.0, 0.01),
+            Err(BladeError::Width(_))
+        ));
+        assert!(matches!(
+            Blade::new(Vec3::ZERO, Vec3::X, Vec3::Y, 0.1, 0.1),
+            Err(BladeError::Step { .. })
+        ));
+        assert!(matches!(
+            Blade::new(Vec3::ZERO, Vec3::X, Vec3::Y, 0.1, 0.0),
+            Err(BladeError::Step { .. })
+        ));
         assert!(matches!(
             Blade::new(Vec3::NAN, Vec3::X, Vec3::Y, 0.1, 0.01),
             Err(BladeError::NotFinite { field: "A", .. })
         ));
-        let msg = Blade::new(Vec3::ZERO, Vec3::X, Vec3::Y, 0.1, 0.2).expect_err("Δs ≥ w").to_string();
+        let msg = Blade::new(Vec3::ZERO, Vec3::X, Vec3::Y, 0.1, 0.2)
+            .expect_err("Δs ≥ w")
+            .to_string();
         assert!(msg.contains("0 < Δs < width"), "{msg}");
     }
 }

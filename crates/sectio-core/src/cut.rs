@@ -51,7 +51,11 @@ pub enum CutAlgorithm {
 
 impl CutAlgorithm {
     pub const NAMES: [&'static str; 3] = ["brute", "bounding-volume", "swept"];
-    pub const ALL: [CutAlgorithm; 3] = [CutAlgorithm::Brute, CutAlgorithm::BoundingVolume, CutAlgorithm::Swept];
+    pub const ALL: [CutAlgorithm; 3] = [
+        CutAlgorithm::Brute,
+        CutAlgorithm::BoundingVolume,
+        CutAlgorithm::Swept,
+    ];
 
     pub fn from_name(s: &str) -> Option<Self> {
         match s {
@@ -89,7 +93,10 @@ impl BladeStep<'_> {
     /// step's end?
     #[inline]
     fn analysed(&self, f: Vec3) -> bool {
-        f.x >= 0.0 && f.x <= self.blade.length() && f.y <= self.to && f.y >= self.to - self.blade.width()
+        f.x >= 0.0
+            && f.x <= self.blade.length()
+            && f.y <= self.to
+            && f.y >= self.to - self.blade.width()
     }
 
     /// Paper's predicate for a spring whose ends have frame coordinates `fi`, `fj`.
@@ -151,8 +158,13 @@ fn opposite(si: f32, sj: f32) -> bool {
 
 /// Break the springs that one blade step cuts. A step with `to <= from` (a retraction or no
 /// move) cuts nothing.
-pub fn cut(lattice: &Lattice, state: &mut State, step: BladeStep<'_>, algorithm: CutAlgorithm) -> CutReport {
-    if !(step.to > step.from) {
+pub fn cut(
+    lattice: &Lattice,
+    state: &mut State,
+    step: BladeStep<'_>,
+    algorithm: CutAlgorithm,
+) -> CutReport {
+    if step.to.partial_cmp(&step.from) != Some(std::cmp::Ordering::Greater) {
         return CutReport::default();
     }
     match algorithm {
@@ -192,13 +204,21 @@ fn cut_brute(lattice: &Lattice, state: &mut State, step: BladeStep<'_>) -> CutRe
             cleared
         })
         .sum();
-    CutReport { springs_cut: bits_cut / 2, particles_analysed: state.len() as u64 }
+    CutReport {
+        springs_cut: bits_cut / 2,
+        particles_analysed: state.len() as u64,
+    }
 }
 
 /// Bounding volume (paper predicate) and swept (exact predicate): candidates from the box,
 /// then the distance to the plane, then the predicate; broken springs are collected in
 /// parallel and applied to both ends.
-fn cut_bounded(lattice: &Lattice, state: &mut State, step: BladeStep<'_>, algorithm: CutAlgorithm) -> CutReport {
+fn cut_bounded(
+    lattice: &Lattice,
+    state: &mut State,
+    step: BladeStep<'_>,
+    algorithm: CutAlgorithm,
+) -> CutReport {
     let nz = lattice.row_len();
     let offsets: [isize; 24] = std::array::from_fn(|b| lattice.index_offset(b));
     // Grow the reach a little so that rounding never excludes a particle the exact test

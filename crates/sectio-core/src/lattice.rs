@@ -167,7 +167,11 @@ impl Lattice {
     /// Mask with every spring whose neighbour exists (the uncut lattice).
     pub fn full_mask(&self, i: usize) -> u32 {
         (0..24).fold(0u32, |m, b| {
-            if self.neighbour(i, b).is_some() { m | (1 << b) } else { m }
+            if self.neighbour(i, b).is_some() {
+                m | (1 << b)
+            } else {
+                m
+            }
         })
     }
 }
@@ -202,7 +206,11 @@ impl SpringCounts {
                 bits[kind as usize] += u64::from((m & kind_bits(kind)).count_ones());
             }
         }
-        SpringCounts { structural: bits[0] / 2, shear: bits[1] / 2, bend: bits[2] / 2 }
+        SpringCounts {
+            structural: bits[0] / 2,
+            shear: bits[1] / 2,
+            bend: bits[2] / 2,
+        }
     }
 }
 

@@ -72,9 +72,16 @@ impl Material {
     /// 5000 : 2500 : 1000). Damping of each kind is ζ times the critical damping
     /// 2·√(k·m) of one spring between two particles, so behaviour changes little with p.
     pub fn from_modulus(e: f32, zeta: f32, step: f32, particle_mass: f32) -> Material {
-        let spring = |k: f32| SpringParams { stiffness: k, damping: zeta * 2.0 * (k * particle_mass).sqrt() };
+        let spring = |k: f32| SpringParams {
+            stiffness: k,
+            damping: zeta * 2.0 * (k * particle_mass).sqrt(),
+        };
         let k = e * step;
-        Material { structural: spring(k), shear: spring(k / 2.0), bend: spring(k / 5.0) }
+        Material {
+            structural: spring(k),
+            shear: spring(k / 2.0),
+            bend: spring(k / 5.0),
+        }
     }
 
     pub fn of_kind(&self, kind: SpringKind) -> SpringParams {
@@ -95,7 +102,9 @@ impl Material {
 
     /// Sum over the 24 springs of one interior particle of (stiffness, damping).
     pub fn per_particle_sums(&self) -> (f32, f32) {
-        let k = 6.0 * self.structural.stiffness + 12.0 * self.shear.stiffness + 6.0 * self.bend.stiffness;
+        let k = 6.0 * self.structural.stiffness
+            + 12.0 * self.shear.stiffness
+            + 6.0 * self.bend.stiffness;
         let c = 6.0 * self.structural.damping + 12.0 * self.shear.damping + 6.0 * self.bend.damping;
         (k, c)
     }
@@ -137,7 +146,10 @@ impl Default for World {
             gravity: Vec3::new(0.0, -9.81, 0.0),
             wind: Vec3::ZERO,
             drag: 0.01,
-            room: Room { min: Vec3::new(-1.0, 0.0, -1.0), max: Vec3::new(1.0, 1.0, 1.0) },
+            room: Room {
+                min: Vec3::new(-1.0, 0.0, -1.0),
+                max: Vec3::new(1.0, 1.0, 1.0),
+            },
             restitution: 0.3,
             friction: 0.5,
         }
@@ -189,7 +201,11 @@ pub struct Solver {
 
 impl Default for Solver {
     fn default() -> Self {
-        Solver { integrator: Integrator::SymplecticEuler, dt: 2e-4, substeps: 1 }
+        Solver {
+            integrator: Integrator::SymplecticEuler,
+            dt: 2e-4,
+            substeps: 1,
+        }
     }
 }
 
@@ -231,12 +247,19 @@ impl Params {
         let (k, c) = self.material.per_particle_sums();
         let m = self.particle_mass;
         let omega = (2.0 * k / m).sqrt();
-        let by_stiffness = if omega > 0.0 { 2.0 / omega } else { f32::INFINITY };
+        let by_stiffness = if omega > 0.0 {
+            2.0 / omega
+        } else {
+            f32::INFINITY
+        };
         let by_damping = if c > 0.0 { m / c } else { f32::INFINITY };
         let mut max_h = by_stiffness.min(by_damping);
         if self.solver.integrator == Integrator::Paper && omega > 0.0 {
             max_h = max_h.min(2.0 * c / (m * omega * omega));
         }
-        StabilityEstimate { omega_max: omega, max_h }
+        StabilityEstimate {
+            omega_max: omega,
+            max_h,
+        }
     }
 }

@@ -88,7 +88,10 @@ impl PieceTracker {
             pieces[id as usize].particles += 1;
             state.piece[i] = id;
         }
-        PieceTracker { next_id: pieces.len() as u32, pieces }
+        PieceTracker {
+            next_id: pieces.len() as u32,
+            pieces,
+        }
     }
 
     /// The pieces, largest first (ties: lower id).
@@ -133,7 +136,13 @@ impl PieceTracker {
         for (i, &r) in roots.iter().enumerate() {
             state.piece[i] = new_id[&r];
         }
-        self.pieces = comps.iter().map(|(r, c)| Piece { id: new_id[r], particles: c.0 }).collect();
+        self.pieces = comps
+            .iter()
+            .map(|(r, c)| Piece {
+                id: new_id[r],
+                particles: c.0,
+            })
+            .collect();
         self.pieces.sort_by_key(|p| p.id);
         true
     }
@@ -216,7 +225,11 @@ impl Sums {
         let (lambda, q) = horn(&s);
         let rms = ((xx + rr - 2.0 * lambda).max(0.0) / n).sqrt();
         // A single particle has no orientation.
-        let angle = if n < 2.0 { 0.0 } else { 2.0 * q[0].abs().min(1.0).acos() };
+        let angle = if n < 2.0 {
+            0.0
+        } else {
+            2.0 * q[0].abs().min(1.0).acos()
+        };
         PieceMetrics {
             id,
             particles: n as u64,
@@ -241,8 +254,15 @@ fn horn(s: &DMat3) -> (f64, [f64; 4]) {
         [sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz],
     ];
     let (values, vectors) = jacobi_eigen4(&mut m);
-    let best = (0..4).max_by(|&a, &b| values[a].total_cmp(&values[b])).unwrap_or(0);
-    let q = [vectors[0][best], vectors[1][best], vectors[2][best], vectors[3][best]];
+    let best = (0..4)
+        .max_by(|&a, &b| values[a].total_cmp(&values[b]))
+        .unwrap_or(0);
+    let q = [
+        vectors[0][best],
+        vectors[1][best],
+        vectors[2][best],
+        vectors[3][best],
+    ];
     (values[best], q)
 }
 
@@ -254,7 +274,10 @@ fn jacobi_eigen4(a: &mut [[f64; 4]; 4]) -> ([f64; 4], [[f64; 4]; 4]) {
         row[i] = 1.0;
     }
     for _sweep in 0..50 {
-        let off: f64 = (0..4).flat_map(|p| (p + 1..4).map(move |q| (p, q))).map(|(p, q)| a[p][q] * a[p][q]).sum();
+        let off: f64 = (0..4)
+            .flat_map(|p| (p + 1..4).map(move |q| (p, q)))
+            .map(|(p, q)| a[p][q] * a[p][q])
+            .sum();
         let scale: f64 = (0..4).map(|i| a[i][i] * a[i][i]).sum::<f64>() + off;
         if off <= 1e-30 * scale.max(1e-300) {
             break;
@@ -314,7 +337,10 @@ pub fn piece_metrics(lattice: &Lattice, state: &State) -> Vec<PieceMetrics> {
             total.entry(*id).or_default().merge(&blk[id]);
         }
     }
-    let mut out: Vec<PieceMetrics> = total.iter().map(|(id, s)| s.metrics(*id, f64::from(lattice.step))).collect();
+    let mut out: Vec<PieceMetrics> = total
+        .iter()
+        .map(|(id, s)| s.metrics(*id, f64::from(lattice.step)))
+        .collect();
     out.sort_by(|a, b| b.particles.cmp(&a.particles).then(a.id.cmp(&b.id)));
     out
 }
@@ -338,7 +364,10 @@ mod tests {
         let m = piece_metrics(&lattice, &state);
         assert_eq!(m.len(), 1);
         assert!(m[0].shape_error < 1e-6, "{m:?}");
-        assert!((m[0].rotation_deg - 0.7f64.to_degrees()).abs() < 1e-3, "{m:?}");
+        assert!(
+            (m[0].rotation_deg - 0.7f64.to_degrees()).abs() < 1e-3,
+            "{m:?}"
+        );
         // The centroid moved by the shift plus the rotation of the centroid about (1,1,1).
         let rest_c = Vec3::new(1.2, 0.15, 2.1);
         let moved = rot * (rest_c - Vec3::ONE) + Vec3::ONE + shift;
@@ -379,9 +408,24 @@ mod tests {
         }
         assert!(tracker.update(&lattice, &mut state));
         let pieces = tracker.pieces();
-        assert_eq!(pieces, vec![Piece { id: 0, particles: 16 }, Piece { id: 1, particles: 8 }]);
+        assert_eq!(
+            pieces,
+            vec![
+                Piece {
+                    id: 0,
+                    particles: 16
+                },
+                Piece {
+                    id: 1,
+                    particles: 8
+                }
+            ]
+        );
         assert_eq!(state.piece[0], 1, "the small end got the fresh id");
         assert_eq!(state.piece[lattice.len() - 1], 0);
-        assert!(!tracker.update(&lattice, &mut state), "nothing more to split");
+        assert!(
+            !tracker.update(&lattice, &mut state),
+            "nothing more to split"
+        );
     }
 }

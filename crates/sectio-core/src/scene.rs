@@ -15,7 +15,9 @@ use serde::Deserialize;
 use crate::blade::{Blade, BladeError};
 use crate::cut::CutAlgorithm;
 use crate::lattice::Lattice;
-use crate::params::{Integrator, Material, MaterialPreset, Params, Room, Solver, SpringParams, World};
+use crate::params::{
+    Integrator, Material, MaterialPreset, Params, Room, Solver, SpringParams, World,
+};
 use crate::sim::{Action, ActionKind, NamedBlade, Simulation};
 use crate::state::{State, flags};
 
@@ -186,11 +188,21 @@ struct Ctx<'a> {
 impl Ctx<'_> {
     fn err(&self, field: &str, message: impl Into<String>) -> SceneError {
         let (line, column) = locate(self.text, field);
-        SceneError { file: self.file.to_path_buf(), line, column, field: field.to_string(), message: message.into() }
+        SceneError {
+            file: self.file.to_path_buf(),
+            line,
+            column,
+            field: field.to_string(),
+            message: message.into(),
+        }
     }
 
     fn finite(&self, field: &str, v: f64) -> Result<f64, SceneError> {
-        if v.is_finite() { Ok(v) } else { Err(self.err(field, format!("value {v} is not a finite number"))) }
+        if v.is_finite() {
+            Ok(v)
+        } else {
+            Err(self.err(field, format!("value {v} is not a finite number")))
+        }
     }
 
     fn vec3(&self, field: &str, v: [f64; 3]) -> Result<Vec3, SceneError> {
@@ -203,22 +215,43 @@ impl Ctx<'_> {
     }
 
     /// A number in [lo, hi] (hi may be infinite); `open_lo` excludes lo.
-    fn range(&self, field: &str, v: f64, lo: f64, open_lo: bool, hi: f64) -> Result<f64, SceneError> {
+    fn range(
+        &self,
+        field: &str,
+        v: f64,
+        lo: f64,
+        open_lo: bool,
+        hi: f64,
+    ) -> Result<f64, SceneError> {
         let v = self.finite(field, v)?;
         let ok_lo = if open_lo { v > lo } else { v >= lo };
         if ok_lo && v <= hi {
             return Ok(v);
         }
-        let lo_s = if open_lo { format!("> {lo}") } else { format!(">= {lo}") };
-        let allowed = if hi.is_finite() { format!("{lo_s} and <= {hi}") } else { lo_s };
-        Err(self.err(field, format!("value {v} is out of range: allowed {allowed}")))
+        let lo_s = if open_lo {
+            format!("> {lo}")
+        } else {
+            format!(">= {lo}")
+        };
+        let allowed = if hi.is_finite() {
+            format!("{lo_s} and <= {hi}")
+        } else {
+            lo_s
+        };
+        Err(self.err(
+            field,
+            format!("value {v} is out of range: allowed {allowed}"),
+        ))
     }
 
     fn int(&self, field: &str, v: i64, lo: i64, hi: i64) -> Result<i64, SceneError> {
         if (lo..=hi).contains(&v) {
             Ok(v)
         } else {
-            Err(self.err(field, format!("value {v} is out of range: allowed {lo} to {hi}")))
+            Err(self.err(
+                field,
+                format!("value {v} is out of range: allowed {lo} to {hi}"),
+            ))
         }
     }
 }
@@ -238,14 +271,21 @@ fn locate(text: &str, field: &str) -> (usize, usize) {
     for (ln, line) in text.lines().enumerate() {
         let t = line.trim_start();
         if t.starts_with('[') {
-            let name = t.trim_start_matches('[').split(']').next().unwrap_or("").trim();
+            let name = t
+                .trim_start_matches('[')
+                .split(']')
+                .next()
+                .unwrap_or("")
+                .trim();
             let is_array = t.starts_with("[[");
             in_table = name == table
                 && match index {
-                    Some(k) => is_array && {
-                        seen += 1;
-                        seen == k + 1
-                    },
+                    Some(k) => {
+                        is_array && {
+                            seen += 1;
+                            seen == k + 1
+                        }
+                    }
                     None => !is_array,
                 };
             if in_table {
@@ -273,9 +313,8 @@ fn find_key(line: &str, keys: &[&str]) -> Option<usize> {
     let t = line.trim_start();
     let indent = line.len() - t.len();
     let dotted = keys.join(".");
-    let is_key_at = |s: &str, k: &str| {
-        s.starts_with(k) && s[k.len()..].trim_start().starts_with(['=', '.'])
-    };
+    let is_key_at =
+        |s: &str, k: &str| s.starts_with(k) && s[k.len()..].trim_start().starts_with(['=', '.']);
     if is_key_at(t, &dotted) {
         return Some(indent + dotted.len() - keys[keys.len() - 1].len() + 1);
     }
@@ -304,7 +343,10 @@ impl Scene {
             field: "file".into(),
             message: format!("cannot read the scene file: {e}"),
         })?;
-        let name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        let name = path
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
         Scene::parse(&text, path, &name)
     }
 
@@ -319,7 +361,13 @@ impl Scene {
                 .filter(|_| msg.starts_with("unknown field") || msg.starts_with("missing field"))
                 .unwrap_or("syntax")
                 .to_string();
-            SceneError { file: file.to_path_buf(), line, column, field, message: msg.trim().to_string() }
+            SceneError {
+                file: file.to_path_buf(),
+                line,
+                column,
+                field,
+                message: msg.trim().to_string(),
+            }
         })?;
         let ctx = Ctx { file, text };
         Scene::from_raw(raw, &ctx, name)
@@ -348,11 +396,17 @@ impl Scene {
         if n > MAX_PARTICLES {
             return Err(ctx.err(
                 "object.size",
-                format!("the lattice would have {n} particles; at most {MAX_PARTICLES} are allowed"),
+                format!(
+                    "the lattice would have {n} particles; at most {MAX_PARTICLES} are allowed"
+                ),
             ));
         }
         let world = world(&raw.world, ctx)?;
-        let size = Vec3::new((dims[0] - 1) as f32, (dims[1] - 1) as f32, (dims[2] - 1) as f32) * step as f32;
+        let size = Vec3::new(
+            (dims[0] - 1) as f32,
+            (dims[1] - 1) as f32,
+            (dims[2] - 1) as f32,
+        ) * step as f32;
         let origin = match o.origin {
             Some(v) => ctx.vec3("object.origin", v)?,
             None => {
@@ -377,11 +431,20 @@ impl Scene {
         }
         let particle_mass = match (o.density, o.mass) {
             (Some(_), Some(_)) => {
-                return Err(ctx.err("object.mass", "give either object.mass (total) or object.density, not both"));
+                return Err(ctx.err(
+                    "object.mass",
+                    "give either object.mass (total) or object.density, not both",
+                ));
             }
             (None, Some(m)) => ctx.range("object.mass", m, 0.0, true, f64::INFINITY)? / n as f64,
             (d, None) => {
-                let d = ctx.range("object.density", d.unwrap_or(1000.0), 0.0, true, f64::INFINITY)?;
+                let d = ctx.range(
+                    "object.density",
+                    d.unwrap_or(1000.0),
+                    0.0,
+                    true,
+                    f64::INFINITY,
+                )?;
                 d * step.powi(3)
             }
         } as f32;
@@ -390,24 +453,44 @@ impl Scene {
         let cut_algorithm = match &raw.solver.cut {
             None => CutAlgorithm::default(),
             Some(s) => CutAlgorithm::from_name(s).ok_or_else(|| {
-                ctx.err("solver.cut", format!("value \"{s}\" is not a cut algorithm: allowed {:?}", CutAlgorithm::NAMES))
+                ctx.err(
+                    "solver.cut",
+                    format!(
+                        "value \"{s}\" is not a cut algorithm: allowed {:?}",
+                        CutAlgorithm::NAMES
+                    ),
+                )
             })?,
         };
         let threads = match raw.solver.threads {
             None | Some(0) => None,
             Some(t) => Some(ctx.int("solver.threads", t, 0, 1024)? as usize),
         };
-        let params = Params { material, particle_mass, world, solver };
+        let params = Params {
+            material,
+            particle_mass,
+            world,
+            solver,
+        };
         let pinned = pins(&o.pin, ctx, &lattice)?;
         let blades = blades(&raw.blades, ctx, &lattice)?;
         let actions = actions(&raw.actions, ctx, &blades)?;
         let out = &raw.output;
         let output = OutputSettings {
-            duration: out.duration.map(|d| ctx.range("output.duration", d, 0.0, true, 1e6)).transpose()?,
-            steps: out.steps.map(|s| ctx.int("output.steps", s, 1, i64::MAX).map(|v| v as u64)).transpose()?,
+            duration: out
+                .duration
+                .map(|d| ctx.range("output.duration", d, 0.0, true, 1e6))
+                .transpose()?,
+            steps: out
+                .steps
+                .map(|s| ctx.int("output.steps", s, 1, i64::MAX).map(|v| v as u64))
+                .transpose()?,
             frames_every: out
                 .frames_every
-                .map(|s| ctx.int("output.frames_every", s, 1, i64::MAX).map(|v| v as u64))
+                .map(|s| {
+                    ctx.int("output.frames_every", s, 1, i64::MAX)
+                        .map(|v| v as u64)
+                })
                 .transpose()?,
         };
         Ok(Scene {
@@ -434,7 +517,10 @@ impl Scene {
     }
 
     /// A simulation of this scene (`threads` overrides the scene's).
-    pub fn simulation(&self, threads: Option<usize>) -> Result<Simulation, rayon::ThreadPoolBuildError> {
+    pub fn simulation(
+        &self,
+        threads: Option<usize>,
+    ) -> Result<Simulation, rayon::ThreadPoolBuildError> {
         Simulation::new(
             self.lattice.clone(),
             self.params,
@@ -450,7 +536,12 @@ impl Scene {
 fn line_col(text: &str, byte: usize) -> (usize, usize) {
     let before = &text[..byte.min(text.len())];
     let line = before.matches('\n').count() + 1;
-    let col = before.rsplit('\n').next().map(|l| l.chars().count()).unwrap_or(0) + 1;
+    let col = before
+        .rsplit('\n')
+        .next()
+        .map(|l| l.chars().count())
+        .unwrap_or(0)
+        + 1;
     (line, col)
 }
 
@@ -459,20 +550,39 @@ fn world(w: &RawWorld, ctx: &Ctx<'_>) -> Result<World, SceneError> {
     let room = match &w.room {
         None => d.room,
         Some(r) => {
-            let (min, max) = (ctx.vec3("world.room.min", r.min)?, ctx.vec3("world.room.max", r.max)?);
+            let (min, max) = (
+                ctx.vec3("world.room.min", r.min)?,
+                ctx.vec3("world.room.max", r.max)?,
+            );
             if !min.cmplt(max).all() {
                 return Err(ctx.err(
                     "world.room.max",
-                    format!("room max {:?} must exceed room min {:?} on every axis", max.to_array(), min.to_array()),
+                    format!(
+                        "room max {:?} must exceed room min {:?} on every axis",
+                        max.to_array(),
+                        min.to_array()
+                    ),
                 ));
             }
             Room { min, max }
         }
     };
     Ok(World {
-        gravity: w.gravity.map(|g| ctx.vec3("world.gravity", g)).transpose()?.unwrap_or(d.gravity),
-        wind: w.wind.map(|g| ctx.vec3("world.wind", g)).transpose()?.unwrap_or(d.wind),
-        drag: w.drag.map(|v| ctx.range("world.drag", v, 0.0, false, 1e6)).transpose()?.map_or(d.drag, |v| v as f32),
+        gravity: w
+            .gravity
+            .map(|g| ctx.vec3("world.gravity", g))
+            .transpose()?
+            .unwrap_or(d.gravity),
+        wind: w
+            .wind
+            .map(|g| ctx.vec3("world.wind", g))
+            .transpose()?
+            .unwrap_or(d.wind),
+        drag: w
+            .drag
+            .map(|v| ctx.range("world.drag", v, 0.0, false, 1e6))
+            .transpose()?
+            .map_or(d.drag, |v| v as f32),
         room,
         restitution: w
             .restitution
@@ -496,11 +606,20 @@ fn material(
     let mut preset = None;
     let mut mat = match (&m.preset, m.youngs_modulus) {
         (Some(_), Some(_)) => {
-            return Err(ctx.err("material.youngs_modulus", "give either material.preset or material.youngs_modulus, not both"));
+            return Err(ctx.err(
+                "material.youngs_modulus",
+                "give either material.preset or material.youngs_modulus, not both",
+            ));
         }
         (None, Some(e)) => {
             let e = ctx.range("material.youngs_modulus", e, 0.0, false, 1e12)?;
-            let z = ctx.range("material.damping_ratio", m.damping_ratio.unwrap_or(0.05), 0.0, false, 10.0)?;
+            let z = ctx.range(
+                "material.damping_ratio",
+                m.damping_ratio.unwrap_or(0.05),
+                0.0,
+                false,
+                10.0,
+            )?;
             Material::from_modulus(e as f32, z as f32, step, mass)
         }
         (p, None) => {
@@ -508,17 +627,27 @@ fn material(
             let pr = MaterialPreset::from_name(name).ok_or_else(|| {
                 ctx.err(
                     "material.preset",
-                    format!("value \"{name}\" is not a material preset: allowed {:?}", MaterialPreset::NAMES),
+                    format!(
+                        "value \"{name}\" is not a material preset: allowed {:?}",
+                        MaterialPreset::NAMES
+                    ),
                 )
             })?;
             if m.damping_ratio.is_some() {
-                return Err(ctx.err("material.damping_ratio", "damping_ratio goes with youngs_modulus, not with a preset"));
+                return Err(ctx.err(
+                    "material.damping_ratio",
+                    "damping_ratio goes with youngs_modulus, not with a preset",
+                ));
             }
             preset = Some(name.to_string());
             pr.material(step, mass)
         }
     };
-    for (kind, raw) in [("structural", &m.structural), ("shear", &m.shear), ("bend", &m.bend)] {
+    for (kind, raw) in [
+        ("structural", &m.structural),
+        ("shear", &m.shear),
+        ("bend", &m.bend),
+    ] {
         let Some(raw) = raw else { continue };
         let target: &mut SpringParams = match kind {
             "structural" => &mut mat.structural,
@@ -526,10 +655,12 @@ fn material(
             _ => &mut mat.bend,
         };
         if let Some(k) = raw.stiffness {
-            target.stiffness = ctx.range(&format!("material.{kind}.stiffness"), k, 0.0, false, 1e12)? as f32;
+            target.stiffness =
+                ctx.range(&format!("material.{kind}.stiffness"), k, 0.0, false, 1e12)? as f32;
         }
         if let Some(c) = raw.damping {
-            target.damping = ctx.range(&format!("material.{kind}.damping"), c, 0.0, false, 1e9)? as f32;
+            target.damping =
+                ctx.range(&format!("material.{kind}.damping"), c, 0.0, false, 1e9)? as f32;
         }
     }
     Ok((mat, preset))
@@ -540,13 +671,27 @@ fn solver(s: &RawSolver, ctx: &Ctx<'_>) -> Result<Solver, SceneError> {
     let integrator = match &s.integrator {
         None => d.integrator,
         Some(name) => Integrator::from_name(name).ok_or_else(|| {
-            ctx.err("solver.integrator", format!("value \"{name}\" is not an integrator: allowed {:?}", Integrator::NAMES))
+            ctx.err(
+                "solver.integrator",
+                format!(
+                    "value \"{name}\" is not an integrator: allowed {:?}",
+                    Integrator::NAMES
+                ),
+            )
         })?,
     };
     Ok(Solver {
         integrator,
-        dt: s.dt.map(|v| ctx.range("solver.dt", v, 0.0, true, 0.1)).transpose()?.map_or(d.dt, |v| v as f32),
-        substeps: s.substeps.map(|v| ctx.int("solver.substeps", v, 1, 1000)).transpose()?.map_or(d.substeps, |v| v as u32),
+        dt: s
+            .dt
+            .map(|v| ctx.range("solver.dt", v, 0.0, true, 0.1))
+            .transpose()?
+            .map_or(d.dt, |v| v as f32),
+        substeps: s
+            .substeps
+            .map(|v| ctx.int("solver.substeps", v, 1, 1000))
+            .transpose()?
+            .map_or(d.substeps, |v| v as u32),
     })
 }
 
@@ -566,19 +711,30 @@ fn pins(list: &[RawPin], ctx: &Ctx<'_>, lattice: &Lattice) -> Result<Vec<usize>,
                     "back" => (2, 0),
                     "front" => (2, last[2]),
                     _ => {
-                        return Err(ctx.err(&format!("{field}.face"), format!("value \"{face}\" is not a face: allowed {FACES:?}")));
+                        return Err(ctx.err(
+                            &format!("{field}.face"),
+                            format!("value \"{face}\" is not a face: allowed {FACES:?}"),
+                        ));
                     }
                 };
                 Box::new(move |i| lattice.coords(i)[axis] == at)
             }
             (None, Some(min), Some(max)) => {
-                let (min, max) = (ctx.vec3(&format!("{field}.min"), min)?, ctx.vec3(&format!("{field}.max"), max)?);
+                let (min, max) = (
+                    ctx.vec3(&format!("{field}.min"), min)?,
+                    ctx.vec3(&format!("{field}.max"), max)?,
+                );
                 Box::new(move |i| {
                     let p = lattice.rest_position(i);
                     p.cmpge(min).all() && p.cmple(max).all()
                 })
             }
-            _ => return Err(ctx.err(&field, "a pin is either `face = \"…\"` or a box `min = [..], max = [..]`")),
+            _ => {
+                return Err(ctx.err(
+                    &field,
+                    "a pin is either `face = \"…\"` or a box `min = [..], max = [..]`",
+                ));
+            }
         };
         out.extend((0..lattice.len()).filter(|&i| keep(i)));
     }
@@ -615,23 +771,48 @@ fn gcd(a: usize, b: usize) -> usize {
     if b == 0 { a } else { gcd(b, a % b) }
 }
 
-fn blades(list: &[RawBlade], ctx: &Ctx<'_>, lattice: &Lattice) -> Result<Vec<NamedBlade>, SceneError> {
+fn blades(
+    list: &[RawBlade],
+    ctx: &Ctx<'_>,
+    lattice: &Lattice,
+) -> Result<Vec<NamedBlade>, SceneError> {
     let mut out: Vec<NamedBlade> = Vec::new();
     for (k, rb) in list.iter().enumerate() {
         let f = |name: &str| format!("blades[{k}].{name}");
         if out.iter().any(|b| b.name == rb.name) {
-            return Err(ctx.err(&f("name"), format!("another blade is already named \"{}\"", rb.name)));
+            return Err(ctx.err(
+                &f("name"),
+                format!("another blade is already named \"{}\"", rb.name),
+            ));
         }
         let (a, b, d) = match (&rb.preset, rb.a, rb.b, rb.d) {
             (Some(p), None, None, None) if p == "above-diagonal" => above_diagonal(lattice),
             (Some(p), None, None, None) => {
-                return Err(ctx.err(&f("preset"), format!("value \"{p}\" is not a blade preset: allowed [\"above-diagonal\"]")));
+                return Err(ctx.err(
+                    &f("preset"),
+                    format!("value \"{p}\" is not a blade preset: allowed [\"above-diagonal\"]"),
+                ));
             }
-            (None, Some(a), Some(b), Some(d)) => (ctx.vec3(&f("a"), a)?, ctx.vec3(&f("b"), b)?, ctx.vec3(&f("d"), d)?),
-            _ => return Err(ctx.err(&f("name"), "a blade needs either `preset` or all three points `a`, `b` and `d`")),
+            (None, Some(a), Some(b), Some(d)) => (
+                ctx.vec3(&f("a"), a)?,
+                ctx.vec3(&f("b"), b)?,
+                ctx.vec3(&f("d"), d)?,
+            ),
+            _ => {
+                return Err(ctx.err(
+                    &f("name"),
+                    "a blade needs either `preset` or all three points `a`, `b` and `d`",
+                ));
+            }
         };
         let p = f64::from(lattice.step);
-        let width = ctx.range(&f("width"), rb.width.unwrap_or(2.0 * p), 0.0, true, f64::INFINITY)?;
+        let width = ctx.range(
+            &f("width"),
+            rb.width.unwrap_or(2.0 * p),
+            0.0,
+            true,
+            f64::INFINITY,
+        )?;
         let step = ctx.finite(&f("step"), rb.step.unwrap_or(0.25 * p))?;
         let blade = Blade::new(a, b, d, width as f32, step as f32).map_err(|e| {
             let field = match e {
@@ -643,22 +824,40 @@ fn blades(list: &[RawBlade], ctx: &Ctx<'_>, lattice: &Lattice) -> Result<Vec<Nam
             };
             ctx.err(&field, e.to_string())
         })?;
-        out.push(NamedBlade { name: rb.name.clone(), blade });
+        out.push(NamedBlade {
+            name: rb.name.clone(),
+            blade,
+        });
     }
     Ok(out)
 }
 
-fn actions(list: &[RawAction], ctx: &Ctx<'_>, blades: &[NamedBlade]) -> Result<Vec<Action>, SceneError> {
+fn actions(
+    list: &[RawAction],
+    ctx: &Ctx<'_>,
+    blades: &[NamedBlade],
+) -> Result<Vec<Action>, SceneError> {
     let mut out = Vec::new();
     for (k, ra) in list.iter().enumerate() {
         let f = |name: &str| format!("actions[{k}].{name}");
         let at = ctx.range(&f("at"), ra.at, 0.0, false, 1e9)?;
-        let blade = blades.iter().position(|b| b.name == ra.blade).ok_or_else(|| {
-            let names: Vec<&str> = blades.iter().map(|b| b.name.as_str()).collect();
-            ctx.err(&f("blade"), format!("no blade named \"{}\": the scene's blades are {names:?}", ra.blade))
-        })?;
+        let blade = blades
+            .iter()
+            .position(|b| b.name == ra.blade)
+            .ok_or_else(|| {
+                let names: Vec<&str> = blades.iter().map(|b| b.name.as_str()).collect();
+                ctx.err(
+                    &f("blade"),
+                    format!(
+                        "no blade named \"{}\": the scene's blades are {names:?}",
+                        ra.blade
+                    ),
+                )
+            })?;
         let kind = match (ra.cut, ra.retract, ra.a, ra.b, ra.d, ra.aim) {
-            (Some(c), None, None, None, None, None) => ActionKind::Cut(ctx.range(&f("cut"), c, 0.0, true, 1e6)? as f32),
+            (Some(c), None, None, None, None, None) => {
+                ActionKind::Cut(ctx.range(&f("cut"), c, 0.0, true, 1e6)? as f32)
+            }
             (None, Some(r), None, None, None, None) => {
                 ActionKind::Retract(ctx.range(&f("retract"), r, 0.0, true, 1e6)? as f32)
             }
@@ -681,13 +880,26 @@ fn actions(list: &[RawAction], ctx: &Ctx<'_>, blades: &[NamedBlade]) -> Result<V
                 let w = blades[blade].blade.width();
                 let s = ctx.finite(&f("step"), s)?;
                 if !(s > 0.0 && s < f64::from(w)) {
-                    return Err(ctx.err(&f("step"), format!("blade step Δs = {s} must satisfy 0 < Δs < width = {w}")));
+                    return Err(ctx.err(
+                        &f("step"),
+                        format!("blade step Δs = {s} must satisfy 0 < Δs < width = {w}"),
+                    ));
                 }
                 Some(s as f32)
             }
         };
-        let every = ra.every.map(|e| ctx.int(&f("every"), e, 1, 1_000_000)).transpose()?.unwrap_or(1) as u32;
-        out.push(Action { at, blade, kind, step, every });
+        let every = ra
+            .every
+            .map(|e| ctx.int(&f("every"), e, 1, 1_000_000))
+            .transpose()?
+            .unwrap_or(1) as u32;
+        out.push(Action {
+            at,
+            blade,
+            kind,
+            step,
+            every,
+        });
     }
     Ok(out)
 }

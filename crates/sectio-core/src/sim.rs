@@ -140,10 +140,19 @@ impl Simulation {
 
     /// One simulation step (see the module docs for the order).
     pub fn step(&mut self) -> Result<(), BlowUp> {
-        let (lattice, params, state, external, stepper) =
-            (&self.lattice, &self.params, &mut self.state, &self.external, &mut self.stepper);
-        Self::run(&self.pool, || stepper.step(lattice, params, state, external))?;
-        while self.next_action < self.actions.len() && self.actions[self.next_action].at <= self.state.time + 1e-9 {
+        let (lattice, params, state, external, stepper) = (
+            &self.lattice,
+            &self.params,
+            &mut self.state,
+            &self.external,
+            &mut self.stepper,
+        );
+        Self::run(&self.pool, || {
+            stepper.step(lattice, params, state, external)
+        })?;
+        while self.next_action < self.actions.len()
+            && self.actions[self.next_action].at <= self.state.time + 1e-9
+        {
             let action = self.actions[self.next_action];
             self.next_action += 1;
             // Actions were validated against the blades when the scene was loaded.
@@ -160,12 +169,19 @@ impl Simulation {
         let distance = match a.kind {
             ActionKind::Cut(d) => d,
             ActionKind::Retract(d) => -d,
-            ActionKind::Reposition { a: pa, b, d } => return self.reposition_blade(a.blade, pa, b, d),
+            ActionKind::Reposition { a: pa, b, d } => {
+                return self.reposition_blade(a.blade, pa, b, d);
+            }
             ActionKind::Aim(d) => return self.aim_blade(a.blade, d),
         };
         self.blade(a.blade)?;
         self.strokes.retain(|s| s.blade != a.blade);
-        self.strokes.push(Stroke { blade: a.blade, remaining: distance, every: a.every.max(1), wait: 0 });
+        self.strokes.push(Stroke {
+            blade: a.blade,
+            remaining: distance,
+            every: a.every.max(1),
+            wait: 0,
+        });
         Ok(())
     }
 
@@ -192,12 +208,18 @@ impl Simulation {
     }
 
     fn blade(&self, i: usize) -> Result<&Blade, SimError> {
-        self.blades.get(i).map(|b| &b.blade).ok_or(SimError::NoBlade(i, self.blades.len()))
+        self.blades
+            .get(i)
+            .map(|b| &b.blade)
+            .ok_or(SimError::NoBlade(i, self.blades.len()))
     }
 
     fn blade_mut(&mut self, i: usize) -> Result<&mut Blade, SimError> {
         let n = self.blades.len();
-        self.blades.get_mut(i).map(|b| &mut b.blade).ok_or(SimError::NoBlade(i, n))
+        self.blades
+            .get_mut(i)
+            .map(|b| &mut b.blade)
+            .ok_or(SimError::NoBlade(i, n))
     }
 
     /// One blade step of at most Δs: cuts if `distance > 0`.
@@ -206,7 +228,9 @@ impl Simulation {
         let (from, to) = b.advance(distance);
         let b = &self.blades[blade].blade;
         let (lattice, state, alg) = (&self.lattice, &mut self.state, self.cut_algorithm);
-        let report = Self::run(&self.pool, || cut(lattice, state, BladeStep { blade: b, from, to }, alg));
+        let report = Self::run(&self.pool, || {
+            cut(lattice, state, BladeStep { blade: b, from, to }, alg)
+        });
         self.totals.blade_steps += 1;
         if report.springs_cut > 0 {
             self.totals.springs_cut += report.springs_cut;
@@ -233,7 +257,13 @@ impl Simulation {
     }
 
     /// Place a blade anywhere (never cuts).
-    pub fn reposition_blade(&mut self, blade: usize, a: Vec3, b: Vec3, d: Vec3) -> Result<(), SimError> {
+    pub fn reposition_blade(
+        &mut self,
+        blade: usize,
+        a: Vec3,
+        b: Vec3,
+        d: Vec3,
+    ) -> Result<(), SimError> {
         Ok(self.blade_mut(blade)?.reposition(a, b, d)?)
     }
 

@@ -20,7 +20,11 @@ pub struct Vec3s {
 
 impl Vec3s {
     pub fn zeros(n: usize) -> Self {
-        Vec3s { x: vec![0.0; n], y: vec![0.0; n], z: vec![0.0; n] }
+        Vec3s {
+            x: vec![0.0; n],
+            y: vec![0.0; n],
+            z: vec![0.0; n],
+        }
     }
 
     pub fn from_fn(n: usize, f: impl Fn(usize) -> Vec3) -> Self {
@@ -127,7 +131,10 @@ impl State {
         let nz = lattice.row_len();
         self.row_bounds = (0..lattice.rows())
             .map(|r| {
-                let mut b = RowBounds { min: Vec3::splat(f32::INFINITY), max: Vec3::splat(f32::NEG_INFINITY) };
+                let mut b = RowBounds {
+                    min: Vec3::splat(f32::INFINITY),
+                    max: Vec3::splat(f32::NEG_INFINITY),
+                };
                 for i in r * nz..(r + 1) * nz {
                     let p = self.pos.get(i);
                     b.min = b.min.min(p);
@@ -159,9 +166,16 @@ impl State {
 
     /// True if every position and velocity is finite.
     pub fn is_finite(&self) -> bool {
-        [&self.pos.x, &self.pos.y, &self.pos.z, &self.vel.x, &self.vel.y, &self.vel.z]
-            .iter()
-            .all(|a| a.iter().all(|v| v.is_finite()))
+        [
+            &self.pos.x,
+            &self.pos.y,
+            &self.pos.z,
+            &self.vel.x,
+            &self.vel.y,
+            &self.vel.z,
+        ]
+        .iter()
+        .all(|a| a.iter().all(|v| v.is_finite()))
     }
 
     pub fn kinetic_energy(&self, particle_mass: f32) -> f64 {
@@ -173,6 +187,8 @@ impl State {
     }
 
     pub fn max_speed(&self) -> f32 {
-        (0..self.len()).map(|i| self.vel.get(i).length()).fold(0.0, f32::max)
+        (0..self.len())
+            .map(|i| self.vel.get(i).length())
+            .fold(0.0, f32::max)
     }
 }

@@ -61,7 +61,9 @@ struct RowStats {
 /// The step produced a non-finite position or velocity; the state is left as it was
 /// before the failing integration.
 #[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
-#[error("the simulation blew up at t = {time:.6} s (step {step}): a position or velocity became non-finite; lower dt, raise substeps or soften the material")]
+#[error(
+    "the simulation blew up at t = {time:.6} s (step {step}): a position or velocity became non-finite; lower dt, raise substeps or soften the material"
+)]
 pub struct BlowUp {
     pub time: f64,
     pub step: u64,
@@ -77,7 +79,12 @@ struct SpringTable {
 
 impl SpringTable {
     fn new(lattice: &Lattice, params: &Params) -> Self {
-        let mut t = SpringTable { stiffness: [0.0; 24], damping: [0.0; 24], rest: [0.0; 24], index_offset: [0; 24] };
+        let mut t = SpringTable {
+            stiffness: [0.0; 24],
+            damping: [0.0; 24],
+            rest: [0.0; 24],
+            index_offset: [0; 24],
+        };
         for b in 0..24 {
             let sp = params.material.of_kind(kind_of_bit(b));
             t.stiffness[b] = sp.stiffness;
@@ -130,7 +137,12 @@ struct RowScratch {
 
 impl RowScratch {
     fn new(n: usize) -> Self {
-        RowScratch { fx: vec![0.0; n], fy: vec![0.0; n], fz: vec![0.0; n], longest: vec![0.0; n] }
+        RowScratch {
+            fx: vec![0.0; n],
+            fy: vec![0.0; n],
+            fz: vec![0.0; n],
+            longest: vec![0.0; n],
+        }
     }
 }
 
@@ -169,7 +181,10 @@ impl Stepper {
         for _ in 0..params.solver.substeps {
             self.integrate_once(lattice, &table, &motion, state, &specials);
             if self.stats.iter().any(|s| !s.finite) {
-                return Err(BlowUp { time: state.time, step: state.steps });
+                return Err(BlowUp {
+                    time: state.time,
+                    step: state.steps,
+                });
             }
             std::mem::swap(&mut state.pos, &mut self.next_pos);
             std::mem::swap(&mut state.vel, &mut self.next_vel);
@@ -178,8 +193,16 @@ impl Stepper {
         state.steps += 1;
         state.row_bounds.clear();
         state.row_bounds.extend(self.stats.iter().map(|s| s.bounds));
-        let longest = self.stats.iter().map(|s| s.longest_spring).fold(0.0, f32::max);
-        let largest_move = self.stats.iter().map(|s| s.largest_move).fold(0.0, f32::max);
+        let longest = self
+            .stats
+            .iter()
+            .map(|s| s.longest_spring)
+            .fold(0.0, f32::max);
+        let largest_move = self
+            .stats
+            .iter()
+            .map(|s| s.largest_move)
+            .fold(0.0, f32::max);
         // Springs were measured before the last move; each end moved at most `largest_move`.
         state.reach = longest + 2.0 * largest_move;
         Ok(())
@@ -211,11 +234,27 @@ impl Stepper {
             .map_init(
                 || RowScratch::new(nz),
                 |scratch, (row, (x, y, z, vx, vy, vz))| {
-                    let out = RowOut { x, y, z, vx, vy, vz };
+                    let out = RowOut {
+                        x,
+                        y,
+                        z,
+                        vx,
+                        vy,
+                        vz,
+                    };
                     let base = row * nz;
                     let lo = specials.partition_point(|s| s.particle < base);
                     let hi = specials.partition_point(|s| s.particle < base + nz);
-                    step_row(dims, row, table, motion, state, out, scratch, &specials[lo..hi])
+                    step_row(
+                        dims,
+                        row,
+                        table,
+                        motion,
+                        state,
+                        out,
+                        scratch,
+                        &specials[lo..hi],
+                    )
                 },
             )
             .collect_into_vec(&mut self.stats);
@@ -229,12 +268,20 @@ fn specials(state: &State, external: &[ExternalForce]) -> Vec<Special> {
         .iter()
         .enumerate()
         .filter(|(_, f)| **f & flags::PINNED != 0)
-        .map(|(i, _)| Special { particle: i, force: Vec3::ZERO, pinned: true })
+        .map(|(i, _)| Special {
+            particle: i,
+            force: Vec3::ZERO,
+            pinned: true,
+        })
         .collect();
     for e in external {
         let i = e.particle as usize;
         if i < state.len() {
-            list.push(Special { particle: i, force: e.force, pinned: state.is_pinned(i) });
+            list.push(Special {
+                particle: i,
+                force: e.force,
+                pinned: state.is_pinned(i),
+            });
         }
     }
     list.sort_by_key(|s| s.particle);
@@ -273,9 +320,33 @@ fn step_row(
     }
     let r = base..base + nz;
     let (pos, vel) = (&state.pos, &state.vel);
-    integrate_axis(motion, 0, &pos.x[r.clone()], &vel.x[r.clone()], &scratch.fx, out.x, out.vx);
-    integrate_axis(motion, 1, &pos.y[r.clone()], &vel.y[r.clone()], &scratch.fy, out.y, out.vy);
-    integrate_axis(motion, 2, &pos.z[r.clone()], &vel.z[r.clone()], &scratch.fz, out.z, out.vz);
+    integrate_axis(
+        motion,
+        0,
+        &pos.x[r.clone()],
+        &vel.x[r.clone()],
+        &scratch.fx,
+        out.x,
+        out.vx,
+    );
+    integrate_axis(
+        motion,
+        1,
+        &pos.y[r.clone()],
+        &vel.y[r.clone()],
+        &scratch.fy,
+        out.y,
+        out.vy,
+    );
+    integrate_axis(
+        motion,
+        2,
+        &pos.z[r.clone()],
+        &vel.z[r.clone()],
+        &scratch.fz,
+        out.z,
+        out.vz,
+    );
     for s in specials.iter().filter(|s| s.pinned) {
         let (k, i) = (s.particle - base, s.particle);
         out.x[k] = pos.x[i];
@@ -286,12 +357,22 @@ fn step_row(
         out.vz[k] = 0.0;
     }
     collide_walls(motion, &mut out, scratch);
-    row_stats(&out, [&pos.x[r.clone()], &pos.y[r.clone()], &pos.z[r]], &scratch.longest)
+    row_stats(
+        &out,
+        [&pos.x[r.clone()], &pos.y[r.clone()], &pos.z[r]],
+        &scratch.longest,
+    )
 }
 
 /// Stage 1 for one row: spring forces into `scratch.f*`, longest alive spring per particle
 /// into `scratch.longest`.
-fn accumulate_springs(dims: [usize; 3], row: usize, table: &SpringTable, state: &State, scratch: &mut RowScratch) {
+fn accumulate_springs(
+    dims: [usize; 3],
+    row: usize,
+    table: &SpringTable,
+    state: &State,
+    scratch: &mut RowScratch,
+) {
     let [nx, ny, nz] = dims.map(|d| d as i32);
     let (ix, iy) = (row as i32 / ny, row as i32 % ny);
     let base = row * nz as usize;
@@ -321,8 +402,20 @@ fn accumulate_springs(dims: [usize; 3], row: usize, table: &SpringTable, state: 
             vj: [&vel.x[j.clone()], &vel.y[j.clone()], &vel.z[j]],
             alive: &state.alive[i],
         };
-        let f = [&mut scratch.fx[lo..hi], &mut scratch.fy[lo..hi], &mut scratch.fz[lo..hi]];
-        spring_run(&run, b as u32, table.stiffness[b], table.damping[b], table.rest[b], f, &mut scratch.longest[lo..hi]);
+        let f = [
+            &mut scratch.fx[lo..hi],
+            &mut scratch.fy[lo..hi],
+            &mut scratch.fz[lo..hi],
+        ];
+        spring_run(
+            &run,
+            b as u32,
+            table.stiffness[b],
+            table.damping[b],
+            table.rest[b],
+            f,
+            &mut scratch.longest[lo..hi],
+        );
     }
 }
 
@@ -338,7 +431,15 @@ struct SpringRun<'a> {
 /// The innermost loop: one spring direction over a run. Written branch-free over equal
 /// length slices so that it vectorizes.
 #[inline(always)]
-fn spring_run(r: &SpringRun<'_>, bit: u32, k: f32, c: f32, rest: f32, f: [&mut [f32]; 3], longest: &mut [f32]) {
+fn spring_run(
+    r: &SpringRun<'_>,
+    bit: u32,
+    k: f32,
+    c: f32,
+    rest: f32,
+    f: [&mut [f32]; 3],
+    longest: &mut [f32],
+) {
     let n = r.alive.len();
     let [xi, yi, zi] = r.xi.map(|a| &a[..n]);
     let [vxi, vyi, vzi] = r.vi.map(|a| &a[..n]);
@@ -363,10 +464,24 @@ fn spring_run(r: &SpringRun<'_>, bit: u32, k: f32, c: f32, rest: f32, f: [&mut [
 }
 
 /// Stage 2 for one axis of one row (the axes are independent).
-fn integrate_axis(m: &Motion, axis: usize, x: &[f32], v: &[f32], f: &[f32], x1: &mut [f32], v1: &mut [f32]) {
+fn integrate_axis(
+    m: &Motion,
+    axis: usize,
+    x: &[f32],
+    v: &[f32],
+    f: &[f32],
+    x1: &mut [f32],
+    v1: &mut [f32],
+) {
     let n = x.len();
     let (v, f, x1, v1) = (&v[..n], &f[..n], &mut x1[..n], &mut v1[..n]);
-    let (g, wind, h, inv_m, dm) = (m.gravity[axis], m.wind[axis], m.h, m.inv_mass, m.drag_over_mass);
+    let (g, wind, h, inv_m, dm) = (
+        m.gravity[axis],
+        m.wind[axis],
+        m.h,
+        m.inv_mass,
+        m.drag_over_mass,
+    );
     match m.integrator {
         Integrator::SymplecticEuler => {
             for t in 0..n {
@@ -393,9 +508,27 @@ fn collide_walls(m: &Motion, out: &mut RowOut<'_>, scratch: &mut RowScratch) {
     // The fx/fy/fz scratch is free now: reuse it for the normal impulse (per unit mass) of
     // each axis' bounce.
     let axes = [
-        (&mut *out.x, &mut *out.vx, &mut scratch.fx, m.room.min.x, m.room.max.x),
-        (&mut *out.y, &mut *out.vy, &mut scratch.fy, m.room.min.y, m.room.max.y),
-        (&mut *out.z, &mut *out.vz, &mut scratch.fz, m.room.min.z, m.room.max.z),
+        (
+            &mut *out.x,
+            &mut *out.vx,
+            &mut scratch.fx,
+            m.room.min.x,
+            m.room.max.x,
+        ),
+        (
+            &mut *out.y,
+            &mut *out.vy,
+            &mut scratch.fy,
+            m.room.min.y,
+            m.room.max.y,
+        ),
+        (
+            &mut *out.z,
+            &mut *out.vz,
+            &mut scratch.fz,
+            m.room.min.z,
+            m.room.max.z,
+        ),
     ];
     for (x, v, impulse, lo, hi) in axes {
         let n = x.len();
@@ -426,7 +559,11 @@ fn friction(mu: f32, impulse: &[f32], a: &mut [f32], b: &mut [f32]) {
     for t in 0..n {
         let tangential = (a[t] * a[t] + b[t] * b[t]).sqrt();
         let loss = mu * impulse[t];
-        let keep = if tangential > loss { 1.0 - loss / tangential } else { 0.0 };
+        let keep = if tangential > loss {
+            1.0 - loss / tangential
+        } else {
+            0.0
+        };
         let keep = if impulse[t] > 0.0 { keep } else { 1.0 };
         a[t] *= keep;
         b[t] *= keep;
@@ -445,7 +582,10 @@ fn row_stats(out: &RowOut<'_>, old: [&[f32]; 3], longest: &[f32]) -> RowStats {
         max = max.max(p);
         let d = p - Vec3::new(old[0][t], old[1][t], old[2][t]);
         moved2 = moved2.max(d.length_squared());
-        finite &= out.vx[t].is_finite() && out.vy[t].is_finite() && out.vz[t].is_finite() && d.is_finite();
+        finite &= out.vx[t].is_finite()
+            && out.vy[t].is_finite()
+            && out.vz[t].is_finite()
+            && d.is_finite();
     }
     RowStats {
         bounds: RowBounds { min, max },

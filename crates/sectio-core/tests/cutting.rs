@@ -13,7 +13,11 @@ fn bits_agree(lattice: &Lattice, s: &State) {
     for i in 0..lattice.len() {
         for b in 0..24 {
             if let Some(j) = lattice.neighbour(i, b) {
-                assert_eq!(s.alive[i] >> b & 1, s.alive[j] >> (b ^ 1) & 1, "spring {i} bit {b} disagrees with {j}");
+                assert_eq!(
+                    s.alive[i] >> b & 1,
+                    s.alive[j] >> (b ^ 1) & 1,
+                    "spring {i} bit {b} disagrees with {j}"
+                );
             } else {
                 assert_eq!(s.alive[i] >> b & 1, 0);
             }
@@ -119,11 +123,26 @@ fn retracting_never_cuts() {
     for alg in CutAlgorithm::ALL {
         let (lattice, mut s) = deformed(9, 0.2, 1.0);
         let before = s.alive.clone();
-        let mut blade = Blade::new(Vec3::new(-0.5, 0.2, 0.0), Vec3::new(0.5, 0.2, 0.0), Vec3::new(0.0, 0.5, 0.0), 0.3, 0.1)
-            .expect("valid");
+        let mut blade = Blade::new(
+            Vec3::new(-0.5, 0.2, 0.0),
+            Vec3::new(0.5, 0.2, 0.0),
+            Vec3::new(0.0, 0.5, 0.0),
+            0.3,
+            0.1,
+        )
+        .expect("valid");
         for _ in 0..10 {
             let (from, to) = blade.advance(-blade.step());
-            let r = cut(&lattice, &mut s, BladeStep { blade: &blade, from, to }, alg);
+            let r = cut(
+                &lattice,
+                &mut s,
+                BladeStep {
+                    blade: &blade,
+                    from,
+                    to,
+                },
+                alg,
+            );
             assert_eq!(r.springs_cut, 0, "{alg:?}");
         }
         assert_eq!(before, s.alive, "{alg:?}");
@@ -132,14 +151,23 @@ fn retracting_never_cuts() {
 
 /// An independent computation in f64: the springs whose segment crosses the plane of the
 /// stroke at a point inside the rectangle it covers (edge length × travel).
-fn crossing_the_rectangle(lattice: &Lattice, s: &State, a: DVec3, b: DVec3, d: DVec3, travel: f64) -> Vec<(usize, usize)> {
+fn crossing_the_rectangle(
+    lattice: &Lattice,
+    s: &State,
+    a: DVec3,
+    b: DVec3,
+    d: DVec3,
+    travel: f64,
+) -> Vec<(usize, usize)> {
     let u = (b - a).normalize();
     let n = u.cross(d).normalize();
     let len = (b - a).length();
     let mut out = Vec::new();
     for i in 0..lattice.len() {
         for bit in 0..24 {
-            let Some(j) = lattice.neighbour(i, bit) else { continue };
+            let Some(j) = lattice.neighbour(i, bit) else {
+                continue;
+            };
             if i > j {
                 continue;
             }
@@ -164,13 +192,26 @@ fn a_stroke_through_a_resting_box_cuts_exactly_the_springs_crossing_it() {
     // A slanted blade whose edge covers part of the box, starting above it.
     let (a, b) = (Vec3::new(-0.013, 0.31, 0.07), Vec3::new(0.29, 0.33, 0.283));
     let dp = Vec3::new(0.1, 0.9, 0.05);
-    for alg in [CutAlgorithm::Swept, CutAlgorithm::BoundingVolume, CutAlgorithm::Brute] {
+    for alg in [
+        CutAlgorithm::Swept,
+        CutAlgorithm::BoundingVolume,
+        CutAlgorithm::Brute,
+    ] {
         let mut s = State::at_rest(&lattice);
         let mut blade = Blade::new(a, b, dp, 0.06, 0.02).expect("valid");
         let travel = 0.2f32;
         while blade.travel() < travel {
             let (from, to) = blade.advance(blade.step().min(travel - blade.travel()));
-            cut(&lattice, &mut s, BladeStep { blade: &blade, from, to }, alg);
+            cut(
+                &lattice,
+                &mut s,
+                BladeStep {
+                    blade: &blade,
+                    from,
+                    to,
+                },
+                alg,
+            );
         }
         bits_agree(&lattice, &s);
         if alg != CutAlgorithm::Swept {
@@ -188,10 +229,11 @@ fn a_stroke_through_a_resting_box_cuts_exactly_the_springs_crossing_it() {
         let mut got = Vec::new();
         for i in 0..lattice.len() {
             for bit in 0..24 {
-                if let Some(j) = lattice.neighbour(i, bit) {
-                    if i < j && s.alive[i] & (1 << bit) == 0 {
-                        got.push((i, bit));
-                    }
+                if let Some(j) = lattice.neighbour(i, bit)
+                    && i < j
+                    && s.alive[i] & (1 << bit) == 0
+                {
+                    got.push((i, bit));
                 }
             }
         }
@@ -203,11 +245,26 @@ fn a_stroke_through_a_resting_box_cuts_exactly_the_springs_crossing_it() {
 fn a_blade_that_misses_cuts_nothing() {
     let (lattice, mut s) = deformed(1, 0.1, 1.0);
     let before = s.alive.clone();
-    let mut blade = Blade::new(Vec3::new(5.0, 5.0, 5.0), Vec3::new(6.0, 5.0, 5.0), Vec3::new(5.0, 6.0, 5.0), 0.2, 0.1)
-        .expect("valid");
+    let mut blade = Blade::new(
+        Vec3::new(5.0, 5.0, 5.0),
+        Vec3::new(6.0, 5.0, 5.0),
+        Vec3::new(5.0, 6.0, 5.0),
+        0.2,
+        0.1,
+    )
+    .expect("valid");
     for alg in CutAlgorithm::ALL {
         let (from, to) = blade.advance(0.1);
-        let r = cut(&lattice, &mut s, BladeStep { blade: &blade, from, to }, alg);
+        let r = cut(
+            &lattice,
+            &mut s,
+            BladeStep {
+                blade: &blade,
+                from,
+                to,
+            },
+            alg,
+        );
         assert_eq!(r.springs_cut, 0);
     }
     assert_eq!(before, s.alive);

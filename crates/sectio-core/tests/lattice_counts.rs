@@ -7,7 +7,10 @@ use sectio_core::{Lattice, SpringCounts, State};
 /// (structural, shear, bend) by brute force over all pairs of grid points.
 fn count_pairs(dims: [usize; 3]) -> (u64, u64, u64) {
     let pts: Vec<[i64; 3]> = (0..dims[0])
-        .flat_map(|x| (0..dims[1]).flat_map(move |y| (0..dims[2]).map(move |z| [x as i64, y as i64, z as i64])))
+        .flat_map(|x| {
+            (0..dims[1])
+                .flat_map(move |y| (0..dims[2]).map(move |z| [x as i64, y as i64, z as i64]))
+        })
         .collect();
     let (mut st, mut sh, mut be) = (0, 0, 0);
     for (a, p) in pts.iter().enumerate() {
@@ -30,14 +33,29 @@ fn count_pairs(dims: [usize; 3]) -> (u64, u64, u64) {
 #[test]
 fn particle_and_spring_counts_match_an_independent_count() {
     // (cells per axis) → particles = cells + 1.
-    for cells in [[2, 2, 2], [3, 1, 4], [1, 1, 1], [4, 0, 3], [5, 0, 0], [0, 0, 0]] {
+    for cells in [
+        [2, 2, 2],
+        [3, 1, 4],
+        [1, 1, 1],
+        [4, 0, 3],
+        [5, 0, 0],
+        [0, 0, 0],
+    ] {
         let dims = cells.map(|c| c + 1);
         let lattice = Lattice::new(dims, 0.1, Vec3::ZERO);
-        assert_eq!(lattice.len(), dims.iter().product::<usize>(), "N for {cells:?}");
+        assert_eq!(
+            lattice.len(),
+            dims.iter().product::<usize>(),
+            "N for {cells:?}"
+        );
         let state = State::at_rest(&lattice);
         let counts = SpringCounts::of_masks(&state.alive);
         let (st, sh, be) = count_pairs(dims);
-        assert_eq!((counts.structural, counts.shear, counts.bend), (st, sh, be), "springs for {cells:?}");
+        assert_eq!(
+            (counts.structural, counts.shear, counts.bend),
+            (st, sh, be),
+            "springs for {cells:?}"
+        );
     }
     // A hand check of the counter: 2×2×2 cells = 27 particles, 54 structural springs
     // (3 axes × 2 per line × 9 lines) and 27 bend springs (3 axes × 1 per line × 9 lines).

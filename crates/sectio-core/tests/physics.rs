@@ -9,20 +9,46 @@ use sectio_core::params::{Integrator, Material, Params, Room, Solver, SpringPara
 use sectio_core::{Lattice, MaterialPreset, State, Stepper};
 
 fn quiet_world(room: Room) -> World {
-    World { gravity: Vec3::ZERO, wind: Vec3::ZERO, drag: 0.0, room, restitution: 0.5, friction: 0.0 }
+    World {
+        gravity: Vec3::ZERO,
+        wind: Vec3::ZERO,
+        drag: 0.0,
+        room,
+        restitution: 0.5,
+        friction: 0.0,
+    }
 }
 
 fn big_room() -> Room {
-    Room { min: Vec3::splat(-1e3), max: Vec3::splat(1e3) }
+    Room {
+        min: Vec3::splat(-1e3),
+        max: Vec3::splat(1e3),
+    }
 }
 
 fn params(material: Material, world: World, integrator: Integrator, dt: f32) -> Params {
-    Params { material, particle_mass: 0.1, world, solver: Solver { integrator, dt, substeps: 1 } }
+    Params {
+        material,
+        particle_mass: 0.1,
+        world,
+        solver: Solver {
+            integrator,
+            dt,
+            substeps: 1,
+        },
+    }
 }
 
 fn uniform(k: f32, c: f32) -> Material {
-    let s = SpringParams { stiffness: k, damping: c };
-    Material { structural: s, shear: s, bend: s }
+    let s = SpringParams {
+        stiffness: k,
+        damping: c,
+    };
+    Material {
+        structural: s,
+        shear: s,
+        bend: s,
+    }
 }
 
 #[test]
@@ -64,7 +90,10 @@ fn free_fall_follows_each_integrator_exactly() {
             Integrator::SymplecticEuler => 0.5 * g * h * t, // x_n = closed + ½ g h t
             Integrator::Paper => Vec3::ZERO,
         };
-        assert!((state.pos.get(0) - (closed + drift)).length() < 1e-2, "{integrator:?}");
+        assert!(
+            (state.pos.get(0) - (closed + drift)).length() < 1e-2,
+            "{integrator:?}"
+        );
     }
 }
 
@@ -73,10 +102,17 @@ fn two_particles_oscillate_at_the_analytic_frequency() {
     let (k, m) = (50.0f32, 0.1f32);
     let lattice = Lattice::new([2, 1, 1], 0.1, Vec3::ZERO);
     let h = 1e-4;
-    let mut p = params(uniform(k, 0.0), quiet_world(big_room()), Integrator::SymplecticEuler, h);
+    let mut p = params(
+        uniform(k, 0.0),
+        quiet_world(big_room()),
+        Integrator::SymplecticEuler,
+        h,
+    );
     p.particle_mass = m;
     let mut state = State::at_rest(&lattice);
-    state.pos.set(1, lattice.rest_position(1) + Vec3::new(0.01, 0.0, 0.0));
+    state
+        .pos
+        .set(1, lattice.rest_position(1) + Vec3::new(0.01, 0.0, 0.0));
     let mut stepper = Stepper::new();
     // Time the upward zero crossings of the stretch.
     let mut crossings = Vec::new();
@@ -94,7 +130,10 @@ fn two_particles_oscillate_at_the_analytic_frequency() {
     // Relative motion of two masses m joined by k: ω = √(2k/m).
     let expected = 2.0 * std::f64::consts::PI / (2.0 * f64::from(k) / f64::from(m)).sqrt();
     assert!(periods > 50.0);
-    assert!((measured / expected - 1.0).abs() < 2e-3, "period {measured} vs {expected}");
+    assert!(
+        (measured / expected - 1.0).abs() < 2e-3,
+        "period {measured} vs {expected}"
+    );
 }
 
 /// Kinetic plus spring energy.
@@ -104,8 +143,12 @@ fn energy(lattice: &Lattice, p: &Params, s: &State) -> f64 {
         for b in (0..24).step_by(2) {
             if s.alive[i] & (1 << b) != 0 {
                 let j = (i as isize + lattice.index_offset(b)) as usize;
-                let k = p.material.of_kind(sectio_core::lattice::kind_of_bit(b)).stiffness;
-                let stretch = f64::from(s.pos.get(i).distance(s.pos.get(j)) - lattice.rest_length(b));
+                let k = p
+                    .material
+                    .of_kind(sectio_core::lattice::kind_of_bit(b))
+                    .stiffness;
+                let stretch =
+                    f64::from(s.pos.get(i).distance(s.pos.get(j)) - lattice.rest_length(b));
                 e += 0.5 * f64::from(k) * stretch * stretch;
             }
         }
@@ -116,7 +159,9 @@ fn energy(lattice: &Lattice, p: &Params, s: &State) -> f64 {
 fn jitter(lattice: &Lattice, state: &mut State, amount: f32, speed: f32, seed: u64) {
     let mut rng = SplitMix64(seed);
     for i in 0..lattice.len() {
-        let r = |rng: &mut SplitMix64, a: f32| Vec3::new(rng.uniform(-a, a), rng.uniform(-a, a), rng.uniform(-a, a));
+        let r = |rng: &mut SplitMix64, a: f32| {
+            Vec3::new(rng.uniform(-a, a), rng.uniform(-a, a), rng.uniform(-a, a))
+        };
         let x = lattice.rest_position(i) + r(&mut rng, amount);
         let v = r(&mut rng, speed);
         state.pos.set(i, x);
@@ -128,7 +173,12 @@ fn jitter(lattice: &Lattice, state: &mut State, amount: f32, speed: f32, seed: u
 #[test]
 fn undamped_symplectic_euler_keeps_energy_bounded() {
     let lattice = Lattice::new([3, 3, 3], 0.1, Vec3::ZERO);
-    let p = params(uniform(100.0, 0.0), quiet_world(big_room()), Integrator::SymplecticEuler, 1e-3);
+    let p = params(
+        uniform(100.0, 0.0),
+        quiet_world(big_room()),
+        Integrator::SymplecticEuler,
+        1e-3,
+    );
     let mut state = State::at_rest(&lattice);
     jitter(&lattice, &mut state, 0.01, 0.1, 7);
     let e0 = energy(&lattice, &p, &state);
@@ -142,7 +192,10 @@ fn undamped_symplectic_euler_keeps_energy_bounded() {
             hi = hi.max(e);
         }
     }
-    assert!(hi < 1.05 * e0 && lo > 0.95 * e0, "energy wandered from {e0} to [{lo}, {hi}]");
+    assert!(
+        hi < 1.05 * e0 && lo > 0.95 * e0,
+        "energy wandered from {e0} to [{lo}, {hi}]"
+    );
 }
 
 #[test]
@@ -151,7 +204,12 @@ fn the_paper_integrator_needs_damping() {
     // with the damping `Params::stability` asks for, it does not.
     let lattice = Lattice::new([3, 3, 3], 0.1, Vec3::ZERO);
     let run = |c: f32| {
-        let p = params(uniform(100.0, c), quiet_world(big_room()), Integrator::Paper, 2e-3);
+        let p = params(
+            uniform(100.0, c),
+            quiet_world(big_room()),
+            Integrator::Paper,
+            2e-3,
+        );
         let mut state = State::at_rest(&lattice);
         jitter(&lattice, &mut state, 0.01, 0.1, 3);
         let e0 = energy(&lattice, &p, &state);
@@ -163,15 +221,29 @@ fn the_paper_integrator_needs_damping() {
     };
     let (undamped, _) = run(0.0);
     let (damped, p) = run(0.5);
-    assert!(undamped > 1.5, "undamped paper integrator kept its energy: ×{undamped}");
-    assert!(damped < 1.0, "damped paper integrator gained energy: ×{damped}");
-    assert!(p.solver.h() <= p.stability().max_h, "the damped case is inside the estimate");
+    assert!(
+        undamped > 1.5,
+        "undamped paper integrator kept its energy: ×{undamped}"
+    );
+    assert!(
+        damped < 1.0,
+        "damped paper integrator gained energy: ×{damped}"
+    );
+    assert!(
+        p.solver.h() <= p.stability().max_h,
+        "the damped case is inside the estimate"
+    );
 }
 
 #[test]
 fn springs_conserve_momentum() {
     let lattice = Lattice::new([4, 3, 5], 0.1, Vec3::ZERO);
-    let p = params(uniform(200.0, 0.5), quiet_world(big_room()), Integrator::SymplecticEuler, 5e-4);
+    let p = params(
+        uniform(200.0, 0.5),
+        quiet_world(big_room()),
+        Integrator::SymplecticEuler,
+        5e-4,
+    );
     let mut state = State::at_rest(&lattice);
     jitter(&lattice, &mut state, 0.02, 0.5, 11);
     // Cut a few springs (both bits) so that the mask is not trivial.
@@ -182,26 +254,45 @@ fn springs_conserve_momentum() {
             state.alive[j] &= !(1 << (b ^ 1));
         }
     }
-    let momentum = |s: &State| s.vel.iter().fold(glam::DVec3::ZERO, |a, v| a + v.as_dvec3());
+    let momentum = |s: &State| {
+        s.vel
+            .iter()
+            .fold(glam::DVec3::ZERO, |a, v| a + v.as_dvec3())
+    };
     let p0 = momentum(&state);
     let mut stepper = Stepper::new();
     for _ in 0..5000 {
         stepper.step(&lattice, &p, &mut state, &[]).expect("finite");
     }
     let scale: f64 = state.vel.iter().map(|v| f64::from(v.length())).sum();
-    assert!((momentum(&state) - p0).length() < 1e-4 * scale.max(1.0), "{:?} vs {:?}", momentum(&state), p0);
+    assert!(
+        (momentum(&state) - p0).length() < 1e-4 * scale.max(1.0),
+        "{:?} vs {:?}",
+        momentum(&state),
+        p0
+    );
 }
 
 #[test]
 fn a_dropped_box_settles_on_the_floor() {
     let lattice = Lattice::new([5, 4, 5], 0.025, Vec3::new(-0.05, 0.3, -0.05));
     let mass = 1000.0 * 0.025f32.powi(3);
-    let world = World { room: Room { min: Vec3::new(-0.5, 0.0, -0.5), max: Vec3::new(0.5, 1.0, 0.5) }, ..World::default() };
+    let world = World {
+        room: Room {
+            min: Vec3::new(-0.5, 0.0, -0.5),
+            max: Vec3::new(0.5, 1.0, 0.5),
+        },
+        ..World::default()
+    };
     let p = Params {
         material: MaterialPreset::Rigid.material(0.025, mass),
         particle_mass: mass,
         world,
-        solver: Solver { integrator: Integrator::SymplecticEuler, dt: 1e-4, substeps: 2 },
+        solver: Solver {
+            integrator: Integrator::SymplecticEuler,
+            dt: 1e-4,
+            substeps: 2,
+        },
     };
     let mut state = State::at_rest(&lattice);
     let mut stepper = Stepper::new();
@@ -209,16 +300,31 @@ fn a_dropped_box_settles_on_the_floor() {
         stepper.step(&lattice, &p, &mut state, &[]).expect("finite");
     }
     let min_y = state.pos.y.iter().copied().fold(f32::INFINITY, f32::min);
-    let max_y = state.pos.y.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    assert!(min_y >= 0.0 && min_y < 1e-3, "lowest particle at {min_y}");
-    assert!((max_y - 0.075).abs() < 0.005, "top at {max_y}, the box is 0.075 m tall");
-    assert!(state.max_speed() < 0.02, "still moving at {}", state.max_speed());
+    let max_y = state
+        .pos
+        .y
+        .iter()
+        .copied()
+        .fold(f32::NEG_INFINITY, f32::max);
+    assert!((0.0..1e-3).contains(&min_y), "lowest particle at {min_y}");
+    assert!(
+        (max_y - 0.075).abs() < 0.005,
+        "top at {max_y}, the box is 0.075 m tall"
+    );
+    assert!(
+        state.max_speed() < 0.02,
+        "still moving at {}",
+        state.max_speed()
+    );
 }
 
 #[test]
 fn fast_particles_never_end_a_step_outside_the_room() {
     let lattice = Lattice::new([4, 4, 4], 0.05, Vec3::new(0.0, 0.0, 0.0));
-    let room = Room { min: Vec3::ZERO, max: Vec3::splat(0.2) };
+    let room = Room {
+        min: Vec3::ZERO,
+        max: Vec3::splat(0.2),
+    };
     let mut world = quiet_world(room);
     world.gravity = Vec3::new(0.0, -9.81, 0.0);
     world.friction = 0.7;
@@ -227,14 +333,21 @@ fn fast_particles_never_end_a_step_outside_the_room() {
     let mut state = State::at_rest(&lattice);
     let mut rng = SplitMix64(5);
     for i in 0..lattice.len() {
-        let v = Vec3::new(rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0));
+        let v = Vec3::new(
+            rng.uniform(-1.0, 1.0),
+            rng.uniform(-1.0, 1.0),
+            rng.uniform(-1.0, 1.0),
+        );
         state.vel.set(i, v.normalize_or(Vec3::X) * 50.0);
     }
     let mut stepper = Stepper::new();
     for n in 0..3000 {
         stepper.step(&lattice, &p, &mut state, &[]).expect("finite");
         for (i, x) in state.pos.iter().enumerate() {
-            assert!(room.contains(x), "step {n}: particle {i} at {x:?} is outside the room");
+            assert!(
+                room.contains(x),
+                "step {n}: particle {i} at {x:?} is outside the room"
+            );
         }
     }
 }
@@ -243,34 +356,53 @@ fn fast_particles_never_end_a_step_outside_the_room() {
 fn blow_up_is_reported_not_hidden() {
     let lattice = Lattice::new([3, 3, 3], 0.1, Vec3::ZERO);
     // Far beyond the stable step, in a room too large to hold it back.
-    let room = Room { min: Vec3::splat(-1e30), max: Vec3::splat(1e30) };
-    let p = params(uniform(1e6, 0.0), quiet_world(room), Integrator::SymplecticEuler, 0.05);
+    let room = Room {
+        min: Vec3::splat(-1e30),
+        max: Vec3::splat(1e30),
+    };
+    let p = params(
+        uniform(1e6, 0.0),
+        quiet_world(room),
+        Integrator::SymplecticEuler,
+        0.05,
+    );
     let mut state = State::at_rest(&lattice);
     jitter(&lattice, &mut state, 0.02, 0.0, 1);
     let mut stepper = Stepper::new();
     let err = (0..1000).find_map(|_| stepper.step(&lattice, &p, &mut state, &[]).err());
     let err = err.expect("an unstable step must be reported");
     assert!(err.to_string().contains("non-finite"));
-    assert!(state.is_finite(), "the state is left as it was before the failing step");
+    assert!(
+        state.is_finite(),
+        "the state is left as it was before the failing step"
+    );
 }
 
 #[test]
 fn one_and_two_threads_give_bit_identical_results() {
     let (lattice, params, state0) = sectio_core::bench::peer_setup(12, 3);
     let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("pool");
         pool.install(|| {
             let mut state = state0.clone();
             let mut stepper = Stepper::new();
             for _ in 0..300 {
-                stepper.step(&lattice, &params, &mut state, &[]).expect("finite");
+                stepper
+                    .step(&lattice, &params, &mut state, &[])
+                    .expect("finite");
             }
             state
         })
     };
     let (a, b) = (run(1), run(2));
     let bits = |s: &State| -> Vec<u32> {
-        [&s.pos.x, &s.pos.y, &s.pos.z, &s.vel.x, &s.vel.y, &s.vel.z].iter().flat_map(|v| v.iter().map(|f| f.to_bits())).collect()
+        [&s.pos.x, &s.pos.y, &s.pos.z, &s.vel.x, &s.vel.y, &s.vel.z]
+            .iter()
+            .flat_map(|v| v.iter().map(|f| f.to_bits()))
+            .collect()
     };
     assert_eq!(bits(&a), bits(&b));
     assert_eq!(a.reach.to_bits(), b.reach.to_bits());
@@ -282,20 +414,39 @@ fn pinned_particles_stay_and_forces_push() {
     let lattice = Lattice::new([3, 3, 3], 0.1, Vec3::new(0.0, 0.5, 0.0));
     let mut world = quiet_world(big_room());
     world.gravity = Vec3::new(0.0, -9.81, 0.0);
-    let p = params(uniform(300.0, 0.5), world, Integrator::SymplecticEuler, 1e-3);
+    let p = params(
+        uniform(300.0, 0.5),
+        world,
+        Integrator::SymplecticEuler,
+        1e-3,
+    );
     let mut state = State::at_rest(&lattice);
     for i in 0..lattice.len() {
         if lattice.coords(i)[1] == 2 {
             state.flags[i] |= sectio_core::state::flags::PINNED;
         }
     }
-    let pinned_pos: Vec<Vec3> = (0..lattice.len()).filter(|&i| state.is_pinned(i)).map(|i| state.pos.get(i)).collect();
-    let push = sectio_core::ExternalForce { particle: 0, force: Vec3::new(5.0, 0.0, 0.0) };
+    let pinned_pos: Vec<Vec3> = (0..lattice.len())
+        .filter(|&i| state.is_pinned(i))
+        .map(|i| state.pos.get(i))
+        .collect();
+    let push = sectio_core::ExternalForce {
+        particle: 0,
+        force: Vec3::new(5.0, 0.0, 0.0),
+    };
     let mut stepper = Stepper::new();
     for _ in 0..2000 {
-        stepper.step(&lattice, &p, &mut state, &[push]).expect("finite");
+        stepper
+            .step(&lattice, &p, &mut state, &[push])
+            .expect("finite");
     }
-    let now: Vec<Vec3> = (0..lattice.len()).filter(|&i| state.is_pinned(i)).map(|i| state.pos.get(i)).collect();
+    let now: Vec<Vec3> = (0..lattice.len())
+        .filter(|&i| state.is_pinned(i))
+        .map(|i| state.pos.get(i))
+        .collect();
     assert_eq!(pinned_pos, now);
-    assert!(state.pos.get(0).x > lattice.rest_position(0).x + 0.005, "the pushed particle moved along +x");
+    assert!(
+        state.pos.get(0).x > lattice.rest_position(0).x + 0.005,
+        "the pushed particle moved along +x"
+    );
 }

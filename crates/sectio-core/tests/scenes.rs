@@ -32,7 +32,8 @@ step = 0.01
 #[test]
 fn shipped_scenes_load() {
     for name in ["default", "paper-rigid", "paper-soft", "paper-very-soft"] {
-        let scene = Scene::load(&scenes_dir().join(format!("{name}.toml"))).unwrap_or_else(|e| panic!("{e}"));
+        let scene = Scene::load(&scenes_dir().join(format!("{name}.toml")))
+            .unwrap_or_else(|e| panic!("{e}"));
         assert!(!scene.blades.is_empty(), "{name}");
     }
     assert!(parse(GOOD).is_ok());
@@ -53,14 +54,62 @@ fn bad(from: &str, to: &str, field: &str, line: usize, words: &[&str]) {
 
 #[test]
 fn bad_values_name_the_field_the_value_and_the_range() {
-    bad("step = 0.05", "step = -0.05", "object.step", 4, &["-0.05", "> 0"]);
-    bad("size = [0.2, 0.1, 0.1]", "size = [0.23, 0.1, 0.1]", "object.size", 3, &["0.23", "not a whole multiple", "0.2", "0.25"]);
-    bad("width = 0.05", "width = 0.005", "blades[0].step", 12, &["0 < Δs < width"]);
-    bad("d = [0.0, 0.5, 0.0]", "d = [0.1, 0.2, 0.0]", "blades[0].d", 10, &["lies on the line"]);
-    bad("b = [0.2, 0.2, 0.0]", "b = [-0.2, 0.2, 0.0]", "blades[0].b", 9, &["coincide"]);
-    bad("step = 0.05\n", "step = 0.05\n[solver]\ndt = 0.5\n", "solver.dt", 6, &["0.5", "<= 0.1"]);
-    bad("step = 0.05\n", "step = 0.05\n[solver]\nintegrator = \"rk4\"\n", "solver.integrator", 6, &["rk4", "symplectic-euler"]);
-    bad("step = 0.05\n", "step = 0.05\n[material]\npreset = \"jelly\"\n", "material.preset", 6, &["jelly", "very-soft"]);
+    bad(
+        "step = 0.05",
+        "step = -0.05",
+        "object.step",
+        4,
+        &["-0.05", "> 0"],
+    );
+    bad(
+        "size = [0.2, 0.1, 0.1]",
+        "size = [0.23, 0.1, 0.1]",
+        "object.size",
+        3,
+        &["0.23", "not a whole multiple", "0.2", "0.25"],
+    );
+    bad(
+        "width = 0.05",
+        "width = 0.005",
+        "blades[0].step",
+        12,
+        &["0 < Δs < width"],
+    );
+    bad(
+        "d = [0.0, 0.5, 0.0]",
+        "d = [0.1, 0.2, 0.0]",
+        "blades[0].d",
+        10,
+        &["lies on the line"],
+    );
+    bad(
+        "b = [0.2, 0.2, 0.0]",
+        "b = [-0.2, 0.2, 0.0]",
+        "blades[0].b",
+        9,
+        &["coincide"],
+    );
+    bad(
+        "step = 0.05\n",
+        "step = 0.05\n[solver]\ndt = 0.5\n",
+        "solver.dt",
+        6,
+        &["0.5", "<= 0.1"],
+    );
+    bad(
+        "step = 0.05\n",
+        "step = 0.05\n[solver]\nintegrator = \"rk4\"\n",
+        "solver.integrator",
+        6,
+        &["rk4", "symplectic-euler"],
+    );
+    bad(
+        "step = 0.05\n",
+        "step = 0.05\n[material]\npreset = \"jelly\"\n",
+        "material.preset",
+        6,
+        &["jelly", "very-soft"],
+    );
     bad(
         "step = 0.05\n",
         "step = 0.05\n[material]\nstructural = { stiffness = -3.0 }\n",
@@ -68,13 +117,26 @@ fn bad_values_name_the_field_the_value_and_the_range() {
         6,
         &["-3", ">= 0"],
     );
-    bad("step = 0.05\n", "step = 0.05\n[world]\nrestitution = 1.5\n", "world.restitution", 6, &["1.5", "<= 1"]);
-    bad("step = 0.05\n", "step = 0.05\n[solver]\nsubsteps = 0\n", "solver.substeps", 6, &["0", "1 to 1000"]);
+    bad(
+        "step = 0.05\n",
+        "step = 0.05\n[world]\nrestitution = 1.5\n",
+        "world.restitution",
+        6,
+        &["1.5", "<= 1"],
+    );
+    bad(
+        "step = 0.05\n",
+        "step = 0.05\n[solver]\nsubsteps = 0\n",
+        "solver.substeps",
+        6,
+        &["0", "1 to 1000"],
+    );
 }
 
 #[test]
 fn unknown_keys_and_wrong_types_are_errors_with_a_position() {
-    let e = parse(&GOOD.replace("step = 0.05\n", "step = 0.05\ncolour = \"red\"\n")).expect_err("unknown key");
+    let e = parse(&GOOD.replace("step = 0.05\n", "step = 0.05\ncolour = \"red\"\n"))
+        .expect_err("unknown key");
     assert_eq!(e.field, "colour");
     assert_eq!(e.line, 5);
     assert!(e.to_string().contains("unknown field"), "{e}");
@@ -90,19 +152,35 @@ fn actions_must_refer_to_a_blade_and_do_one_thing() {
     let e = parse(&with("at = 0.1\nblade = \"spoon\"\ncut = 0.1")).expect_err("unknown blade");
     assert_eq!(e.field, "actions[0].blade");
     assert!(e.to_string().contains("knife"), "{e}");
-    let e = parse(&with("at = 0.1\nblade = \"knife\"\ncut = 0.1\nretract = 0.1")).expect_err("two things");
+    let e = parse(&with(
+        "at = 0.1\nblade = \"knife\"\ncut = 0.1\nretract = 0.1",
+    ))
+    .expect_err("two things");
     assert_eq!(e.field, "actions[0].at");
     let e = parse(&with("at = 0.1\nblade = \"knife\"\ncut = 0.1\nstep = 0.2")).expect_err("Δs ≥ w");
     assert_eq!(e.field, "actions[0].step");
-    assert!(parse(&with("at = 0.1\nblade = \"knife\"\ncut = 0.1\nstep = 0.02\nevery = 3")).is_ok());
+    assert!(
+        parse(&with(
+            "at = 0.1\nblade = \"knife\"\ncut = 0.1\nstep = 0.02\nevery = 3"
+        ))
+        .is_ok()
+    );
 }
 
 #[test]
 fn garbage_never_panics() {
     let samples = [
-        "", "[", "[[object]]", "object = 3", "[object]\nsize = [1, 2]\nstep = 0.1", "[object]\nsize = [1e300, 1, 1]\nstep = 1e-300",
-        "[object]\nsize = [0.1, 0.1, 0.1]\nstep = nan", "[object]\nsize = [-1, 1, 1]\nstep = 0.5",
-        "[object]\nsize = [100, 100, 100]\nstep = 0.01", "\u{0}\u{1}binary", "[object]\nsize = [1,1,1]\nstep = 0.5\n[[blades]]\nname = \"x\"",
+        "",
+        "[",
+        "[[object]]",
+        "object = 3",
+        "[object]\nsize = [1, 2]\nstep = 0.1",
+        "[object]\nsize = [1e300, 1, 1]\nstep = 1e-300",
+        "[object]\nsize = [0.1, 0.1, 0.1]\nstep = nan",
+        "[object]\nsize = [-1, 1, 1]\nstep = 0.5",
+        "[object]\nsize = [100, 100, 100]\nstep = 0.01",
+        "\u{0}\u{1}binary",
+        "[object]\nsize = [1,1,1]\nstep = 0.5\n[[blades]]\nname = \"x\"",
     ];
     for s in samples {
         assert!(parse(s).is_err(), "{s:?} should be refused");
@@ -110,15 +188,26 @@ fn garbage_never_panics() {
 }
 
 fn run_scene(name: &str, threads: usize) -> (Vec<PieceMetrics>, sectio_core::State) {
-    let scene = Scene::load(&scenes_dir().join(format!("{name}.toml"))).unwrap_or_else(|e| panic!("{e}"));
+    let scene =
+        Scene::load(&scenes_dir().join(format!("{name}.toml"))).unwrap_or_else(|e| panic!("{e}"));
     let mut sim = scene.simulation(Some(threads)).expect("pool");
     let dt = f64::from(scene.params.solver.dt);
-    let steps = (scene.output.duration.expect("the paper scenes give a duration") / dt).round() as u64;
+    let steps = (scene
+        .output
+        .duration
+        .expect("the paper scenes give a duration")
+        / dt)
+        .round() as u64;
     for _ in 0..steps {
         sim.step().expect("finite");
     }
     assert!(sim.state.is_finite());
-    assert!(sim.state.pos.iter().all(|p| sim.params.world.room.contains(p)));
+    assert!(
+        sim.state
+            .pos
+            .iter()
+            .all(|p| sim.params.world.room.contains(p))
+    );
     (sim.piece_metrics(), sim.state)
 }
 
@@ -131,8 +220,11 @@ fn the_paper_s_figure_12() {
         assert_eq!(p.len(), 2, "{name}: {p:?}");
         eprintln!("{name}: {p:?}");
     }
-    let worst = |p: &[PieceMetrics], f: fn(&PieceMetrics) -> f64| p.iter().map(f).fold(0.0, f64::max);
-    let least = |p: &[PieceMetrics], f: fn(&PieceMetrics) -> f64| p.iter().map(f).fold(f64::INFINITY, f64::min);
+    let worst =
+        |p: &[PieceMetrics], f: fn(&PieceMetrics) -> f64| p.iter().map(f).fold(0.0, f64::max);
+    let least = |p: &[PieceMetrics], f: fn(&PieceMetrics) -> f64| {
+        p.iter().map(f).fold(f64::INFINITY, f64::min)
+    };
     // Rigid: two pieces that keep their shape and their position.
     assert!(worst(&rigid, |m| m.shape_error) < 0.02);
     assert!(worst(&rigid, |m| m.centroid_shift) < 0.02);

@@ -89,7 +89,13 @@ pub fn bench(args: &BenchArgs) -> CliResult {
     }
     let pool = pool.build()?;
     let threads = pool.current_num_threads();
-    pool.install(|| if args.cut { bench_cut(args, threads) } else { bench_step(args, threads) })
+    pool.install(|| {
+        if args.cut {
+            bench_cut(args, threads)
+        } else {
+            bench_step(args, threads)
+        }
+    })
 }
 
 fn median(v: &[f64]) -> f64 {
@@ -171,7 +177,16 @@ fn bench_cut(args: &BenchArgs, threads: usize) -> CliResult {
         while blade.travel() < total {
             let (from, to) = blade.advance(blade.step());
             let t = Instant::now();
-            let r = cut(&lattice, &mut state, BladeStep { blade: &blade, from, to }, alg);
+            let r = cut(
+                &lattice,
+                &mut state,
+                BladeStep {
+                    blade: &blade,
+                    from,
+                    to,
+                },
+                alg,
+            );
             times.push(t.elapsed().as_secs_f64() * 1e3);
             cut_total += r.springs_cut;
             analysed += r.particles_analysed;
@@ -198,7 +213,10 @@ fn bench_cut(args: &BenchArgs, threads: usize) -> CliResult {
     if args.json {
         println!("{}", serde_json::to_string(&r)?);
     } else {
-        println!("cut   {}³ = {} particles, {} thread(s), one blade step (median / mean / max):", r.n, r.particles, threads);
+        println!(
+            "cut   {}³ = {} particles, {} thread(s), one blade step (median / mean / max):",
+            r.n, r.particles, threads
+        );
         for a in &r.algorithms {
             println!(
                 "  {:<16} {:>8.3} / {:>8.3} / {:>8.3} ms   {} springs cut in {} steps, {:.0} particles analysed per step ({:.2} %)",

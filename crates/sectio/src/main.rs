@@ -12,7 +12,11 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "sectio", version, about = "Cut soft volumetric objects: particle mass-spring lattices with a virtual blade")]
+#[command(
+    name = "sectio",
+    version,
+    about = "Cut soft volumetric objects: particle mass-spring lattices with a virtual blade"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Option<Command>,

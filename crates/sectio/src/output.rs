@@ -9,10 +9,10 @@
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
+use sectio_core::SpringCounts;
 use sectio_core::lattice::{SpringKind, kind_of_bit};
 use sectio_core::pieces::PieceMetrics;
 use sectio_core::sim::{CutTotals, Simulation};
-use sectio_core::SpringCounts;
 use serde::Serialize;
 
 #[derive(Serialize)]
@@ -76,7 +76,8 @@ impl Appended {
             "<DataArray type=\"{vtk_type}\" Name=\"{name}\" NumberOfComponents=\"{components}\" format=\"appended\" offset=\"{}\"/>\n",
             self.data.len()
         ));
-        self.data.extend_from_slice(&(bytes.len() as u64).to_le_bytes());
+        self.data
+            .extend_from_slice(&(bytes.len() as u64).to_le_bytes());
         self.data.extend_from_slice(bytes);
     }
 }
@@ -107,13 +108,25 @@ pub fn write_vtu(path: &Path, sim: &Simulation) -> std::io::Result<()> {
         }
     }
     let cells = kinds.len();
-    let mut ap = Appended { xml: String::new(), data: Vec::new() };
+    let mut ap = Appended {
+        xml: String::new(),
+        data: Vec::new(),
+    };
     let mut xml = format!(
         "<?xml version=\"1.0\"?>\n<VTKFile type=\"UnstructuredGrid\" version=\"1.0\" byte_order=\"LittleEndian\" header_type=\"UInt64\">\n<UnstructuredGrid>\n<Piece NumberOfPoints=\"{n}\" NumberOfCells=\"{cells}\">\n"
     );
     ap.xml.clear();
-    ap.array("Float32", "velocity", 3, &f32_bytes(s.vel.iter().flat_map(|v| v.to_array())));
-    let pieces: Vec<u8> = s.piece.iter().flat_map(|p| (*p as i32).to_le_bytes()).collect();
+    ap.array(
+        "Float32",
+        "velocity",
+        3,
+        &f32_bytes(s.vel.iter().flat_map(|v| v.to_array())),
+    );
+    let pieces: Vec<u8> = s
+        .piece
+        .iter()
+        .flat_map(|p| (*p as i32).to_le_bytes())
+        .collect();
     ap.array("Int32", "piece", 1, &pieces);
     xml.push_str("<PointData Vectors=\"velocity\" Scalars=\"piece\">\n");
     xml.push_str(&std::mem::take(&mut ap.xml));
@@ -121,11 +134,18 @@ pub fn write_vtu(path: &Path, sim: &Simulation) -> std::io::Result<()> {
     ap.array("UInt8", "kind", 1, &kinds);
     xml.push_str(&std::mem::take(&mut ap.xml));
     xml.push_str("</CellData>\n<Points>\n");
-    ap.array("Float32", "Points", 3, &f32_bytes(s.pos.iter().flat_map(|v| v.to_array())));
+    ap.array(
+        "Float32",
+        "Points",
+        3,
+        &f32_bytes(s.pos.iter().flat_map(|v| v.to_array())),
+    );
     xml.push_str(&std::mem::take(&mut ap.xml));
     xml.push_str("</Points>\n<Cells>\n");
     ap.array("Int64", "connectivity", 1, &conn);
-    let offsets: Vec<u8> = (1..=cells).flat_map(|c| (2 * c as i64).to_le_bytes()).collect();
+    let offsets: Vec<u8> = (1..=cells)
+        .flat_map(|c| (2 * c as i64).to_le_bytes())
+        .collect();
     ap.array("Int64", "offsets", 1, &offsets);
     ap.array("UInt8", "types", 1, &vec![3u8; cells]); // VTK_LINE
     xml.push_str(&std::mem::take(&mut ap.xml));
@@ -146,9 +166,16 @@ pub struct FrameLog {
 impl FrameLog {
     pub fn write_pvd(&self, path: &Path) -> std::io::Result<()> {
         let mut f = BufWriter::new(std::fs::File::create(path)?);
-        writeln!(f, "<?xml version=\"1.0\"?>\n<VTKFile type=\"Collection\" version=\"0.1\">\n<Collection>")?;
+        writeln!(
+            f,
+            "<?xml version=\"1.0\"?>\n<VTKFile type=\"Collection\" version=\"0.1\">\n<Collection>"
+        )?;
         for (t, file) in &self.entries {
-            writeln!(f, "<DataSet timestep=\"{t}\" part=\"0\" file=\"{}\"/>", file.display())?;
+            writeln!(
+                f,
+                "<DataSet timestep=\"{t}\" part=\"0\" file=\"{}\"/>",
+                file.display()
+            )?;
         }
         writeln!(f, "</Collection>\n</VTKFile>")?;
         f.flush()

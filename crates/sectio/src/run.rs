@@ -43,16 +43,21 @@ pub type CliResult = Result<ExitCode, Box<dyn std::error::Error + Send + Sync>>;
 
 pub fn run_default() -> CliResult {
     let scene = Scene::parse(DEFAULT_SCENE, Path::new("scenes/default.toml"), "default")?;
-    eprintln!("sectio: no command given, so running the default scene headless (see `sectio --help`).");
-    simulate(&scene, &RunArgs {
-        scene: PathBuf::from("scenes/default.toml"),
-        steps: None,
-        duration: None,
-        out: None,
-        frames_every: None,
-        threads: None,
-        cut: None,
-    })
+    eprintln!(
+        "sectio: no command given, so running the default scene headless (see `sectio --help`)."
+    );
+    simulate(
+        &scene,
+        &RunArgs {
+            scene: PathBuf::from("scenes/default.toml"),
+            steps: None,
+            duration: None,
+            out: None,
+            frames_every: None,
+            threads: None,
+            cut: None,
+        },
+    )
 }
 
 pub fn run(args: &RunArgs) -> CliResult {
@@ -61,10 +66,10 @@ pub fn run(args: &RunArgs) -> CliResult {
 }
 
 fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
-    if let Some(d) = args.duration {
-        if !(d.is_finite() && d > 0.0) {
-            return Err(format!("--duration {d}: must be a finite number of seconds > 0").into());
-        }
+    if let Some(d) = args.duration
+        && !(d.is_finite() && d > 0.0)
+    {
+        return Err(format!("--duration {d}: must be a finite number of seconds > 0").into());
     }
     if args.threads == Some(0) {
         return Err("--threads 0: must be at least 1".into());
@@ -74,8 +79,12 @@ fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
     }
     let mut sim = scene.simulation(args.threads)?;
     if let Some(name) = &args.cut {
-        sim.cut_algorithm = CutAlgorithm::from_name(name)
-            .ok_or_else(|| format!("--cut {name}: not a cut algorithm; allowed {:?}", CutAlgorithm::NAMES))?;
+        sim.cut_algorithm = CutAlgorithm::from_name(name).ok_or_else(|| {
+            format!(
+                "--cut {name}: not a cut algorithm; allowed {:?}",
+                CutAlgorithm::NAMES
+            )
+        })?;
     }
     let dt = f64::from(sim.params.solver.dt);
     let steps = args
@@ -86,16 +95,21 @@ fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
         .unwrap_or((1.0 / dt).round() as u64)
         .max(1);
     let frames_every = args.frames_every.or(scene.output.frames_every);
-    let out = args.out.clone().unwrap_or_else(|| PathBuf::from("out").join(&scene.name));
-    std::fs::create_dir_all(&out).map_err(|e| format!("cannot create the output directory {}: {e}", out.display()))?;
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("out").join(&scene.name));
+    std::fs::create_dir_all(&out)
+        .map_err(|e| format!("cannot create the output directory {}: {e}", out.display()))?;
     let mut frames = FrameLog::default();
-    let frame = |sim: &sectio_core::sim::Simulation, frames: &mut FrameLog| -> std::io::Result<()> {
-        let rel = PathBuf::from("frames").join(format!("{:06}.vtu", sim.state.steps));
-        std::fs::create_dir_all(out.join("frames"))?;
-        write_vtu(&out.join(&rel), sim)?;
-        frames.entries.push((sim.state.time, rel));
-        Ok(())
-    };
+    let frame =
+        |sim: &sectio_core::sim::Simulation, frames: &mut FrameLog| -> std::io::Result<()> {
+            let rel = PathBuf::from("frames").join(format!("{:06}.vtu", sim.state.steps));
+            std::fs::create_dir_all(out.join("frames"))?;
+            write_vtu(&out.join(&rel), sim)?;
+            frames.entries.push((sim.state.time, rel));
+            Ok(())
+        };
     if frames_every.is_some() {
         frame(&sim, &mut frames)?;
     }
@@ -111,10 +125,10 @@ fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
             error = Some(e.to_string());
             break;
         }
-        if let Some(every) = frames_every {
-            if k % every == 0 || k == steps {
-                frame(&sim, &mut frames)?;
-            }
+        if let Some(every) = frames_every
+            && (k % every == 0 || k == steps)
+        {
+            frame(&sim, &mut frames)?;
         }
         if k % 64 == 0 {
             bar.set_position(k);
@@ -151,8 +165,17 @@ pub fn info(path: &Path) -> CliResult {
     let counts = sectio_core::SpringCounts::of_masks(&scene.initial_state().alive);
     let size = l.size();
     println!("scene        {}", scene.name);
-    println!("box          L = {} m, h = {} m, l = {} m, step p = {} m", size.x, size.y, size.z, l.step);
-    println!("particles    N = {} × {} × {} = {}", l.dims[0], l.dims[1], l.dims[2], l.len());
+    println!(
+        "box          L = {} m, h = {} m, l = {} m, step p = {} m",
+        size.x, size.y, size.z, l.step
+    );
+    println!(
+        "particles    N = {} × {} × {} = {}",
+        l.dims[0],
+        l.dims[1],
+        l.dims[2],
+        l.len()
+    );
     println!(
         "springs      {} structural, {} shear, {} bend ({} in all)",
         counts.structural,
@@ -160,14 +183,28 @@ pub fn info(path: &Path) -> CliResult {
         counts.bend,
         counts.total()
     );
-    println!("rest length  structural {:.6} m, shear {:.6} m, bend {:.6} m", l.step, l.step * 2f32.sqrt(), 2.0 * l.step);
-    println!("mass         {:.6} kg per particle, {:.4} kg in all", p.particle_mass, f64::from(p.particle_mass) * l.len() as f64);
+    println!(
+        "rest length  structural {:.6} m, shear {:.6} m, bend {:.6} m",
+        l.step,
+        l.step * 2f32.sqrt(),
+        2.0 * l.step
+    );
+    println!(
+        "mass         {:.6} kg per particle, {:.4} kg in all",
+        p.particle_mass,
+        f64::from(p.particle_mass) * l.len() as f64
+    );
     if let Some(preset) = &scene.preset {
         println!("material     preset \"{preset}\"");
     }
     for kind in SpringKind::ALL {
         let s = p.material.of_kind(kind);
-        println!("  {:<10} k = {:.4} N/m, c = {:.5} N·s/m", kind.name(), s.stiffness, s.damping);
+        println!(
+            "  {:<10} k = {:.4} N/m, c = {:.5} N·s/m",
+            kind.name(),
+            s.stiffness,
+            s.damping
+        );
     }
     println!("pinned       {} particles", scene.pinned.len());
     let est = p.stability();
@@ -184,9 +221,18 @@ pub fn info(path: &Path) -> CliResult {
         est.omega_max,
         est.max_h,
         p.solver.integrator.name(),
-        if h <= est.max_h { "this scene is inside it" } else { "this scene is OUTSIDE it: lower dt or raise substeps" }
+        if h <= est.max_h {
+            "this scene is inside it"
+        } else {
+            "this scene is OUTSIDE it: lower dt or raise substeps"
+        }
     );
-    println!("cut          {}; {} blade(s), {} action(s)", scene.cut_algorithm.name(), scene.blades.len(), scene.actions.len());
+    println!(
+        "cut          {}; {} blade(s), {} action(s)",
+        scene.cut_algorithm.name(),
+        scene.blades.len(),
+        scene.actions.len()
+    );
     for b in &scene.blades {
         let bl = &b.blade;
         println!(

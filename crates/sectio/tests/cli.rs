@@ -1,0 +1,164 @@
+//! The `sectio` command line end to end: a headless run writes its summary and frames, and
+//! bad input is a clear error with exit code 2, never a panic.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn sectio() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_sectio"))
+}
+
+fn scene(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../scenes")
+        .join(name)
+}
+
+fn temp_dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("sectio-cli-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[test]
+fn run_writes_a_summary_and_paraview_frames() {
+    let out = temp_dir("run");
+    let status = sectio()
+        .arg("run")
+        .arg(scene("default.toml"))
+        .args([
+            "--steps",
+            "3000",
+            "--frames-every",
+            "1000",
+            "--threads",
+            "2",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .expect("runs");
+    assert!(
+        status.status.success(),
+        "{}",
+        String::from_utf8_lossy(&status.stderr)
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary"))
+            .expect("json");
+    assert_eq!(summary["particles"], 13 * 7 * 9);
+    assert_eq!(summary["steps"], 3000);
+    assert_eq!(summary["finite"], true);
+    assert_eq!(summary["inside_room"], true);
+    for key in ["structural", "shear", "bend"] {
+        assert!(summary["springs"][key].as_u64().expect("count") > 0);
+    }
+    for key in ["sim_time_s", "wall_time_s", "max_speed", "kinetic_energy"] {
+        assert!(summary[key].is_number(), "{key}");
+    }
+    // The default scene's stroke starts at 0.5 s and has finished by 0.6 s.
+    let pieces = summary["pieces"].as_array().expect("pieces");
+    assert_eq!(pieces.len(), 2, "{pieces:?}");
+    for p in pieces {
+        for key in ["particles", "centroid_shift", "rotation_deg", "shape_error"] {
+            assert!(p[key].is_number(), "{key}");
+        }
+    }
+    let pvd = std::fs::read_to_string(out.join("frames.pvd")).expect("pvd");
+    assert_eq!(
+        pvd.matches("<DataSet").count(),
+        4,
+        "frames at 0, 1000, 2000, 3000"
+    );
+    let vtu = std::fs::read(out.join("frames/003000.vtu")).expect("vtu");
+    let head = String::from_utf8_lossy(&vtu[..vtu.len().min(3000)]);
+    for needle in [
+        "UnstructuredGrid",
+        "Name=\"velocity\"",
+        "Name=\"piece\"",
+        "Name=\"kind\"",
+        "NumberOfPoints=\"819\"",
+    ] {
+        assert!(head.contains(needle), "{needle}");
+    }
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn info_prints_the_derived_lattice() {
+    let o = sectio()
+        .arg("info")
+        .arg(scene("paper-rigid.toml"))
+        .output()
+        .expect("runs");
+    assert!(o.status.success());
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("N = 11 × 17 × 9 = 1683"), "{text}");
+    assert!(text.contains("stable h"), "{text}");
+}
+
+#[test]
+fn bad_input_is_a_clear_error_not_a_panic() {
+    let dir = temp_dir("bad");
+    std::fs::create_dir_all(&dir).expect("dir");
+    let bad = dir.join("bad.toml");
+    std::fs::write(&bad, "[object]\nsize = [0.3, 0.1, 0.1]\nstep = 0.07\n").expect("write");
+    let o = sectio().arg("run").arg(&bad).output().expect("runs");
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("bad.toml:2:1: object.size"), "{err}");
+    assert!(err.contains("nearest valid sizes"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    let o = sectio()
+        .arg("run")
+        .arg(dir.join("missing.toml"))
+        .output()
+        .expect("runs");
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("cannot read"));
+    let o = sectio()
+        .arg("run")
+        .arg(scene("default.toml"))
+        .args(["--cut", "laser"])
+        .output()
+        .expect("runs");
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("laser"));
+    let o = sectio()
+        .args(["bench", "--size", "1"])
+        .output()
+        .expect("runs");
+    assert_eq!(o.status.code(), Some(2));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bench_reports_json() {
+    let o = sectio()
+        .args([
+            "bench", "--size", "12", "--steps", "2", "--reps", "1", "--json",
+        ])
+        .output()
+        .expect("runs");
+    assert!(o.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    assert_eq!(v["particles"], 12 * 12 * 12);
+    assert!(v["particle_steps_per_s"].as_f64().expect("rate") > 0.0);
+    let o = sectio()
+        .args(["bench", "--size", "12", "--cut", "--json"])
+        .output()
+        .expect("runs");
+    assert!(o.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    let algs = v["algorithms"].as_array().expect("algorithms");
+    assert_eq!(algs.len(), 3);
+    let cut: Vec<u64> = algs
+        .iter()
+        .map(|a| a["springs_cut"].as_u64().expect("count"))
+        .collect();
+    assert_eq!(
+        cut[0], cut[1],
+        "brute and bounding volume cut the same springs"
+    );
+    assert!(cut[2] > 0);
+}
