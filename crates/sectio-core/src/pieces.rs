@@ -3,8 +3,8 @@
 //!
 //! # Method
 //!
-//! Union-find over the 12 even bits of each particle (every spring once), linking the
-//! larger root under the smaller, with path halving; the root of a component is its lowest
+//! Union-find over the 12 even bits of each particle (every spring once), on runs of
+//! particles joined along z, linking the larger root under the smaller, with path halving; the root of a component is its lowest
 //! particle index. Cuts only remove springs, so a piece can only split: each new component
 //! lies inside one old piece. The largest component of an old piece keeps its id (ties: the
 //! lower root), the others get fresh ids in order of their lowest particle. The tracker
@@ -26,10 +26,29 @@ use crate::lattice::Lattice;
 use crate::state::State;
 
 /// Component roots (lowest particle index of each component) for every particle.
+///
+/// Particles joined along z by their structural spring form runs; a run is represented
+/// by its first particle (its *head*), so union-find works on heads, and consecutive
+/// particles of a run whose neighbours through a bit lie in the same neighbouring run
+/// repeat the same union, which is skipped. On an uncut 100³ lattice this turns 12 M
+/// unions into about 0.1 M.
 pub fn component_roots(lattice: &Lattice, alive: &[u32]) -> Vec<u32> {
+    const MINUS_Z: u32 = 1 << 5;
+    const PLUS_Z: u32 = 1 << 4;
+    const EVEN_BITS: u32 = 0x0055_5555;
     let n = lattice.len();
-    let mut parent: Vec<u32> = (0..n as u32).collect();
+    let nz = lattice.row_len();
     let offsets: [isize; 24] = std::array::from_fn(|b| lattice.index_offset(b));
+    let mut head: Vec<u32> = Vec::with_capacity(n);
+    for i in 0..n {
+        let h = if i % nz != 0 && alive[i] & MINUS_Z != 0 {
+            head[i - 1]
+        } else {
+            i as u32
+        };
+        head.push(h);
+    }
+    let mut parent: Vec<u32> = (0..n as u32).collect();
     fn find(parent: &mut [u32], mut x: u32) -> u32 {
         while parent[x as usize] != x {
             let gp = parent[parent[x as usize] as usize];
@@ -38,23 +57,30 @@ pub fn component_roots(lattice: &Lattice, alive: &[u32]) -> Vec<u32> {
         }
         x
     }
-    const EVEN_BITS: u32 = 0x0055_5555;
-    for i in 0..n {
-        let mut bits = alive[i] & EVEN_BITS;
-        while bits != 0 {
-            let b = bits.trailing_zeros() as usize;
-            bits &= bits - 1;
-            let j = (i as isize + offsets[b]) as u32;
-            let (ri, rj) = (find(&mut parent, i as u32), find(&mut parent, j));
-            if ri != rj {
-                let (lo, hi) = if ri < rj { (ri, rj) } else { (rj, ri) };
-                parent[hi as usize] = lo;
+    for row in 0..lattice.rows() {
+        let mut last = [(u32::MAX, u32::MAX); 24];
+        for i in row * nz..(row + 1) * nz {
+            let mut bits = alive[i] & EVEN_BITS & !PLUS_Z;
+            while bits != 0 {
+                let b = bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                let j = (i as isize + offsets[b]) as usize;
+                let pair = (head[i], head[j]);
+                if last[b] == pair {
+                    continue;
+                }
+                last[b] = pair;
+                let (ri, rj) = (find(&mut parent, pair.0), find(&mut parent, pair.1));
+                if ri != rj {
+                    let (lo, hi) = if ri < rj { (ri, rj) } else { (rj, ri) };
+                    parent[hi as usize] = lo;
+                }
             }
         }
     }
-    for i in 0..n as u32 {
-        let r = find(&mut parent, i);
-        parent[i as usize] = r;
+    for i in 0..n {
+        let r = find(&mut parent, head[i]);
+        parent[i] = r;
     }
     parent
 }
@@ -427,5 +453,61 @@ mod tests {
             !tracker.update(&lattice, &mut state),
             "nothing more to split"
         );
+    }
+}
+
+#[cfg(test)]
+mod component_tests {
+    use super::*;
+    use crate::bench::SplitMix64;
+    use glam::Vec3;
+
+    /// Plain union-find over every spring, for comparison.
+    fn reference(lattice: &Lattice, alive: &[u32]) -> Vec<u32> {
+        let n = lattice.len();
+        let mut label: Vec<u32> = (0..n as u32).collect();
+        // Relax to the minimum label until nothing changes: slow and obviously right.
+        loop {
+            let mut changed = false;
+            for i in 0..n {
+                for b in 0..24 {
+                    if alive[i] & (1 << b) != 0 {
+                        let j = (i as isize + lattice.index_offset(b)) as usize;
+                        let m = label[i].min(label[j]);
+                        if label[i] != m || label[j] != m {
+                            label[i] = m;
+                            label[j] = m;
+                            changed = true;
+                        }
+                    }
+                }
+            }
+            if !changed {
+                return label;
+            }
+        }
+    }
+
+    #[test]
+    fn runs_give_the_same_components_as_plain_relaxation() {
+        let lattice = Lattice::new([5, 4, 7], 0.1, Vec3::ZERO);
+        for seed in 0..50 {
+            let mut state = State::at_rest(&lattice);
+            let mut rng = SplitMix64(seed);
+            let cuts = (rng.next_u64() % 900) as usize;
+            for _ in 0..cuts {
+                let i = (rng.next_u64() % lattice.len() as u64) as usize;
+                let b = (rng.next_u64() % 24) as usize;
+                if let Some(j) = lattice.neighbour(i, b) {
+                    state.alive[i] &= !(1 << b);
+                    state.alive[j] &= !(1 << (b ^ 1));
+                }
+            }
+            assert_eq!(
+                component_roots(&lattice, &state.alive),
+                reference(&lattice, &state.alive),
+                "seed {seed}"
+            );
+        }
     }
 }

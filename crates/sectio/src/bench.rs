@@ -11,6 +11,7 @@ use glam::Vec3;
 use sectio_core::bench::{PEER_STEP, peer_setup};
 use sectio_core::blade::Blade;
 use sectio_core::cut::{BladeStep, CutAlgorithm, cut};
+use sectio_core::pieces::PieceTracker;
 use sectio_core::{Lattice, State, Stepper};
 use serde::Serialize;
 
@@ -71,6 +72,9 @@ struct CutBenchAll {
     algorithms: Vec<CutBench>,
     brute_over_bounding_volume: f64,
     brute_over_swept: f64,
+    /// Recomputing the pieces after the stroke (what follows every cutting blade step).
+    pieces_ms: f64,
+    pieces: usize,
 }
 
 pub fn bench(args: &BenchArgs) -> CliResult {
@@ -169,6 +173,7 @@ fn bench_cut(args: &BenchArgs, threads: usize) -> CliResult {
     let template = bench_blade(&lattice);
     let total = lattice.size().y + 2.0 * PEER_STEP;
     let mut results = Vec::new();
+    let mut last = fresh.clone();
     for alg in CutAlgorithm::ALL {
         let mut state = fresh.clone();
         let mut blade = template;
@@ -200,6 +205,15 @@ fn bench_cut(args: &BenchArgs, threads: usize) -> CliResult {
             springs_cut: cut_total,
             mean_particles_analysed: analysed as f64 / times.len() as f64,
         });
+        last = state;
+    }
+    let mut piece_times = Vec::new();
+    let mut pieces = 0;
+    for _ in 0..3 {
+        let mut state = last.clone();
+        let t = Instant::now();
+        pieces = PieceTracker::new(&lattice, &mut state).count();
+        piece_times.push(t.elapsed().as_secs_f64() * 1e3);
     }
     let r = CutBenchAll {
         bench: "cut",
@@ -209,6 +223,8 @@ fn bench_cut(args: &BenchArgs, threads: usize) -> CliResult {
         brute_over_bounding_volume: results[0].median_ms / results[1].median_ms,
         brute_over_swept: results[0].median_ms / results[2].median_ms,
         algorithms: results,
+        pieces_ms: median(&piece_times),
+        pieces,
     };
     if args.json {
         println!("{}", serde_json::to_string(&r)?);
@@ -233,6 +249,10 @@ fn bench_cut(args: &BenchArgs, threads: usize) -> CliResult {
         println!(
             "  brute / bounding-volume = {:.1}×, brute / swept = {:.1}×",
             r.brute_over_bounding_volume, r.brute_over_swept
+        );
+        println!(
+            "  pieces after the cut: {} in {:.1} ms (union-find over all alive springs)",
+            r.pieces, r.pieces_ms
         );
     }
     Ok(ExitCode::SUCCESS)
