@@ -173,6 +173,19 @@ pub fn cut(
     }
 }
 
+/// Move `blade` by `distance` along −d (one blade step: > 0 cuts, < 0 retracts) and break
+/// the springs that step cuts.
+pub fn advance_and_cut(
+    lattice: &Lattice,
+    state: &mut State,
+    blade: &mut Blade,
+    distance: f32,
+    algorithm: CutAlgorithm,
+) -> CutReport {
+    let (from, to) = blade.advance(distance);
+    cut(lattice, state, BladeStep { blade, from, to }, algorithm)
+}
+
 /// Every particle tests its own alive springs and clears its own bits; the predicate is
 /// symmetric, so the other end clears the twin bit.
 fn cut_brute(lattice: &Lattice, state: &mut State, step: BladeStep<'_>) -> CutReport {
@@ -210,6 +223,9 @@ fn cut_brute(lattice: &Lattice, state: &mut State, step: BladeStep<'_>) -> CutRe
     }
 }
 
+/// A spring found broken: particle, neighbour, bit.
+type BrokenSpring = (u32, u32, u8);
+
 /// Bounding volume (paper predicate) and swept (exact predicate): candidates from the box,
 /// then the distance to the plane, then the predicate; broken springs are collected in
 /// parallel and applied to both ends.
@@ -227,11 +243,12 @@ fn cut_bounded(
     let reach = state.reach * (1.0 + 1e-4) + 1e-6 * scale;
     let (lo, hi) = step.query_box(algorithm, reach);
     let (pos, alive, bounds) = (&state.pos, &state.alive, &state.row_bounds);
-    let found: Vec<(u32, u32, u8)> = (0..lattice.rows())
+    // Per row that meets the box: particles analysed, and broken springs (i, j, bit).
+    let rows: Vec<(u64, Vec<BrokenSpring>)> = (0..lattice.rows())
         .into_par_iter()
         .filter(|&r| bounds[r].max.cmpge(lo).all() && bounds[r].min.cmple(hi).all())
-        .flat_map_iter(|r| {
-            let mut out = Vec::new();
+        .map(|r| {
+            let (mut analysed, mut broken) = (0u64, Vec::new());
             for i in r * nz..(r + 1) * nz {
                 let p = pos.get(i);
                 if !(p.cmpge(lo).all() && p.cmple(hi).all()) {
@@ -241,31 +258,30 @@ fn cut_bounded(
                 if fi.z.abs() > reach {
                     continue;
                 }
-                out.push((i as u32, u32::MAX, 0)); // marks an analysed particle
+                analysed += 1;
                 let mut bits = alive[i];
                 while bits != 0 {
                     let b = bits.trailing_zeros() as usize;
                     bits &= bits - 1;
                     let j = (i as isize + offsets[b]) as usize;
                     if step.cuts(algorithm, i, fi, j, step.blade.frame(pos.get(j))) {
-                        out.push((i as u32, j as u32, b as u8));
+                        broken.push((i as u32, j as u32, b as u8));
                     }
                 }
             }
-            out
+            (analysed, broken)
         })
         .collect();
     let mut report = CutReport::default();
-    for (i, j, b) in found {
-        if j == u32::MAX {
-            report.particles_analysed += 1;
-            continue;
-        }
-        let (i, j, b) = (i as usize, j as usize, u32::from(b));
-        if state.alive[i] & (1 << b) != 0 {
-            state.alive[i] &= !(1 << b);
-            state.alive[j] &= !(1 << (b ^ 1));
-            report.springs_cut += 1;
+    for (analysed, broken) in rows {
+        report.particles_analysed += analysed;
+        for (i, j, b) in broken {
+            let (i, j, b) = (i as usize, j as usize, u32::from(b));
+            if state.alive[i] & (1 << b) != 0 {
+                state.alive[i] &= !(1 << b);
+                state.alive[j] &= !(1 << (b ^ 1));
+                report.springs_cut += 1;
+            }
         }
     }
     report

@@ -244,6 +244,34 @@ impl Ctx<'_> {
         ))
     }
 
+    /// An optional number in range as f32, or `default` when the field is absent.
+    fn range_or(
+        &self,
+        field: &str,
+        v: Option<f64>,
+        default: f32,
+        (lo, open_lo, hi): (f64, bool, f64),
+    ) -> Result<f32, SceneError> {
+        v.map_or(Ok(default), |v| {
+            self.range(field, v, lo, open_lo, hi).map(|v| v as f32)
+        })
+    }
+
+    /// An optional integer in [lo, hi].
+    fn int_opt(
+        &self,
+        field: &str,
+        v: Option<i64>,
+        lo: i64,
+        hi: i64,
+    ) -> Result<Option<i64>, SceneError> {
+        v.map(|v| self.int(field, v, lo, hi)).transpose()
+    }
+
+    fn vec3_or(&self, field: &str, v: Option<[f64; 3]>, default: Vec3) -> Result<Vec3, SceneError> {
+        v.map_or(Ok(default), |v| self.vec3(field, v))
+    }
+
     fn int(&self, field: &str, v: i64, lo: i64, hi: i64) -> Result<i64, SceneError> {
         if (lo..=hi).contains(&v) {
             Ok(v)
@@ -481,17 +509,12 @@ impl Scene {
                 .duration
                 .map(|d| ctx.range("output.duration", d, 0.0, true, 1e6))
                 .transpose()?,
-            steps: out
-                .steps
-                .map(|s| ctx.int("output.steps", s, 1, i64::MAX).map(|v| v as u64))
-                .transpose()?,
-            frames_every: out
-                .frames_every
-                .map(|s| {
-                    ctx.int("output.frames_every", s, 1, i64::MAX)
-                        .map(|v| v as u64)
-                })
-                .transpose()?,
+            steps: ctx
+                .int_opt("output.steps", out.steps, 1, i64::MAX)?
+                .map(|v| v as u64),
+            frames_every: ctx
+                .int_opt("output.frames_every", out.frames_every, 1, i64::MAX)?
+                .map(|v| v as u64),
         };
         Ok(Scene {
             name: name.to_string(),
@@ -568,32 +591,22 @@ fn world(w: &RawWorld, ctx: &Ctx<'_>) -> Result<World, SceneError> {
         }
     };
     Ok(World {
-        gravity: w
-            .gravity
-            .map(|g| ctx.vec3("world.gravity", g))
-            .transpose()?
-            .unwrap_or(d.gravity),
-        wind: w
-            .wind
-            .map(|g| ctx.vec3("world.wind", g))
-            .transpose()?
-            .unwrap_or(d.wind),
-        drag: w
-            .drag
-            .map(|v| ctx.range("world.drag", v, 0.0, false, 1e6))
-            .transpose()?
-            .map_or(d.drag, |v| v as f32),
+        gravity: ctx.vec3_or("world.gravity", w.gravity, d.gravity)?,
+        wind: ctx.vec3_or("world.wind", w.wind, d.wind)?,
+        drag: ctx.range_or("world.drag", w.drag, d.drag, (0.0, false, 1e6))?,
         room,
-        restitution: w
-            .restitution
-            .map(|v| ctx.range("world.restitution", v, 0.0, false, 1.0))
-            .transpose()?
-            .map_or(d.restitution, |v| v as f32),
-        friction: w
-            .friction
-            .map(|v| ctx.range("world.friction", v, 0.0, false, 100.0))
-            .transpose()?
-            .map_or(d.friction, |v| v as f32),
+        restitution: ctx.range_or(
+            "world.restitution",
+            w.restitution,
+            d.restitution,
+            (0.0, false, 1.0),
+        )?,
+        friction: ctx.range_or(
+            "world.friction",
+            w.friction,
+            d.friction,
+            (0.0, false, 100.0),
+        )?,
     })
 }
 
@@ -682,15 +695,9 @@ fn solver(s: &RawSolver, ctx: &Ctx<'_>) -> Result<Solver, SceneError> {
     };
     Ok(Solver {
         integrator,
-        dt: s
-            .dt
-            .map(|v| ctx.range("solver.dt", v, 0.0, true, 0.1))
-            .transpose()?
-            .map_or(d.dt, |v| v as f32),
-        substeps: s
-            .substeps
-            .map(|v| ctx.int("solver.substeps", v, 1, 1000))
-            .transpose()?
+        dt: ctx.range_or("solver.dt", s.dt, d.dt, (0.0, true, 0.1))?,
+        substeps: ctx
+            .int_opt("solver.substeps", s.substeps, 1, 1000)?
             .map_or(d.substeps, |v| v as u32),
     })
 }
@@ -861,11 +868,18 @@ fn actions(
             (None, Some(r), None, None, None, None) => {
                 ActionKind::Retract(ctx.range(&f("retract"), r, 0.0, true, 1e6)? as f32)
             }
-            (None, None, Some(a), Some(b), Some(d), None) => ActionKind::Reposition {
-                a: ctx.vec3(&f("a"), a)?,
-                b: ctx.vec3(&f("b"), b)?,
-                d: ctx.vec3(&f("d"), d)?,
-            },
+            (None, None, Some(a), Some(b), Some(d), None) => {
+                let (a, b, d) = (
+                    ctx.vec3(&f("a"), a)?,
+                    ctx.vec3(&f("b"), b)?,
+                    ctx.vec3(&f("d"), d)?,
+                );
+                let mut probe = blades[blade].blade;
+                probe
+                    .reposition(a, b, d)
+                    .map_err(|e| ctx.err(&f("a"), e.to_string()))?;
+                ActionKind::Reposition { a, b, d }
+            }
             (None, None, None, None, None, Some(d)) => ActionKind::Aim(ctx.vec3(&f("aim"), d)?),
             _ => {
                 return Err(ctx.err(
@@ -874,24 +888,20 @@ fn actions(
                 ));
             }
         };
+        // Δs is checked by the blade itself, against its width.
         let step = match ra.step {
             None => None,
-            Some(s) => {
-                let w = blades[blade].blade.width();
-                let s = ctx.finite(&f("step"), s)?;
-                if !(s > 0.0 && s < f64::from(w)) {
-                    return Err(ctx.err(
-                        &f("step"),
-                        format!("blade step Δs = {s} must satisfy 0 < Δs < width = {w}"),
-                    ));
-                }
-                Some(s as f32)
+            Some(ds) => {
+                let ds = ctx.finite(&f("step"), ds)? as f32;
+                let mut probe = blades[blade].blade;
+                probe
+                    .set_step(ds)
+                    .map_err(|e| ctx.err(&f("step"), e.to_string()))?;
+                Some(ds)
             }
         };
-        let every = ra
-            .every
-            .map(|e| ctx.int(&f("every"), e, 1, 1_000_000))
-            .transpose()?
+        let every = ctx
+            .int_opt(&f("every"), ra.every, 1, 1_000_000)?
             .unwrap_or(1) as u32;
         out.push(Action {
             at,

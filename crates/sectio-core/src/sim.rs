@@ -14,7 +14,7 @@
 use glam::Vec3;
 
 use crate::blade::{Blade, BladeError};
-use crate::cut::{BladeStep, CutAlgorithm, CutReport, cut};
+use crate::cut::{CutAlgorithm, CutReport, advance_and_cut};
 use crate::lattice::{Lattice, SpringCounts};
 use crate::params::Params;
 use crate::pieces::{Piece, PieceMetrics, PieceTracker, piece_metrics};
@@ -64,6 +64,11 @@ struct Stroke {
     wait: u32,
 }
 
+/// The next blade step of a move with `remaining` still to go: at most Δs, same sign.
+fn next_blade_step(remaining: f32, ds: f32) -> f32 {
+    remaining.signum() * remaining.abs().min(ds)
+}
+
 /// Errors of the blade API.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum SimError {
@@ -89,6 +94,8 @@ pub struct Simulation {
     /// Forces applied during every step until changed (the drag tool).
     pub external: Vec<ExternalForce>,
     pub totals: CutTotals,
+    /// Scripted actions that could not be carried out, with why.
+    pub action_errors: Vec<String>,
     actions: Vec<Action>,
     next_action: usize,
     strokes: Vec<Stroke>,
@@ -122,6 +129,7 @@ impl Simulation {
             cut_algorithm,
             external: Vec::new(),
             totals: CutTotals::default(),
+            action_errors: Vec::new(),
             actions,
             next_action: 0,
             strokes: Vec::new(),
@@ -155,8 +163,12 @@ impl Simulation {
         {
             let action = self.actions[self.next_action];
             self.next_action += 1;
-            // Actions were validated against the blades when the scene was loaded.
-            let _ = self.start_action(action);
+            // Scenes check actions when they load; what can still fail (an aim whose D lies
+            // on the edge's line where the blade is by then) is kept for the summary.
+            if let Err(e) = self.start_action(action) {
+                self.action_errors
+                    .push(format!("action at t = {} s: {e}", action.at));
+            }
         }
         self.advance_strokes();
         Ok(())
@@ -194,7 +206,7 @@ impl Simulation {
             }
             s.wait = s.every - 1;
             let ds = self.blades[s.blade].blade.step();
-            let d = s.remaining.signum() * s.remaining.abs().min(ds);
+            let d = next_blade_step(s.remaining, ds);
             s.remaining -= d;
             self.blade_move_once(s.blade, d);
         }
@@ -224,12 +236,10 @@ impl Simulation {
 
     /// One blade step of at most Δs: cuts if `distance > 0`.
     fn blade_move_once(&mut self, blade: usize, distance: f32) -> CutReport {
-        let b = &mut self.blades[blade].blade;
-        let (from, to) = b.advance(distance);
-        let b = &self.blades[blade].blade;
         let (lattice, state, alg) = (&self.lattice, &mut self.state, self.cut_algorithm);
+        let b = &mut self.blades[blade].blade;
         let report = Self::run(&self.pool, || {
-            cut(lattice, state, BladeStep { blade: b, from, to }, alg)
+            advance_and_cut(lattice, state, b, distance, alg)
         });
         self.totals.blade_steps += 1;
         if report.springs_cut > 0 {
@@ -247,7 +257,7 @@ impl Simulation {
         let mut left = distance;
         let mut total = CutReport::default();
         while left != 0.0 {
-            let d = left.signum() * left.abs().min(ds);
+            let d = next_blade_step(left, ds);
             left -= d;
             let r = self.blade_move_once(blade, d);
             total.springs_cut += r.springs_cut;

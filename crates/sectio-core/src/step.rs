@@ -320,33 +320,14 @@ fn step_row(
     }
     let r = base..base + nz;
     let (pos, vel) = (&state.pos, &state.vel);
-    integrate_axis(
-        motion,
-        0,
-        &pos.x[r.clone()],
-        &vel.x[r.clone()],
-        &scratch.fx,
-        out.x,
-        out.vx,
-    );
-    integrate_axis(
-        motion,
-        1,
-        &pos.y[r.clone()],
-        &vel.y[r.clone()],
-        &scratch.fy,
-        out.y,
-        out.vy,
-    );
-    integrate_axis(
-        motion,
-        2,
-        &pos.z[r.clone()],
-        &vel.z[r.clone()],
-        &scratch.fz,
-        out.z,
-        out.vz,
-    );
+    let axes = [
+        (&pos.x, &vel.x, &scratch.fx, &mut *out.x, &mut *out.vx),
+        (&pos.y, &vel.y, &scratch.fy, &mut *out.y, &mut *out.vy),
+        (&pos.z, &vel.z, &scratch.fz, &mut *out.z, &mut *out.vz),
+    ];
+    for (axis, (x, v, f, x1, v1)) in axes.into_iter().enumerate() {
+        integrate_axis(motion, axis, &x[r.clone()], &v[r.clone()], f, x1, v1);
+    }
     for s in specials.iter().filter(|s| s.pinned) {
         let (k, i) = (s.particle - base, s.particle);
         out.x[k] = pos.x[i];

@@ -6,7 +6,7 @@ use glam::{DVec3, Vec3};
 use proptest::prelude::*;
 use sectio_core::bench::SplitMix64;
 use sectio_core::blade::Blade;
-use sectio_core::cut::{BladeStep, CutAlgorithm, cut};
+use sectio_core::cut::{BladeStep, CutAlgorithm, advance_and_cut, cut};
 use sectio_core::{Lattice, State};
 
 fn bits_agree(lattice: &Lattice, s: &State) {
@@ -85,7 +85,6 @@ proptest! {
 
     #[test]
     fn swept_breaks_the_same_springs_whatever_the_step(
-        seed in any::<u64>(),
         a in prop::array::uniform3(-0.5f32..0.5),
         b in prop::array::uniform3(-0.5f32..0.5),
         n_steps in 2usize..40,
@@ -95,24 +94,20 @@ proptest! {
         let top = Vec3::new(0.0, 0.55, 0.0);
         let (a, b) = (v3(a) * Vec3::new(1.0, 0.0, 1.0) + top, v3(b) * Vec3::new(1.0, 0.0, 1.0) + top);
         let Ok(template) = Blade::new(a, b, a + Vec3::Y, 0.2, 0.05) else { return Ok(()); };
-        let _ = seed;
         let total = 0.3f32;
+        let ds = total / n_steps as f32;
         let mut many = State::at_rest(&lattice);
         let mut blade = template;
-        let ds = total / n_steps as f32;
-        let mut travelled = 0.0f32;
-        for k in 0..n_steps {
-            let to = if k + 1 == n_steps { total } else { travelled + ds };
-            blade.set_travel(travelled);
-            let (from, to) = (travelled, to);
-            blade.set_travel(to);
-            cut(&lattice, &mut many, BladeStep { blade: &blade, from, to }, CutAlgorithm::Swept);
-            travelled = to;
+        while blade.travel() < total {
+            let d = ds.min(total - blade.travel());
+            advance_and_cut(&lattice, &mut many, &mut blade, d, CutAlgorithm::Swept);
         }
+        // One step over the same travel.
+        let travelled = blade.travel();
         let mut one = State::at_rest(&lattice);
         let mut blade = template;
-        blade.set_travel(total);
-        cut(&lattice, &mut one, BladeStep { blade: &blade, from: 0.0, to: total }, CutAlgorithm::Swept);
+        blade.set_travel(travelled);
+        cut(&lattice, &mut one, BladeStep { blade: &blade, from: 0.0, to: travelled }, CutAlgorithm::Swept);
         prop_assert_eq!(&many.alive, &one.alive);
         bits_agree(&lattice, &one);
     }
@@ -132,17 +127,8 @@ fn retracting_never_cuts() {
         )
         .expect("valid");
         for _ in 0..10 {
-            let (from, to) = blade.advance(-blade.step());
-            let r = cut(
-                &lattice,
-                &mut s,
-                BladeStep {
-                    blade: &blade,
-                    from,
-                    to,
-                },
-                alg,
-            );
+            let back = -blade.step();
+            let r = advance_and_cut(&lattice, &mut s, &mut blade, back, alg);
             assert_eq!(r.springs_cut, 0, "{alg:?}");
         }
         assert_eq!(before, s.alive, "{alg:?}");
@@ -201,17 +187,8 @@ fn a_stroke_through_a_resting_box_cuts_exactly_the_springs_crossing_it() {
         let mut blade = Blade::new(a, b, dp, 0.06, 0.02).expect("valid");
         let travel = 0.2f32;
         while blade.travel() < travel {
-            let (from, to) = blade.advance(blade.step().min(travel - blade.travel()));
-            cut(
-                &lattice,
-                &mut s,
-                BladeStep {
-                    blade: &blade,
-                    from,
-                    to,
-                },
-                alg,
-            );
+            let d = blade.step().min(travel - blade.travel());
+            advance_and_cut(&lattice, &mut s, &mut blade, d, alg);
         }
         bits_agree(&lattice, &s);
         if alg != CutAlgorithm::Swept {
@@ -254,17 +231,7 @@ fn a_blade_that_misses_cuts_nothing() {
     )
     .expect("valid");
     for alg in CutAlgorithm::ALL {
-        let (from, to) = blade.advance(0.1);
-        let r = cut(
-            &lattice,
-            &mut s,
-            BladeStep {
-                blade: &blade,
-                from,
-                to,
-            },
-            alg,
-        );
+        let r = advance_and_cut(&lattice, &mut s, &mut blade, 0.1, alg);
         assert_eq!(r.springs_cut, 0);
     }
     assert_eq!(before, s.alive);

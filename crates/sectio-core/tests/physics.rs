@@ -4,7 +4,6 @@
 
 use glam::Vec3;
 use sectio_core::bench::SplitMix64;
-use sectio_core::lattice::OFFSETS;
 use sectio_core::params::{Integrator, Material, Params, Room, Solver, SpringParams, World};
 use sectio_core::{Lattice, MaterialPreset, State, Stepper};
 
@@ -406,7 +405,6 @@ fn one_and_two_threads_give_bit_identical_results() {
     };
     assert_eq!(bits(&a), bits(&b));
     assert_eq!(a.reach.to_bits(), b.reach.to_bits());
-    let _ = OFFSETS;
 }
 
 #[test]

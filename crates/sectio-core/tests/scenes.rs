@@ -165,6 +165,12 @@ fn actions_must_refer_to_a_blade_and_do_one_thing() {
         ))
         .is_ok()
     );
+    let e = parse(&with(
+        "at = 0.1\nblade = \"knife\"\na = [0, 0, 0]\nb = [0, 0, 0]\nd = [0, 1, 0]",
+    ))
+    .expect_err("degenerate reposition");
+    assert_eq!(e.field, "actions[0].a");
+    assert!(e.to_string().contains("coincide"), "{e}");
 }
 
 #[test]

@@ -10,7 +10,7 @@ use clap::Args;
 use glam::Vec3;
 use sectio_core::bench::{PEER_STEP, peer_setup};
 use sectio_core::blade::Blade;
-use sectio_core::cut::{BladeStep, CutAlgorithm, cut};
+use sectio_core::cut::{CutAlgorithm, advance_and_cut};
 use sectio_core::pieces::PieceTracker;
 use sectio_core::{Lattice, State, Stepper};
 use serde::Serialize;
@@ -180,18 +180,9 @@ fn bench_cut(args: &BenchArgs, threads: usize) -> CliResult {
         let mut times = Vec::new();
         let (mut cut_total, mut analysed) = (0u64, 0u64);
         while blade.travel() < total {
-            let (from, to) = blade.advance(blade.step());
+            let ds = blade.step();
             let t = Instant::now();
-            let r = cut(
-                &lattice,
-                &mut state,
-                BladeStep {
-                    blade: &blade,
-                    from,
-                    to,
-                },
-                alg,
-            );
+            let r = advance_and_cut(&lattice, &mut state, &mut blade, ds, alg);
             times.push(t.elapsed().as_secs_f64() * 1e3);
             cut_total += r.springs_cut;
             analysed += r.particles_analysed;

@@ -33,6 +33,8 @@ pub struct Summary {
     pub cuts: CutTotals,
     /// Why the run stopped early, if it did.
     pub error: Option<String>,
+    /// Scripted actions that could not be carried out.
+    pub action_errors: Vec<String>,
 }
 
 impl Summary {
@@ -55,6 +57,7 @@ impl Summary {
             cut_algorithm: sim.cut_algorithm.name(),
             cuts: sim.totals,
             error,
+            action_errors: sim.action_errors.clone(),
         }
     }
 }
@@ -115,7 +118,6 @@ pub fn write_vtu(path: &Path, sim: &Simulation) -> std::io::Result<()> {
     let mut xml = format!(
         "<?xml version=\"1.0\"?>\n<VTKFile type=\"UnstructuredGrid\" version=\"1.0\" byte_order=\"LittleEndian\" header_type=\"UInt64\">\n<UnstructuredGrid>\n<Piece NumberOfPoints=\"{n}\" NumberOfCells=\"{cells}\">\n"
     );
-    ap.xml.clear();
     ap.array(
         "Float32",
         "velocity",
