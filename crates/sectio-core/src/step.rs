@@ -3,8 +3,8 @@
 //! # Stages, in order (one *integration*; a step is `substeps` of them)
 //!
 //! 1. `accumulate_springs`: Hooke force k·(L − L₀) plus damping c·((v_j − v_i)·dir) along
-//!    each alive spring, gathered by each particle from its 24 neighbours (no atomics, no
-//!    scatter: every particle writes only itself).
+//!    each alive spring, evaluated once per spring and added to both ends (Newton's third
+//!    law).
 //! 2. `integrate`: gravity, air drag −drag·(v − wind), external forces; then the paper's
 //!    scheme or symplectic Euler ([`Integrator`]); pinned particles keep their place.
 //! 3. `collide_walls`: a particle past a wall is put back on it; its normal velocity is
@@ -17,10 +17,20 @@
 //! The state is struct-of-arrays and z is the contiguous axis, so for a row of particles
 //! (ix, iy) and one spring direction b the neighbours form another contiguous run shifted
 //! by a constant: stage 1 is, per bit, a straight loop over two runs of the same length
-//! which LLVM turns into SIMD (16 lanes with AVX-512). The three stages run per row while
-//! the row is in L1 cache, reading the front buffer and writing the back buffer (Jacobi
-//! style), which is what makes the result independent of the order rows are processed
-//! in: bit-identical for any number of threads.
+//! which LLVM turns into SIMD.
+//!
+//! Each spring is evaluated once, from the end with the even bit, whose offset always
+//! points to a later row ((+1, ·, ·), (0, +1, ·), (0, 0, +1), +2 on one axis). The square
+//! root and the division are most of the cost, so this halves it (measured: 25 → 34 M
+//! particle-steps/s on one core at 100³, against gathering all 24 springs per particle).
+//! Work is split into chunks of whole x-slabs. A chunk walks its slabs in order with the
+//! forces of three slabs in a ring: the springs of slab s finish slab s's forces and
+//! start those of s + 1 and s + 2, so slab s is integrated and written out (to the back
+//! buffer: Jacobi style) as soon as its springs are done, while it is still in cache. A
+//! chunk first evaluates the springs of the two slabs before it, keeping only what they
+//! push into its own slabs. Every particle thus receives its terms in the same order
+//! (slabs, rows, bits ascending) whatever the chunking, so the result is bit-identical
+//! for any number of threads.
 //!
 //! The same pass records, per row, the bounds of the new positions, the longest alive
 //! spring and the largest displacement; from these the cut finds the rows near the blade
@@ -127,25 +137,6 @@ impl Motion {
     }
 }
 
-/// Per-row scratch: force and longest-spring accumulators.
-struct RowScratch {
-    fx: Vec<f32>,
-    fy: Vec<f32>,
-    fz: Vec<f32>,
-    longest: Vec<f32>,
-}
-
-impl RowScratch {
-    fn new(n: usize) -> Self {
-        RowScratch {
-            fx: vec![0.0; n],
-            fy: vec![0.0; n],
-            fz: vec![0.0; n],
-            longest: vec![0.0; n],
-        }
-    }
-}
-
 /// A particle that needs more than the plain update: pinned, or pushed by a force.
 #[derive(Clone, Copy, Debug)]
 struct Special {
@@ -216,48 +207,51 @@ impl Stepper {
         state: &State,
         specials: &[Special],
     ) {
-        let nz = lattice.row_len();
-        let dims = lattice.dims;
+        let [nx, ny, nz] = lattice.dims;
+        let slab = ny * nz;
+        // Chunks of whole slabs; each recomputes the springs of the two slabs before it.
+        // Two chunks per thread balance the load while keeping that overhead small. The
+        // chunking does not change the result (see the module docs).
+        let chunks = (2 * rayon::current_num_threads()).clamp(1, nx);
+        let chunk_slabs = nx.div_ceil(chunks);
+        let len = chunk_slabs * slab;
         let np = &mut self.next_pos;
         let nv = &mut self.next_vel;
-        let rows = (
-            np.x.par_chunks_mut(nz),
-            np.y.par_chunks_mut(nz),
-            np.z.par_chunks_mut(nz),
-            nv.x.par_chunks_mut(nz),
-            nv.y.par_chunks_mut(nz),
-            nv.z.par_chunks_mut(nz),
+        let parts = (
+            np.x.par_chunks_mut(len),
+            np.y.par_chunks_mut(len),
+            np.z.par_chunks_mut(len),
+            nv.x.par_chunks_mut(len),
+            nv.y.par_chunks_mut(len),
+            nv.z.par_chunks_mut(len),
         );
-        rows.into_par_iter()
+        let stats: Vec<Vec<RowStats>> = parts
+            .into_par_iter()
             .enumerate()
-            .with_min_len(4)
-            .map_init(
-                || RowScratch::new(nz),
-                |scratch, (row, (x, y, z, vx, vy, vz))| {
-                    let out = RowOut {
-                        x,
-                        y,
-                        z,
-                        vx,
-                        vy,
-                        vz,
-                    };
-                    let base = row * nz;
-                    let lo = specials.partition_point(|s| s.particle < base);
-                    let hi = specials.partition_point(|s| s.particle < base + nz);
-                    step_row(
-                        dims,
-                        row,
-                        table,
-                        motion,
-                        state,
-                        out,
-                        scratch,
-                        &specials[lo..hi],
-                    )
-                },
-            )
-            .collect_into_vec(&mut self.stats);
+            .map(|(c, (x, y, z, vx, vy, vz))| {
+                let out = RowOut {
+                    x,
+                    y,
+                    z,
+                    vx,
+                    vy,
+                    vz,
+                };
+                let first = c * chunk_slabs;
+                let last = (first + chunk_slabs).min(nx);
+                integrate_slabs(
+                    lattice.dims,
+                    first..last,
+                    table,
+                    motion,
+                    state,
+                    out,
+                    specials,
+                )
+            })
+            .collect();
+        self.stats.clear();
+        self.stats.extend(stats.into_iter().flatten());
     }
 }
 
@@ -298,38 +292,213 @@ struct RowOut<'a> {
     vz: &'a mut [f32],
 }
 
-#[allow(clippy::too_many_arguments)]
-fn step_row(
+/// Spring forces on three consecutive slabs (ix = s, s + 1, s + 2, in slots s mod 3, …):
+/// while the springs of slab s are evaluated, slab s's forces get their last terms and
+/// slabs s + 1 and s + 2 their first.
+struct SlabForces {
+    slab: usize,
+    f: [Vec<f32>; 3],
+    /// One run's spring forces, before they are added to both ends.
+    run: [Vec<f32>; 3],
+    /// One run's spring lengths (0 for dead springs).
+    length: Vec<f32>,
+    /// Longest alive spring starting in each row of the current slab.
+    row_longest: Vec<f32>,
+    /// Normal impulses of the wall stage, per axis, for one row.
+    impulse: [Vec<f32>; 3],
+}
+
+impl SlabForces {
+    fn new(ny: usize, nz: usize) -> Self {
+        let slab = ny * nz;
+        SlabForces {
+            slab,
+            f: std::array::from_fn(|_| vec![0.0; 3 * slab]),
+            run: std::array::from_fn(|_| vec![0.0; nz]),
+            length: vec![0.0; nz],
+            row_longest: vec![0.0; ny],
+            impulse: std::array::from_fn(|_| vec![0.0; nz]),
+        }
+    }
+
+    /// Range of slab `s`'s slot holding `count` forces from `offset` within the slab.
+    fn at(&self, s: usize, offset: usize, count: usize) -> std::ops::Range<usize> {
+        let start = (s % 3) * self.slab + offset;
+        start..start + count
+    }
+}
+
+/// The springs with an even bit: each spring once, every one pointing to a later row.
+const EVEN_BITS: [usize; 12] = [0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22];
+
+/// Stages 1-3 for the slabs `slabs` (ix range), writing the back buffer `out` which covers
+/// exactly those slabs. Returns the stats of their rows, in order.
+fn integrate_slabs(
     dims: [usize; 3],
-    row: usize,
+    slabs: std::ops::Range<usize>,
     table: &SpringTable,
     motion: &Motion,
     state: &State,
-    mut out: RowOut<'_>,
-    scratch: &mut RowScratch,
+    out: RowOut<'_>,
     specials: &[Special],
+) -> Vec<RowStats> {
+    let [_, ny, nz] = dims;
+    let mut w = SlabForces::new(ny, nz);
+    let mut stats = Vec::with_capacity(slabs.len() * ny);
+    for s in slabs.start.saturating_sub(2)..slabs.end {
+        accumulate_springs(dims, s, table, state, &mut w);
+        if s >= slabs.start {
+            for iy in 0..ny {
+                let row = s * ny + iy;
+                let local = (s - slabs.start) * w.slab + iy * nz;
+                let row_out = RowOut {
+                    x: &mut out.x[local..local + nz],
+                    y: &mut out.y[local..local + nz],
+                    z: &mut out.z[local..local + nz],
+                    vx: &mut out.vx[local..local + nz],
+                    vy: &mut out.vy[local..local + nz],
+                    vz: &mut out.vz[local..local + nz],
+                };
+                let base = row * nz;
+                let lo = specials.partition_point(|p| p.particle < base);
+                let hi = specials.partition_point(|p| p.particle < base + nz);
+                stats.push(finish_row(
+                    row,
+                    iy,
+                    nz,
+                    motion,
+                    state,
+                    row_out,
+                    &mut w,
+                    &specials[lo..hi],
+                    s,
+                ));
+            }
+        }
+        // Slab s is finished; its slot is reused for slab s + 3.
+        let slot = w.at(s, 0, w.slab);
+        for f in &mut w.f {
+            f[slot.clone()].fill(0.0);
+        }
+    }
+    stats
+}
+
+/// Stage 1 for one slab: every spring with an even bit that starts in slab `s`, added to
+/// both of its ends.
+fn accumulate_springs(
+    dims: [usize; 3],
+    s: usize,
+    table: &SpringTable,
+    state: &State,
+    w: &mut SlabForces,
+) {
+    let [nx, ny, nz] = dims.map(|d| d as i32);
+    let (pos, vel) = (&state.pos, &state.vel);
+    w.row_longest.fill(0.0);
+    for iy in 0..ny {
+        let base = (s as i32 * ny + iy) as usize * nz as usize;
+        w.length.fill(0.0);
+        for b in EVEN_BITS {
+            let [ox, oy, oz] = OFFSETS[b];
+            let (jx, jy) = (s as i32 + ox, iy + oy);
+            if jx >= nx || jy < 0 || jy >= ny {
+                continue;
+            }
+            // The run of particles whose neighbour through b is inside the row's z range.
+            let lo = (-oz).max(0) as usize;
+            let hi = (nz - oz.max(0)).max(0) as usize;
+            if lo >= hi {
+                continue;
+            }
+            let n = hi - lo;
+            let i = base + lo..base + hi;
+            let j0 = (i.start as isize + table.index_offset[b]) as usize;
+            let j = j0..j0 + n;
+            let run = SpringRun {
+                xi: [&pos.x[i.clone()], &pos.y[i.clone()], &pos.z[i.clone()]],
+                vi: [&vel.x[i.clone()], &vel.y[i.clone()], &vel.z[i.clone()]],
+                xj: [&pos.x[j.clone()], &pos.y[j.clone()], &pos.z[j.clone()]],
+                vj: [&vel.x[j.clone()], &vel.y[j.clone()], &vel.z[j]],
+                alive: &state.alive[i],
+            };
+            let [rx, ry, rz] = &mut w.run;
+            spring_run(
+                &run,
+                b as u32,
+                (table.stiffness[b], table.damping[b], table.rest[b]),
+                [&mut rx[..n], &mut ry[..n], &mut rz[..n]],
+                &mut w.length[lo..hi],
+            );
+            let own = w.at(s, iy as usize * nz as usize + lo, n);
+            let other = w.at(jx as usize, (jy * nz + lo as i32 + oz) as usize, n);
+            for (f, r) in w.f.iter_mut().zip(&w.run) {
+                add(&mut f[own.clone()], &r[..n]);
+                subtract(&mut f[other.clone()], &r[..n]);
+            }
+        }
+        w.row_longest[iy as usize] = w.length.iter().copied().fold(0.0, f32::max);
+    }
+}
+
+fn add(into: &mut [f32], v: &[f32]) {
+    for (a, b) in into.iter_mut().zip(v) {
+        *a += *b;
+    }
+}
+
+fn subtract(into: &mut [f32], v: &[f32]) {
+    for (a, b) in into.iter_mut().zip(v) {
+        *a -= *b;
+    }
+}
+
+/// Stages 2 and 3 for one row whose spring forces are complete.
+#[allow(clippy::too_many_arguments)]
+fn finish_row(
+    row: usize,
+    iy: usize,
+    nz: usize,
+    motion: &Motion,
+    state: &State,
+    mut out: RowOut<'_>,
+    w: &mut SlabForces,
+    specials: &[Special],
+    s: usize,
 ) -> RowStats {
-    let nz = dims[2];
     let base = row * nz;
-    accumulate_springs(dims, row, table, state, scratch);
-    for s in specials {
-        let k = s.particle - base;
-        scratch.fx[k] += s.force.x;
-        scratch.fy[k] += s.force.y;
-        scratch.fz[k] += s.force.z;
+    let forces = w.at(s, iy * nz, nz);
+    for p in specials {
+        let k = forces.start + p.particle - base;
+        w.f[0][k] += p.force.x;
+        w.f[1][k] += p.force.y;
+        w.f[2][k] += p.force.z;
     }
     let r = base..base + nz;
     let (pos, vel) = (&state.pos, &state.vel);
+    let [fx, fy, fz] = &w.f;
     let axes = [
-        (&pos.x, &vel.x, &scratch.fx, &mut *out.x, &mut *out.vx),
-        (&pos.y, &vel.y, &scratch.fy, &mut *out.y, &mut *out.vy),
-        (&pos.z, &vel.z, &scratch.fz, &mut *out.z, &mut *out.vz),
+        (
+            &pos.x,
+            &vel.x,
+            &fx[forces.clone()],
+            &mut *out.x,
+            &mut *out.vx,
+        ),
+        (
+            &pos.y,
+            &vel.y,
+            &fy[forces.clone()],
+            &mut *out.y,
+            &mut *out.vy,
+        ),
+        (&pos.z, &vel.z, &fz[forces], &mut *out.z, &mut *out.vz),
     ];
     for (axis, (x, v, f, x1, v1)) in axes.into_iter().enumerate() {
         integrate_axis(motion, axis, &x[r.clone()], &v[r.clone()], f, x1, v1);
     }
-    for s in specials.iter().filter(|s| s.pinned) {
-        let (k, i) = (s.particle - base, s.particle);
+    for p in specials.iter().filter(|p| p.pinned) {
+        let (k, i) = (p.particle - base, p.particle);
         out.x[k] = pos.x[i];
         out.y[k] = pos.y[i];
         out.z[k] = pos.z[i];
@@ -337,67 +506,12 @@ fn step_row(
         out.vy[k] = 0.0;
         out.vz[k] = 0.0;
     }
-    collide_walls(motion, &mut out, scratch);
+    collide_walls(motion, &mut out, &mut w.impulse);
     row_stats(
         &out,
         [&pos.x[r.clone()], &pos.y[r.clone()], &pos.z[r]],
-        &scratch.longest,
+        w.row_longest[iy],
     )
-}
-
-/// Stage 1 for one row: spring forces into `scratch.f*`, longest alive spring per particle
-/// into `scratch.longest`.
-fn accumulate_springs(
-    dims: [usize; 3],
-    row: usize,
-    table: &SpringTable,
-    state: &State,
-    scratch: &mut RowScratch,
-) {
-    let [nx, ny, nz] = dims.map(|d| d as i32);
-    let (ix, iy) = (row as i32 / ny, row as i32 % ny);
-    let base = row * nz as usize;
-    scratch.fx.fill(0.0);
-    scratch.fy.fill(0.0);
-    scratch.fz.fill(0.0);
-    scratch.longest.fill(0.0);
-    let (pos, vel) = (&state.pos, &state.vel);
-    for (b, [ox, oy, oz]) in OFFSETS.iter().copied().enumerate() {
-        let (jx, jy) = (ix + ox, iy + oy);
-        if jx < 0 || jx >= nx || jy < 0 || jy >= ny {
-            continue;
-        }
-        // The run of particles whose neighbour through b is inside the row's z range.
-        let lo = (-oz).max(0) as usize;
-        let hi = (nz - oz.max(0)).max(0) as usize;
-        if lo >= hi {
-            continue;
-        }
-        let i = base + lo..base + hi;
-        let j0 = (i.start as isize + table.index_offset[b]) as usize;
-        let j = j0..j0 + (hi - lo);
-        let run = SpringRun {
-            xi: [&pos.x[i.clone()], &pos.y[i.clone()], &pos.z[i.clone()]],
-            vi: [&vel.x[i.clone()], &vel.y[i.clone()], &vel.z[i.clone()]],
-            xj: [&pos.x[j.clone()], &pos.y[j.clone()], &pos.z[j.clone()]],
-            vj: [&vel.x[j.clone()], &vel.y[j.clone()], &vel.z[j]],
-            alive: &state.alive[i],
-        };
-        let f = [
-            &mut scratch.fx[lo..hi],
-            &mut scratch.fy[lo..hi],
-            &mut scratch.fz[lo..hi],
-        ];
-        spring_run(
-            &run,
-            b as u32,
-            table.stiffness[b],
-            table.damping[b],
-            table.rest[b],
-            f,
-            &mut scratch.longest[lo..hi],
-        );
-    }
 }
 
 /// Two runs of particles of equal length: `i` and its neighbours `j` through one bit.
@@ -409,17 +523,16 @@ struct SpringRun<'a> {
     alive: &'a [u32],
 }
 
-/// The innermost loop: one spring direction over a run. Written branch-free over equal
-/// length slices so that it vectorizes.
+/// The innermost loop: the force on `i` of each spring of one direction over a run
+/// (the force on `j` is its negation), and the spring's length if it is alive. Written
+/// branch-free over equal length slices so that it vectorizes.
 #[inline(always)]
 fn spring_run(
     r: &SpringRun<'_>,
     bit: u32,
-    k: f32,
-    c: f32,
-    rest: f32,
+    (k, c, rest): (f32, f32, f32),
     f: [&mut [f32]; 3],
-    longest: &mut [f32],
+    length: &mut [f32],
 ) {
     let n = r.alive.len();
     let [xi, yi, zi] = r.xi.map(|a| &a[..n]);
@@ -427,7 +540,7 @@ fn spring_run(
     let [xj, yj, zj] = r.xj.map(|a| &a[..n]);
     let [vxj, vyj, vzj] = r.vj.map(|a| &a[..n]);
     let [fx, fy, fz] = f;
-    let (fx, fy, fz, longest) = (&mut fx[..n], &mut fy[..n], &mut fz[..n], &mut longest[..n]);
+    let (fx, fy, fz, length) = (&mut fx[..n], &mut fy[..n], &mut fz[..n], &mut length[..n]);
     for t in 0..n {
         let dx = xj[t] - xi[t];
         let dy = yj[t] - yi[t];
@@ -437,10 +550,10 @@ fn spring_run(
         let inv = if alive && len > 0.0 { 1.0 / len } else { 0.0 };
         let closing = (vxj[t] - vxi[t]) * dx + (vyj[t] - vyi[t]) * dy + (vzj[t] - vzi[t]) * dz;
         let along = (k * (len - rest) + c * (closing * inv)) * inv;
-        fx[t] += along * dx;
-        fy[t] += along * dy;
-        fz[t] += along * dz;
-        longest[t] = longest[t].max(if alive { len } else { 0.0 });
+        fx[t] = along * dx;
+        fy[t] = along * dy;
+        fz[t] = along * dz;
+        length[t] = length[t].max(if alive { len } else { 0.0 });
     }
 }
 
@@ -484,33 +597,15 @@ fn integrate_axis(
 }
 
 /// Stage 3 for one row: clamp into the room, reflect the normal velocity, then friction.
-fn collide_walls(m: &Motion, out: &mut RowOut<'_>, scratch: &mut RowScratch) {
+fn collide_walls(m: &Motion, out: &mut RowOut<'_>, impulse: &mut [Vec<f32>; 3]) {
     let e = m.restitution;
-    // The fx/fy/fz scratch is free now: reuse it for the normal impulse (per unit mass) of
-    // each axis' bounce.
+    let [ix, iy, iz] = impulse;
     let axes = [
-        (
-            &mut *out.x,
-            &mut *out.vx,
-            &mut scratch.fx,
-            m.room.min.x,
-            m.room.max.x,
-        ),
-        (
-            &mut *out.y,
-            &mut *out.vy,
-            &mut scratch.fy,
-            m.room.min.y,
-            m.room.max.y,
-        ),
-        (
-            &mut *out.z,
-            &mut *out.vz,
-            &mut scratch.fz,
-            m.room.min.z,
-            m.room.max.z,
-        ),
+        (&mut *out.x, &mut *out.vx, ix, m.room.min.x, m.room.max.x),
+        (&mut *out.y, &mut *out.vy, iy, m.room.min.y, m.room.max.y),
+        (&mut *out.z, &mut *out.vz, iz, m.room.min.z, m.room.max.z),
     ];
+    // Normal impulse (per unit mass) of each axis' bounce, for the friction below.
     for (x, v, impulse, lo, hi) in axes {
         let n = x.len();
         let (v, impulse) = (&mut v[..n], &mut impulse[..n]);
@@ -525,7 +620,7 @@ fn collide_walls(m: &Motion, out: &mut RowOut<'_>, scratch: &mut RowScratch) {
     if m.friction > 0.0 {
         let n = out.x.len();
         let (vx, vy, vz) = (&mut out.vx[..n], &mut out.vy[..n], &mut out.vz[..n]);
-        let imp = [&scratch.fx[..n], &scratch.fy[..n], &scratch.fz[..n]];
+        let imp = impulse.each_ref().map(|v| &v[..n]);
         friction(m.friction, imp[0], &mut *vy, &mut *vz);
         friction(m.friction, imp[1], &mut *vx, &mut *vz);
         friction(m.friction, imp[2], &mut *vx, &mut *vy);
@@ -551,7 +646,7 @@ fn friction(mu: f32, impulse: &[f32], a: &mut [f32], b: &mut [f32]) {
     }
 }
 
-fn row_stats(out: &RowOut<'_>, old: [&[f32]; 3], longest: &[f32]) -> RowStats {
+fn row_stats(out: &RowOut<'_>, old: [&[f32]; 3], longest: f32) -> RowStats {
     let n = out.x.len();
     let mut min = Vec3::splat(f32::INFINITY);
     let mut max = Vec3::splat(f32::NEG_INFINITY);
@@ -570,7 +665,7 @@ fn row_stats(out: &RowOut<'_>, old: [&[f32]; 3], longest: &[f32]) -> RowStats {
     }
     RowStats {
         bounds: RowBounds { min, max },
-        longest_spring: longest.iter().copied().fold(0.0, f32::max),
+        longest_spring: longest,
         largest_move: moved2.sqrt(),
         finite,
     }

@@ -378,7 +378,7 @@ fn blow_up_is_reported_not_hidden() {
 }
 
 #[test]
-fn one_and_two_threads_give_bit_identical_results() {
+fn any_number_of_threads_gives_bit_identical_results() {
     let (lattice, params, state0) = sectio_core::bench::peer_setup(12, 3);
     let run = |threads: usize| {
         let pool = rayon::ThreadPoolBuilder::new()
@@ -396,7 +396,8 @@ fn one_and_two_threads_give_bit_identical_results() {
             state
         })
     };
-    let (a, b) = (run(1), run(2));
+    // 1, 2 and 3 threads split the 12 slabs into 2, 4 and 6 chunks.
+    let (a, b, c) = (run(1), run(2), run(3));
     let bits = |s: &State| -> Vec<u32> {
         [&s.pos.x, &s.pos.y, &s.pos.z, &s.vel.x, &s.vel.y, &s.vel.z]
             .iter()
@@ -404,6 +405,7 @@ fn one_and_two_threads_give_bit_identical_results() {
             .collect()
     };
     assert_eq!(bits(&a), bits(&b));
+    assert_eq!(bits(&a), bits(&c));
     assert_eq!(a.reach.to_bits(), b.reach.to_bits());
 }
 

@@ -1,0 +1,105 @@
+//! The vectorized, chunked step against a plain per-particle reference written here in
+//! f64: gather the 24 springs, add gravity and drag, symplectic Euler, clamp and reflect at
+//! the walls. They must agree to float32 rounding.
+
+use glam::DVec3;
+use sectio_core::lattice::kind_of_bit;
+use sectio_core::{Lattice, Params, State, Stepper};
+
+fn reference_step(lattice: &Lattice, p: &Params, s: &State) -> (Vec<DVec3>, Vec<DVec3>) {
+    let h = f64::from(p.solver.h());
+    let m = f64::from(p.particle_mass);
+    let (lo, hi) = (p.world.room.min.as_dvec3(), p.world.room.max.as_dvec3());
+    let e = f64::from(p.world.restitution);
+    let mut xs = Vec::new();
+    let mut vs = Vec::new();
+    for i in 0..lattice.len() {
+        let (xi, vi) = (s.pos.get(i).as_dvec3(), s.vel.get(i).as_dvec3());
+        let mut f = DVec3::ZERO;
+        for b in 0..24 {
+            if s.alive[i] & (1 << b) == 0 {
+                continue;
+            }
+            let j = lattice
+                .neighbour(i, b)
+                .expect("alive springs have both ends");
+            let (xj, vj) = (s.pos.get(j).as_dvec3(), s.vel.get(j).as_dvec3());
+            let d = xj - xi;
+            let len = d.length();
+            let dir = d / len;
+            let sp = p.material.of_kind(kind_of_bit(b));
+            let rest = f64::from(lattice.rest_length(b));
+            f += (f64::from(sp.stiffness) * (len - rest)
+                + f64::from(sp.damping) * (vj - vi).dot(dir))
+                * dir;
+        }
+        let a = f / m + p.world.gravity.as_dvec3()
+            - f64::from(p.world.drag) / m * (vi - p.world.wind.as_dvec3());
+        let mut v = vi + a * h;
+        let mut x = xi + v * h;
+        for k in 0..3 {
+            if x[k] < lo[k] {
+                x[k] = lo[k];
+                if v[k] < 0.0 {
+                    v[k] *= -e;
+                }
+            } else if x[k] > hi[k] {
+                x[k] = hi[k];
+                if v[k] > 0.0 {
+                    v[k] *= -e;
+                }
+            }
+        }
+        xs.push(x);
+        vs.push(v);
+    }
+    (xs, vs)
+}
+
+#[test]
+fn the_step_matches_a_plain_reference() {
+    // The peers' model: jittered, moving, partly cut, every wall hit.
+    let (lattice, params, state) = sectio_core::bench::peer_setup(11, 4);
+    for threads in [1, 2, 3] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("pool");
+        let mut s = state.clone();
+        let mut stepper = Stepper::new();
+        for _ in 0..20 {
+            let (x_ref, v_ref) = reference_step(&lattice, &params, &s);
+            pool.install(|| stepper.step(&lattice, &params, &mut s, &[]))
+                .expect("finite");
+            let (lo, hi) = (
+                params.world.room.min.as_dvec3(),
+                params.world.room.max.as_dvec3(),
+            );
+            let mut compared = 0;
+            for i in 0..lattice.len() {
+                let dx = (s.pos.get(i).as_dvec3() - x_ref[i]).length();
+                assert!(dx < 1e-6, "particle {i}: position off by {dx}");
+                // On a wall, one rounding can decide whether a slow particle bounces.
+                let on_wall = (0..3).any(|k| {
+                    (x_ref[i][k] - lo[k]).abs() < 1e-6 || (x_ref[i][k] - hi[k]).abs() < 1e-6
+                });
+                if !on_wall {
+                    let dv = (s.vel.get(i).as_dvec3() - v_ref[i]).length();
+                    assert!(
+                        dv < 1e-4 * (1.0 + v_ref[i].length()),
+                        "particle {i}: velocity off by {dv}: {:?} vs {:?}, x {:?} vs {:?}",
+                        s.vel.get(i),
+                        v_ref[i],
+                        s.pos.get(i),
+                        x_ref[i]
+                    );
+                    compared += 1;
+                }
+            }
+            assert!(
+                compared > lattice.len() / 4,
+                "only {compared} particles away from the walls"
+            );
+        }
+    }
+}
