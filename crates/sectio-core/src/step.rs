@@ -300,8 +300,6 @@ struct SlabForces {
     f: [Vec<f32>; 3],
     /// One run's spring forces, before they are added to both ends.
     run: [Vec<f32>; 3],
-    /// One run's spring lengths (0 for dead springs).
-    length: Vec<f32>,
     /// Longest alive spring starting in each row of the current slab.
     row_longest: Vec<f32>,
     /// Normal impulses of the wall stage, per axis, for one row.
@@ -315,7 +313,6 @@ impl SlabForces {
             slab,
             f: std::array::from_fn(|_| vec![0.0; 3 * slab]),
             run: std::array::from_fn(|_| vec![0.0; nz]),
-            length: vec![0.0; nz],
             row_longest: vec![0.0; ny],
             impulse: std::array::from_fn(|_| vec![0.0; nz]),
         }
@@ -398,7 +395,8 @@ fn accumulate_springs(
     w.row_longest.fill(0.0);
     for iy in 0..ny {
         let base = (s as i32 * ny + iy) as usize * nz as usize;
-        w.length.fill(0.0);
+        // Bits of the longest length: non-negative floats order like their bits.
+        let mut row_longest = 0u32;
         for b in EVEN_BITS {
             let [ox, oy, oz] = OFFSETS[b];
             let (jx, jy) = (s as i32 + ox, iy + oy);
@@ -423,13 +421,13 @@ fn accumulate_springs(
                 alive: &state.alive[i],
             };
             let [rx, ry, rz] = &mut w.run;
-            spring_run(
+            let longest = spring_run(
                 &run,
                 b as u32,
                 (table.stiffness[b], table.damping[b], table.rest[b]),
                 [&mut rx[..n], &mut ry[..n], &mut rz[..n]],
-                &mut w.length[lo..hi],
             );
+            row_longest = row_longest.max(longest);
             let own = w.at(s, iy as usize * nz as usize + lo, n);
             let other = w.at(jx as usize, (jy * nz + lo as i32 + oz) as usize, n);
             for (f, r) in w.f.iter_mut().zip(&w.run) {
@@ -437,7 +435,7 @@ fn accumulate_springs(
                 subtract(&mut f[other.clone()], &r[..n]);
             }
         }
-        w.row_longest[iy as usize] = w.length.iter().copied().fold(0.0, f32::max);
+        w.row_longest[iy as usize] = f32::from_bits(row_longest);
     }
 }
 
@@ -524,23 +522,24 @@ struct SpringRun<'a> {
 }
 
 /// The innermost loop: the force on `i` of each spring of one direction over a run
-/// (the force on `j` is its negation), and the spring's length if it is alive. Written
-/// branch-free over equal length slices so that it vectorizes.
+/// (the force on `j` is its negation); returns the bits of the longest alive spring
+/// (non-negative floats order like their bits, and an integer maximum vectorizes).
+/// Written branch-free over equal length slices so that it vectorizes.
 #[inline(always)]
 fn spring_run(
     r: &SpringRun<'_>,
     bit: u32,
     (k, c, rest): (f32, f32, f32),
     f: [&mut [f32]; 3],
-    length: &mut [f32],
-) {
+) -> u32 {
     let n = r.alive.len();
     let [xi, yi, zi] = r.xi.map(|a| &a[..n]);
     let [vxi, vyi, vzi] = r.vi.map(|a| &a[..n]);
     let [xj, yj, zj] = r.xj.map(|a| &a[..n]);
     let [vxj, vyj, vzj] = r.vj.map(|a| &a[..n]);
     let [fx, fy, fz] = f;
-    let (fx, fy, fz, length) = (&mut fx[..n], &mut fy[..n], &mut fz[..n], &mut length[..n]);
+    let (fx, fy, fz) = (&mut fx[..n], &mut fy[..n], &mut fz[..n]);
+    let mut longest = 0u32;
     for t in 0..n {
         let dx = xj[t] - xi[t];
         let dy = yj[t] - yi[t];
@@ -553,8 +552,9 @@ fn spring_run(
         fx[t] = along * dx;
         fy[t] = along * dy;
         fz[t] = along * dz;
-        length[t] = length[t].max(if alive { len } else { 0.0 });
+        longest = longest.max(if alive { len.to_bits() } else { 0 });
     }
+    longest
 }
 
 /// Stage 2 for one axis of one row (the axes are independent).
@@ -646,27 +646,55 @@ fn friction(mu: f32, impulse: &[f32], a: &mut [f32], b: &mut [f32]) {
     }
 }
 
+/// Bounds, largest move and finiteness of a row, written so that the reductions vectorize:
+/// minima and maxima over eight lanes, integer maxima and ORs on the bits of
+/// non-negative floats.
 fn row_stats(out: &RowOut<'_>, old: [&[f32]; 3], longest: f32) -> RowStats {
     let n = out.x.len();
-    let mut min = Vec3::splat(f32::INFINITY);
-    let mut max = Vec3::splat(f32::NEG_INFINITY);
-    let mut moved2 = 0.0f32;
-    let mut finite = true;
+    let (x, y, z) = (&out.x[..n], &out.y[..n], &out.z[..n]);
+    let (vx, vy, vz) = (&out.vx[..n], &out.vy[..n], &out.vz[..n]);
+    let [ox, oy, oz] = old.map(|a| &a[..n]);
+    const EXPONENT: u32 = 0x7f80_0000; // all ones: infinite or NaN
+    let non_finite = |v: f32| u32::from(v.to_bits() & EXPONENT == EXPONENT);
+    let (mut moved2, mut bad) = (0u32, 0u32);
     for t in 0..n {
-        let p = Vec3::new(out.x[t], out.y[t], out.z[t]);
-        min = min.min(p);
-        max = max.max(p);
-        let d = p - Vec3::new(old[0][t], old[1][t], old[2][t]);
-        moved2 = moved2.max(d.length_squared());
-        finite &= out.vx[t].is_finite()
-            && out.vy[t].is_finite()
-            && out.vz[t].is_finite()
-            && d.is_finite();
+        let (dx, dy, dz) = (x[t] - ox[t], y[t] - oy[t], z[t] - oz[t]);
+        let d2 = dx * dx + dy * dy + dz * dz;
+        moved2 = moved2.max(d2.to_bits());
+        bad |= non_finite(d2) | non_finite(vx[t]) | non_finite(vy[t]) | non_finite(vz[t]);
     }
+    let (lo_x, hi_x) = min_max(x);
+    let (lo_y, hi_y) = min_max(y);
+    let (lo_z, hi_z) = min_max(z);
     RowStats {
-        bounds: RowBounds { min, max },
+        bounds: RowBounds {
+            min: Vec3::new(lo_x, lo_y, lo_z),
+            max: Vec3::new(hi_x, hi_y, hi_z),
+        },
         longest_spring: longest,
-        largest_move: moved2.sqrt(),
-        finite,
+        largest_move: f32::from_bits(moved2).sqrt(),
+        finite: bad == 0,
     }
+}
+
+/// Smallest and largest value, eight lanes at a time.
+fn min_max(v: &[f32]) -> (f32, f32) {
+    const L: usize = 8;
+    let mut lo = [f32::INFINITY; L];
+    let mut hi = [f32::NEG_INFINITY; L];
+    let chunks = v.chunks_exact(L);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for l in 0..L {
+            lo[l] = lo[l].min(c[l]);
+            hi[l] = hi[l].max(c[l]);
+        }
+    }
+    let fold = |init: f32, lanes: &[f32], f: fn(f32, f32) -> f32| {
+        lanes.iter().chain(rest).copied().fold(init, f)
+    };
+    (
+        fold(f32::INFINITY, &lo, f32::min),
+        fold(f32::NEG_INFINITY, &hi, f32::max),
+    )
 }
