@@ -14,15 +14,18 @@
 //!
 //! # Method and decisions
 //!
-//! The state is struct-of-arrays and z is the contiguous axis, so for a row of particles
-//! (ix, iy) and one spring direction b the neighbours form another contiguous run shifted
-//! by a constant: stage 1 is, per bit, a straight loop over two runs of the same length
-//! which LLVM turns into SIMD.
+//! The state is struct-of-arrays and an x-slab (all iy, iz) is contiguous, so for one
+//! spring direction b the neighbours of a slab's particles form another contiguous run
+//! shifted by a constant: stage 1 is, per bit, one straight loop over two runs as long as
+//! the slab, which LLVM turns into SIMD with no scalar tails worth counting. Pairs that
+//! wrap across a row's end are not neighbours; their alive bit is never set, so they add
+//! exactly zero.
 //!
 //! Each spring is evaluated once, from the end with the even bit, whose offset always
 //! points to a later row ((+1, ·, ·), (0, +1, ·), (0, 0, +1), +2 on one axis). The square
-//! root and the division are most of the cost, so this halves it (measured: 25 → 34 M
-//! particle-steps/s on one core at 100³, against gathering all 24 springs per particle).
+//! root and the division are most of the cost, so this halves it (measured with `sectio
+//! bench --threads 1` at 100³: 25 M particle-steps/s gathering all 24 springs per
+//! particle, 34 M evaluating each once).
 //! Work is split into chunks of whole x-slabs. A chunk walks its slabs in order with the
 //! forces of three slabs in a ring: the springs of slab s finish slab s's forces and
 //! start those of s + 1 and s + 2, so slab s is integrated and written out (to the back
@@ -298,10 +301,10 @@ struct RowOut<'a> {
 struct SlabForces {
     slab: usize,
     f: [Vec<f32>; 3],
-    /// One run's spring forces, before they are added to both ends.
+    /// One slab-long run's spring forces, before they are added to both ends.
     run: [Vec<f32>; 3],
-    /// Longest alive spring starting in each row of the current slab.
-    row_longest: Vec<f32>,
+    /// Longest alive spring starting in the current slab.
+    slab_longest: f32,
     /// Normal impulses of the wall stage, per axis, for one row.
     impulse: [Vec<f32>; 3],
 }
@@ -312,8 +315,8 @@ impl SlabForces {
         SlabForces {
             slab,
             f: std::array::from_fn(|_| vec![0.0; 3 * slab]),
-            run: std::array::from_fn(|_| vec![0.0; nz]),
-            row_longest: vec![0.0; ny],
+            run: std::array::from_fn(|_| vec![0.0; slab]),
+            slab_longest: 0.0,
             impulse: std::array::from_fn(|_| vec![0.0; nz]),
         }
     }
@@ -390,53 +393,52 @@ fn accumulate_springs(
     state: &State,
     w: &mut SlabForces,
 ) {
-    let [nx, ny, nz] = dims.map(|d| d as i32);
+    let nx = dims[0];
+    let slab = w.slab as isize;
+    let base = s * w.slab;
     let (pos, vel) = (&state.pos, &state.vel);
-    w.row_longest.fill(0.0);
-    for iy in 0..ny {
-        let base = (s as i32 * ny + iy) as usize * nz as usize;
-        // Bits of the longest length: non-negative floats order like their bits.
-        let mut row_longest = 0u32;
-        for b in EVEN_BITS {
-            let [ox, oy, oz] = OFFSETS[b];
-            let (jx, jy) = (s as i32 + ox, iy + oy);
-            if jx >= nx || jy < 0 || jy >= ny {
-                continue;
-            }
-            // The run of particles whose neighbour through b is inside the row's z range.
-            let lo = (-oz).max(0) as usize;
-            let hi = (nz - oz.max(0)).max(0) as usize;
-            if lo >= hi {
-                continue;
-            }
-            let n = hi - lo;
-            let i = base + lo..base + hi;
-            let j0 = (i.start as isize + table.index_offset[b]) as usize;
-            let j = j0..j0 + n;
-            let run = SpringRun {
-                xi: [&pos.x[i.clone()], &pos.y[i.clone()], &pos.z[i.clone()]],
-                vi: [&vel.x[i.clone()], &vel.y[i.clone()], &vel.z[i.clone()]],
-                xj: [&pos.x[j.clone()], &pos.y[j.clone()], &pos.z[j.clone()]],
-                vj: [&vel.x[j.clone()], &vel.y[j.clone()], &vel.z[j]],
-                alive: &state.alive[i],
-            };
-            let [rx, ry, rz] = &mut w.run;
-            let longest = spring_run(
-                &run,
-                b as u32,
-                (table.stiffness[b], table.damping[b], table.rest[b]),
-                [&mut rx[..n], &mut ry[..n], &mut rz[..n]],
-            );
-            row_longest = row_longest.max(longest);
-            let own = w.at(s, iy as usize * nz as usize + lo, n);
-            let other = w.at(jx as usize, (jy * nz + lo as i32 + oz) as usize, n);
-            for (f, r) in w.f.iter_mut().zip(&w.run) {
-                add(&mut f[own.clone()], &r[..n]);
-                subtract(&mut f[other.clone()], &r[..n]);
-            }
+    // Bits of the longest length: non-negative floats order like their bits.
+    let mut longest = 0u32;
+    for b in EVEN_BITS {
+        let ox = OFFSETS[b][0] as usize;
+        if s + ox >= nx {
+            continue;
         }
-        w.row_longest[iy as usize] = f32::from_bits(row_longest);
+        // One run over the whole slab: the neighbour of slab index q through b is q + shift
+        // in slab s + ox. Pairs that wrap across a row edge are not neighbours, but their
+        // bit is never set, so they add zero.
+        let shift = table.index_offset[b] - (ox * w.slab) as isize;
+        let (lo, hi) = ((-shift).max(0), (slab - shift).min(slab));
+        if lo >= hi {
+            continue;
+        }
+        let (lo, n) = (lo as usize, (hi - lo) as usize);
+        let i = base + lo..base + lo + n;
+        let j0 = (i.start as isize + table.index_offset[b]) as usize;
+        let j = j0..j0 + n;
+        let run = SpringRun {
+            xi: [&pos.x[i.clone()], &pos.y[i.clone()], &pos.z[i.clone()]],
+            vi: [&vel.x[i.clone()], &vel.y[i.clone()], &vel.z[i.clone()]],
+            xj: [&pos.x[j.clone()], &pos.y[j.clone()], &pos.z[j.clone()]],
+            vj: [&vel.x[j.clone()], &vel.y[j.clone()], &vel.z[j]],
+            alive: &state.alive[i],
+        };
+        let [rx, ry, rz] = &mut w.run;
+        let l = spring_run(
+            &run,
+            b as u32,
+            (table.stiffness[b], table.damping[b], table.rest[b]),
+            [&mut rx[..n], &mut ry[..n], &mut rz[..n]],
+        );
+        longest = longest.max(l);
+        let own = w.at(s, lo, n);
+        let other = w.at(s + ox, (lo as isize + shift) as usize, n);
+        for (f, r) in w.f.iter_mut().zip(&w.run) {
+            add(&mut f[own.clone()], &r[..n]);
+            subtract(&mut f[other.clone()], &r[..n]);
+        }
     }
+    w.slab_longest = f32::from_bits(longest);
 }
 
 fn add(into: &mut [f32], v: &[f32]) {
@@ -508,7 +510,7 @@ fn finish_row(
     row_stats(
         &out,
         [&pos.x[r.clone()], &pos.y[r.clone()], &pos.z[r]],
-        w.row_longest[iy],
+        w.slab_longest,
     )
 }
 
