@@ -423,28 +423,24 @@ fn accumulate_springs(
             vj: [&vel.x[j.clone()], &vel.y[j.clone()], &vel.z[j]],
             alive: &state.alive[i],
         };
+        let own = w.at(s, lo, n);
+        let other = w.at(s + ox, (lo as isize + shift) as usize, n);
         let [rx, ry, rz] = &mut w.run;
+        let [fx, fy, fz] = &mut w.f;
         let l = spring_run(
             &run,
             b as u32,
             (table.stiffness[b], table.damping[b], table.rest[b]),
+            [&mut fx[own.clone()], &mut fy[own.clone()], &mut fz[own]],
             [&mut rx[..n], &mut ry[..n], &mut rz[..n]],
         );
         longest = longest.max(l);
-        let own = w.at(s, lo, n);
-        let other = w.at(s + ox, (lo as isize + shift) as usize, n);
+        // A pass of its own: along z (and y) both ends can lie in the same stretch.
         for (f, r) in w.f.iter_mut().zip(&w.run) {
-            add(&mut f[own.clone()], &r[..n]);
             subtract(&mut f[other.clone()], &r[..n]);
         }
     }
     w.slab_longest = f32::from_bits(longest);
-}
-
-fn add(into: &mut [f32], v: &[f32]) {
-    for (a, b) in into.iter_mut().zip(v) {
-        *a += *b;
-    }
 }
 
 fn subtract(into: &mut [f32], v: &[f32]) {
@@ -523,24 +519,26 @@ struct SpringRun<'a> {
     alive: &'a [u32],
 }
 
-/// The innermost loop: the force on `i` of each spring of one direction over a run
-/// (the force on `j` is its negation); returns the bits of the longest alive spring
-/// (non-negative floats order like their bits, and an integer maximum vectorizes).
-/// Written branch-free over equal length slices so that it vectorizes.
+/// The innermost loop: the force on `i` of each spring of one direction over a run, added
+/// to `own` and kept in `run` for the other end (which gets its negation); returns the
+/// bits of the longest alive spring (non-negative floats order like their bits, and an
+/// integer maximum vectorizes). Written branch-free over equal length slices so that it
+/// vectorizes.
 #[inline(always)]
 fn spring_run(
     r: &SpringRun<'_>,
     bit: u32,
     (k, c, rest): (f32, f32, f32),
-    f: [&mut [f32]; 3],
+    own: [&mut [f32]; 3],
+    run: [&mut [f32]; 3],
 ) -> u32 {
     let n = r.alive.len();
     let [xi, yi, zi] = r.xi.map(|a| &a[..n]);
     let [vxi, vyi, vzi] = r.vi.map(|a| &a[..n]);
     let [xj, yj, zj] = r.xj.map(|a| &a[..n]);
     let [vxj, vyj, vzj] = r.vj.map(|a| &a[..n]);
-    let [fx, fy, fz] = f;
-    let (fx, fy, fz) = (&mut fx[..n], &mut fy[..n], &mut fz[..n]);
+    let [fx, fy, fz] = own.map(|a| &mut a[..n]);
+    let [rx, ry, rz] = run.map(|a| &mut a[..n]);
     let mut longest = 0u32;
     for t in 0..n {
         let dx = xj[t] - xi[t];
@@ -551,9 +549,13 @@ fn spring_run(
         let inv = if alive && len > 0.0 { 1.0 / len } else { 0.0 };
         let closing = (vxj[t] - vxi[t]) * dx + (vyj[t] - vyi[t]) * dy + (vzj[t] - vzi[t]) * dz;
         let along = (k * (len - rest) + c * (closing * inv)) * inv;
-        fx[t] = along * dx;
-        fy[t] = along * dy;
-        fz[t] = along * dz;
+        let (gx, gy, gz) = (along * dx, along * dy, along * dz);
+        fx[t] += gx;
+        fy[t] += gy;
+        fz[t] += gz;
+        rx[t] = gx;
+        ry[t] = gy;
+        rz[t] = gz;
         longest = longest.max(if alive { len.to_bits() } else { 0 });
     }
     longest
