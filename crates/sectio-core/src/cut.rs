@@ -72,12 +72,15 @@ impl CutAlgorithm {
 }
 
 /// What one blade step did.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize)]
 pub struct CutReport {
     /// Springs broken by this step.
     pub springs_cut: u64,
     /// Particles whose springs were tested.
     pub particles_analysed: u64,
+    /// The broken springs, each once as (lower particle, higher particle), in order.
+    #[serde(skip)]
+    pub broken: Vec<(u32, u32)>,
 }
 
 /// One blade step: the blade and the travel interval it covered.
@@ -192,12 +195,13 @@ fn cut_brute(lattice: &Lattice, state: &mut State, step: BladeStep<'_>) -> CutRe
     let nz = lattice.row_len();
     let offsets: [isize; 24] = std::array::from_fn(|b| lattice.index_offset(b));
     let pos = &state.pos;
-    let bits_cut: u64 = state
+    // Per row: bits cleared, and the broken springs seen from their lower end.
+    let rows: Vec<(u64, Vec<(u32, u32)>)> = state
         .alive
         .par_chunks_mut(nz)
         .enumerate()
         .map(|(row, masks)| {
-            let mut cleared = 0u64;
+            let (mut cleared, mut broken) = (0u64, Vec::new());
             for (k, mask) in masks.iter_mut().enumerate() {
                 let i = row * nz + k;
                 let fi = step.blade.frame(pos.get(i));
@@ -210,17 +214,26 @@ fn cut_brute(lattice: &Lattice, state: &mut State, step: BladeStep<'_>) -> CutRe
                     if step.paper_cuts(fi, step.blade.frame(pos.get(j))) {
                         m &= !(1 << b);
                         cleared += 1;
+                        if i < j {
+                            broken.push((i as u32, j as u32));
+                        }
                     }
                 }
                 *mask = m;
             }
-            cleared
+            (cleared, broken)
         })
-        .sum();
-    CutReport {
-        springs_cut: bits_cut / 2,
+        .collect();
+    let mut report = CutReport {
         particles_analysed: state.len() as u64,
+        ..CutReport::default()
+    };
+    for (cleared, broken) in rows {
+        report.springs_cut += cleared;
+        report.broken.extend(broken);
     }
+    report.springs_cut /= 2;
+    report
 }
 
 /// A spring found broken: particle, neighbour, bit.
@@ -281,6 +294,7 @@ fn cut_bounded(
                 state.alive[i] &= !(1 << b);
                 state.alive[j] &= !(1 << (b ^ 1));
                 report.springs_cut += 1;
+                report.broken.push((i.min(j) as u32, i.max(j) as u32));
             }
         }
     }

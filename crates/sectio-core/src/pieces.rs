@@ -7,8 +7,11 @@
 //! particles joined along z, linking the larger root under the smaller, with path halving; the root of a component is its lowest
 //! particle index. Cuts only remove springs, so a piece can only split: each new component
 //! lies inside one old piece. The largest component of an old piece keeps its id (ties: the
-//! lower root), the others get fresh ids in order of their lowest particle. The tracker
-//! recomputes only after a blade step that broke a spring.
+//! lower root), the others get fresh ids in order of their lowest particle. That recount
+//! takes tens of milliseconds at 1M particles, too slow to follow every blade step, so
+//! after a blade step the tracker instead searches from the ends of each broken spring
+//! ([`PieceTracker::after_cut`]): microseconds while the blade is inside the body, a
+//! search or a recount only on the step where a piece comes off.
 //!
 //! Metrics compare a piece with its own rest shape (the grid): centroid shift, rotation of
 //! the best rigid alignment and the RMS distance left after it (Horn's closed form with
@@ -97,6 +100,106 @@ pub struct Piece {
 pub struct PieceTracker {
     next_id: u32,
     pieces: Vec<Piece>,
+    search: Search,
+}
+
+/// Scratch of the two-sided searches: a visit stamp per particle and two queues.
+#[derive(Clone, Debug, Default)]
+struct Search {
+    mark: Vec<u32>,
+    stamp: u32,
+    from_a: Vec<u32>,
+    from_b: Vec<u32>,
+}
+
+/// How a two-sided search ended.
+enum Verdict {
+    /// The two ends are still connected.
+    Joined,
+    /// The side in this queue was explored completely: it is a piece of its own.
+    Apart(Side),
+    /// The search used up its budget.
+    GaveUp,
+}
+
+enum Side {
+    A,
+    B,
+}
+
+impl Search {
+    /// Breadth-first searches from `a` and from `b` over alive springs, one particle of
+    /// each in turn, until they meet or one of them runs out of particles. Expands at most
+    /// `budget` particles; `budget` is decreased by what was used.
+    fn run(
+        &mut self,
+        lattice: &Lattice,
+        alive: &[u32],
+        a: u32,
+        b: u32,
+        budget: &mut usize,
+    ) -> Verdict {
+        if self.mark.len() != alive.len() || self.stamp > u32::MAX - 2 {
+            self.mark = vec![0; alive.len()];
+            self.stamp = 0;
+        }
+        self.stamp += 2;
+        let (sa, sb) = (self.stamp - 1, self.stamp);
+        self.from_a.clear();
+        self.from_b.clear();
+        self.from_a.push(a);
+        self.from_b.push(b);
+        self.mark[a as usize] = sa;
+        self.mark[b as usize] = sb;
+        let (mut ha, mut hb) = (0usize, 0usize);
+        loop {
+            if ha == self.from_a.len() {
+                return Verdict::Apart(Side::A);
+            }
+            if hb == self.from_b.len() {
+                return Verdict::Apart(Side::B);
+            }
+            if *budget < 2 {
+                return Verdict::GaveUp;
+            }
+            *budget -= 2;
+            let (u, v) = (self.from_a[ha], self.from_b[hb]);
+            ha += 1;
+            hb += 1;
+            if expand(lattice, alive, u, sa, sb, &mut self.mark, &mut self.from_a)
+                || expand(lattice, alive, v, sb, sa, &mut self.mark, &mut self.from_b)
+            {
+                return Verdict::Joined;
+            }
+        }
+    }
+}
+
+/// Visit the alive neighbours of `u` for the search stamped `own`; true if one of them
+/// was already reached by the search stamped `other`.
+fn expand(
+    lattice: &Lattice,
+    alive: &[u32],
+    u: u32,
+    own: u32,
+    other: u32,
+    mark: &mut [u32],
+    queue: &mut Vec<u32>,
+) -> bool {
+    let mut bits = alive[u as usize];
+    while bits != 0 {
+        let b = bits.trailing_zeros() as usize;
+        bits &= bits - 1;
+        let v = (u as isize + lattice.index_offset(b)) as usize;
+        if mark[v] == other {
+            return true;
+        }
+        if mark[v] != own {
+            mark[v] = own;
+            queue.push(v as u32);
+        }
+    }
+    false
 }
 
 impl PieceTracker {
@@ -117,6 +220,7 @@ impl PieceTracker {
         PieceTracker {
             next_id: pieces.len() as u32,
             pieces,
+            search: Search::default(),
         }
     }
 
@@ -131,7 +235,65 @@ impl PieceTracker {
         self.pieces.len()
     }
 
-    /// Recompute after springs were cut; returns true if a piece split.
+    /// Follow the springs one blade step broke (each as (lower, higher) particle); returns
+    /// true if a piece split.
+    ///
+    /// For each broken spring whose ends are still in one piece, two searches start from
+    /// its ends: while the blade is inside the body they meet a few springs away, around
+    /// the edge; when a piece comes off, the search on its side runs out first, having
+    /// visited exactly the new piece (never the larger side), which takes a fresh id. A
+    /// step whose searches would visit more than an eighth of the lattice falls back to
+    /// [`PieceTracker::update`], so the cost is bounded by a recount.
+    pub fn after_cut(
+        &mut self,
+        lattice: &Lattice,
+        state: &mut State,
+        broken: &[(u32, u32)],
+    ) -> bool {
+        self.follow(lattice, state, broken, (lattice.len() / 8).max(4096))
+    }
+
+    fn follow(
+        &mut self,
+        lattice: &Lattice,
+        state: &mut State,
+        broken: &[(u32, u32)],
+        mut budget: usize,
+    ) -> bool {
+        let mut split = false;
+        for &(a, b) in broken {
+            if state.piece[a as usize] != state.piece[b as usize] {
+                continue;
+            }
+            match self.search.run(lattice, &state.alive, a, b, &mut budget) {
+                Verdict::Joined => {}
+                Verdict::GaveUp => return self.update(lattice, state) || split,
+                Verdict::Apart(side) => {
+                    let part = match side {
+                        Side::A => &self.search.from_a,
+                        Side::B => &self.search.from_b,
+                    };
+                    let old = state.piece[part[0] as usize];
+                    let id = self.next_id;
+                    self.next_id += 1;
+                    for &p in part {
+                        state.piece[p as usize] = id;
+                    }
+                    if let Some(o) = self.pieces.iter_mut().find(|p| p.id == old) {
+                        o.particles -= part.len() as u64;
+                    }
+                    self.pieces.push(Piece {
+                        id,
+                        particles: part.len() as u64,
+                    });
+                    split = true;
+                }
+            }
+        }
+        split
+    }
+
+    /// Recompute from scratch (after springs were cut); returns true if a piece split.
     pub fn update(&mut self, lattice: &Lattice, state: &mut State) -> bool {
         let roots = component_roots(lattice, &state.alive);
         // Components by root, with their size and the old piece they came from.
@@ -462,11 +624,11 @@ mod component_tests {
     use crate::bench::SplitMix64;
     use glam::Vec3;
 
-    /// Plain union-find over every spring, for comparison.
+    /// Labels by relaxation over every spring: slow and obviously right.
     fn reference(lattice: &Lattice, alive: &[u32]) -> Vec<u32> {
         let n = lattice.len();
         let mut label: Vec<u32> = (0..n as u32).collect();
-        // Relax to the minimum label until nothing changes: slow and obviously right.
+        // Relax to the minimum label until nothing changes.
         loop {
             let mut changed = false;
             for i in 0..n {
@@ -508,6 +670,63 @@ mod component_tests {
                 reference(&lattice, &state.alive),
                 "seed {seed}"
             );
+        }
+    }
+}
+
+#[cfg(test)]
+mod incremental_tests {
+    use super::*;
+    use crate::bench::SplitMix64;
+    use glam::Vec3;
+
+    /// The same partition, whatever the ids.
+    fn same_partition(a: &[u32], b: &[u32]) -> bool {
+        let mut ab: HashMap<u32, u32> = HashMap::new();
+        let mut ba: HashMap<u32, u32> = HashMap::new();
+        a.iter()
+            .zip(b)
+            .all(|(&x, &y)| *ab.entry(x).or_insert(y) == y && *ba.entry(y).or_insert(x) == x)
+    }
+
+    #[test]
+    fn following_cuts_gives_the_same_pieces_as_a_recount() {
+        let lattice = Lattice::new([6, 5, 7], 0.1, Vec3::ZERO);
+        for seed in 0..40 {
+            let mut state = State::at_rest(&lattice);
+            let mut tracker = PieceTracker::new(&lattice, &mut state);
+            let mut rng = SplitMix64(seed);
+            // Cut in batches, like blade steps, then compare with a fresh labelling.
+            for _ in 0..30 {
+                let mut broken = Vec::new();
+                for _ in 0..(rng.next_u64() % 60) {
+                    let i = (rng.next_u64() % lattice.len() as u64) as usize;
+                    let b = (rng.next_u64() % 24) as usize;
+                    if let Some(j) = lattice.neighbour(i, b)
+                        && state.alive[i] & (1 << b) != 0
+                    {
+                        state.alive[i] &= !(1 << b);
+                        state.alive[j] &= !(1 << (b ^ 1));
+                        broken.push((i.min(j) as u32, i.max(j) as u32));
+                    }
+                }
+                // Small budgets exercise the fall-back to a recount.
+                let budget = if seed % 2 == 0 {
+                    1 << 20
+                } else {
+                    8 + (rng.next_u64() % 200) as usize
+                };
+                tracker.follow(&lattice, &mut state, &broken, budget);
+                let mut fresh = state.clone();
+                let recount = PieceTracker::new(&lattice, &mut fresh);
+                assert!(same_partition(&state.piece, &fresh.piece), "seed {seed}");
+                assert_eq!(tracker.count(), recount.count(), "seed {seed}");
+                let mut sizes: Vec<u64> = tracker.pieces().iter().map(|p| p.particles).collect();
+                let mut expected: Vec<u64> = recount.pieces().iter().map(|p| p.particles).collect();
+                sizes.sort_unstable();
+                expected.sort_unstable();
+                assert_eq!(sizes, expected, "seed {seed}");
+            }
         }
     }
 }

@@ -244,8 +244,8 @@ impl Simulation {
         self.totals.blade_steps += 1;
         if report.springs_cut > 0 {
             self.totals.springs_cut += report.springs_cut;
-            let (lattice, state, pieces) = (&self.lattice, &mut self.state, &mut self.pieces);
-            Self::run(&self.pool, || pieces.update(lattice, state));
+            self.pieces
+                .after_cut(&self.lattice, &mut self.state, &report.broken);
         }
         report
     }
@@ -262,6 +262,7 @@ impl Simulation {
             let r = self.blade_move_once(blade, d);
             total.springs_cut += r.springs_cut;
             total.particles_analysed += r.particles_analysed;
+            total.broken.extend(r.broken);
         }
         Ok(total)
     }

@@ -61,6 +61,10 @@ struct CutBench {
     max_ms: f64,
     springs_cut: u64,
     mean_particles_analysed: f64,
+    /// Following the pieces after each blade step (`PieceTracker::after_cut`).
+    pieces_median_ms: f64,
+    pieces_max_ms: f64,
+    pieces: usize,
 }
 
 #[derive(Serialize)]
@@ -72,9 +76,8 @@ struct CutBenchAll {
     algorithms: Vec<CutBench>,
     brute_over_bounding_volume: f64,
     brute_over_swept: f64,
-    /// Recomputing the pieces after the stroke (what follows every cutting blade step).
-    pieces_ms: f64,
-    pieces: usize,
+    /// Recounting the pieces from scratch after the stroke, for comparison.
+    recount_ms: f64,
 }
 
 pub fn bench(args: &BenchArgs) -> CliResult {
@@ -176,14 +179,18 @@ fn bench_cut(args: &BenchArgs, threads: usize) -> CliResult {
     let mut last = fresh.clone();
     for alg in CutAlgorithm::ALL {
         let mut state = fresh.clone();
+        let mut tracker = PieceTracker::new(&lattice, &mut state);
         let mut blade = template;
-        let mut times = Vec::new();
+        let (mut times, mut piece_times) = (Vec::new(), Vec::new());
         let (mut cut_total, mut analysed) = (0u64, 0u64);
         while blade.travel() < total {
             let ds = blade.step();
             let t = Instant::now();
             let r = advance_and_cut(&lattice, &mut state, &mut blade, ds, alg);
             times.push(t.elapsed().as_secs_f64() * 1e3);
+            let t = Instant::now();
+            tracker.after_cut(&lattice, &mut state, &r.broken);
+            piece_times.push(t.elapsed().as_secs_f64() * 1e3);
             cut_total += r.springs_cut;
             analysed += r.particles_analysed;
         }
@@ -195,16 +202,18 @@ fn bench_cut(args: &BenchArgs, threads: usize) -> CliResult {
             max_ms: times.iter().copied().fold(0.0, f64::max),
             springs_cut: cut_total,
             mean_particles_analysed: analysed as f64 / times.len() as f64,
+            pieces_median_ms: median(&piece_times),
+            pieces_max_ms: piece_times.iter().copied().fold(0.0, f64::max),
+            pieces: tracker.count(),
         });
         last = state;
     }
-    let mut piece_times = Vec::new();
-    let mut pieces = 0;
+    let mut recount = Vec::new();
     for _ in 0..3 {
         let mut state = last.clone();
         let t = Instant::now();
-        pieces = PieceTracker::new(&lattice, &mut state).count();
-        piece_times.push(t.elapsed().as_secs_f64() * 1e3);
+        PieceTracker::new(&lattice, &mut state);
+        recount.push(t.elapsed().as_secs_f64() * 1e3);
     }
     let r = CutBenchAll {
         bench: "cut",
@@ -214,8 +223,7 @@ fn bench_cut(args: &BenchArgs, threads: usize) -> CliResult {
         brute_over_bounding_volume: results[0].median_ms / results[1].median_ms,
         brute_over_swept: results[0].median_ms / results[2].median_ms,
         algorithms: results,
-        pieces_ms: median(&piece_times),
-        pieces,
+        recount_ms: median(&recount),
     };
     if args.json {
         println!("{}", serde_json::to_string(&r)?);
@@ -236,14 +244,14 @@ fn bench_cut(args: &BenchArgs, threads: usize) -> CliResult {
                 a.mean_particles_analysed,
                 100.0 * a.mean_particles_analysed / r.particles as f64
             );
+            println!(
+                "  {:<16} pieces followed after each step: median {:.3} ms, max {:.1} ms; {} pieces",
+                "", a.pieces_median_ms, a.pieces_max_ms, a.pieces
+            );
         }
         println!(
-            "  brute / bounding-volume = {:.1}×, brute / swept = {:.1}×",
-            r.brute_over_bounding_volume, r.brute_over_swept
-        );
-        println!(
-            "  pieces after the cut: {} in {:.1} ms (union-find over all alive springs)",
-            r.pieces, r.pieces_ms
+            "  brute / bounding-volume = {:.1}×, brute / swept = {:.1}×; recounting the pieces from scratch: {:.1} ms",
+            r.brute_over_bounding_volume, r.brute_over_swept, r.recount_ms
         );
     }
     Ok(ExitCode::SUCCESS)
