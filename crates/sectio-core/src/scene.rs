@@ -501,7 +501,8 @@ impl Scene {
             solver,
         };
         let pinned = pins(&o.pin, ctx, &lattice)?;
-        let blades = blades(&raw.blades, ctx, &lattice)?;
+        let mut blades = blades(&raw.blades, ctx, &lattice)?;
+        implicit_preset_blades(&raw.actions, ctx, &lattice, &mut blades)?;
         let actions = actions(&raw.actions, ctx, &blades)?;
         let out = &raw.output;
         let output = OutputSettings {
@@ -837,6 +838,35 @@ fn blades(
         });
     }
     Ok(out)
+}
+
+/// The blade presets an action may name without the scene declaring them.
+const BLADE_PRESETS: [&str; 1] = ["above-diagonal"];
+
+/// An action may name a blade preset the scene does not declare, as in
+/// `[[actions]] at = 0.5, blade = "above-diagonal", cut = 0.3`: the preset is added with
+/// the default width (2p) and Δs (p/4).
+fn implicit_preset_blades(
+    actions: &[RawAction],
+    ctx: &Ctx<'_>,
+    lattice: &Lattice,
+    blades: &mut Vec<NamedBlade>,
+) -> Result<(), SceneError> {
+    for (k, ra) in actions.iter().enumerate() {
+        if blades.iter().any(|b| b.name == ra.blade) || !BLADE_PRESETS.contains(&ra.blade.as_str())
+        {
+            continue;
+        }
+        let (a, b, d) = above_diagonal(lattice);
+        let p = lattice.step;
+        let blade = Blade::new(a, b, d, 2.0 * p, 0.25 * p)
+            .map_err(|e| ctx.err(&format!("actions[{k}].blade"), e.to_string()))?;
+        blades.push(NamedBlade {
+            name: ra.blade.clone(),
+            blade,
+        });
+    }
+    Ok(())
 }
 
 fn actions(

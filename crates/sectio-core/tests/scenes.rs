@@ -174,6 +174,18 @@ fn actions_must_refer_to_a_blade_and_do_one_thing() {
 }
 
 #[test]
+fn an_action_may_name_a_blade_preset_without_declaring_it() {
+    let scene = parse(
+        "[object]\nsize = [0.2, 0.1, 0.1]\nstep = 0.05\n\n[[actions]]\nat = 0.5\nblade = \"above-diagonal\"\ncut = 0.3\n",
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(scene.blades.len(), 1);
+    assert_eq!(scene.blades[0].name, "above-diagonal");
+    assert_eq!(scene.blades[0].blade.width(), 0.1);
+    assert_eq!(scene.actions.len(), 1);
+}
+
+#[test]
 fn garbage_never_panics() {
     let samples = [
         "",
