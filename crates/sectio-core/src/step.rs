@@ -25,7 +25,8 @@
 //! points to a later row ((+1, ·, ·), (0, +1, ·), (0, 0, +1), +2 on one axis). The square
 //! root and the division are most of the cost, so this halves it (measured with `sectio
 //! bench --threads 1` at 100³: 25 M particle-steps/s gathering all 24 springs per
-//! particle, 34 M evaluating each once).
+//! particle, 34 M evaluating each once, 43 M with slab-long runs and the own end added
+//! inside the spring loop).
 //! Work is split into chunks of whole x-slabs. A chunk walks its slabs in order with the
 //! forces of three slabs in a ring: the springs of slab s finish slab s's forces and
 //! start those of s + 1 and s + 2, so slab s is integrated and written out (to the back
