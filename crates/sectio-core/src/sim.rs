@@ -64,9 +64,12 @@ struct Stroke {
     wait: u32,
 }
 
-/// The next blade step of a move with `remaining` still to go: at most Δs, same sign.
+/// The next blade step of a move with `remaining` still to go: Δs, with the sign of the
+/// move, or what is left. A leftover below 10⁻⁴·Δs is rounding (0.1 m is not ten steps of
+/// 0.01 m in f32) and goes with this step rather than making a step of its own.
 fn next_blade_step(remaining: f32, ds: f32) -> f32 {
-    remaining.signum() * remaining.abs().min(ds)
+    let left = remaining.abs();
+    remaining.signum() * if left <= ds * (1.0 + 1e-4) { left } else { ds }
 }
 
 /// Errors of the blade API.

@@ -1,0 +1,102 @@
+//! The blade API that scripted actions and the viewer share, on a running simulation:
+//! strokes forward cut, strokes back and repositioning never do, Δs is checked, re-aiming
+//! changes the direction, and scripted strokes advance one Δs per `every` steps.
+
+use glam::Vec3;
+use sectio_core::scene::Scene;
+use sectio_core::sim::SimError;
+
+const SCENE: &str = r#"
+[object]
+size = [0.2, 0.1, 0.1]
+step = 0.025
+
+[world]
+gravity = [0.0, 0.0, 0.0]
+
+[[blades]]
+name = "knife"
+a = [-0.2, 0.15, 0.0]
+b = [0.2, 0.15, 0.0]
+d = [0.0, 0.5, 0.0]
+width = 0.05
+step = 0.01
+"#;
+
+fn scene(extra: &str) -> Scene {
+    Scene::parse(
+        &format!("{SCENE}{extra}"),
+        std::path::Path::new("api.toml"),
+        "api",
+    )
+    .unwrap_or_else(|e| panic!("{e}"))
+}
+
+#[test]
+fn forward_cuts_backward_and_repositioning_do_not() {
+    let mut sim = scene("").simulation(Some(1)).expect("pool");
+    let before = sim.spring_counts().total();
+    // Back up, move somewhere else and come back: nothing is cut.
+    assert_eq!(sim.move_blade(0, -0.1).expect("blade 0").springs_cut, 0);
+    sim.reposition_blade(
+        0,
+        Vec3::new(-0.2, 0.5, 0.0),
+        Vec3::new(0.2, 0.5, 0.0),
+        Vec3::new(0.0, 1.0, 0.0),
+    )
+    .expect("valid");
+    assert_eq!(sim.spring_counts().total(), before);
+    // The edge lies along x in the plane z = 0, above the box, and moves down: a stroke
+    // through the whole height splits the box in two.
+    let report = sim.move_blade(0, 0.6).expect("blade 0");
+    assert!(report.springs_cut > 0);
+    assert_eq!(sim.spring_counts().total(), before - report.springs_cut);
+    assert_eq!(sim.pieces().len(), 2);
+    // Steps of at most Δs: 0.6 m at Δs = 0.01 m.
+    assert_eq!(sim.totals.blade_steps, 10 + 60);
+}
+
+#[test]
+fn the_step_is_checked_and_aim_turns_the_blade() {
+    let mut sim = scene("").simulation(Some(1)).expect("pool");
+    assert!(
+        matches!(sim.set_blade_step(0, 0.05), Err(SimError::Blade(_))),
+        "Δs = w is refused"
+    );
+    assert!(matches!(
+        sim.set_blade_step(0, -0.01),
+        Err(SimError::Blade(_))
+    ));
+    assert!(sim.set_blade_step(0, 0.02).is_ok());
+    assert!(matches!(
+        sim.move_blade(3, 0.1),
+        Err(SimError::NoBlade(3, 1))
+    ));
+    // A D on the edge's line gives no direction and is refused; a D beside the edge turns
+    // the blade to point at it.
+    assert!(sim.aim_blade(0, Vec3::new(1.0, 0.15, 0.0)).is_err());
+    sim.aim_blade(0, Vec3::new(0.0, 0.15, 1.0))
+        .expect("valid aim");
+    assert!((sim.blades[0].blade.direction() - Vec3::Z).length() < 1e-6);
+}
+
+#[test]
+fn scripted_strokes_take_one_blade_step_every_k_steps() {
+    let mut sim = scene("\n[[actions]]\nat = 0.0\nblade = \"knife\"\ncut = 0.3\nevery = 3\n")
+        .simulation(Some(1))
+        .expect("pool");
+    for _ in 0..30 {
+        sim.step().expect("finite");
+    }
+    // 30 steps, one blade step every 3 starting with the first: 10 blade steps of 0.01 m.
+    assert_eq!(sim.totals.blade_steps, 10);
+    assert!((sim.blades[0].blade.travel() - 0.1).abs() < 1e-6);
+    assert!(sim.stroke_in_progress());
+    for _ in 0..60 {
+        sim.step().expect("finite");
+    }
+    assert!(!sim.stroke_in_progress());
+    assert!((sim.blades[0].blade.travel() - 0.3).abs() < 1e-5);
+    assert_eq!(sim.pieces().len(), 2);
+    assert!(sim.action_errors.is_empty());
+}
