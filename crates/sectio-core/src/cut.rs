@@ -122,7 +122,7 @@ impl BladeStep<'_> {
     /// Start of the travel range the exact test covers: the strip swept in this step and
     /// the blade's own width behind the edge.
     #[inline]
-    fn swept_start(&self) -> f32 {
+    pub fn swept_start(&self) -> f32 {
         self.from.min(self.to - self.blade.width())
     }
 
@@ -136,7 +136,7 @@ impl BladeStep<'_> {
 
     /// Region the tested particles can lie in: the blade rectangle at the step's end
     /// (paper) or the swept area (swept), as a box grown by `reach`.
-    fn query_box(&self, algorithm: CutAlgorithm, reach: f32) -> (Vec3, Vec3) {
+    pub fn query_box(&self, algorithm: CutAlgorithm, reach: f32) -> (Vec3, Vec3) {
         let (from, to) = match algorithm {
             CutAlgorithm::Swept => (self.swept_start(), self.to),
             _ => (self.to - self.blade.width(), self.to),

@@ -2,11 +2,13 @@
 //! and the cut, pieces and their metrics, scene files.
 //!
 //! Data flows one way: scene → [`Lattice`] + [`Params`] → [`State`] → step and cut stages →
-//! pieces, metrics, frames. Nothing here knows about screens or GPUs.
+//! pieces, metrics, frames. Nothing here knows about screens or GPUs: the GPU
+//! backend (`sectio-gpu`) implements the same [`Engine`] contract.
 
 pub mod bench;
 pub mod blade;
 pub mod cut;
+pub mod engine;
 pub mod lattice;
 pub mod params;
 pub mod pieces;
@@ -15,6 +17,7 @@ pub mod sim;
 pub mod state;
 pub mod step;
 
+pub use engine::{Backend, CpuEngine, Engine, EngineError};
 pub use lattice::{Lattice, SpringCounts, SpringKind};
 pub use params::{Integrator, Material, MaterialPreset, Params, Room, Solver, SpringParams, World};
 pub use state::{State, Vec3s};

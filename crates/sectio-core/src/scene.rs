@@ -14,6 +14,7 @@ use serde::Deserialize;
 
 use crate::blade::{Blade, BladeError};
 use crate::cut::CutAlgorithm;
+use crate::engine::Backend;
 use crate::lattice::Lattice;
 use crate::params::{
     Integrator, Material, MaterialPreset, Params, Room, Solver, SpringParams, World,
@@ -118,6 +119,7 @@ struct RawSolver {
     substeps: Option<i64>,
     cut: Option<String>,
     threads: Option<i64>,
+    backend: Option<String>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -174,6 +176,8 @@ pub struct Scene {
     pub actions: Vec<Action>,
     pub cut_algorithm: CutAlgorithm,
     pub threads: Option<usize>,
+    /// Where it runs (`solver.backend`; default auto).
+    pub backend: Backend,
     pub output: OutputSettings,
     /// Name of the material preset, if one was used.
     pub preset: Option<String>,
@@ -490,6 +494,18 @@ impl Scene {
                 )
             })?,
         };
+        let backend = match &raw.solver.backend {
+            None => Backend::default(),
+            Some(s) => Backend::from_name(s).ok_or_else(|| {
+                ctx.err(
+                    "solver.backend",
+                    format!(
+                        "value \"{s}\" is not a backend: allowed {:?}",
+                        Backend::NAMES
+                    ),
+                )
+            })?,
+        };
         let threads = match raw.solver.threads {
             None | Some(0) => None,
             Some(t) => Some(ctx.int("solver.threads", t, 0, 1024)? as usize),
@@ -526,6 +542,7 @@ impl Scene {
             actions,
             cut_algorithm,
             threads,
+            backend,
             output,
             preset,
         })

@@ -8,18 +8,23 @@
 //! 3. strokes in progress advance their blade by one Δs every `every` steps and cut;
 //! 4. pieces are recomputed if a spring broke.
 //!
+//! The step and the cut run on an [`Engine`] (CPU or GPU, see `engine.rs`). With the GPU
+//! engine, `state.pos` and `state.vel` are current only after [`Simulation::sync`]; the
+//! masks, flags and pieces always are.
+//!
 //! The viewer and scripted actions use the same blade API ([`Simulation::move_blade`],
 //! [`Simulation::reposition_blade`], [`Simulation::aim_blade`], [`Simulation::set_blade_step`]).
 
 use glam::Vec3;
 
 use crate::blade::{Blade, BladeError};
-use crate::cut::{CutAlgorithm, CutReport, advance_and_cut};
+use crate::cut::{BladeStep, CutAlgorithm, CutReport};
+use crate::engine::{CpuEngine, Engine, EngineError};
 use crate::lattice::{Lattice, SpringCounts};
 use crate::params::Params;
 use crate::pieces::{Piece, PieceMetrics, PieceTracker, piece_metrics};
 use crate::state::State;
-use crate::step::{BlowUp, ExternalForce, Stepper};
+use crate::step::ExternalForce;
 
 /// A blade with the name scenes and actions refer to it by.
 #[derive(Clone, Debug, PartialEq)]
@@ -79,6 +84,8 @@ pub enum SimError {
     NoBlade(usize, usize),
     #[error(transparent)]
     Blade(#[from] BladeError),
+    #[error(transparent)]
+    Engine(#[from] EngineError),
 }
 
 /// Totals since the start, for summaries.
@@ -102,13 +109,13 @@ pub struct Simulation {
     actions: Vec<Action>,
     next_action: usize,
     strokes: Vec<Stroke>,
-    stepper: Stepper,
+    engine: Box<dyn Engine>,
     pieces: PieceTracker,
     pool: Option<rayon::ThreadPool>,
 }
 
 impl Simulation {
-    /// A simulation on `threads` worker threads (None: one per core).
+    /// A simulation on the CPU engine with `threads` worker threads (None: one per core).
     pub fn new(
         lattice: Lattice,
         params: Params,
@@ -136,10 +143,45 @@ impl Simulation {
             actions,
             next_action: 0,
             strokes: Vec::new(),
-            stepper: Stepper::new(),
+            engine: Box::new(CpuEngine::new(None)?),
             pieces,
             pool,
         })
+    }
+
+    /// Run on another engine from now on; it takes the current state.
+    pub fn with_engine(mut self, mut engine: Box<dyn Engine>) -> Result<Self, EngineError> {
+        self.engine.sync(&mut self.state)?;
+        engine.upload(&self.state)?;
+        self.engine = engine;
+        Ok(self)
+    }
+
+    /// Which backend and device run the step and the cut.
+    pub fn engine_description(&self) -> String {
+        self.engine.describe()
+    }
+
+    /// The alive masks as the engine holds them, if it keeps its own copy (GPU).
+    pub fn device_masks(&mut self) -> Result<Option<Vec<u32>>, EngineError> {
+        self.engine.device_masks()
+    }
+
+    /// Make `state.pos` and `state.vel` current (a read-back with the GPU engine).
+    pub fn sync(&mut self) -> Result<(), EngineError> {
+        self.engine.sync(&mut self.state)
+    }
+
+    /// After editing `state.flags` by hand (pins): tell the engine.
+    pub fn flags_changed(&mut self) -> Result<(), EngineError> {
+        self.engine.upload_flags(&self.state)
+    }
+
+    /// After replacing or editing the state by hand (call [`Simulation::sync`] first
+    /// when only some of it changes): tell the engine and recount the pieces.
+    pub fn state_changed(&mut self) -> Result<(), EngineError> {
+        self.relabel_pieces();
+        self.engine.upload(&self.state)
     }
 
     fn run<R: Send>(pool: &Option<rayon::ThreadPool>, f: impl FnOnce() -> R + Send) -> R {
@@ -150,17 +192,15 @@ impl Simulation {
     }
 
     /// One simulation step (see the module docs for the order).
-    pub fn step(&mut self) -> Result<(), BlowUp> {
-        let (lattice, params, state, external, stepper) = (
+    pub fn step(&mut self) -> Result<(), EngineError> {
+        let (lattice, params, state, external, engine) = (
             &self.lattice,
             &self.params,
             &mut self.state,
             &self.external,
-            &mut self.stepper,
+            &mut self.engine,
         );
-        Self::run(&self.pool, || {
-            stepper.step(lattice, params, state, external)
-        })?;
+        Self::run(&self.pool, || engine.step(lattice, params, state, external))?;
         while self.next_action < self.actions.len()
             && self.actions[self.next_action].at <= self.state.time + 1e-9
         {
@@ -173,8 +213,7 @@ impl Simulation {
                     .push(format!("action at t = {} s: {e}", action.at));
             }
         }
-        self.advance_strokes();
-        Ok(())
+        self.advance_strokes()
     }
 
     fn start_action(&mut self, a: Action) -> Result<(), SimError> {
@@ -200,8 +239,9 @@ impl Simulation {
         Ok(())
     }
 
-    fn advance_strokes(&mut self) {
+    fn advance_strokes(&mut self) -> Result<(), EngineError> {
         let mut strokes = std::mem::take(&mut self.strokes);
+        let mut result = Ok(());
         for s in &mut strokes {
             if s.wait > 0 {
                 s.wait -= 1;
@@ -211,10 +251,14 @@ impl Simulation {
             let ds = self.blades[s.blade].blade.step();
             let d = next_blade_step(s.remaining, ds);
             s.remaining -= d;
-            self.blade_move_once(s.blade, d);
+            if let Err(e) = self.blade_move_once(s.blade, d) {
+                result = Err(e);
+                break;
+            }
         }
         strokes.retain(|s| s.remaining != 0.0);
         self.strokes = strokes;
+        result
     }
 
     /// True while a scripted or started stroke is still moving a blade.
@@ -238,19 +282,24 @@ impl Simulation {
     }
 
     /// One blade step of at most Δs: cuts if `distance > 0`.
-    fn blade_move_once(&mut self, blade: usize, distance: f32) -> CutReport {
+    fn blade_move_once(&mut self, blade: usize, distance: f32) -> Result<CutReport, EngineError> {
         let (lattice, state, alg) = (&self.lattice, &mut self.state, self.cut_algorithm);
         let b = &mut self.blades[blade].blade;
-        let report = Self::run(&self.pool, || {
-            advance_and_cut(lattice, state, b, distance, alg)
-        });
+        let (from, to) = b.advance(distance);
+        let step = BladeStep { blade: b, from, to };
+        let engine = &mut self.engine;
+        let report = if to > from {
+            Self::run(&self.pool, || engine.cut(lattice, state, step, alg))?
+        } else {
+            CutReport::default()
+        };
         self.totals.blade_steps += 1;
         if report.springs_cut > 0 {
             self.totals.springs_cut += report.springs_cut;
             self.pieces
                 .after_cut(&self.lattice, &mut self.state, &report.broken);
         }
-        report
+        Ok(report)
     }
 
     /// Move a blade by `distance` along −d in steps of at most Δs: cuts when positive, only
@@ -262,7 +311,7 @@ impl Simulation {
         while left != 0.0 {
             let d = next_blade_step(left, ds);
             left -= d;
-            let r = self.blade_move_once(blade, d);
+            let r = self.blade_move_once(blade, d)?;
             total.springs_cut += r.springs_cut;
             total.particles_analysed += r.particles_analysed;
             total.broken.extend(r.broken);
@@ -295,8 +344,11 @@ impl Simulation {
         self.pieces.pieces()
     }
 
+    /// Centroid, orientation and shape of every piece (positions as of the last
+    /// [`Simulation::sync`]).
     pub fn piece_metrics(&self) -> Vec<PieceMetrics> {
-        Self::run(&self.pool, || piece_metrics(&self.lattice, &self.state))
+        let (lattice, state) = (&self.lattice, &self.state);
+        Self::run(&self.pool, || piece_metrics(lattice, state))
     }
 
     pub fn spring_counts(&self) -> SpringCounts {

@@ -1,0 +1,188 @@
+//! One contract, two backends: where the physics step and the cut run.
+//!
+//! An [`Engine`] advances a [`State`] and breaks the springs a blade step cuts. The CPU
+//! engine ([`CpuEngine`], here) works on the `State` itself. The GPU engine
+//! (`sectio-gpu`) keeps positions, velocities and masks resident on the device and treats
+//! the `State` as a mirror:
+//!
+//! - the alive masks, flags, piece ids, `time` and `steps` of the mirror are always
+//!   current (the cut reports every broken spring and the engine clears it in the mirror);
+//! - positions and velocities are current only after [`Engine::sync`], which reads them
+//!   back. Nothing is read back per step.
+//!
+//! # Decision: the mirror, not an abstract state handle
+//!
+//! Everything outside the step (pieces, metrics, output, the blade API) already reads a
+//! `State`. Keeping it as the one place the rest of the program looks, with one rule
+//! ("call `sync` before reading positions"), keeps both backends behind the same few
+//! calls, and lets the pieces follow the cut on the CPU from the broken springs alone.
+
+pub use rayon::ThreadPoolBuildError;
+use serde::{Deserialize, Serialize};
+
+use crate::cut::{BladeStep, CutAlgorithm, CutReport, cut};
+use crate::lattice::Lattice;
+use crate::params::Params;
+use crate::state::State;
+use crate::step::{BlowUp, ExternalForce, Stepper};
+
+/// Which backend runs a simulation.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Backend {
+    /// All CPU cores (rayon).
+    Cpu,
+    /// wgpu compute on any adapter, software ones (lavapipe) included.
+    Gpu,
+    /// A hardware GPU adapter if there is one, else the CPU; never a software rasterizer.
+    #[default]
+    Auto,
+}
+
+impl Backend {
+    pub const NAMES: [&'static str; 3] = ["cpu", "gpu", "auto"];
+
+    pub fn from_name(s: &str) -> Option<Self> {
+        match s {
+            "cpu" => Some(Self::Cpu),
+            "gpu" => Some(Self::Gpu),
+            "auto" => Some(Self::Auto),
+            _ => None,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        Self::NAMES[self as usize]
+    }
+}
+
+/// What can go wrong in an engine.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum EngineError {
+    #[error(transparent)]
+    BlowUp(#[from] BlowUp),
+    /// The device failed (lost, out of memory, a validation error).
+    #[error("the GPU failed: {0}")]
+    Device(String),
+}
+
+/// The stepping and cutting contract both backends implement.
+pub trait Engine: Send {
+    /// Which backend and device, for people ("cpu, 2 threads", "gpu: NVIDIA H100 (Vulkan)").
+    fn describe(&self) -> String;
+
+    /// Advance by one step of `params.solver.dt` (all substeps). `state.time` and
+    /// `state.steps` advance; on the CPU everything else does too.
+    fn step(
+        &mut self,
+        lattice: &Lattice,
+        params: &Params,
+        state: &mut State,
+        external: &[ExternalForce],
+    ) -> Result<(), EngineError>;
+
+    /// Break the springs one blade step cuts; the report lists every broken spring and
+    /// `state.alive` has them cleared.
+    fn cut(
+        &mut self,
+        lattice: &Lattice,
+        state: &mut State,
+        step: BladeStep<'_>,
+        algorithm: CutAlgorithm,
+    ) -> Result<CutReport, EngineError>;
+
+    /// Make `state.pos` and `state.vel` current (a read-back on the GPU; nothing on the
+    /// CPU). Reports a blow-up that happened since the last check.
+    fn sync(&mut self, state: &mut State) -> Result<(), EngineError>;
+
+    /// The whole state was replaced or edited by hand (positions, masks, flags): take it.
+    fn upload(&mut self, state: &State) -> Result<(), EngineError>;
+
+    /// Only `state.flags` changed (pins): take them.
+    fn upload_flags(&mut self, state: &State) -> Result<(), EngineError>;
+
+    /// The alive masks as the engine holds them, when it holds its own copy (GPU), for
+    /// checking that the mirror agrees.
+    fn device_masks(&mut self) -> Result<Option<Vec<u32>>, EngineError> {
+        Ok(None)
+    }
+}
+
+/// The CPU backend: [`Stepper`] and [`cut`] on a rayon pool.
+pub struct CpuEngine {
+    stepper: Stepper,
+    pool: Option<rayon::ThreadPool>,
+}
+
+impl CpuEngine {
+    /// On `threads` worker threads (None: rayon's global pool, one per core).
+    pub fn new(threads: Option<usize>) -> Result<Self, rayon::ThreadPoolBuildError> {
+        let pool = match threads {
+            Some(t) => Some(rayon::ThreadPoolBuilder::new().num_threads(t).build()?),
+            None => None,
+        };
+        Ok(CpuEngine {
+            stepper: Stepper::new(),
+            pool,
+        })
+    }
+
+    /// Run `f` on this engine's threads.
+    pub fn install<R: Send>(&self, f: impl FnOnce() -> R + Send) -> R {
+        match &self.pool {
+            Some(p) => p.install(f),
+            None => f(),
+        }
+    }
+
+    pub fn threads(&self) -> usize {
+        self.pool
+            .as_ref()
+            .map_or_else(rayon::current_num_threads, |p| p.current_num_threads())
+    }
+}
+
+impl Engine for CpuEngine {
+    fn describe(&self) -> String {
+        format!("cpu, {} thread(s)", self.threads())
+    }
+
+    fn step(
+        &mut self,
+        lattice: &Lattice,
+        params: &Params,
+        state: &mut State,
+        external: &[ExternalForce],
+    ) -> Result<(), EngineError> {
+        let stepper = &mut self.stepper;
+        let pool = &self.pool;
+        let mut f = || stepper.step(lattice, params, state, external);
+        match pool {
+            Some(p) => p.install(f),
+            None => f(),
+        }
+        .map_err(EngineError::from)
+    }
+
+    fn cut(
+        &mut self,
+        lattice: &Lattice,
+        state: &mut State,
+        step: BladeStep<'_>,
+        algorithm: CutAlgorithm,
+    ) -> Result<CutReport, EngineError> {
+        Ok(self.install(|| cut(lattice, state, step, algorithm)))
+    }
+
+    fn sync(&mut self, _state: &mut State) -> Result<(), EngineError> {
+        Ok(())
+    }
+
+    fn upload(&mut self, _state: &State) -> Result<(), EngineError> {
+        Ok(())
+    }
+
+    fn upload_flags(&mut self, _state: &State) -> Result<(), EngineError> {
+        Ok(())
+    }
+}

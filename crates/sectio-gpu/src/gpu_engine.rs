@@ -1,0 +1,837 @@
+//! The GPU engine: buffers, pipelines, and how steps, cuts and read-backs are encoded.
+//!
+//! # Method
+//!
+//! Positions and velocities live in two pairs of device buffers (front and back); an
+//! integration reads the front pair and writes the back one, and the two swap. Each pair
+//! has its own bind group, so a swap is a different bind group, not a copy. A step is one
+//! compute pass with `substeps` dispatches, preceded by clearing the two per-step stats
+//! words (longest spring, largest move) that bound the cut's reach.
+//!
+//! Steps are recorded into one command encoder and submitted together, every
+//! [`BATCH`] steps or as soon as something needs the results (a cut, a read-back) or
+//! changes what the kernels read (parameters, external forces): nothing is read back per
+//! step. A blow-up is noticed from a sticky flag the step sets, read every
+//! [`CHECK_EVERY`] steps and at every read-back (8 bytes).
+//!
+//! A blade step is one more submission: the prefilter appends candidates, a one-thread
+//! kernel writes the indirect dispatch, the cut kernel tests the candidates' springs (or
+//! every particle's, for brute force) and appends the broken ones; then the count and the
+//! list come back (one read-back, or two when more than [`FIRST_READ`] springs broke),
+//! are sorted the way the CPU lists them, and are cleared in the CPU's mirror of the
+//! masks, from which the pieces follow. If more springs break than the list holds, the
+//! whole mask buffer comes back and is compared with the mirror instead.
+//!
+//! # Decision: pieces on the CPU
+//!
+//! The pieces tracker needs only the broken springs, which have to come back anyway to
+//! tell the user what was cut; its work per blade step is microseconds (see `bench --cut`),
+//! far less than a device round trip. So the GPU cuts, the CPU follows the pieces.
+
+use std::sync::{Arc, Mutex};
+
+use sectio_core::cut::{BladeStep, CutAlgorithm, CutReport};
+use sectio_core::engine::{Engine, EngineError};
+use sectio_core::lattice::Lattice;
+use sectio_core::params::Params;
+use sectio_core::state::{State, flags};
+use sectio_core::step::{BlowUp, ExternalForce};
+
+use crate::GpuError;
+use crate::uniforms::{CUT_WORDS, STEP_WORDS, bytes, cut_words, step_words};
+
+/// Steps recorded before a submission.
+pub const BATCH: u32 = 32;
+/// Steps between two checks of the blow-up flag.
+pub const CHECK_EVERY: u64 = 256;
+/// Broken springs read back with the count; more need a second read-back.
+pub const FIRST_READ: u32 = 16_384;
+const WORKGROUP: u32 = 256;
+const MAX_GROUPS: u32 = 65_535;
+
+/// Device buffers for one lattice size.
+struct Buffers {
+    n: usize,
+    pos: [wgpu::Buffer; 2],
+    vel: [wgpu::Buffer; 2],
+    alive: wgpu::Buffer,
+    flags: wgpu::Buffer,
+    forces: wgpu::Buffer,
+    force_slots: usize,
+    stats: wgpu::Buffer,
+    candidates: wgpu::Buffer,
+    broken: wgpu::Buffer,
+    broken_capacity: u32,
+    indirect: wgpu::Buffer,
+    /// Indexed by the front pair.
+    step_groups: Vec<wgpu::BindGroup>,
+    cut_groups: Vec<wgpu::BindGroup>,
+    indirect_group: Option<wgpu::BindGroup>,
+}
+
+struct Pipelines {
+    step_layout: wgpu::BindGroupLayout,
+    cut_layout: wgpu::BindGroupLayout,
+    indirect_layout: wgpu::BindGroupLayout,
+    integrate: wgpu::ComputePipeline,
+    prefilter: wgpu::ComputePipeline,
+    prepare: wgpu::ComputePipeline,
+    cut: wgpu::ComputePipeline,
+}
+
+/// The GPU backend of [`Engine`]; see the module docs.
+pub struct GpuEngine {
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    adapter: wgpu::AdapterInfo,
+    pipelines: Pipelines,
+    step_params: wgpu::Buffer,
+    cut_params: wgpu::Buffer,
+    buffers: Option<Buffers>,
+    /// Which position/velocity pair is current.
+    front: usize,
+    pending: Option<wgpu::CommandEncoder>,
+    pending_steps: u32,
+    last_step_words: Vec<u32>,
+    /// The flag words as on the device: pinned bit, force slot.
+    device_flags: Vec<u32>,
+    /// Particles that have a force slot, in slot order, and their forces.
+    forced: Vec<(u32, glam::Vec3)>,
+    steps_since_check: u64,
+    errors: Arc<Mutex<Vec<String>>>,
+}
+
+fn storage(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Storage { read_only },
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    }
+}
+
+fn uniform(binding: u32) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Uniform,
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    }
+}
+
+fn entry(binding: u32, buffer: &wgpu::Buffer) -> wgpu::BindGroupEntry<'_> {
+    wgpu::BindGroupEntry {
+        binding,
+        resource: buffer.as_entire_binding(),
+    }
+}
+
+fn groups_for(n: usize) -> u32 {
+    (n as u32).div_ceil(WORKGROUP).clamp(1, MAX_GROUPS)
+}
+
+impl Pipelines {
+    fn new(device: &wgpu::Device) -> Self {
+        let step_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("step"),
+            entries: &[
+                uniform(0),
+                storage(1, true),
+                storage(2, true),
+                storage(3, true),
+                storage(4, true),
+                storage(5, true),
+                storage(6, false),
+                storage(7, false),
+                storage(8, false),
+            ],
+        });
+        let cut_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("cut"),
+            entries: &[
+                uniform(0),
+                storage(1, true),
+                storage(2, false),
+                storage(3, true),
+                storage(4, false),
+                storage(5, false),
+            ],
+        });
+        let indirect_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("indirect"),
+            entries: &[storage(0, false)],
+        });
+        let module = |name: &str, src: &str| {
+            device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(name),
+                source: wgpu::ShaderSource::Wgsl(src.into()),
+            })
+        };
+        let [(_, step_src), (_, cut_src)] = crate::SHADERS;
+        let step_module = module("step.wgsl", step_src);
+        let cut_module = module("cut.wgsl", cut_src);
+        let pipeline =
+            |layouts: &[Option<&wgpu::BindGroupLayout>], m: &wgpu::ShaderModule, entry: &str| {
+                let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                    label: Some(entry),
+                    bind_group_layouts: layouts,
+                    immediate_size: 0,
+                });
+                device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                    label: Some(entry),
+                    layout: Some(&pl),
+                    module: m,
+                    entry_point: Some(entry),
+                    compilation_options: wgpu::PipelineCompilationOptions::default(),
+                    cache: None,
+                })
+            };
+        Pipelines {
+            integrate: pipeline(&[Some(&step_layout)], &step_module, "integrate"),
+            prefilter: pipeline(&[Some(&cut_layout)], &cut_module, "prefilter"),
+            prepare: pipeline(
+                &[Some(&cut_layout), Some(&indirect_layout)],
+                &cut_module,
+                "prepare",
+            ),
+            cut: pipeline(&[Some(&cut_layout)], &cut_module, "cut_springs"),
+            step_layout,
+            cut_layout,
+            indirect_layout,
+        }
+    }
+}
+
+impl GpuEngine {
+    /// A device on `adapter`, its pipelines compiled; buffers come with the first state.
+    pub fn new(adapter: &wgpu::Adapter) -> Result<Self, GpuError> {
+        let info = adapter.get_info();
+        // Take what the adapter offers: big lattices need big storage bindings.
+        let limits = adapter.limits();
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("sectio"),
+            required_features: wgpu::Features::empty(),
+            required_limits: limits,
+            experimental_features: wgpu::ExperimentalFeatures::disabled(),
+            memory_hints: wgpu::MemoryHints::Performance,
+            trace: wgpu::Trace::Off,
+        }))
+        .map_err(|e| GpuError::Device {
+            adapter: info.name.clone(),
+            message: e.to_string(),
+        })?;
+        let errors = Arc::new(Mutex::new(Vec::new()));
+        let sink = Arc::clone(&errors);
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            if let Ok(mut v) = sink.lock() {
+                v.push(e.to_string());
+            }
+        }));
+        let pipelines = Pipelines::new(&device);
+        let uniform_buffer = |label, words: usize| {
+            device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size: (words * 4) as u64,
+                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            })
+        };
+        let step_params = uniform_buffer("step params", STEP_WORDS);
+        let cut_params = uniform_buffer("cut params", CUT_WORDS);
+        let engine = GpuEngine {
+            device,
+            queue,
+            adapter: info,
+            pipelines,
+            step_params,
+            cut_params,
+            buffers: None,
+            front: 0,
+            pending: None,
+            pending_steps: 0,
+            last_step_words: Vec::new(),
+            device_flags: Vec::new(),
+            forced: Vec::new(),
+            steps_since_check: 0,
+            errors,
+        };
+        engine.check_errors()?;
+        Ok(engine)
+    }
+
+    pub fn adapter_info(&self) -> &wgpu::AdapterInfo {
+        &self.adapter
+    }
+
+    fn check_errors(&self) -> Result<(), GpuError> {
+        let mut errs = self.errors.lock().map_err(|_| GpuError::Device {
+            adapter: self.adapter.name.clone(),
+            message: "the error log was poisoned".into(),
+        })?;
+        if errs.is_empty() {
+            return Ok(());
+        }
+        let message = errs.join("; ");
+        errs.clear();
+        Err(GpuError::Device {
+            adapter: self.adapter.name.clone(),
+            message,
+        })
+    }
+
+    fn device_error(&self) -> Result<(), EngineError> {
+        self.check_errors()
+            .map_err(|e| EngineError::Device(e.to_string()))
+    }
+
+    fn buffers(&self) -> Result<&Buffers, EngineError> {
+        self.buffers
+            .as_ref()
+            .ok_or_else(|| EngineError::Device("no state uploaded to the GPU engine yet".into()))
+    }
+
+    fn storage_buffer(&self, label: &str, size: u64, extra: wgpu::BufferUsages) -> wgpu::Buffer {
+        self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: size.max(16),
+            usage: wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_DST
+                | wgpu::BufferUsages::COPY_SRC
+                | extra,
+            mapped_at_creation: false,
+        })
+    }
+
+    fn allocate(&self, n: usize, force_slots: usize) -> Buffers {
+        let vec3s = (12 * n) as u64;
+        let words = (4 * n) as u64;
+        let none = wgpu::BufferUsages::empty();
+        let pos = [
+            self.storage_buffer("pos 0", vec3s, none),
+            self.storage_buffer("pos 1", vec3s, none),
+        ];
+        let vel = [
+            self.storage_buffer("vel 0", vec3s, none),
+            self.storage_buffer("vel 1", vec3s, none),
+        ];
+        let alive = self.storage_buffer("alive", words, none);
+        let flags = self.storage_buffer("flags", words, none);
+        let forces = self.storage_buffer("forces", (16 * force_slots.max(1)) as u64, none);
+        let stats = self.storage_buffer("stats", 16, none);
+        let candidates = self.storage_buffer("candidates", words + 4, none);
+        // Room for every spring of a plane through the whole lattice, at least.
+        let broken_capacity = (n as u32).clamp(FIRST_READ, 1 << 24);
+        let broken = self.storage_buffer("broken", 8 + 8 * u64::from(broken_capacity), none);
+        let indirect = self.storage_buffer("indirect", 16, wgpu::BufferUsages::INDIRECT);
+        let mut b = Buffers {
+            n,
+            pos,
+            vel,
+            alive,
+            flags,
+            forces,
+            force_slots: force_slots.max(1),
+            stats,
+            candidates,
+            broken,
+            broken_capacity,
+            indirect,
+            step_groups: Vec::new(),
+            cut_groups: Vec::new(),
+            indirect_group: None,
+        };
+        self.bind(&mut b);
+        b
+    }
+
+    /// The bind groups of both orientations of the front/back pairs.
+    fn bind(&self, b: &mut Buffers) {
+        let step_group = |f: usize| {
+            self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("step"),
+                layout: &self.pipelines.step_layout,
+                entries: &[
+                    entry(0, &self.step_params),
+                    entry(1, &b.pos[f]),
+                    entry(2, &b.vel[f]),
+                    entry(3, &b.alive),
+                    entry(4, &b.flags),
+                    entry(5, &b.forces),
+                    entry(6, &b.pos[1 - f]),
+                    entry(7, &b.vel[1 - f]),
+                    entry(8, &b.stats),
+                ],
+            })
+        };
+        let cut_group = |f: usize| {
+            self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("cut"),
+                layout: &self.pipelines.cut_layout,
+                entries: &[
+                    entry(0, &self.cut_params),
+                    entry(1, &b.pos[f]),
+                    entry(2, &b.alive),
+                    entry(3, &b.stats),
+                    entry(4, &b.candidates),
+                    entry(5, &b.broken),
+                ],
+            })
+        };
+        let step_groups = vec![step_group(0), step_group(1)];
+        let cut_groups = vec![cut_group(0), cut_group(1)];
+        b.step_groups = step_groups;
+        b.cut_groups = cut_groups;
+        b.indirect_group = Some(self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("indirect"),
+            layout: &self.pipelines.indirect_layout,
+            entries: &[entry(0, &b.indirect)],
+        }));
+    }
+
+    fn encoder(&mut self) -> &mut wgpu::CommandEncoder {
+        let device = &self.device;
+        self.pending.get_or_insert_with(|| {
+            device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("sectio"),
+            })
+        })
+    }
+
+    /// Submit what is recorded.
+    fn flush(&mut self) -> Result<(), EngineError> {
+        if let Some(enc) = self.pending.take() {
+            self.queue.submit(Some(enc.finish()));
+        }
+        self.pending_steps = 0;
+        self.device_error()
+    }
+
+    /// Copy `ranges` (buffer, offset, size) into one staging buffer, submit everything
+    /// pending, wait, and return the bytes of each range.
+    fn read_back(
+        &mut self,
+        ranges: &[(&wgpu::Buffer, u64, u64)],
+    ) -> Result<Vec<Vec<u8>>, EngineError> {
+        let total: u64 = ranges.iter().map(|r| r.2).sum();
+        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("read-back"),
+            size: total.max(4),
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut enc = self.pending.take().unwrap_or_else(|| {
+            self.device
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                    label: Some("read-back"),
+                })
+        });
+        let mut at = 0;
+        for &(buffer, offset, size) in ranges {
+            enc.copy_buffer_to_buffer(buffer, offset, &staging, at, size);
+            at += size;
+        }
+        self.queue.submit(Some(enc.finish()));
+        self.pending_steps = 0;
+        let (tx, rx) = std::sync::mpsc::channel();
+        staging.map_async(wgpu::MapMode::Read, .., move |r| {
+            let _ = tx.send(r);
+        });
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| EngineError::Device(format!("waiting for the GPU: {e}")))?;
+        self.device_error()?;
+        rx.recv()
+            .map_err(|_| EngineError::Device("the read-back was dropped".into()))?
+            .map_err(|e| EngineError::Device(format!("mapping the read-back: {e}")))?;
+        let view = staging
+            .get_mapped_range(..)
+            .map_err(|e| EngineError::Device(format!("mapping the read-back: {e:?}")))?;
+        let mut out = Vec::with_capacity(ranges.len());
+        let mut at = 0usize;
+        for r in ranges {
+            out.push(view[at..at + r.2 as usize].to_vec());
+            at += r.2 as usize;
+        }
+        drop(view);
+        staging.unmap();
+        Ok(out)
+    }
+
+    /// The flag word of particle `i`: its pinned bit, and 1 + its force slot.
+    fn flag_word(pinned: bool, slot: Option<usize>) -> u32 {
+        u32::from(pinned) | slot.map_or(0, |s| (s as u32 + 1) << 8)
+    }
+
+    /// Give the particles of `external` their force slots (forces on one particle add up).
+    fn set_external(
+        &mut self,
+        state: &State,
+        external: &[ExternalForce],
+    ) -> Result<(), EngineError> {
+        let n = state.len();
+        let mut wanted: Vec<(u32, glam::Vec3)> = Vec::new();
+        for e in external.iter().filter(|e| (e.particle as usize) < n) {
+            match wanted.iter_mut().find(|w| w.0 == e.particle) {
+                Some(w) => w.1 += e.force,
+                None => wanted.push((e.particle, e.force)),
+            }
+        }
+        if wanted == self.forced {
+            return Ok(());
+        }
+        self.flush()?;
+        if wanted.len() > self.buffers()?.force_slots {
+            let grown = self.allocate_forces(wanted.len().next_power_of_two());
+            self.rebind(grown);
+        }
+        let (forces_buf, flags_buf) = {
+            let b = self.buffers()?;
+            (b.forces.clone(), b.flags.clone())
+        };
+        let mut changed: Vec<u32> = self.forced.iter().map(|f| f.0).collect();
+        changed.extend(wanted.iter().map(|w| w.0));
+        let mut forces = Vec::with_capacity(wanted.len() * 4);
+        for (_, f) in &wanted {
+            forces.extend([f.x, f.y, f.z, 0.0].map(f32::to_bits));
+        }
+        if !forces.is_empty() {
+            self.queue.write_buffer(&forces_buf, 0, &bytes(&forces));
+        }
+        for i in changed {
+            let slot = wanted.iter().position(|w| w.0 == i);
+            let word = Self::flag_word(state.flags[i as usize] & flags::PINNED != 0, slot);
+            if self.device_flags[i as usize] != word {
+                self.device_flags[i as usize] = word;
+                self.queue
+                    .write_buffer(&flags_buf, 4 * u64::from(i), &word.to_le_bytes());
+            }
+        }
+        self.forced = wanted;
+        Ok(())
+    }
+
+    /// A larger force buffer (the other buffers are kept).
+    fn allocate_forces(&self, slots: usize) -> (wgpu::Buffer, usize) {
+        let buf = self.storage_buffer("forces", (16 * slots) as u64, wgpu::BufferUsages::empty());
+        (buf, slots)
+    }
+
+    fn rebind(&mut self, (forces, slots): (wgpu::Buffer, usize)) {
+        if let Some(mut b) = self.buffers.take() {
+            b.forces = forces;
+            b.force_slots = slots;
+            self.bind(&mut b);
+            self.buffers = Some(b);
+        }
+    }
+
+    /// Read the blow-up flag; an error if it is set.
+    fn check_blow_up(&mut self, state: &State) -> Result<[u32; 4], EngineError> {
+        let stats = self.buffers()?.stats.clone();
+        let out = self.read_back(&[(&stats, 0, 16)])?;
+        let w = words(&out[0]);
+        self.steps_since_check = 0;
+        let s = [w[0], w[1], w[2], w[3]];
+        if s[2] != 0 {
+            return Err(BlowUp {
+                time: state.time,
+                step: state.steps,
+            }
+            .into());
+        }
+        Ok(s)
+    }
+
+    /// Broken springs as (lower particle, bit), from the whole mask buffer: what the
+    /// device cleared that the mirror still has.
+    fn broken_from_masks(
+        &mut self,
+        lattice: &Lattice,
+        state: &State,
+    ) -> Result<Vec<(u32, u32)>, EngineError> {
+        let masks = self.read_masks()?;
+        let mut out = Vec::new();
+        for (i, (&mirror, &device)) in state.alive.iter().zip(&masks).enumerate() {
+            let mut gone = mirror & !device;
+            while gone != 0 {
+                let b = gone.trailing_zeros();
+                gone &= gone - 1;
+                if lattice.index_offset(b as usize) > 0 {
+                    out.push((i as u32, b));
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    fn read_masks(&mut self) -> Result<Vec<u32>, EngineError> {
+        let b = self.buffers()?;
+        let (alive, n) = (b.alive.clone(), b.n);
+        let out = self.read_back(&[(&alive, 0, (4 * n) as u64)])?;
+        Ok(words(&out[0]))
+    }
+}
+
+fn words(b: &[u8]) -> Vec<u32> {
+    b.chunks_exact(4)
+        .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect()
+}
+
+fn floats(b: &[u8]) -> Vec<f32> {
+    words(b).into_iter().map(f32::from_bits).collect()
+}
+
+fn vec3s_bytes(v: &sectio_core::Vec3s) -> Vec<u8> {
+    let mut out = Vec::with_capacity(12 * v.len());
+    for a in [&v.x, &v.y, &v.z] {
+        out.extend(a.iter().flat_map(|f| f.to_le_bytes()));
+    }
+    out
+}
+
+fn fill_vec3s(v: &mut sectio_core::Vec3s, b: &[u8]) {
+    let f = floats(b);
+    let n = v.len();
+    v.x.copy_from_slice(&f[..n]);
+    v.y.copy_from_slice(&f[n..2 * n]);
+    v.z.copy_from_slice(&f[2 * n..3 * n]);
+}
+
+impl Engine for GpuEngine {
+    fn describe(&self) -> String {
+        format!(
+            "gpu: {} ({:?}, {})",
+            self.adapter.name,
+            self.adapter.backend,
+            crate::kind_name(self.adapter.device_type)
+        )
+    }
+
+    fn step(
+        &mut self,
+        lattice: &Lattice,
+        params: &Params,
+        state: &mut State,
+        external: &[ExternalForce],
+    ) -> Result<(), EngineError> {
+        let n = self.buffers()?.n;
+        if n != lattice.len() {
+            return Err(EngineError::Device(format!(
+                "the GPU holds {n} particles, the lattice has {}",
+                lattice.len()
+            )));
+        }
+        self.set_external(state, external)?;
+        let groups = groups_for(n);
+        let words = step_words(lattice, params, groups * WORKGROUP);
+        if words != self.last_step_words {
+            self.flush()?;
+            self.queue
+                .write_buffer(&self.step_params, 0, &bytes(&words));
+            self.last_step_words = words;
+        }
+        let substeps = params.solver.substeps;
+        let mut front = self.front;
+        {
+            let b = self
+                .buffers
+                .as_ref()
+                .ok_or_else(|| EngineError::Device("no buffers".into()))?;
+            let stats = b.stats.clone();
+            let step_groups = b.step_groups.clone();
+            let pipeline = self.pipelines.integrate.clone();
+            let enc = self.encoder();
+            enc.clear_buffer(&stats, 0, Some(8));
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("step"),
+                timestamp_writes: None,
+            });
+            pass.set_pipeline(&pipeline);
+            for _ in 0..substeps {
+                pass.set_bind_group(0, &step_groups[front], &[]);
+                pass.dispatch_workgroups(groups, 1, 1);
+                front = 1 - front;
+            }
+        }
+        self.front = front;
+        state.time += f64::from(params.solver.h()) * f64::from(substeps);
+        state.steps += 1;
+        self.pending_steps += 1;
+        self.steps_since_check += 1;
+        if self.pending_steps >= BATCH {
+            self.flush()?;
+        }
+        if self.steps_since_check >= CHECK_EVERY {
+            self.check_blow_up(state)?;
+        }
+        Ok(())
+    }
+
+    fn cut(
+        &mut self,
+        lattice: &Lattice,
+        state: &mut State,
+        step: BladeStep<'_>,
+        algorithm: CutAlgorithm,
+    ) -> Result<CutReport, EngineError> {
+        if step.to.partial_cmp(&step.from) != Some(std::cmp::Ordering::Greater) {
+            return Ok(CutReport::default());
+        }
+        let b = self.buffers()?;
+        let n = b.n;
+        let groups = groups_for(n);
+        let capacity = b.broken_capacity;
+        let uniform = cut_words(lattice, &step, algorithm, groups * WORKGROUP, capacity);
+        let (candidates, broken, indirect) =
+            (b.candidates.clone(), b.broken.clone(), b.indirect.clone());
+        let group = b.cut_groups[self.front].clone();
+        let indirect_group = b.indirect_group.clone();
+        self.queue
+            .write_buffer(&self.cut_params, 0, &bytes(&uniform));
+        let p = &self.pipelines;
+        let (prefilter, prepare, cut) = (p.prefilter.clone(), p.prepare.clone(), p.cut.clone());
+        {
+            let enc = self.encoder();
+            enc.clear_buffer(&candidates, 0, Some(4));
+            enc.clear_buffer(&broken, 0, Some(8));
+            let desc = wgpu::ComputePassDescriptor {
+                label: Some("cut"),
+                timestamp_writes: None,
+            };
+            if algorithm == CutAlgorithm::Brute {
+                let mut pass = enc.begin_compute_pass(&desc);
+                pass.set_bind_group(0, &group, &[]);
+                pass.set_pipeline(&cut);
+                pass.dispatch_workgroups(groups, 1, 1);
+            } else {
+                {
+                    let mut pass = enc.begin_compute_pass(&desc);
+                    pass.set_bind_group(0, &group, &[]);
+                    pass.set_bind_group(1, indirect_group.as_ref(), &[]);
+                    pass.set_pipeline(&prefilter);
+                    pass.dispatch_workgroups(groups, 1, 1);
+                    pass.set_pipeline(&prepare);
+                    pass.dispatch_workgroups(1, 1, 1);
+                }
+                // A pass of its own, so that the indirect buffer is not bound for writing.
+                let mut pass = enc.begin_compute_pass(&desc);
+                pass.set_bind_group(0, &group, &[]);
+                pass.set_pipeline(&cut);
+                pass.dispatch_workgroups_indirect(&indirect, 0);
+            }
+        }
+        let first = 8 + 8 * u64::from(FIRST_READ.min(capacity));
+        let out = self.read_back(&[(&broken, 0, first), (&candidates, 0, 4)])?;
+        let head = words(&out[0]);
+        let count = head[0];
+        let analysed = if algorithm == CutAlgorithm::Brute {
+            n as u64
+        } else {
+            u64::from(words(&out[1])[0])
+        };
+        let mut pairs: Vec<(u32, u32)> = if count > capacity {
+            self.broken_from_masks(lattice, state)?
+        } else {
+            let mut list = head[2..].to_vec();
+            if count > FIRST_READ {
+                let rest = 8 * u64::from(count - FIRST_READ);
+                let more = self.read_back(&[(&broken, first, rest)])?;
+                list.extend(words(&more[0]));
+            }
+            list.truncate(2 * count as usize);
+            list.chunks_exact(2).map(|c| (c[0], c[1])).collect()
+        };
+        // The order the CPU lists them in: by lower particle, then bit.
+        pairs.sort_unstable();
+        let mut report = CutReport {
+            particles_analysed: analysed,
+            ..CutReport::default()
+        };
+        for (i, bit) in pairs {
+            let j = (i as isize + lattice.index_offset(bit as usize)) as usize;
+            let i = i as usize;
+            state.alive[i] &= !(1 << bit);
+            state.alive[j] &= !(1 << (bit ^ 1));
+            report.springs_cut += 1;
+            report.broken.push((i as u32, j as u32));
+        }
+        Ok(report)
+    }
+
+    fn sync(&mut self, state: &mut State) -> Result<(), EngineError> {
+        let b = self.buffers()?;
+        let (pos, vel, stats, n) = (
+            b.pos[self.front].clone(),
+            b.vel[self.front].clone(),
+            b.stats.clone(),
+            b.n,
+        );
+        let size = (12 * n) as u64;
+        let out = self.read_back(&[(&pos, 0, size), (&vel, 0, size), (&stats, 0, 16)])?;
+        fill_vec3s(&mut state.pos, &out[0]);
+        fill_vec3s(&mut state.vel, &out[1]);
+        let s = words(&out[2]);
+        self.steps_since_check = 0;
+        state.reach = f32::from_bits(s[0]) + 2.0 * f32::from_bits(s[1]).sqrt();
+        if s[2] != 0 {
+            return Err(BlowUp {
+                time: state.time,
+                step: state.steps,
+            }
+            .into());
+        }
+        Ok(())
+    }
+
+    fn upload(&mut self, state: &State) -> Result<(), EngineError> {
+        self.flush()?;
+        let n = state.len();
+        if self.buffers.as_ref().is_none_or(|b| b.n != n) {
+            self.buffers = Some(self.allocate(n, 16));
+        }
+        self.front = 0;
+        self.forced.clear();
+        self.device_flags = state
+            .flags
+            .iter()
+            .map(|f| Self::flag_word(f & flags::PINNED != 0, None))
+            .collect();
+        let b = self.buffers()?;
+        self.queue
+            .write_buffer(&b.pos[0], 0, &vec3s_bytes(&state.pos));
+        self.queue
+            .write_buffer(&b.vel[0], 0, &vec3s_bytes(&state.vel));
+        self.queue.write_buffer(&b.alive, 0, &bytes(&state.alive));
+        self.queue
+            .write_buffer(&b.flags, 0, &bytes(&self.device_flags));
+        // The reach of the uploaded state, as if its last step had not moved it.
+        self.queue
+            .write_buffer(&b.stats, 0, &bytes(&[state.reach.to_bits(), 0, 0, 0]));
+        self.flush()
+    }
+
+    fn upload_flags(&mut self, state: &State) -> Result<(), EngineError> {
+        self.flush()?;
+        for (i, f) in state.flags.iter().enumerate() {
+            let slot = self.forced.iter().position(|w| w.0 as usize == i);
+            self.device_flags[i] = Self::flag_word(f & flags::PINNED != 0, slot);
+        }
+        let b = self.buffers()?;
+        self.queue
+            .write_buffer(&b.flags, 0, &bytes(&self.device_flags));
+        self.flush()
+    }
+
+    fn device_masks(&mut self) -> Result<Option<Vec<u32>>, EngineError> {
+        self.read_masks().map(Some)
+    }
+}

@@ -1,0 +1,330 @@
+//! The GPU engine against the CPU engine: positions after K steps on several scenes, and
+//! identical cut masks and pieces on the paper's three experiments and on direct cuts.
+//!
+//! Runs on any adapter that does compute (lavapipe in CI). Without one the tests say so
+//! and pass, unless `SECTIO_REQUIRE_GPU=1`, which makes a missing adapter a failure.
+
+use std::path::PathBuf;
+
+use glam::Vec3;
+use sectio_core::bench::peer_setup;
+use sectio_core::blade::Blade;
+use sectio_core::cut::{BladeStep, CutAlgorithm};
+use sectio_core::engine::{CpuEngine, Engine};
+use sectio_core::scene::Scene;
+use sectio_core::sim::Simulation;
+use sectio_core::step::ExternalForce;
+use sectio_core::{Lattice, State};
+use sectio_gpu::GpuEngine;
+
+/// The GPU engine, or `None` (test passes) when there is no adapter and none is required.
+fn gpu() -> Option<GpuEngine> {
+    let adapter = sectio_gpu::test_adapter().unwrap_or_else(|e| panic!("{e}"))?;
+    Some(GpuEngine::new(&adapter).unwrap_or_else(|e| panic!("{e}")))
+}
+
+fn scene(name: &str) -> Scene {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../scenes")
+        .join(name);
+    Scene::load(&path).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// Largest distance between the two engines' particles, relative to the body's size.
+fn relative_gap(a: &State, b: &State, size: f32) -> f32 {
+    (0..a.len())
+        .map(|i| a.pos.get(i).distance(b.pos.get(i)))
+        .fold(0.0, f32::max)
+        / size
+}
+
+/// Positions after K steps agree within this fraction of the body's size (measured on
+/// lavapipe: at most 1.2e-7; the sums of the spring terms go in another order).
+const POSITION_TOLERANCE: f32 = 1e-5;
+
+/// A second simulation of the same scene state (the scenes build them fresh).
+fn cpu_clone(sim: &Simulation) -> Simulation {
+    Simulation::new(
+        sim.lattice.clone(),
+        sim.params,
+        sim.state.clone(),
+        sim.blades.clone(),
+        Vec::new(),
+        sim.cut_algorithm,
+        None,
+    )
+    .expect("threads")
+}
+
+#[test]
+fn positions_agree_with_the_cpu_after_k_steps() {
+    let Some(_) = gpu() else { return };
+    // The paper's materials (no cut in the first 60 steps), the peers' benchmark model
+    // (walls hit from the first step, a cut lattice), and a pinned, pushed, windy box on
+    // the paper's integrator with substeps.
+    let pushed = Scene::parse(
+        r#"
+        [object]
+        size = [0.2, 0.1, 0.15]
+        step = 0.025
+        pin = [{ face = "left" }]
+        [material]
+        preset = "soft"
+        [world]
+        wind = [1.0, 0.0, 0.5]
+        drag = 0.05
+        friction = 0.0
+        [solver]
+        integrator = "paper"
+        dt = 3e-4
+        substeps = 3
+        "#,
+        std::path::Path::new("pushed.toml"),
+        "pushed",
+    )
+    .expect("scene");
+    let mut cases: Vec<(String, Simulation, usize)> = Vec::new();
+    for name in [
+        "paper-rigid.toml",
+        "paper-soft.toml",
+        "paper-very-soft.toml",
+    ] {
+        let sim = scene(name).simulation(None).expect("sim");
+        cases.push((name.into(), sim, 60));
+    }
+    let (lattice, params, state) = peer_setup(12, 7);
+    let peers = Simulation::new(
+        lattice,
+        params,
+        state,
+        vec![],
+        vec![],
+        CutAlgorithm::Swept,
+        None,
+    )
+    .expect("sim");
+    cases.push(("peers n = 12".into(), peers, 200));
+    let mut sim = pushed.simulation(None).expect("sim");
+    let last = sim.lattice.len() as u32 - 1;
+    sim.external = vec![
+        ExternalForce {
+            particle: last,
+            force: Vec3::new(0.0, 2.0, 0.0),
+        },
+        ExternalForce {
+            particle: last - 3,
+            force: Vec3::new(0.5, 0.0, -1.0),
+        },
+    ];
+    cases.push((
+        "pinned, pushed, paper integrator, 3 substeps".into(),
+        sim,
+        200,
+    ));
+    for (name, cpu, steps) in cases {
+        let external = cpu.external.clone();
+        let size = cpu.lattice.size().max_element();
+        let engine = gpu().expect("adapter");
+        let mut g = cpu_clone(&cpu)
+            .with_engine(Box::new(engine))
+            .expect("upload");
+        g.external = external;
+        let mut cpu = cpu;
+        for _ in 0..steps {
+            cpu.step().expect("cpu step");
+            g.step().expect("gpu step");
+        }
+        g.sync().expect("read-back");
+        let gap = relative_gap(&cpu.state, &g.state, size);
+        let moved = relative_gap(&cpu.state, &State::at_rest(&cpu.lattice), size);
+        eprintln!(
+            "{name}: after {steps} steps the engines differ by {gap:.2e} of the size (the body moved {moved:.2e})"
+        );
+        assert!(moved > 1e-3, "{name}: the body should move");
+        assert!(gap <= POSITION_TOLERANCE, "{name}: gap {gap:e}");
+        assert_eq!(cpu.state.steps, g.state.steps);
+        assert!((cpu.state.time - g.state.time).abs() < 1e-12);
+        for i in 0..cpu.state.len() {
+            if cpu.state.is_pinned(i) {
+                assert_eq!(
+                    cpu.state.pos.get(i),
+                    g.state.pos.get(i),
+                    "{name}: pinned {i}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn cut_masks_and_pieces_are_identical_on_the_paper_experiments() {
+    let Some(_) = gpu() else { return };
+    for name in [
+        "paper-rigid.toml",
+        "paper-soft.toml",
+        "paper-very-soft.toml",
+    ] {
+        for algorithm in CutAlgorithm::ALL {
+            let s = scene(name);
+            let mut cpu = s.simulation(None).expect("sim");
+            cpu.cut_algorithm = algorithm;
+            let mut g = s
+                .simulation(None)
+                .expect("sim")
+                .with_engine(Box::new(gpu().expect("adapter")))
+                .expect("upload");
+            g.cut_algorithm = algorithm;
+            // The stroke starts at t = 0.02 s and takes 90 blade steps of 5 steps each.
+            let mut steps = 0;
+            while cpu.stroke_in_progress() || steps < 120 {
+                cpu.step().expect("cpu step");
+                g.step().expect("gpu step");
+                steps += 1;
+                assert!(steps < 5000, "the stroke never ended");
+            }
+            let label = format!("{name}, {}", algorithm.name());
+            assert!(cpu.totals.springs_cut > 0, "{label}: nothing was cut");
+            assert_eq!(cpu.totals, g.totals, "{label}: totals");
+            assert!(cpu.state.alive == g.state.alive, "{label}: masks differ");
+            let device = g
+                .device_masks()
+                .expect("read-back")
+                .expect("gpu keeps masks");
+            assert!(
+                device == g.state.alive,
+                "{label}: the device masks differ from the mirror"
+            );
+            assert_eq!(cpu.state.piece, g.state.piece, "{label}: pieces differ");
+            assert_eq!(cpu.pieces().len(), 2, "{label}: two pieces");
+            eprintln!(
+                "{label}: {} springs cut in {} blade steps, {} pieces, identical",
+                cpu.totals.springs_cut,
+                cpu.totals.blade_steps,
+                cpu.pieces().len()
+            );
+        }
+    }
+}
+
+/// One blade step on the same deformed, partly cut state, for each algorithm and several
+/// blades: the GPU breaks exactly the springs the CPU breaks, and reports them the same way.
+#[test]
+fn one_blade_step_breaks_the_same_springs() {
+    let Some(mut engine) = gpu() else { return };
+    let (lattice, params, state) = peer_setup(14, 3);
+    // Deform it a little with the physics so the lattice is not regular.
+    let mut cpu = CpuEngine::new(None).expect("threads");
+    let mut state = state;
+    for _ in 0..20 {
+        cpu.step(&lattice, &params, &mut state, &[]).expect("step");
+    }
+    let blades = blades(&lattice);
+    for algorithm in CutAlgorithm::ALL {
+        for (k, blade) in blades.iter().enumerate() {
+            let mut a = state.clone();
+            let mut b = state.clone();
+            engine.upload(&b).expect("upload");
+            let mut bl = *blade;
+            let (from, to) = bl.advance(lattice.size().y);
+            let step = BladeStep {
+                blade: &bl,
+                from,
+                to,
+            };
+            let ra = cpu.cut(&lattice, &mut a, step, algorithm).expect("cpu cut");
+            let rb = engine
+                .cut(&lattice, &mut b, step, algorithm)
+                .expect("gpu cut");
+            let label = format!("{} blade {k}", algorithm.name());
+            assert!(ra.springs_cut > 0, "{label}: the blade should cut");
+            assert_eq!(ra.springs_cut, rb.springs_cut, "{label}");
+            assert_eq!(ra.broken, rb.broken, "{label}: broken springs");
+            assert!(a.alive == b.alive, "{label}: masks");
+            let device = engine.device_masks().expect("read").expect("masks");
+            assert!(device == b.alive, "{label}: device masks");
+            if algorithm == CutAlgorithm::Brute {
+                assert_eq!(rb.particles_analysed, lattice.len() as u64);
+            } else {
+                assert!(
+                    rb.particles_analysed < lattice.len() as u64,
+                    "{label}: prefilter"
+                );
+            }
+        }
+    }
+}
+
+fn blades(lattice: &Lattice) -> Vec<Blade> {
+    let size = lattice.size();
+    let c = lattice.origin + size * 0.5;
+    let top = c.y + size.y;
+    vec![
+        // Straight down through the middle, across x.
+        Blade::new(
+            Vec3::new(c.x - size.x, top, c.z + 0.013),
+            Vec3::new(c.x + size.x, top, c.z + 0.013),
+            Vec3::new(c.x, top + 1.0, c.z + 0.013),
+            0.1,
+            0.01,
+        )
+        .expect("blade"),
+        // Tilted, diagonal edge.
+        Blade::new(
+            Vec3::new(c.x - size.x, top, c.z - size.z),
+            Vec3::new(c.x + size.x, top - 0.1, c.z + size.z),
+            Vec3::new(c.x + 0.2, top + 1.0, c.z - 0.1),
+            0.2,
+            0.05,
+        )
+        .expect("blade"),
+        // A short blade that cuts only part of the body.
+        Blade::new(
+            Vec3::new(c.x - 0.1, top, c.z - 0.05),
+            Vec3::new(c.x + 0.1, top, c.z + 0.07),
+            Vec3::new(c.x, top + 1.0, c.z),
+            0.05,
+            0.02,
+        )
+        .expect("blade"),
+    ]
+}
+
+#[test]
+fn a_blow_up_is_reported_at_the_next_read_back() {
+    let Some(engine) = gpu() else { return };
+    // Far beyond the stable step, undamped, in a room too large to hold it back.
+    let (lattice, mut params, state) = peer_setup(4, 1);
+    for kind in sectio_core::SpringKind::ALL {
+        *params.material.of_kind_mut(kind) = sectio_core::SpringParams {
+            stiffness: 1e6,
+            damping: 0.0,
+        };
+    }
+    params.world.room = sectio_core::Room {
+        min: Vec3::splat(-1e30),
+        max: Vec3::splat(1e30),
+    };
+    params.solver.dt = 0.05;
+    let build = || {
+        Simulation::new(
+            lattice.clone(),
+            params,
+            state.clone(),
+            vec![],
+            vec![],
+            CutAlgorithm::Swept,
+            None,
+        )
+        .expect("sim")
+    };
+    let mut cpu = build();
+    let cpu_err = (0..1000).find_map(|_| cpu.step().err());
+    assert!(cpu_err.is_some(), "the CPU engine must blow up");
+    let mut sim = build().with_engine(Box::new(engine)).expect("upload");
+    // Within CHECK_EVERY steps of the blow-up, or at the read-back after.
+    let err = (0..1000)
+        .find_map(|_| sim.step().err())
+        .or_else(|| sim.sync().err())
+        .expect("the GPU engine must report it");
+    assert!(err.to_string().contains("blew up"), "{err}");
+}
