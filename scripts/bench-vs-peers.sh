@@ -21,6 +21,6 @@ for r in $(seq "$rounds"); do
 import json, sys
 peer = json.load(open(sys.argv[1])); own = json.load(open(sys.argv[2]))
 p, o = peer["particle_steps_per_s"], own["particle_steps_per_s"]
-print(f"round {sys.argv[3]}: {own['n']}^3  taichi {p/1e6:6.1f} M/s   sectio ({own['threads']} threads) {o/1e6:6.1f} M/s   ratio {o/p:4.1f}x")
+print(f"round {sys.argv[3]}: {own['n']}^3  taichi {p/1e6:6.1f} M/s   sectio ({own['engine']}) {o/1e6:6.1f} M/s   ratio {o/p:4.1f}x")
 PY
 done

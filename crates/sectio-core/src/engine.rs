@@ -101,6 +101,12 @@ pub trait Engine: Send {
     /// Only `state.flags` changed (pins): take them.
     fn upload_flags(&mut self, state: &State) -> Result<(), EngineError>;
 
+    /// Wait until the work handed to the device is done, without reading anything back
+    /// (for timing; nothing to do on the CPU).
+    fn finish(&mut self) -> Result<(), EngineError> {
+        Ok(())
+    }
+
     /// The alive masks as the engine holds them, when it holds its own copy (GPU), for
     /// checking that the mirror agrees.
     fn device_masks(&mut self) -> Result<Option<Vec<u32>>, EngineError> {

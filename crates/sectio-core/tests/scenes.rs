@@ -126,6 +126,13 @@ fn bad_values_name_the_field_the_value_and_the_range() {
     );
     bad(
         "step = 0.05\n",
+        "step = 0.05\n[solver]\nbackend = \"tpu\"\n",
+        "solver.backend",
+        6,
+        &["tpu", "\"cpu\"", "\"gpu\"", "\"auto\""],
+    );
+    bad(
+        "step = 0.05\n",
         "step = 0.05\n[solver]\nsubsteps = 0\n",
         "solver.substeps",
         6,

@@ -98,6 +98,8 @@ pub struct GpuEngine {
     /// Particles that have a force slot, in slot order, and their forces.
     forced: Vec<(u32, glam::Vec3)>,
     steps_since_check: u64,
+    /// Staging buffer of the blade step's read-back.
+    cut_staging: Option<wgpu::Buffer>,
     errors: Arc<Mutex<Vec<String>>>,
 }
 
@@ -261,6 +263,7 @@ impl GpuEngine {
             device_flags: Vec::new(),
             forced: Vec::new(),
             steps_since_check: 0,
+            cut_staging: None,
             errors,
         };
         engine.check_errors()?;
@@ -421,12 +424,25 @@ impl GpuEngine {
         ranges: &[(&wgpu::Buffer, u64, u64)],
     ) -> Result<Vec<Vec<u8>>, EngineError> {
         let total: u64 = ranges.iter().map(|r| r.2).sum();
-        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
+        let staging = self.staging(total);
+        self.read_back_via(&staging, ranges)
+    }
+
+    fn staging(&self, size: u64) -> wgpu::Buffer {
+        self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("read-back"),
-            size: total.max(4),
+            size: size.max(4),
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
-        });
+        })
+    }
+
+    /// [`Self::read_back`] through a given staging buffer (large enough, unmapped).
+    fn read_back_via(
+        &mut self,
+        staging: &wgpu::Buffer,
+        ranges: &[(&wgpu::Buffer, u64, u64)],
+    ) -> Result<Vec<Vec<u8>>, EngineError> {
         let mut enc = self.pending.take().unwrap_or_else(|| {
             self.device
                 .create_command_encoder(&wgpu::CommandEncoderDescriptor {
@@ -435,7 +451,7 @@ impl GpuEngine {
         });
         let mut at = 0;
         for &(buffer, offset, size) in ranges {
-            enc.copy_buffer_to_buffer(buffer, offset, &staging, at, size);
+            enc.copy_buffer_to_buffer(buffer, offset, staging, at, size);
             at += size;
         }
         self.queue.submit(Some(enc.finish()));
@@ -730,7 +746,14 @@ impl Engine for GpuEngine {
             }
         }
         let first = 8 + 8 * u64::from(FIRST_READ.min(capacity));
-        let out = self.read_back(&[(&broken, 0, first), (&candidates, 0, 4)])?;
+        // The staging buffer of every blade step is kept: one allocation per lattice.
+        let staging = match self.cut_staging.take() {
+            Some(s) => s,
+            None => self.staging(first + 4),
+        };
+        let out = self.read_back_via(&staging, &[(&broken, 0, first), (&candidates, 0, 4)]);
+        self.cut_staging = Some(staging);
+        let out = out?;
         let head = words(&out[0]);
         let count = head[0];
         let analysed = if algorithm == CutAlgorithm::Brute {
@@ -829,6 +852,14 @@ impl Engine for GpuEngine {
         self.queue
             .write_buffer(&b.flags, 0, &bytes(&self.device_flags));
         self.flush()
+    }
+
+    fn finish(&mut self) -> Result<(), EngineError> {
+        self.flush()?;
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| EngineError::Device(format!("waiting for the GPU: {e}")))?;
+        self.device_error()
     }
 
     fn device_masks(&mut self) -> Result<Option<Vec<u32>>, EngineError> {

@@ -1,7 +1,13 @@
-//! `sectio bench`: particle-steps per second of the CPU step on an n³ lattice with the
-//! peers' model (`../shared/peers`), and with `--cut` the cost of one blade step for each
-//! cut algorithm. Timings are medians over repetitions; compare them only with figures
-//! measured in the same run on the same machine (see `scripts/bench-vs-peers.sh`).
+//! `sectio bench`: particle-steps per second of the step on n³ lattices with the peers'
+//! model (`../shared/peers`), and with `--cut` the cost of one blade step for each cut
+//! algorithm, on the CPU or the GPU backend. Timings are medians over repetitions;
+//! compare them only with figures measured in the same run on the same machine (see
+//! `scripts/bench-vs-peers.sh` and `scripts/gpu-check.sh`).
+//!
+//! Both backends are timed through the same [`Engine`] calls. A GPU repetition ends with
+//! [`Engine::finish`] (wait for the device, nothing read back), so it measures the
+//! device's work, as the peers' figures do; a GPU blade step includes reading back the
+//! broken springs, which every blade step does.
 
 use std::process::ExitCode;
 use std::time::Instant;
@@ -10,28 +16,32 @@ use clap::Args;
 use glam::Vec3;
 use sectio_core::bench::{PEER_STEP, peer_setup};
 use sectio_core::blade::Blade;
-use sectio_core::cut::{CutAlgorithm, advance_and_cut};
+use sectio_core::cut::{BladeStep, CutAlgorithm};
+use sectio_core::engine::{Backend, CpuEngine, Engine};
 use sectio_core::pieces::PieceTracker;
-use sectio_core::{Lattice, State, Stepper};
+use sectio_core::{Lattice, State};
 use serde::Serialize;
 
 use crate::run::CliResult;
 
 #[derive(Args)]
 pub struct BenchArgs {
-    /// Grid size n (n³ particles).
-    #[arg(long, default_value_t = 100)]
-    pub size: usize,
-    /// Steps per repetition.
-    #[arg(long, default_value_t = 15)]
-    pub steps: usize,
+    /// Grid sizes n (n³ particles), comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "100")]
+    pub size: Vec<usize>,
+    /// Steps per repetition (default: 15 on the CPU, 200 on the GPU).
+    #[arg(long)]
+    pub steps: Option<usize>,
     /// Repetitions (the median is reported).
     #[arg(long, default_value_t = 3)]
     pub reps: usize,
-    /// Worker threads (default: one per core).
+    /// Worker threads of the CPU backend (default: one per core).
     #[arg(long)]
     pub threads: Option<usize>,
-    /// Print one JSON line instead of text.
+    /// Backend: cpu, gpu (any adapter, software included) or auto.
+    #[arg(long, default_value = "cpu")]
+    pub backend: String,
+    /// Print one JSON line per measurement instead of text.
     #[arg(long)]
     pub json: bool,
     /// Measure the blade step of each cut algorithm instead of the physics step.
@@ -39,16 +49,22 @@ pub struct BenchArgs {
     pub cut: bool,
 }
 
+/// Bytes a GPU step moves per particle when neighbours come from cache: position and
+/// velocity read (24) and written (24), the alive mask and the flags read (8).
+const GPU_BYTES_PER_PARTICLE_STEP: usize = 56;
+
 #[derive(Serialize)]
 struct StepBench {
     bench: &'static str,
+    engine: String,
     n: usize,
     particles: usize,
-    threads: usize,
     steps: usize,
     times_s: Vec<f64>,
     median_s: f64,
     particle_steps_per_s: f64,
+    /// Memory traffic at this rate with the model's bytes per particle-step [GB/s].
+    implied_gb_per_s: f64,
     state_bytes_per_particle: usize,
 }
 
@@ -70,9 +86,9 @@ struct CutBench {
 #[derive(Serialize)]
 struct CutBenchAll {
     bench: &'static str,
+    engine: String,
     n: usize,
     particles: usize,
-    threads: usize,
     algorithms: Vec<CutBench>,
     brute_over_bounding_volume: f64,
     brute_over_swept: f64,
@@ -81,28 +97,36 @@ struct CutBenchAll {
 }
 
 pub fn bench(args: &BenchArgs) -> CliResult {
-    if args.size < 2 || args.size > 400 {
-        return Err(format!("--size {}: allowed 2 to 400", args.size).into());
+    if let Some(&n) = args.size.iter().find(|&&n| !(2..=400).contains(&n)) {
+        return Err(format!("--size {n}: allowed 2 to 400").into());
     }
-    if args.steps == 0 || args.reps == 0 {
+    if args.steps == Some(0) || args.reps == 0 {
         return Err("--steps and --reps must be at least 1".into());
     }
-    let mut pool = rayon::ThreadPoolBuilder::new();
-    if let Some(t) = args.threads {
-        if t == 0 {
-            return Err("--threads 0: must be at least 1".into());
-        }
-        pool = pool.num_threads(t);
+    if args.threads == Some(0) {
+        return Err("--threads 0: must be at least 1".into());
     }
-    let pool = pool.build()?;
-    let threads = pool.current_num_threads();
-    pool.install(|| {
+    let backend = Backend::from_name(&args.backend).ok_or_else(|| {
+        format!(
+            "--backend {}: not a backend; allowed {:?}",
+            args.backend,
+            Backend::NAMES
+        )
+    })?;
+    let mut engine: Box<dyn Engine> = match sectio_gpu::select(backend)? {
+        Some(adapter) => Box::new(sectio_gpu::GpuEngine::new(&adapter)?),
+        None => Box::new(CpuEngine::new(args.threads)?),
+    };
+    let on_gpu = engine.describe().starts_with("gpu");
+    let steps = args.steps.unwrap_or(if on_gpu { 200 } else { 15 });
+    for &n in &args.size {
         if args.cut {
-            bench_cut(args, threads)
+            bench_cut(args, n, engine.as_mut())?;
         } else {
-            bench_step(args, threads)
+            bench_step(args, n, steps, engine.as_mut())?;
         }
-    })
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn median(v: &[f64]) -> f64 {
@@ -111,29 +135,34 @@ fn median(v: &[f64]) -> f64 {
     s[s.len() / 2]
 }
 
-fn bench_step(args: &BenchArgs, threads: usize) -> CliResult {
-    let (lattice, params, mut state) = peer_setup(args.size, 0);
-    let mut stepper = Stepper::new();
-    let mut step = |state: &mut State| stepper.step(&lattice, &params, state, &[]);
+fn bench_step(args: &BenchArgs, n: usize, steps: usize, engine: &mut dyn Engine) -> CliResult {
+    let (lattice, params, mut state) = peer_setup(n, 0);
+    engine.upload(&state)?;
     for _ in 0..5 {
-        step(&mut state)?;
+        engine.step(&lattice, &params, &mut state, &[])?;
     }
+    engine.finish()?;
     let mut times = Vec::new();
     for _ in 0..args.reps {
         let t = Instant::now();
-        for _ in 0..args.steps {
-            step(&mut state)?;
+        for _ in 0..steps {
+            engine.step(&lattice, &params, &mut state, &[])?;
         }
+        engine.finish()?;
         times.push(t.elapsed().as_secs_f64());
     }
+    // A blow-up would make the figure meaningless: check the state once at the end.
+    engine.sync(&mut state)?;
     let med = median(&times);
+    let rate = (lattice.len() * steps) as f64 / med;
     let r = StepBench {
         bench: "step",
-        n: args.size,
+        engine: engine.describe(),
+        n,
         particles: lattice.len(),
-        threads,
-        steps: args.steps,
-        particle_steps_per_s: (lattice.len() * args.steps) as f64 / med,
+        steps,
+        particle_steps_per_s: rate,
+        implied_gb_per_s: rate * GPU_BYTES_PER_PARTICLE_STEP as f64 / 1e9,
         times_s: times,
         median_s: med,
         state_bytes_per_particle: State::bytes_per_particle(),
@@ -142,14 +171,16 @@ fn bench_step(args: &BenchArgs, threads: usize) -> CliResult {
         println!("{}", serde_json::to_string(&r)?);
     } else {
         println!(
-            "step  {}³ = {} particles, {} thread(s): {:.1} M particle-steps/s (median of {} × {} steps, {:.2} ms/step)",
+            "step  {}³ = {} particles on {}: {:.1} M particle-steps/s (median of {} × {} steps, {:.3} ms/step; {:.1} GB/s at the GPU model's {} B/particle-step)",
             r.n,
             r.particles,
-            threads,
+            r.engine,
             r.particle_steps_per_s / 1e6,
             args.reps,
-            args.steps,
-            1e3 * med / args.steps as f64
+            steps,
+            1e3 * med / steps as f64,
+            r.implied_gb_per_s,
+            GPU_BYTES_PER_PARTICLE_STEP,
         );
     }
     Ok(ExitCode::SUCCESS)
@@ -170,8 +201,8 @@ fn bench_blade(lattice: &Lattice) -> Blade {
     }
 }
 
-fn bench_cut(args: &BenchArgs, threads: usize) -> CliResult {
-    let lattice = Lattice::new([args.size; 3], PEER_STEP, Vec3::ZERO);
+fn bench_cut(args: &BenchArgs, n: usize, engine: &mut dyn Engine) -> CliResult {
+    let lattice = Lattice::new([n; 3], PEER_STEP, Vec3::ZERO);
     let fresh = State::at_rest(&lattice);
     let template = bench_blade(&lattice);
     let total = lattice.size().y + 2.0 * PEER_STEP;
@@ -179,6 +210,7 @@ fn bench_cut(args: &BenchArgs, threads: usize) -> CliResult {
     let mut last = fresh.clone();
     for alg in CutAlgorithm::ALL {
         let mut state = fresh.clone();
+        engine.upload(&state)?;
         let mut tracker = PieceTracker::new(&lattice, &mut state);
         let mut blade = template;
         let (mut times, mut piece_times) = (Vec::new(), Vec::new());
@@ -186,7 +218,13 @@ fn bench_cut(args: &BenchArgs, threads: usize) -> CliResult {
         while blade.travel() < total {
             let ds = blade.step();
             let t = Instant::now();
-            let r = advance_and_cut(&lattice, &mut state, &mut blade, ds, alg);
+            let (from, to) = blade.advance(ds);
+            let step = BladeStep {
+                blade: &blade,
+                from,
+                to,
+            };
+            let r = engine.cut(&lattice, &mut state, step, alg)?;
             times.push(t.elapsed().as_secs_f64() * 1e3);
             let t = Instant::now();
             tracker.after_cut(&lattice, &mut state, &r.broken);
@@ -217,9 +255,9 @@ fn bench_cut(args: &BenchArgs, threads: usize) -> CliResult {
     }
     let r = CutBenchAll {
         bench: "cut",
-        n: args.size,
+        engine: engine.describe(),
+        n,
         particles: lattice.len(),
-        threads,
         brute_over_bounding_volume: results[0].median_ms / results[1].median_ms,
         brute_over_swept: results[0].median_ms / results[2].median_ms,
         algorithms: results,
@@ -229,8 +267,8 @@ fn bench_cut(args: &BenchArgs, threads: usize) -> CliResult {
         println!("{}", serde_json::to_string(&r)?);
     } else {
         println!(
-            "cut   {}³ = {} particles, {} thread(s), one blade step (median / mean / max):",
-            r.n, r.particles, threads
+            "cut   {}³ = {} particles on {}, one blade step (median / mean / max):",
+            r.n, r.particles, r.engine
         );
         for a in &r.algorithms {
             println!(

@@ -1,5 +1,6 @@
 //! `sectio`: the command line. `sectio run` simulates a scene headless, `sectio info`
-//! prints its derived lattice, `sectio bench` measures the step and the cut.
+//! prints its derived lattice (or the GPU adapters), `sectio bench` measures the step and
+//! the cut. `--backend cpu|gpu|auto` chooses where they run.
 //! Without arguments it runs the default scene headless and says where the summary went.
 
 mod bench;
@@ -26,12 +27,17 @@ struct Cli {
 enum Command {
     /// Simulate a scene headless; write DIR/summary.json (and frames with --frames-every).
     Run(run::RunArgs),
-    /// Print the derived lattice of a scene: particles, springs, rest lengths, mass, stable dt.
+    /// Print the derived lattice of a scene: particles, springs, rest lengths, mass, stable
+    /// dt; or, with --adapters, the GPU adapters and what each --backend picks.
     Info {
         /// Scene file (TOML).
-        scene: PathBuf,
+        #[arg(required_unless_present = "adapters")]
+        scene: Option<PathBuf>,
+        /// List the GPU adapters wgpu finds, with their type.
+        #[arg(long)]
+        adapters: bool,
     },
-    /// Measure particle-steps per second of the CPU step (the peers' model), or the cut.
+    /// Measure particle-steps per second of the step (the peers' model), or the cut.
     Bench(bench::BenchArgs),
 }
 
@@ -40,7 +46,13 @@ fn main() -> ExitCode {
     let result = match cli.command {
         None => run::run_default(),
         Some(Command::Run(args)) => run::run(&args),
-        Some(Command::Info { scene }) => run::info(&scene),
+        Some(Command::Info { adapters: true, .. }) => run::adapters(),
+        Some(Command::Info {
+            scene: Some(scene), ..
+        }) => run::info(&scene),
+        Some(Command::Info { scene: None, .. }) => {
+            Err("sectio info: give a scene file, or --adapters".into())
+        }
         Some(Command::Bench(args)) => bench::bench(&args),
     };
     match result {

@@ -30,6 +30,8 @@ pub struct Summary {
     pub inside_room: bool,
     pub integrator: &'static str,
     pub cut_algorithm: &'static str,
+    /// Backend and device that ran it.
+    pub engine: String,
     pub cuts: CutTotals,
     /// Why the run stopped early, if it did.
     pub error: Option<String>,
@@ -55,6 +57,7 @@ impl Summary {
             inside_room: s.pos.iter().all(|p| room.contains(p)),
             integrator: sim.params.solver.integrator.name(),
             cut_algorithm: sim.cut_algorithm.name(),
+            engine: sim.engine_description(),
             cuts: sim.totals,
             error,
             action_errors: sim.action_errors.clone(),

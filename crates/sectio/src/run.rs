@@ -7,8 +7,10 @@ use std::time::Instant;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use sectio_core::cut::CutAlgorithm;
+use sectio_core::engine::Backend;
 use sectio_core::lattice::SpringKind;
 use sectio_core::scene::Scene;
+use sectio_core::sim::Simulation;
 
 use crate::output::{FrameLog, Summary, write_json, write_vtu};
 
@@ -37,6 +39,10 @@ pub struct RunArgs {
     /// Cut algorithm: brute, bounding-volume or swept (default: the scene's).
     #[arg(long)]
     pub cut: Option<String>,
+    /// Backend: cpu, gpu (any adapter, software included) or auto (a hardware GPU if
+    /// there is one, else the CPU). Default: the scene's `solver.backend`, else auto.
+    #[arg(long)]
+    pub backend: Option<String>,
 }
 
 pub type CliResult = Result<ExitCode, Box<dyn std::error::Error + Send + Sync>>;
@@ -56,6 +62,7 @@ pub fn run_default() -> CliResult {
             frames_every: None,
             threads: None,
             cut: None,
+            backend: None,
         },
     )
 }
@@ -77,7 +84,20 @@ fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
     if args.frames_every == Some(0) {
         return Err("--frames-every 0: must be at least 1".into());
     }
+    let backend = match &args.backend {
+        None => scene.backend,
+        Some(name) => Backend::from_name(name).ok_or_else(|| {
+            format!(
+                "--backend {name}: not a backend; allowed {:?}",
+                Backend::NAMES
+            )
+        })?,
+    };
     let mut sim = scene.simulation(args.threads)?;
+    if let Some(adapter) = sectio_gpu::select(backend)? {
+        sim = sim.with_engine(Box::new(sectio_gpu::GpuEngine::new(&adapter)?))?;
+    }
+    eprintln!("sectio: {} on {}", scene.name, sim.engine_description());
     if let Some(name) = &args.cut {
         sim.cut_algorithm = CutAlgorithm::from_name(name).ok_or_else(|| {
             format!(
@@ -102,16 +122,18 @@ fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
     std::fs::create_dir_all(&out)
         .map_err(|e| format!("cannot create the output directory {}: {e}", out.display()))?;
     let mut frames = FrameLog::default();
-    let frame =
-        |sim: &sectio_core::sim::Simulation, frames: &mut FrameLog| -> std::io::Result<()> {
-            let rel = PathBuf::from("frames").join(format!("{:06}.vtu", sim.state.steps));
-            std::fs::create_dir_all(out.join("frames"))?;
-            write_vtu(&out.join(&rel), sim)?;
-            frames.entries.push((sim.state.time, rel));
-            Ok(())
-        };
+    // A frame reads positions: with the GPU engine that is a read-back (and a blow-up
+    // check), so only frames and the summary read back.
+    let frame = |sim: &mut Simulation, frames: &mut FrameLog| -> CliResult {
+        sim.sync()?;
+        let rel = PathBuf::from("frames").join(format!("{:06}.vtu", sim.state.steps));
+        std::fs::create_dir_all(out.join("frames"))?;
+        write_vtu(&out.join(&rel), sim)?;
+        frames.entries.push((sim.state.time, rel));
+        Ok(ExitCode::SUCCESS)
+    };
     if frames_every.is_some() {
-        frame(&sim, &mut frames)?;
+        frame(&mut sim, &mut frames)?;
     }
     let bar = ProgressBar::with_draw_target(Some(steps), ProgressDrawTarget::stderr());
     bar.set_style(
@@ -127,8 +149,10 @@ fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
         }
         if let Some(every) = frames_every
             && (k % every == 0 || k == steps)
+            && let Err(e) = frame(&mut sim, &mut frames)
         {
-            frame(&sim, &mut frames)?;
+            error = Some(e.to_string());
+            break;
         }
         if k % 64 == 0 {
             bar.set_position(k);
@@ -138,6 +162,9 @@ fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
     let wall = started.elapsed().as_secs_f64();
     if frames_every.is_some() {
         frames.write_pvd(&out.join("frames.pvd"))?;
+    }
+    if let Err(e) = sim.sync() {
+        error.get_or_insert(e.to_string());
     }
     let summary = Summary::of(&sim, &scene.name, wall, error.clone());
     let path = out.join("summary.json");
@@ -155,6 +182,43 @@ fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
         eprintln!("error: {e}");
         return Ok(ExitCode::from(1));
     }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `sectio info --adapters`: what wgpu finds, and what `--backend auto` would pick.
+pub fn adapters() -> CliResult {
+    let found = sectio_gpu::adapters();
+    if found.is_empty() {
+        println!("no GPU adapters found; the CPU backend will be used");
+    }
+    for (k, a) in found.iter().enumerate() {
+        println!(
+            "adapter {k}    {} ({}, {}){}\n             driver {}",
+            a.name,
+            a.backend,
+            a.kind(),
+            if a.compute {
+                ""
+            } else {
+                "; no compute shaders: not usable"
+            },
+            if a.driver.is_empty() {
+                "unknown"
+            } else {
+                &a.driver
+            }
+        );
+    }
+    let auto = match sectio_gpu::select(Backend::Auto)? {
+        Some(a) => format!("gpu: {}", a.get_info().name),
+        None => "cpu (no hardware GPU adapter)".to_string(),
+    };
+    let gpu = match sectio_gpu::select(Backend::Gpu) {
+        Ok(Some(a)) => format!("gpu: {}", a.get_info().name),
+        Ok(None) | Err(_) => "none (no adapter runs compute)".to_string(),
+    };
+    println!("--backend auto picks {auto}");
+    println!("--backend gpu  picks {gpu}");
     Ok(ExitCode::SUCCESS)
 }
 
@@ -228,10 +292,11 @@ pub fn info(path: &Path) -> CliResult {
         }
     );
     println!(
-        "cut          {}; {} blade(s), {} action(s)",
+        "cut          {}; {} blade(s), {} action(s); backend {}",
         scene.cut_algorithm.name(),
         scene.blades.len(),
-        scene.actions.len()
+        scene.actions.len(),
+        scene.backend.name()
     );
     for b in &scene.blades {
         let bl = &b.blade;

@@ -129,6 +129,23 @@ fn bad_input_is_a_clear_error_not_a_panic() {
         .output()
         .expect("runs");
     assert_eq!(o.status.code(), Some(2));
+    for args in [
+        &["run", "--backend", "quantum"][..],
+        &["bench", "--backend", "quantum"][..],
+    ] {
+        let mut c = sectio();
+        c.arg(args[0]);
+        if args[0] == "run" {
+            c.arg(scene("default.toml"));
+        }
+        let o = c.args(&args[1..]).output().expect("runs");
+        assert_eq!(o.status.code(), Some(2), "{args:?}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            err.contains("--backend quantum") && err.contains("\"auto\""),
+            "{err}"
+        );
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -153,6 +170,137 @@ fn bench_reports_json() {
     let algs = v["algorithms"].as_array().expect("algorithms");
     assert_eq!(algs.len(), 3);
     let cut: Vec<u64> = algs
+        .iter()
+        .map(|a| a["springs_cut"].as_u64().expect("count"))
+        .collect();
+    assert_eq!(
+        cut[0], cut[1],
+        "brute and bounding volume cut the same springs"
+    );
+    assert!(cut[2] > 0);
+}
+
+/// Whether `--backend gpu` has an adapter here; with `SECTIO_REQUIRE_GPU=1` it must.
+fn gpu_available() -> bool {
+    let o = sectio()
+        .args(["info", "--adapters"])
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(text.contains("--backend auto picks"), "{text}");
+    let found = text.contains("--backend gpu  picks gpu:");
+    if !found {
+        assert!(
+            std::env::var("SECTIO_REQUIRE_GPU").as_deref() != Ok("1"),
+            "SECTIO_REQUIRE_GPU=1 but no adapter: {text}"
+        );
+        eprintln!("skipping: no GPU adapter ({text})");
+    }
+    found
+}
+
+fn summary_of(scene_name: &str, backend: &str, steps: &str) -> serde_json::Value {
+    let out = temp_dir(&format!("{backend}-{scene_name}"));
+    let o = sectio()
+        .arg("run")
+        .arg(scene(scene_name))
+        .args(["--steps", steps, "--backend", backend, "--out"])
+        .arg(&out)
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary"))
+            .expect("json");
+    let _ = std::fs::remove_dir_all(&out);
+    v
+}
+
+#[test]
+fn the_gpu_backend_runs_the_paper_cut_like_the_cpu() {
+    if !gpu_available() {
+        return;
+    }
+    // Through the whole stroke (t = 0.02 s to 0.11 s) and a little after.
+    let gpu = summary_of("paper-soft.toml", "gpu", "700");
+    let cpu = summary_of("paper-soft.toml", "cpu", "700");
+    assert!(
+        gpu["engine"].as_str().expect("engine").starts_with("gpu"),
+        "{gpu}"
+    );
+    assert!(
+        cpu["engine"].as_str().expect("engine").starts_with("cpu"),
+        "{cpu}"
+    );
+    assert_eq!(gpu["springs"], cpu["springs"]);
+    assert_eq!(gpu["cuts"], cpu["cuts"]);
+    assert_eq!(gpu["pieces"].as_array().map(Vec::len), Some(2));
+    for (g, c) in gpu["pieces"]
+        .as_array()
+        .expect("pieces")
+        .iter()
+        .zip(cpu["pieces"].as_array().expect("pieces"))
+    {
+        assert_eq!(g["particles"], c["particles"]);
+        let (gs, cs) = (g["centroid_shift"].as_f64(), c["centroid_shift"].as_f64());
+        let (gs, cs) = (gs.expect("shift"), cs.expect("shift"));
+        assert!((gs - cs).abs() < 1e-4, "centroid shift {gs} vs {cs}");
+    }
+    assert_eq!(gpu["finite"], true);
+    assert_eq!(gpu["inside_room"], true);
+}
+
+#[test]
+fn the_gpu_bench_reports_json() {
+    if !gpu_available() {
+        return;
+    }
+    let o = sectio()
+        .args([
+            "bench",
+            "--backend",
+            "gpu",
+            "--size",
+            "10,12",
+            "--steps",
+            "3",
+            "--reps",
+            "1",
+            "--json",
+        ])
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("json"))
+        .collect();
+    assert_eq!(lines.len(), 2);
+    assert_eq!(lines[1]["particles"], 12 * 12 * 12);
+    assert!(
+        lines[0]["engine"]
+            .as_str()
+            .expect("engine")
+            .starts_with("gpu")
+    );
+    let o = sectio()
+        .args([
+            "bench",
+            "--backend",
+            "gpu",
+            "--size",
+            "12",
+            "--cut",
+            "--json",
+        ])
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    let cut: Vec<u64> = v["algorithms"]
+        .as_array()
+        .expect("algorithms")
         .iter()
         .map(|a| a["springs_cut"].as_u64().expect("count"))
         .collect();

@@ -1,0 +1,66 @@
+#!/usr/bin/env bash
+# The GPU backend on a machine with an NVIDIA GPU, in one go (under 8 minutes on an H100
+# with 16 cores, most of it the cold build): build, parity tests on the real adapter,
+# benchmarks, and a short table to paste into a closing note.
+#   scripts/gpu-check.sh            (OUT=dir keeps the JSON lines; default /tmp/sectio-gpu)
+# A dry run on a machine without one, on lavapipe and small sizes:
+#   SOFTWARE_OK=1 SIZES=16,24 CUT_SIZE=24 STEPS=20 scripts/gpu-check.sh
+set -euo pipefail
+sizes=${SIZES:-64,100,160}
+cut_size=${CUT_SIZE:-160}
+steps=${STEPS:-500}
+backend=auto
+[ "${SOFTWARE_OK:-0}" = 1 ] && backend=gpu
+root=$(cd "$(dirname "$0")/.." && pwd)
+cd "$root"
+out=${OUT:-/tmp/sectio-gpu}
+mkdir -p "$out"
+export SECTIO_REQUIRE_GPU=1
+start=$(date +%s)
+
+echo "== machine"
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>/dev/null || echo "(no nvidia-smi)"
+nproc
+
+echo "== build ($(cargo --version))"
+cargo build --release -q -p sectio
+sectio="$root/target/release/sectio"
+"$sectio" info --adapters | tee "$out/adapters.txt"
+if [ "$backend" = auto ] && grep -q "auto picks cpu" "$out/adapters.txt"; then
+  echo "gpu-check: wgpu sees no hardware adapter (is the NVIDIA Vulkan driver installed?)" >&2
+  exit 1
+fi
+
+echo "== parity tests on the hardware adapter"
+cargo test --release -q -p sectio-gpu -- --nocapture > "$out/parity.txt" 2>&1 || {
+  tail -n 40 "$out/parity.txt"; echo "gpu-check: parity tests FAILED" >&2; exit 1; }
+grep -E "engines differ|identical|test result" "$out/parity.txt"
+
+echo "== benchmarks"
+: > "$out/bench.jsonl"
+# The CPU backend on the same machine first, as the baseline of the same run.
+"$sectio" bench --backend cpu --size "${sizes##*,}" --json | tee -a "$out/bench.jsonl"
+"$sectio" bench --backend "$backend" --size "$sizes" --steps "$steps" --reps 5 --json | tee -a "$out/bench.jsonl"
+"$sectio" bench --backend "$backend" --size "$cut_size" --cut --json | tee -a "$out/bench.jsonl"
+
+echo "== table ($(( $(date +%s) - start )) s so far)"
+python3 - "$out/bench.jsonl" <<'PY'
+import json, sys
+rows = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
+H100_BW = 3.35e12  # bytes/s, H100 SXM HBM3
+print(f"bandwidth limit of the step at 56 B/particle-step on an H100: {H100_BW / 56 / 1e9:.0f} G particle-steps/s")
+print("| measurement | engine | figure |")
+print("|---|---|---|")
+rate = lambda v: f"{v/1e9:.2f} G" if v >= 1e9 else f"{v/1e6:.1f} M"
+for r in rows:
+    if r["bench"] == "step":
+        print(f"| step {r['n']}^3 ({r['particles']:,} particles) | {r['engine']} | "
+              f"{rate(r['particle_steps_per_s'])} particle-steps/s "
+              f"({r['median_s']/r['steps']*1e3:.3f} ms/step, {r['implied_gb_per_s']:.1f} GB/s) |")
+    else:
+        for a in r["algorithms"]:
+            print(f"| blade step {r['n']}^3, {a['algorithm']} | {r['engine']} | "
+                  f"median {a['median_ms']:.3f} ms, max {a['max_ms']:.3f} ms; "
+                  f"pieces {a['pieces_median_ms']:.3f} ms median |")
+PY
+echo "gpu-check: done in $(( $(date +%s) - start )) s"
