@@ -818,8 +818,22 @@ impl Engine for GpuEngine {
     fn upload(&mut self, state: &State) -> Result<(), EngineError> {
         self.flush()?;
         let n = state.len();
+        let limits = self.device.limits();
+        let needed = (12 * n) as u64;
+        let allowed = limits
+            .max_storage_buffer_binding_size
+            .min(limits.max_buffer_size);
+        if needed > allowed {
+            return Err(EngineError::Device(format!(
+                "{n} particles need {} MB position buffers; the adapter {} allows {} MB: use a coarser step or --backend cpu",
+                needed >> 20,
+                self.adapter.name,
+                allowed >> 20
+            )));
+        }
         if self.buffers.as_ref().is_none_or(|b| b.n != n) {
             self.buffers = Some(self.allocate(n, 16));
+            self.cut_staging = None;
         }
         self.front = 0;
         self.forced.clear();
