@@ -5,6 +5,7 @@
 
 mod bench;
 mod output;
+mod pictures;
 mod run;
 
 use std::path::PathBuf;

@@ -13,6 +13,7 @@ use sectio_core::scene::Scene;
 use sectio_core::sim::Simulation;
 
 use crate::output::{FrameLog, Summary, write_json, write_vtu};
+use crate::pictures::PngWriter;
 
 /// The default scene, built in so that `sectio` works from any directory.
 const DEFAULT_SCENE: &str = include_str!("../../../scenes/default.toml");
@@ -39,6 +40,12 @@ pub struct RunArgs {
     /// Cut algorithm: brute, bounding-volume or swept (default: the scene's).
     #[arg(long)]
     pub cut: Option<String>,
+    /// Render a PNG picture every K steps (and the first and last) into OUT/png/.
+    #[arg(long)]
+    pub png_every: Option<u64>,
+    /// Size of the PNG pictures, WIDTHxHEIGHT.
+    #[arg(long, default_value = "1280x720")]
+    pub png_size: String,
     /// Backend: cpu, gpu (any adapter, software included) or auto (a hardware GPU if
     /// there is one, else the CPU). Default: the scene's `solver.backend`, else auto.
     #[arg(long)]
@@ -63,8 +70,24 @@ pub fn run_default() -> CliResult {
             threads: None,
             cut: None,
             backend: None,
+            png_every: None,
+            png_size: "1280x720".into(),
         },
     )
+}
+
+/// "1280x720" → [1280, 720].
+fn parse_size(s: &str) -> Result<[u32; 2], String> {
+    let bad = || format!("--png-size {s}: expected WIDTHxHEIGHT, each 16 to 8192, e.g. 1280x720");
+    let (w, h) = s.split_once(['x', 'X']).ok_or_else(bad)?;
+    let (w, h): (u32, u32) = (
+        w.trim().parse().map_err(|_| bad())?,
+        h.trim().parse().map_err(|_| bad())?,
+    );
+    if !(16..=8192).contains(&w) || !(16..=8192).contains(&h) {
+        return Err(bad());
+    }
+    Ok([w, h])
 }
 
 pub fn run(args: &RunArgs) -> CliResult {
@@ -84,6 +107,10 @@ fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
     if args.frames_every == Some(0) {
         return Err("--frames-every 0: must be at least 1".into());
     }
+    if args.png_every == Some(0) {
+        return Err("--png-every 0: must be at least 1".into());
+    }
+    let png_size = parse_size(&args.png_size)?;
     let backend = match &args.backend {
         None => scene.backend,
         Some(name) => Backend::from_name(name).ok_or_else(|| {
@@ -135,6 +162,18 @@ fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
     if frames_every.is_some() {
         frame(&mut sim, &mut frames)?;
     }
+    let mut pictures = match args.png_every {
+        Some(_) => Some(PngWriter::new(&sim, &out.join("png"), png_size)?),
+        None => None,
+    };
+    let mut picture = |sim: &mut Simulation| -> CliResult {
+        if let Some(p) = pictures.as_mut() {
+            sim.sync()?;
+            p.write(sim)?;
+        }
+        Ok(ExitCode::SUCCESS)
+    };
+    picture(&mut sim)?;
     let bar = ProgressBar::with_draw_target(Some(steps), ProgressDrawTarget::stderr());
     bar.set_style(
         ProgressStyle::with_template("{bar:40} {pos}/{len} steps  {per_sec}  eta {eta}")
@@ -150,6 +189,13 @@ fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
         if let Some(every) = frames_every
             && (k % every == 0 || k == steps)
             && let Err(e) = frame(&mut sim, &mut frames)
+        {
+            error = Some(e.to_string());
+            break;
+        }
+        if let Some(every) = args.png_every
+            && (k % every == 0 || k == steps)
+            && let Err(e) = picture(&mut sim)
         {
             error = Some(e.to_string());
             break;

@@ -1,0 +1,676 @@
+//! Drawing a Sectio scene with wgpu: the room, the object's surface (outer faces and the
+//! faces a cut exposes), particles as shaded sphere impostors coloured by piece, springs
+//! as lines, and the blade. The same renderer draws the viewer's 3D view and the PNG
+//! frames of headless runs.
+//!
+//! # Decisions
+//!
+//! - **It renders into its own texture** (colour + depth), which the viewer shows as an
+//!   egui image and headless runs copy into a PNG. One path for both, a depth buffer of
+//!   our own, and no coupling to egui's render pass.
+//! - **Positions are a storage buffer in the simulation's layout** (x, then y, then z).
+//!   With the CPU backend the renderer uploads `State::pos` (three copies); with the GPU
+//!   backend it binds the engine's own buffer and nothing crosses the bus
+//!   ([`Positions::Device`]).
+//! - **The surface and the springs are index lists** ([`geometry`]), rebuilt only when
+//!   springs break; particles need no vertex buffer at all (six vertices per particle
+//!   from the vertex index).
+
+pub mod camera;
+pub mod geometry;
+pub mod shapes;
+
+use glam::Vec3;
+use sectio_core::Vec3s;
+
+pub use camera::{Camera, Ray};
+pub use shapes::PlainVertex;
+
+/// The renderer's colour format: sRGB, so PNG bytes and egui's textures agree.
+pub const COLOUR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8UnormSrgb;
+const DEPTH_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
+pub const SHADER: &str = include_str!("shaders/scene.wgsl");
+
+/// Where the particle positions come from.
+#[derive(Clone, Copy)]
+pub enum Positions<'a> {
+    /// The CPU state: uploaded every frame.
+    Cpu(&'a Vec3s),
+    /// A device buffer in the same layout (the GPU engine's): drawn as it is.
+    Device(&'a wgpu::Buffer),
+}
+
+/// What to draw.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Layers {
+    pub particles: bool,
+    pub surface: bool,
+    /// Structural, shear, bend.
+    pub springs: [bool; 3],
+}
+
+impl Default for Layers {
+    fn default() -> Self {
+        Layers {
+            particles: false,
+            surface: true,
+            springs: [false; 3],
+        }
+    }
+}
+
+/// One frame's input.
+pub struct Frame<'a> {
+    pub camera: &'a Camera,
+    /// Target size in pixels.
+    pub size: [u32; 2],
+    pub positions: Positions<'a>,
+    pub particles: usize,
+    /// Per particle, see [`geometry::colour_codes`].
+    pub codes: &'a [u32],
+    /// Surface triangles and spring lines ([`geometry`]), and a number that changes
+    /// whenever they do.
+    pub surface: &'a [u32],
+    pub springs: &'a [u32],
+    pub geometry_version: u64,
+    pub layers: Layers,
+    pub particle_radius: f32,
+    /// Opaque triangles drawn first (the room), translucent ones last (the blade), lines.
+    pub opaque: &'a [PlainVertex],
+    pub translucent: &'a [PlainVertex],
+    pub lines: &'a [PlainVertex],
+    pub background: [f64; 3],
+}
+
+/// A storage or vertex buffer that grows when needed.
+struct Grow {
+    buffer: wgpu::Buffer,
+    usage: wgpu::BufferUsages,
+    label: &'static str,
+}
+
+impl Grow {
+    fn new(device: &wgpu::Device, label: &'static str, usage: wgpu::BufferUsages) -> Self {
+        let usage = usage | wgpu::BufferUsages::COPY_DST;
+        Grow {
+            buffer: device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size: 256,
+                usage,
+                mapped_at_creation: false,
+            }),
+            usage,
+            label,
+        }
+    }
+
+    fn write(&mut self, device: &wgpu::Device, queue: &wgpu::Queue, bytes: &[u8]) {
+        let size = (bytes.len() as u64).max(16).next_multiple_of(4);
+        if self.buffer.size() < size {
+            self.buffer = device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(self.label),
+                size: size.next_power_of_two(),
+                usage: self.usage,
+                mapped_at_creation: false,
+            });
+        }
+        if !bytes.is_empty() {
+            let padded = bytes.len().next_multiple_of(4);
+            if padded == bytes.len() {
+                queue.write_buffer(&self.buffer, 0, bytes);
+            } else {
+                let mut v = bytes.to_vec();
+                v.resize(padded, 0);
+                queue.write_buffer(&self.buffer, 0, &v);
+            }
+        }
+    }
+}
+
+struct Target {
+    size: [u32; 2],
+    colour: wgpu::Texture,
+    colour_view: wgpu::TextureView,
+    depth_view: wgpu::TextureView,
+}
+
+struct Pipelines {
+    layout: wgpu::BindGroupLayout,
+    particles: wgpu::RenderPipeline,
+    surface: wgpu::RenderPipeline,
+    springs: wgpu::RenderPipeline,
+    opaque: wgpu::RenderPipeline,
+    translucent: wgpu::RenderPipeline,
+    lines: wgpu::RenderPipeline,
+}
+
+/// The renderer; see the module docs.
+pub struct Renderer {
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    pipelines: Pipelines,
+    view: wgpu::Buffer,
+    positions: Grow,
+    codes: Grow,
+    surface: Grow,
+    springs: Grow,
+    surface_len: u32,
+    springs_len: u32,
+    geometry_version: Option<u64>,
+    opaque: Grow,
+    translucent: Grow,
+    lines: Grow,
+    target: Option<Target>,
+}
+
+fn storage_entry(binding: u32) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::VERTEX,
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Storage { read_only: true },
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    }
+}
+
+fn bytes_of_f32(v: &[f32]) -> impl Iterator<Item = u8> + '_ {
+    v.iter().flat_map(|f| f.to_le_bytes())
+}
+
+fn bytes_of_u32(v: &[u32]) -> Vec<u8> {
+    v.iter().flat_map(|f| f.to_le_bytes()).collect()
+}
+
+impl Pipelines {
+    fn new(device: &wgpu::Device) -> Self {
+        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("scene"),
+            entries: &[
+                wgpu::BindGroupLayoutEntry {
+                    binding: 0,
+                    visibility: wgpu::ShaderStages::VERTEX_FRAGMENT,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Uniform,
+                        has_dynamic_offset: false,
+                        min_binding_size: None,
+                    },
+                    count: None,
+                },
+                storage_entry(1),
+                storage_entry(2),
+                storage_entry(3),
+            ],
+        });
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("scene.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(SHADER.into()),
+        });
+        let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("scene"),
+            bind_group_layouts: &[Some(&layout)],
+            immediate_size: 0,
+        });
+        let plain_layout = wgpu::VertexBufferLayout {
+            array_stride: std::mem::size_of::<PlainVertex>() as u64,
+            step_mode: wgpu::VertexStepMode::Vertex,
+            attributes: &wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x4],
+        };
+        let make = |label: &str,
+                    vs: &str,
+                    fs: &str,
+                    topology: wgpu::PrimitiveTopology,
+                    cull: Option<wgpu::Face>,
+                    blend: bool,
+                    depth_write: bool,
+                    buffers: &[Option<wgpu::VertexBufferLayout<'_>>]| {
+            device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+                label: Some(label),
+                layout: Some(&pl),
+                vertex: wgpu::VertexState {
+                    module: &module,
+                    entry_point: Some(vs),
+                    compilation_options: wgpu::PipelineCompilationOptions::default(),
+                    buffers,
+                },
+                primitive: wgpu::PrimitiveState {
+                    topology,
+                    cull_mode: cull,
+                    ..wgpu::PrimitiveState::default()
+                },
+                depth_stencil: Some(wgpu::DepthStencilState {
+                    format: DEPTH_FORMAT,
+                    depth_write_enabled: Some(depth_write),
+                    depth_compare: Some(wgpu::CompareFunction::LessEqual),
+                    stencil: wgpu::StencilState::default(),
+                    bias: wgpu::DepthBiasState::default(),
+                }),
+                multisample: wgpu::MultisampleState::default(),
+                fragment: Some(wgpu::FragmentState {
+                    module: &module,
+                    entry_point: Some(fs),
+                    compilation_options: wgpu::PipelineCompilationOptions::default(),
+                    targets: &[Some(wgpu::ColorTargetState {
+                        format: COLOUR_FORMAT,
+                        blend: blend.then_some(wgpu::BlendState::ALPHA_BLENDING),
+                        write_mask: wgpu::ColorWrites::ALL,
+                    })],
+                }),
+                multiview_mask: None,
+                cache: None,
+            })
+        };
+        use wgpu::PrimitiveTopology::{LineList, TriangleList};
+        let plain = &[Some(plain_layout)];
+        Pipelines {
+            particles: make(
+                "particles",
+                "particle_vs",
+                "particle_fs",
+                TriangleList,
+                None,
+                false,
+                true,
+                &[],
+            ),
+            surface: make(
+                "surface",
+                "surface_vs",
+                "surface_fs",
+                TriangleList,
+                None,
+                false,
+                true,
+                &[],
+            ),
+            springs: make(
+                "springs",
+                "spring_vs",
+                "line_fs",
+                LineList,
+                None,
+                true,
+                false,
+                &[],
+            ),
+            opaque: make(
+                "room",
+                "plain_vs",
+                "plain_fs",
+                TriangleList,
+                Some(wgpu::Face::Back),
+                true,
+                true,
+                plain,
+            ),
+            translucent: make(
+                "blade",
+                "plain_vs",
+                "plain_fs",
+                TriangleList,
+                None,
+                true,
+                false,
+                plain,
+            ),
+            lines: make(
+                "lines", "plain_vs", "plain_fs", LineList, None, true, false, plain,
+            ),
+            layout,
+        }
+    }
+}
+
+impl Renderer {
+    pub fn new(device: &wgpu::Device, queue: &wgpu::Queue) -> Self {
+        let storage = wgpu::BufferUsages::STORAGE;
+        let vertex = wgpu::BufferUsages::VERTEX;
+        Renderer {
+            pipelines: Pipelines::new(device),
+            view: device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("view"),
+                size: VIEW_BYTES,
+                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            }),
+            positions: Grow::new(device, "positions", storage),
+            codes: Grow::new(device, "codes", storage),
+            surface: Grow::new(device, "surface", storage),
+            springs: Grow::new(device, "springs", storage),
+            surface_len: 0,
+            springs_len: 0,
+            geometry_version: None,
+            opaque: Grow::new(device, "room", vertex),
+            translucent: Grow::new(device, "blade", vertex),
+            lines: Grow::new(device, "lines", vertex),
+            target: None,
+            device: device.clone(),
+            queue: queue.clone(),
+        }
+    }
+
+    fn target(&mut self, size: [u32; 2]) -> &Target {
+        let size = [size[0].max(1), size[1].max(1)];
+        if self.target.as_ref().is_none_or(|t| t.size != size) {
+            let extent = wgpu::Extent3d {
+                width: size[0],
+                height: size[1],
+                depth_or_array_layers: 1,
+            };
+            let texture = |label, format, usage| {
+                self.device.create_texture(&wgpu::TextureDescriptor {
+                    label: Some(label),
+                    size: extent,
+                    mip_level_count: 1,
+                    sample_count: 1,
+                    dimension: wgpu::TextureDimension::D2,
+                    format,
+                    usage,
+                    view_formats: &[],
+                })
+            };
+            let colour = texture(
+                "scene colour",
+                COLOUR_FORMAT,
+                wgpu::TextureUsages::RENDER_ATTACHMENT
+                    | wgpu::TextureUsages::TEXTURE_BINDING
+                    | wgpu::TextureUsages::COPY_SRC,
+            );
+            let depth = texture(
+                "scene depth",
+                DEPTH_FORMAT,
+                wgpu::TextureUsages::RENDER_ATTACHMENT,
+            );
+            self.target = Some(Target {
+                size,
+                colour_view: colour.create_view(&wgpu::TextureViewDescriptor::default()),
+                depth_view: depth.create_view(&wgpu::TextureViewDescriptor::default()),
+                colour,
+            });
+        }
+        match &self.target {
+            Some(t) => t,
+            None => unreachable!("the target was just made"),
+        }
+    }
+
+    /// The texture the last frame went to (for the viewer to show).
+    pub fn colour_view(&self) -> Option<&wgpu::TextureView> {
+        self.target.as_ref().map(|t| &t.colour_view)
+    }
+
+    /// Draw a frame into the renderer's texture and submit it.
+    pub fn render(&mut self, frame: &Frame<'_>) {
+        let (device, queue) = (self.device.clone(), self.queue.clone());
+        let aspect = frame.size[0] as f32 / frame.size[1].max(1) as f32;
+        let (right, up, _) = frame.camera.basis();
+        let light = (Vec3::new(0.4, 1.0, 0.3).normalize() + frame.camera.back() * 0.5).normalize();
+        let mut view = Vec::with_capacity(VIEW_BYTES as usize);
+        view.extend(bytes_of_f32(
+            &frame.camera.view_projection(aspect).to_cols_array(),
+        ));
+        view.extend(bytes_of_f32(&[
+            right.x,
+            right.y,
+            right.z,
+            frame.particle_radius,
+        ]));
+        view.extend(bytes_of_f32(&[up.x, up.y, up.z, 0.0]));
+        let eye = frame.camera.eye();
+        view.extend(bytes_of_f32(&[eye.x, eye.y, eye.z, 0.0]));
+        view.extend(bytes_of_f32(&[light.x, light.y, light.z, 0.35]));
+        view.extend(bytes_of_u32(&[
+            frame.particles as u32,
+            u32::from(!frame.layers.particles),
+            0,
+            0,
+        ]));
+        queue.write_buffer(&self.view, 0, &view);
+        if let Positions::Cpu(p) = frame.positions {
+            let mut bytes = Vec::with_capacity(12 * p.len());
+            for a in [&p.x, &p.y, &p.z] {
+                bytes.extend(bytes_of_f32(a));
+            }
+            self.positions.write(&device, &queue, &bytes);
+        }
+        self.codes
+            .write(&device, &queue, &bytes_of_u32(frame.codes));
+        if self.geometry_version != Some(frame.geometry_version) {
+            self.surface
+                .write(&device, &queue, &bytes_of_u32(frame.surface));
+            self.springs
+                .write(&device, &queue, &bytes_of_u32(frame.springs));
+            self.surface_len = frame.surface.len() as u32;
+            self.springs_len = frame.springs.len() as u32;
+            self.geometry_version = Some(frame.geometry_version);
+        }
+        let plain =
+            |v: &[PlainVertex]| -> Vec<u8> { v.iter().flat_map(PlainVertex::bytes).collect() };
+        self.opaque.write(&device, &queue, &plain(frame.opaque));
+        self.translucent
+            .write(&device, &queue, &plain(frame.translucent));
+        self.lines.write(&device, &queue, &plain(frame.lines));
+        let positions = match frame.positions {
+            Positions::Cpu(_) => self.positions.buffer.clone(),
+            Positions::Device(b) => b.clone(),
+        };
+        let group = |indices: &wgpu::Buffer| {
+            device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("scene"),
+                layout: &self.pipelines.layout,
+                entries: &[
+                    wgpu::BindGroupEntry {
+                        binding: 0,
+                        resource: self.view.as_entire_binding(),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 1,
+                        resource: positions.as_entire_binding(),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 2,
+                        resource: self.codes.buffer.as_entire_binding(),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 3,
+                        resource: indices.as_entire_binding(),
+                    },
+                ],
+            })
+        };
+        let surface_group = group(&self.surface.buffer);
+        let spring_group = group(&self.springs.buffer);
+        let counts = (
+            frame.opaque.len() as u32,
+            frame.translucent.len() as u32,
+            frame.lines.len() as u32,
+        );
+        let (surface_len, springs_len) = (self.surface_len, self.springs_len);
+        let [r, g, b] = frame.background;
+        let p = &self.pipelines;
+        let (opaque_pipe, surface_pipe, particle_pipe, spring_pipe, translucent_pipe, line_pipe) = (
+            p.opaque.clone(),
+            p.surface.clone(),
+            p.particles.clone(),
+            p.springs.clone(),
+            p.translucent.clone(),
+            p.lines.clone(),
+        );
+        let (vb_opaque, vb_translucent, vb_lines) = (
+            self.opaque.buffer.clone(),
+            self.translucent.buffer.clone(),
+            self.lines.buffer.clone(),
+        );
+        let target = self.target(frame.size);
+        let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+            label: Some("scene"),
+        });
+        {
+            let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
+                label: Some("scene"),
+                color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                    view: &target.colour_view,
+                    depth_slice: None,
+                    resolve_target: None,
+                    ops: wgpu::Operations {
+                        load: wgpu::LoadOp::Clear(wgpu::Color { r, g, b, a: 1.0 }),
+                        store: wgpu::StoreOp::Store,
+                    },
+                })],
+                depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                    view: &target.depth_view,
+                    depth_ops: Some(wgpu::Operations {
+                        load: wgpu::LoadOp::Clear(1.0),
+                        store: wgpu::StoreOp::Store,
+                    }),
+                    stencil_ops: None,
+                }),
+                timestamp_writes: None,
+                occlusion_query_set: None,
+                multiview_mask: None,
+            });
+            pass.set_bind_group(0, &surface_group, &[]);
+            if counts.0 > 0 {
+                pass.set_pipeline(&opaque_pipe);
+                pass.set_vertex_buffer(0, vb_opaque.slice(..));
+                pass.draw(0..counts.0, 0..1);
+            }
+            if frame.layers.surface && surface_len > 0 {
+                pass.set_pipeline(&surface_pipe);
+                pass.draw(0..surface_len, 0..1);
+            }
+            if frame.particles > 0 {
+                pass.set_pipeline(&particle_pipe);
+                pass.draw(0..6 * frame.particles as u32, 0..1);
+            }
+            if frame.layers.springs.iter().any(|&k| k) && springs_len > 0 {
+                pass.set_bind_group(0, &spring_group, &[]);
+                pass.set_pipeline(&spring_pipe);
+                pass.draw(0..springs_len, 0..1);
+                pass.set_bind_group(0, &surface_group, &[]);
+            }
+            if counts.1 > 0 {
+                pass.set_pipeline(&translucent_pipe);
+                pass.set_vertex_buffer(0, vb_translucent.slice(..));
+                pass.draw(0..counts.1, 0..1);
+            }
+            if counts.2 > 0 {
+                pass.set_pipeline(&line_pipe);
+                pass.set_vertex_buffer(0, vb_lines.slice(..));
+                pass.draw(0..counts.2, 0..1);
+            }
+        }
+        queue.submit(Some(enc.finish()));
+    }
+
+    /// The last frame's pixels, RGBA8 sRGB, rows top to bottom (waits for the GPU).
+    pub fn read_rgba(&self) -> Result<(Vec<u8>, [u32; 2]), String> {
+        let t = self.target.as_ref().ok_or("nothing rendered yet")?;
+        let [w, h] = t.size;
+        let row = (4 * w).next_multiple_of(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT);
+        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("screenshot"),
+            size: u64::from(row * h),
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut enc = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("screenshot"),
+            });
+        enc.copy_texture_to_buffer(
+            t.colour.as_image_copy(),
+            wgpu::TexelCopyBufferInfo {
+                buffer: &staging,
+                layout: wgpu::TexelCopyBufferLayout {
+                    offset: 0,
+                    bytes_per_row: Some(row),
+                    rows_per_image: Some(h),
+                },
+            },
+            wgpu::Extent3d {
+                width: w,
+                height: h,
+                depth_or_array_layers: 1,
+            },
+        );
+        self.queue.submit(Some(enc.finish()));
+        let (tx, rx) = std::sync::mpsc::channel();
+        staging.map_async(wgpu::MapMode::Read, .., move |r| {
+            let _ = tx.send(r);
+        });
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| format!("waiting for the GPU: {e}"))?;
+        rx.recv()
+            .map_err(|e| e.to_string())?
+            .map_err(|e| format!("reading the frame back: {e}"))?;
+        let view = staging
+            .get_mapped_range(..)
+            .map_err(|e| format!("reading the frame back: {e:?}"))?;
+        let mut out = Vec::with_capacity((4 * w * h) as usize);
+        for y in 0..h as usize {
+            let start = y * row as usize;
+            out.extend_from_slice(&view[start..start + 4 * w as usize]);
+        }
+        drop(view);
+        staging.unmap();
+        Ok((out, [w, h]))
+    }
+
+    /// Write the last frame as a PNG.
+    pub fn save_png(&self, path: &std::path::Path) -> Result<(), String> {
+        let (rgba, size) = self.read_rgba()?;
+        write_png(path, &rgba, size)
+    }
+}
+
+/// Bytes of the `View` uniform block.
+const VIEW_BYTES: u64 = 64 + 5 * 16;
+
+/// RGBA8 pixels to a PNG file.
+pub fn write_png(path: &std::path::Path, rgba: &[u8], [w, h]: [u32; 2]) -> Result<(), String> {
+    let file = std::fs::File::create(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w, h);
+    enc.set_color(png::ColorType::Rgba);
+    enc.set_depth(png::BitDepth::Eight);
+    let mut writer = enc
+        .write_header()
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    writer
+        .write_image_data(rgba)
+        .map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// A device for offscreen rendering (headless `--png-every`): the best adapter there is,
+/// software included.
+pub fn offscreen_device() -> Result<(wgpu::Device, wgpu::Queue), String> {
+    let adapter = sectio_gpu::select(sectio_core::Backend::Gpu)
+        .map_err(|e| format!("cannot render PNG frames: {e}"))?
+        .ok_or("cannot render PNG frames: no adapter")?;
+    pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+        label: Some("sectio offscreen"),
+        required_limits: adapter.limits(),
+        ..wgpu::DeviceDescriptor::default()
+    }))
+    .map_err(|e| format!("cannot render PNG frames: {e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_scene_shader_validates_with_naga() {
+        let module = naga::front::wgsl::parse_str(super::SHADER)
+            .unwrap_or_else(|e| panic!("{}", e.emit_to_string(super::SHADER)));
+        let mut v = naga::valid::Validator::new(
+            naga::valid::ValidationFlags::all(),
+            naga::valid::Capabilities::empty(),
+        );
+        if let Err(e) = v.validate(&module) {
+            panic!("{}", e.emit_to_string(super::SHADER));
+        }
+    }
+}

@@ -1,0 +1,168 @@
+// Sectio's scene: particles as shaded sphere impostors, the surface, spring lines, and
+// plain coloured geometry (room, blade, markers). Positions come from one storage buffer
+// laid out as the simulation's: x at [i], y at [n + i], z at [2n + i].
+
+struct View {
+    view_proj: mat4x4<f32>,
+    // camera right.xyz, particle radius
+    right: vec4<f32>,
+    // camera up.xyz, unused
+    up: vec4<f32>,
+    // eye.xyz, unused
+    eye: vec4<f32>,
+    // direction toward the light.xyz, ambient
+    light: vec4<f32>,
+    // n, 1 to draw only highlighted particles, unused ×2
+    counts: vec4<u32>,
+}
+
+@group(0) @binding(0) var<uniform> V: View;
+@group(0) @binding(1) var<storage, read> pos: array<f32>;
+// piece id (bits 0-23), selected (24), hovered (25), dragged (26)
+@group(0) @binding(2) var<storage, read> code: array<u32>;
+@group(0) @binding(3) var<storage, read> indices: array<u32>;
+
+fn position(i: u32) -> vec3<f32> {
+    let n = V.counts.x;
+    return vec3<f32>(pos[i], pos[n + i], pos[2u * n + i]);
+}
+
+// A well spread colour per piece (golden-ratio hues), soft enough to shade.
+fn piece_colour(piece: u32) -> vec3<f32> {
+    let h = fract(f32(piece) * 0.618034 + 0.58);
+    let k = vec3<f32>(0.0, 2.0 / 3.0, 1.0 / 3.0);
+    let rgb = clamp(abs(fract(vec3<f32>(h) + k) * 6.0 - 3.0) - 1.0, vec3<f32>(0.0), vec3<f32>(1.0));
+    return mix(vec3<f32>(0.55), rgb, 0.75);
+}
+
+fn particle_colour(c: u32) -> vec3<f32> {
+    if (c & (1u << 26u)) != 0u {
+        return vec3<f32>(1.0, 0.35, 0.1);
+    }
+    if (c & (1u << 25u)) != 0u {
+        return vec3<f32>(1.0, 1.0, 1.0);
+    }
+    if (c & (1u << 24u)) != 0u {
+        return vec3<f32>(1.0, 0.85, 0.1);
+    }
+    return piece_colour(c & 0xffffffu);
+}
+
+struct Sphere {
+    @builtin(position) clip: vec4<f32>,
+    @location(0) uv: vec2<f32>,
+    @location(1) @interpolate(flat) colour: vec3<f32>,
+}
+
+@vertex
+fn particle_vs(@builtin(vertex_index) vid: u32) -> Sphere {
+    let i = vid / 6u;
+    let corner = array<vec2<f32>, 6>(
+        vec2<f32>(-1.0, -1.0), vec2<f32>(1.0, -1.0), vec2<f32>(1.0, 1.0),
+        vec2<f32>(-1.0, -1.0), vec2<f32>(1.0, 1.0), vec2<f32>(-1.0, 1.0),
+    );
+    let uv = corner[vid % 6u];
+    let r = V.right.w;
+    let c = code[i];
+    // Highlighted particles are drawn a little larger so they show through their neighbours.
+    var grow = 1.0;
+    let highlighted = (c & (7u << 24u)) != 0u;
+    if highlighted {
+        grow = 1.5;
+    }
+    if V.counts.y != 0u && !highlighted {
+        // Particles are switched off: only the highlighted ones are drawn.
+        grow = 0.0;
+    }
+    let p = position(i) + (V.right.xyz * uv.x + V.up.xyz * uv.y) * r * grow;
+    var out: Sphere;
+    out.clip = V.view_proj * vec4<f32>(p, 1.0);
+    out.uv = uv;
+    out.colour = particle_colour(c);
+    return out;
+}
+
+@fragment
+fn particle_fs(in: Sphere) -> @location(0) vec4<f32> {
+    let d2 = dot(in.uv, in.uv);
+    if d2 > 1.0 {
+        discard;
+    }
+    // The sphere's normal in view space: right, up, toward the eye.
+    let nz = sqrt(1.0 - d2);
+    let toward_eye = cross(V.right.xyz, V.up.xyz);
+    let normal = V.right.xyz * in.uv.x + V.up.xyz * in.uv.y + toward_eye * nz;
+    let diffuse = max(dot(normal, V.light.xyz), 0.0);
+    let shade = V.light.w + (1.0 - V.light.w) * diffuse;
+    return vec4<f32>(in.colour * shade, 1.0);
+}
+
+struct Surface {
+    @builtin(position) clip: vec4<f32>,
+    @location(0) world: vec3<f32>,
+    @location(1) @interpolate(flat) colour: vec3<f32>,
+}
+
+@vertex
+fn surface_vs(@builtin(vertex_index) vid: u32) -> Surface {
+    let i = indices[vid];
+    let p = position(i);
+    var out: Surface;
+    out.clip = V.view_proj * vec4<f32>(p, 1.0);
+    out.world = p;
+    out.colour = piece_colour(code[i] & 0xffffffu);
+    return out;
+}
+
+@fragment
+fn surface_fs(in: Surface) -> @location(0) vec4<f32> {
+    // Flat shading from the triangle's own slope; lit from both sides.
+    let n = normalize(cross(dpdx(in.world), dpdy(in.world)));
+    let diffuse = abs(dot(n, V.light.xyz));
+    let shade = V.light.w + (1.0 - V.light.w) * diffuse;
+    return vec4<f32>(in.colour * shade, 1.0);
+}
+
+struct Line {
+    @builtin(position) clip: vec4<f32>,
+    @location(0) @interpolate(flat) colour: vec4<f32>,
+}
+
+@vertex
+fn spring_vs(@builtin(vertex_index) vid: u32) -> Line {
+    let first = indices[vid & ~1u];
+    let kind = first >> 30u;
+    var i = indices[vid] & 0x3fffffffu;
+    let colours = array<vec4<f32>, 3>(
+        vec4<f32>(0.30, 0.55, 0.95, 0.9),
+        vec4<f32>(0.35, 0.80, 0.45, 0.6),
+        vec4<f32>(0.90, 0.50, 0.30, 0.6),
+    );
+    var out: Line;
+    out.clip = V.view_proj * vec4<f32>(position(i), 1.0);
+    out.colour = colours[kind];
+    return out;
+}
+
+@fragment
+fn line_fs(in: Line) -> @location(0) vec4<f32> {
+    return in.colour;
+}
+
+struct Plain {
+    @builtin(position) clip: vec4<f32>,
+    @location(0) colour: vec4<f32>,
+}
+
+@vertex
+fn plain_vs(@location(0) p: vec3<f32>, @location(1) colour: vec4<f32>) -> Plain {
+    var out: Plain;
+    out.clip = V.view_proj * vec4<f32>(p, 1.0);
+    out.colour = colour;
+    return out;
+}
+
+@fragment
+fn plain_fs(in: Plain) -> @location(0) vec4<f32> {
+    return in.colour;
+}
