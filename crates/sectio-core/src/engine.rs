@@ -71,6 +71,10 @@ pub trait Engine: Send {
     /// Which backend and device, for people ("cpu, 2 threads", "gpu: NVIDIA H100 (Vulkan)").
     fn describe(&self) -> String;
 
+    /// The engine itself, for callers that know its type (the viewer draws straight from
+    /// the GPU engine's buffers).
+    fn as_any(&self) -> &dyn std::any::Any;
+
     /// Advance by one step of `params.solver.dt` (all substeps). `state.time` and
     /// `state.steps` advance; on the CPU everything else does too.
     fn step(
@@ -151,6 +155,10 @@ impl CpuEngine {
 impl Engine for CpuEngine {
     fn describe(&self) -> String {
         format!("cpu, {} thread(s)", self.threads())
+    }
+
+    fn as_any(&self) -> &dyn std::any::Any {
+        self
     }
 
     fn step(

@@ -157,6 +157,11 @@ impl Simulation {
         Ok(self)
     }
 
+    /// The engine, for callers that know its type.
+    pub fn engine(&self) -> &dyn Engine {
+        self.engine.as_ref()
+    }
+
     /// Which backend and device run the step and the cut.
     pub fn engine_description(&self) -> String {
         self.engine.describe()

@@ -232,11 +232,31 @@ impl GpuEngine {
         })?;
         let errors = Arc::new(Mutex::new(Vec::new()));
         let sink = Arc::clone(&errors);
+        // The device is ours: its errors become the engine's errors instead of a panic.
         device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
             if let Ok(mut v) = sink.lock() {
                 v.push(e.to_string());
             }
         }));
+        Self::build(device, queue, info, errors)
+    }
+
+    /// On a device that already exists (the viewer's, so that it can draw straight from
+    /// the engine's buffers). Its owner keeps handling its uncaptured errors.
+    pub fn on_device(
+        device: wgpu::Device,
+        queue: wgpu::Queue,
+        info: wgpu::AdapterInfo,
+    ) -> Result<Self, GpuError> {
+        Self::build(device, queue, info, Arc::new(Mutex::new(Vec::new())))
+    }
+
+    fn build(
+        device: wgpu::Device,
+        queue: wgpu::Queue,
+        info: wgpu::AdapterInfo,
+        errors: Arc<Mutex<Vec<String>>>,
+    ) -> Result<Self, GpuError> {
         let pipelines = Pipelines::new(&device);
         let uniform_buffer = |label, words: usize| {
             device.create_buffer(&wgpu::BufferDescriptor {
@@ -272,6 +292,19 @@ impl GpuEngine {
 
     pub fn adapter_info(&self) -> &wgpu::AdapterInfo {
         &self.adapter
+    }
+
+    /// The current positions (x, then y, then z), for drawing; commands recorded so far are
+    /// submitted first, so a draw submitted after this sees them.
+    pub fn positions(&mut self) -> Option<wgpu::Buffer> {
+        self.flush().ok()?;
+        self.buffers.as_ref().map(|b| b.pos[self.front].clone())
+    }
+
+    /// The current positions without submitting anything (a draw may see them one batch
+    /// of steps late).
+    pub fn positions_now(&self) -> Option<wgpu::Buffer> {
+        self.buffers.as_ref().map(|b| b.pos[self.front].clone())
     }
 
     fn check_errors(&self) -> Result<(), GpuError> {
@@ -630,6 +663,10 @@ impl Engine for GpuEngine {
             self.adapter.backend,
             crate::kind_name(self.adapter.device_type)
         )
+    }
+
+    fn as_any(&self) -> &dyn std::any::Any {
+        self
     }
 
     fn step(

@@ -1,12 +1,14 @@
 //! `sectio`: the command line. `sectio run` simulates a scene headless, `sectio info`
 //! prints its derived lattice (or the GPU adapters), `sectio bench` measures the step and
 //! the cut. `--backend cpu|gpu|auto` chooses where they run.
-//! Without arguments it runs the default scene headless and says where the summary went.
+//! `sectio view` opens the interactive viewer; without arguments `sectio` opens it on the
+//! default scene (or, without a display, runs that scene headless).
 
 mod bench;
 mod output;
 mod pictures;
 mod run;
+mod view;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -26,6 +28,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Open the interactive viewer on a scene (the default scene without one).
+    View(view::ViewArgs),
     /// Simulate a scene headless; write DIR/summary.json (and frames with --frames-every).
     Run(run::RunArgs),
     /// Print the derived lattice of a scene: particles, springs, rest lengths, mass, stable
@@ -42,10 +46,29 @@ enum Command {
     Bench(bench::BenchArgs),
 }
 
+/// No command: the viewer on the default scene, or, on a machine without a display, the
+/// default scene headless (and a word on how to get a window).
+fn open_default() -> run::CliResult {
+    let display = ["DISPLAY", "WAYLAND_DISPLAY"]
+        .iter()
+        .any(|v| std::env::var_os(v).is_some_and(|s| !s.is_empty()));
+    if display || cfg!(any(target_os = "windows", target_os = "macos")) {
+        return view::view(&view::ViewArgs {
+            window_size: "1280x800".into(),
+            ..view::ViewArgs::default()
+        });
+    }
+    eprintln!(
+        "sectio: no display, so running the default scene headless instead of opening the viewer (xvfb-run -a sectio gives a virtual one)."
+    );
+    run::run_default()
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        None => run::run_default(),
+        None => open_default(),
+        Some(Command::View(args)) => view::view(&args),
         Some(Command::Run(args)) => run::run(&args),
         Some(Command::Info { adapters: true, .. }) => run::adapters(),
         Some(Command::Info {

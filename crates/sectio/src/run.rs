@@ -16,7 +16,7 @@ use crate::output::{FrameLog, Summary, write_json, write_vtu};
 use crate::pictures::PngWriter;
 
 /// The default scene, built in so that `sectio` works from any directory.
-const DEFAULT_SCENE: &str = include_str!("../../../scenes/default.toml");
+pub const DEFAULT_SCENE: &str = include_str!("../../../scenes/default.toml");
 
 #[derive(Args)]
 pub struct RunArgs {
@@ -56,9 +56,6 @@ pub type CliResult = Result<ExitCode, Box<dyn std::error::Error + Send + Sync>>;
 
 pub fn run_default() -> CliResult {
     let scene = Scene::parse(DEFAULT_SCENE, Path::new("scenes/default.toml"), "default")?;
-    eprintln!(
-        "sectio: no command given, so running the default scene headless (see `sectio --help`)."
-    );
     simulate(
         &scene,
         &RunArgs {
@@ -77,8 +74,8 @@ pub fn run_default() -> CliResult {
 }
 
 /// "1280x720" → [1280, 720].
-fn parse_size(s: &str) -> Result<[u32; 2], String> {
-    let bad = || format!("--png-size {s}: expected WIDTHxHEIGHT, each 16 to 8192, e.g. 1280x720");
+pub fn parse_size(s: &str, option: &str) -> Result<[u32; 2], String> {
+    let bad = || format!("{option} {s}: expected WIDTHxHEIGHT, each 16 to 8192, e.g. 1280x720");
     let (w, h) = s.split_once(['x', 'X']).ok_or_else(bad)?;
     let (w, h): (u32, u32) = (
         w.trim().parse().map_err(|_| bad())?,
@@ -110,7 +107,7 @@ fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
     if args.png_every == Some(0) {
         return Err("--png-every 0: must be at least 1".into());
     }
-    let png_size = parse_size(&args.png_size)?;
+    let png_size = parse_size(&args.png_size, "--png-size")?;
     let backend = match &args.backend {
         None => scene.backend,
         Some(name) => Backend::from_name(name).ok_or_else(|| {

@@ -1,0 +1,129 @@
+//! `sectio view SCENE`: the interactive viewer (eframe with the wgpu renderer).
+//!
+//! - `app.rs`: the window, its panels and the 3D view;
+//! - `tools.rs`: picking, the drag force, the three-click blade, Δs bounds (unit-tested);
+//! - `sim_thread.rs`: the simulation at its own rate on a thread of its own;
+//! - `script.rs`: timed input for end-to-end tests (`--script`).
+
+mod app;
+mod script;
+mod sim_thread;
+mod tools;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::Args;
+use sectio_core::engine::Backend;
+use sectio_core::scene::Scene;
+
+use crate::run::CliResult;
+
+#[derive(Args, Default)]
+pub struct ViewArgs {
+    /// Scene file (TOML); default: the built-in default scene.
+    pub scene: Option<PathBuf>,
+    /// Backend: cpu, gpu or auto (default: the scene's).
+    #[arg(long)]
+    pub backend: Option<String>,
+    /// Worker threads of the CPU backend.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Timed input events to play (see `sectio view --help-script`).
+    #[arg(long)]
+    pub script: Option<PathBuf>,
+    /// Save a screenshot of the window here before quitting (with --quit-after-frames or
+    /// the script's quit).
+    #[arg(long)]
+    pub screenshot: Option<PathBuf>,
+    /// Quit after this many frames.
+    #[arg(long)]
+    pub quit_after_frames: Option<u64>,
+    /// On exit, write the selection, the blades and the pieces here (JSON).
+    #[arg(long)]
+    pub dump_state: Option<PathBuf>,
+    /// Window size, WIDTHxHEIGHT.
+    #[arg(long, default_value = "1280x800")]
+    pub window_size: String,
+}
+
+pub fn view(args: &ViewArgs) -> CliResult {
+    let (path, text) = match &args.scene {
+        Some(p) => (
+            p.clone(),
+            std::fs::read_to_string(p).map_err(|e| format!("cannot read {}: {e}", p.display()))?,
+        ),
+        None => (
+            PathBuf::from("scenes/default.toml"),
+            crate::run::DEFAULT_SCENE.to_string(),
+        ),
+    };
+    let name = path
+        .file_stem()
+        .map_or("scene".into(), |s| s.to_string_lossy().to_string());
+    let scene = Scene::parse(&text, &path, &name)?;
+    let backend = match &args.backend {
+        None => scene.backend,
+        Some(b) => Backend::from_name(b)
+            .ok_or_else(|| format!("--backend {b}: not a backend; allowed {:?}", Backend::NAMES))?,
+    };
+    if args.threads == Some(0) {
+        return Err("--threads 0: must be at least 1".into());
+    }
+    let script = match &args.script {
+        Some(p) => {
+            let t = std::fs::read_to_string(p)
+                .map_err(|e| format!("cannot read the script {}: {e}", p.display()))?;
+            Some(script::Script::parse(&t).map_err(|e| format!("{}: {e}", p.display()))?)
+        }
+        None => None,
+    };
+    let [w, h] = crate::run::parse_size(&args.window_size, "--window-size")?;
+    let scripted = script.is_some() || args.quit_after_frames.is_some();
+    let opts = app::ViewOptions {
+        scene_path: path,
+        scene_text: text,
+        script,
+        screenshot: args.screenshot.clone(),
+        quit_after_frames: args.quit_after_frames,
+        dump_state: args.dump_state.clone(),
+        backend,
+        threads: args.threads,
+        persist: !scripted,
+    };
+    let mut setup = egui_wgpu::WgpuSetupCreateNew::without_display_handle();
+    setup.power_preference = wgpu::PowerPreference::HighPerformance;
+    // The GPU engine shares the viewer's device: ask for what the adapter can do.
+    setup.device_descriptor =
+        std::sync::Arc::new(|adapter: &wgpu::Adapter| wgpu::DeviceDescriptor {
+            label: Some("sectio viewer"),
+            required_limits: adapter.limits(),
+            ..wgpu::DeviceDescriptor::default()
+        });
+    let native = eframe::NativeOptions {
+        viewport: egui::ViewportBuilder::default()
+            .with_inner_size([w as f32, h as f32])
+            .with_title(format!("Sectio — {name}"))
+            .with_app_id("sectio"),
+        renderer: eframe::Renderer::Wgpu,
+        persist_window: !scripted,
+        // Scripted runs must not depend on, or change, what a person saved.
+        persistence_path: scripted
+            .then(|| std::env::temp_dir().join(format!("sectio-view-{}.ron", std::process::id()))),
+        wgpu_options: egui_wgpu::WgpuConfiguration {
+            wgpu_setup: egui_wgpu::WgpuSetup::CreateNew(setup),
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    eframe::run_native(
+        "sectio",
+        native,
+        Box::new(move |cc| {
+            let app = app::ViewerApp::new(cc, opts, scene)?;
+            Ok(Box::new(app))
+        }),
+    )
+    .map_err(|e| format!("the viewer could not run: {e}"))?;
+    Ok(ExitCode::SUCCESS)
+}

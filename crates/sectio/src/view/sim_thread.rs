@@ -1,0 +1,233 @@
+//! The simulation on a thread of its own, so that it runs at its own rate whatever the
+//! frame rate: it keeps simulated time in step with the wall clock (times a speed factor)
+//! while it can, and runs flat out when it cannot. The viewer locks it briefly each frame
+//! to read what it draws and to hand over what the user did.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use sectio_core::sim::Simulation;
+
+/// A blade moving by itself, one Δs every `every` steps.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Continuous {
+    pub blade: usize,
+    /// True: cutting (along −d); false: backing off (along +d).
+    pub forward: bool,
+    pub every: u32,
+    wait: u32,
+}
+
+impl Continuous {
+    pub fn new(blade: usize, forward: bool, every: u32) -> Self {
+        Continuous {
+            blade,
+            forward,
+            every: every.max(1),
+            wait: 0,
+        }
+    }
+}
+
+/// What the viewer and the thread share.
+pub struct Shared {
+    pub sim: Simulation,
+    pub running: bool,
+    /// Single steps asked for while paused.
+    pub step_once: u32,
+    /// Simulated seconds per wall-clock second.
+    pub speed: f64,
+    pub continuous: Option<Continuous>,
+    /// Measured over the last second.
+    pub steps_per_s: f64,
+    /// Simulated time per wall time over the last second.
+    pub realtime: f64,
+    pub error: Option<String>,
+    /// Changes whenever `sim` is replaced (reset, rebuild, backend).
+    pub generation: u64,
+}
+
+pub struct SimThread {
+    shared: Arc<Mutex<Shared>>,
+    stop: Arc<AtomicBool>,
+    handle: Option<JoinHandle<()>>,
+}
+
+/// Longest the thread holds the lock for one batch of steps.
+const BATCH: Duration = Duration::from_millis(6);
+/// At most this much simulated time is caught up at once (after a pause or a stall).
+const MAX_DEBT_S: f64 = 0.05;
+
+impl SimThread {
+    pub fn start(sim: Simulation) -> Self {
+        let shared = Arc::new(Mutex::new(Shared {
+            sim,
+            running: true,
+            step_once: 0,
+            speed: 1.0,
+            continuous: None,
+            steps_per_s: 0.0,
+            realtime: 0.0,
+            error: None,
+            generation: 0,
+        }));
+        let stop = Arc::new(AtomicBool::new(false));
+        let handle = {
+            let (shared, stop) = (Arc::clone(&shared), Arc::clone(&stop));
+            std::thread::Builder::new()
+                .name("sectio-sim".into())
+                .spawn(move || run(&shared, &stop))
+                .ok()
+        };
+        SimThread {
+            shared,
+            stop,
+            handle,
+        }
+    }
+
+    /// The shared state (a poisoned lock still gives its data: a panic in the thread
+    /// must not take the user's work with it).
+    pub fn lock(&self) -> MutexGuard<'_, Shared> {
+        self.shared.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    pub fn is_alive(&self) -> bool {
+        self.handle.as_ref().is_some_and(|h| !h.is_finished())
+    }
+}
+
+impl Drop for SimThread {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+/// One simulation step, with the continuous blade.
+fn step(s: &mut Shared) -> Result<(), String> {
+    s.sim.step().map_err(|e| e.to_string())?;
+    if let Some(c) = s.continuous.as_mut() {
+        if c.wait > 0 {
+            c.wait -= 1;
+        } else {
+            c.wait = c.every - 1;
+            let (blade, forward) = (c.blade, c.forward);
+            let ds = match s.sim.blades.get(blade) {
+                Some(b) => b.blade.step(),
+                None => {
+                    s.continuous = None;
+                    return Ok(());
+                }
+            };
+            let d = if forward { ds } else { -ds };
+            s.sim.move_blade(blade, d).map_err(|e| e.to_string())?;
+            if forward && passed_through(&s.sim, blade) {
+                s.continuous = None;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Whether the blade's back edge is past every particle (a cut is over): the corners of
+/// the particles' bounds all lie behind it along the cutting direction.
+fn passed_through(sim: &Simulation, blade: usize) -> bool {
+    let Some(b) = sim.blades.get(blade).map(|b| b.blade) else {
+        return true;
+    };
+    // The CPU step keeps row bounds; with the GPU engine the mirror's positions are the
+    // last ones read back (the viewer reads them every few frames).
+    let on_cpu = sim.engine().as_any().is::<sectio_core::CpuEngine>();
+    let bounds = &sim.state.row_bounds;
+    let (mut lo, mut hi) = (
+        glam::Vec3::splat(f32::INFINITY),
+        glam::Vec3::splat(f32::NEG_INFINITY),
+    );
+    if !on_cpu || bounds.is_empty() {
+        for p in sim.state.pos.iter() {
+            lo = lo.min(p);
+            hi = hi.max(p);
+        }
+    } else {
+        for r in bounds {
+            lo = lo.min(r.min);
+            hi = hi.max(r.max);
+        }
+    }
+    let back = b.travel() - b.width();
+    (0..8).all(|k| {
+        let c = glam::Vec3::new(
+            if k & 1 == 0 { lo.x } else { hi.x },
+            if k & 2 == 0 { lo.y } else { hi.y },
+            if k & 4 == 0 { lo.z } else { hi.z },
+        );
+        b.frame(c).y < back
+    })
+}
+
+fn run(shared: &Mutex<Shared>, stop: &AtomicBool) {
+    let mut last = Instant::now();
+    let mut debt = 0.0f64;
+    let (mut window_start, mut window_steps, mut window_sim) = (Instant::now(), 0u64, 0.0f64);
+    while !stop.load(Ordering::Relaxed) {
+        let now = Instant::now();
+        let wall = (now - last).as_secs_f64();
+        last = now;
+        let worked;
+        {
+            let mut s = shared.lock().unwrap_or_else(|p| p.into_inner());
+            let dt = f64::from(s.sim.params.solver.dt);
+            let mut want = 0u64;
+            if s.error.is_some() {
+                s.running = false;
+            }
+            if s.running {
+                debt = (debt + wall * s.speed).min(MAX_DEBT_S.max(dt));
+                want = (debt / dt) as u64;
+            } else {
+                debt = 0.0;
+                if s.step_once > 0 {
+                    want = u64::from(s.step_once);
+                    s.step_once = 0;
+                }
+            }
+            let t0 = Instant::now();
+            let mut done = 0u64;
+            while done < want && t0.elapsed() < BATCH {
+                if let Err(e) = step(&mut s) {
+                    s.error = Some(e);
+                    s.running = false;
+                    break;
+                }
+                done += 1;
+            }
+            if s.running {
+                debt -= done as f64 * dt;
+                if done < want {
+                    // Behind the wall clock: run flat out without piling up debt.
+                    debt = debt.min(dt);
+                }
+            }
+            worked = done > 0;
+            window_steps += done;
+            window_sim += done as f64 * dt;
+            let span = window_start.elapsed().as_secs_f64();
+            if span >= 0.5 {
+                s.steps_per_s = window_steps as f64 / span;
+                s.realtime = window_sim / span;
+                (window_start, window_steps, window_sim) = (Instant::now(), 0, 0.0);
+            }
+        }
+        // Let the viewer take the lock; sleep when there was nothing to do.
+        std::thread::sleep(if worked {
+            Duration::from_micros(200)
+        } else {
+            Duration::from_millis(1)
+        });
+    }
+}

@@ -1,0 +1,302 @@
+//! What the mouse does in the 3D view, without a window: picking a particle under the
+//! cursor, the drag force, the three-click blade, Δs bounds. The viewer calls these; the
+//! unit tests below drive them directly.
+
+use glam::{Vec2, Vec3};
+use sectio_core::Vec3s;
+use sectio_core::blade::{Blade, BladeError};
+use sectio_render::{Camera, Ray};
+
+/// The particle whose sphere (radius `radius`) the ray meets first, and the hit point.
+pub fn pick(ray: &Ray, pos: &Vec3s, radius: f32) -> Option<(usize, Vec3)> {
+    let mut best: Option<(usize, f32)> = None;
+    for i in 0..pos.len() {
+        let c = pos.get(i);
+        // Cheap reject: distance from the line.
+        let oc = c - ray.origin;
+        let along = oc.dot(ray.dir);
+        if along <= 0.0 || oc.length_squared() - along * along > radius * radius {
+            continue;
+        }
+        if let Some(t) = ray.hit_sphere(c, radius)
+            && best.is_none_or(|(_, bt)| t < bt)
+        {
+            best = Some((i, t));
+        }
+    }
+    best.map(|(i, t)| (i, ray.at(t)))
+}
+
+/// The centre of the particles' bounds.
+pub fn centre(pos: &Vec3s) -> Vec3 {
+    if pos.is_empty() {
+        return Vec3::ZERO;
+    }
+    let (mut lo, mut hi) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
+    for p in pos.iter() {
+        lo = lo.min(p);
+        hi = hi.max(p);
+    }
+    (lo + hi) * 0.5
+}
+
+/// Where a click points in space: the hit on the object, else the working plane through
+/// the object's centre facing the camera, moved by `offset` along the view direction.
+///
+/// The viewer passes a quarter of the grid step, as the above-diagonal preset does: the
+/// centre of a lattice is often a particle, and a blade plane through particles leaves
+/// some of them on it, to be cut loose from both sides.
+pub fn point_under_cursor(
+    camera: &Camera,
+    ray: &Ray,
+    pos: &Vec3s,
+    radius: f32,
+    offset: f32,
+) -> Option<Vec3> {
+    if let Some((_, hit)) = pick(ray, pos, radius) {
+        return Some(hit);
+    }
+    let (_, _, forward) = camera.basis();
+    ray.hit_plane(centre(pos) + forward * offset, forward)
+}
+
+/// The grab tool: a spring of stiffness `strength` [N/m] from the particle to the point
+/// under the cursor, critically damped for the particle's mass so it pulls without
+/// ringing. Returns the force on the particle.
+pub fn drag_force(particle: Vec3, velocity: Vec3, target: Vec3, strength: f32, mass: f32) -> Vec3 {
+    let damping = 2.0 * (strength * mass).sqrt();
+    strength * (target - particle) - damping * velocity
+}
+
+/// The particles within `reach` of particle `i` (itself first): what one grab pulls.
+pub fn grab_patch(pos: &Vec3s, i: usize, reach: f32) -> Vec<usize> {
+    let c = pos.get(i);
+    let mut out = vec![i];
+    out.extend(
+        (0..pos.len()).filter(|&j| j != i && pos.get(j).distance_squared(c) <= reach * reach),
+    );
+    out
+}
+
+/// Where the grabbed particle is pulled to: the cursor's point on the plane through the
+/// grab point that faces the camera.
+pub fn drag_target(camera: &Camera, ray: &Ray, grab_point: Vec3) -> Option<Vec3> {
+    let (_, _, forward) = camera.basis();
+    ray.hit_plane(grab_point, forward)
+}
+
+/// The largest allowed Δs slider range for a blade of width `w`: strictly inside (0, w).
+pub fn step_range(width: f32) -> std::ops::RangeInclusive<f32> {
+    (width * 0.01)..=(width * 0.99)
+}
+
+/// Δs brought into the allowed range.
+pub fn clamp_step(ds: f32, width: f32) -> f32 {
+    let r = step_range(width);
+    if ds.is_finite() {
+        ds.clamp(*r.start(), *r.end())
+    } else {
+        *r.start()
+    }
+}
+
+/// The three-click blade: A, then B, then D.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct BladeDraft {
+    pub a: Option<Vec3>,
+    pub b: Option<Vec3>,
+}
+
+/// What a click of the blade tool did.
+#[derive(Debug, PartialEq)]
+pub enum DraftStep {
+    /// A or B recorded; more clicks to come.
+    Point(&'static str),
+    /// D: the blade is complete.
+    Done(Blade),
+}
+
+impl BladeDraft {
+    /// Which point the next click gives.
+    pub fn next(&self) -> &'static str {
+        match (self.a, self.b) {
+            (None, _) => "A (edge start)",
+            (Some(_), None) => "B (edge end)",
+            _ => "D (direction)",
+        }
+    }
+
+    /// Record a click at `p`. The third click makes the blade with width `w` and step
+    /// `ds`; if that fails (D on the edge's line, A = B) the draft keeps A and B and the
+    /// error says why, so the user clicks D again.
+    pub fn click(&mut self, p: Vec3, width: f32, ds: f32) -> Result<DraftStep, BladeError> {
+        match (self.a, self.b) {
+            (None, _) => {
+                self.a = Some(p);
+                Ok(DraftStep::Point("A"))
+            }
+            (Some(a), None) => {
+                if (p - a).length() < 1e-6 {
+                    return Err(BladeError::EdgeDegenerate { a: a.to_array() });
+                }
+                self.b = Some(p);
+                Ok(DraftStep::Point("B"))
+            }
+            (Some(a), Some(b)) => {
+                let blade = Blade::new(a, b, p, width, clamp_step(ds, width))?;
+                *self = BladeDraft::default();
+                Ok(DraftStep::Done(blade))
+            }
+        }
+    }
+
+    /// The blade as it would be with the cursor at `p` (the live preview).
+    pub fn preview(&self, p: Vec3, width: f32, ds: f32) -> Option<Blade> {
+        let (a, b) = (self.a?, self.b?);
+        Blade::new(a, b, p, width, clamp_step(ds, width)).ok()
+    }
+}
+
+/// Pixel position inside the 3D view from window coordinates.
+pub fn view_pixel(window: Vec2, view_min: Vec2) -> Vec2 {
+    window - view_min
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sectio_core::{Lattice, State};
+
+    fn lattice_state() -> (Lattice, State) {
+        let l = Lattice::new([5, 4, 3], 0.1, Vec3::new(-0.2, 0.0, -0.1));
+        let s = State::at_rest(&l);
+        (l, s)
+    }
+
+    #[test]
+    fn a_ray_through_a_particle_picks_it_and_the_nearest_one_wins() {
+        let (l, s) = lattice_state();
+        let target = l.index([2, 1, 2]);
+        let p = s.pos.get(target);
+        // From in front (+z), straight at it: the front particle of that column is hit.
+        let ray = Ray {
+            origin: p + Vec3::new(0.0, 0.0, 2.0),
+            dir: -Vec3::Z,
+        };
+        let (i, hit) = pick(&ray, &s.pos, 0.03).expect("hit");
+        assert_eq!(i, target, "the particle nearest the eye");
+        assert!((hit.z - (p.z + 0.03)).abs() < 1e-5);
+        let miss = Ray {
+            origin: Vec3::new(5.0, 5.0, 5.0),
+            dir: Vec3::X,
+        };
+        assert!(pick(&miss, &s.pos, 0.03).is_none());
+    }
+
+    #[test]
+    fn camera_rays_pick_what_is_drawn_at_that_pixel() {
+        let (_, s) = lattice_state();
+        let cam = Camera::framing(Vec3::new(-0.2, 0.0, -0.1), Vec3::new(0.2, 0.3, 0.1));
+        let size = Vec2::new(900.0, 700.0);
+        for i in [0, 17, 59] {
+            let px = cam.project(s.pos.get(i), size).expect("visible");
+            let (j, _) = pick(&cam.ray(px, size), &s.pos, 0.03).expect("hit");
+            // The pick is i or a particle in front of it along that ray.
+            let eye = cam.eye();
+            assert!(s.pos.get(j).distance(eye) <= s.pos.get(i).distance(eye) + 1e-4);
+        }
+    }
+
+    #[test]
+    fn the_drag_force_pulls_toward_the_target_and_damps() {
+        let f = drag_force(Vec3::ZERO, Vec3::ZERO, Vec3::X, 50.0, 0.1);
+        assert!((f - Vec3::new(50.0, 0.0, 0.0)).length() < 1e-5);
+        let moving = drag_force(Vec3::ZERO, Vec3::new(1.0, 0.0, 0.0), Vec3::ZERO, 50.0, 0.1);
+        assert!(moving.x < 0.0, "it brakes a particle moving away");
+        // A critically damped pull brings a free particle in without overshoot.
+        let (mut x, mut v, dt, m) = (Vec3::ZERO, Vec3::ZERO, 1e-3, 0.1);
+        let mut max_x = 0.0f32;
+        for _ in 0..5000 {
+            v += drag_force(x, v, Vec3::X, 50.0, m) / m * dt;
+            x += v * dt;
+            max_x = max_x.max(x.x);
+        }
+        assert!((x.x - 1.0).abs() < 1e-3 && max_x < 1.0 + 1e-3);
+    }
+
+    #[test]
+    fn a_grab_takes_the_neighbours_within_reach() {
+        let (l, s) = lattice_state();
+        let i = l.index([2, 1, 1]);
+        let patch = grab_patch(&s.pos, i, 0.15);
+        assert_eq!(patch[0], i);
+        // Within 1.5 steps of an interior particle: itself, 6 faces and 12 edges.
+        assert_eq!(patch.len(), 19);
+        assert_eq!(grab_patch(&s.pos, i, 0.05), vec![i]);
+    }
+
+    #[test]
+    fn the_drag_target_stays_on_the_plane_facing_the_camera() {
+        let cam = Camera::default();
+        let size = Vec2::new(800.0, 600.0);
+        let grab = cam.target;
+        let t = drag_target(&cam, &cam.ray(Vec2::new(600.0, 200.0), size), grab).expect("hit");
+        let (_, _, forward) = cam.basis();
+        assert!((t - grab).dot(forward).abs() < 1e-5);
+    }
+
+    #[test]
+    fn three_clicks_make_a_blade_and_a_bad_d_keeps_the_edge() {
+        let mut draft = BladeDraft::default();
+        assert_eq!(draft.next(), "A (edge start)");
+        let (w, ds) = (0.1, 0.02);
+        assert_eq!(
+            draft.click(Vec3::new(0.0, 1.0, 0.0), w, ds),
+            Ok(DraftStep::Point("A"))
+        );
+        assert!(
+            draft.click(Vec3::new(0.0, 1.0, 0.0), w, ds).is_err(),
+            "B = A"
+        );
+        assert_eq!(
+            draft.click(Vec3::new(1.0, 1.0, 0.0), w, ds),
+            Ok(DraftStep::Point("B"))
+        );
+        assert!(draft.preview(Vec3::new(0.5, 2.0, 0.0), w, ds).is_some());
+        // D on the edge's line: refused, A and B kept.
+        assert!(draft.click(Vec3::new(3.0, 1.0, 0.0), w, ds).is_err());
+        assert_eq!(draft.next(), "D (direction)");
+        match draft.click(Vec3::new(0.5, 2.0, 0.0), w, ds) {
+            Ok(DraftStep::Done(b)) => {
+                assert_eq!(b.direction(), Vec3::Y);
+                assert_eq!(b.a(), Vec3::new(0.0, 1.0, 0.0));
+            }
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(draft, BladeDraft::default(), "ready for the next blade");
+    }
+
+    #[test]
+    fn step_bounds_stay_strictly_inside_zero_and_the_width() {
+        for w in [0.01, 0.05, 1.0] {
+            let r = step_range(w);
+            assert!(*r.start() > 0.0 && *r.end() < w);
+            assert!(clamp_step(0.0, w) > 0.0);
+            assert!(clamp_step(w, w) < w);
+            assert!(clamp_step(f32::NAN, w) > 0.0);
+            assert_eq!(clamp_step(w / 2.0, w), w / 2.0);
+            assert!(Blade::new(Vec3::ZERO, Vec3::X, Vec3::Y, w, clamp_step(5.0, w)).is_ok());
+        }
+    }
+
+    #[test]
+    fn a_click_off_the_object_lands_on_the_working_plane() {
+        let (_, s) = lattice_state();
+        let cam = Camera::framing(Vec3::new(-0.2, 0.0, -0.1), Vec3::new(0.2, 0.3, 0.1));
+        let size = Vec2::new(800.0, 600.0);
+        let ray = cam.ray(Vec2::new(5.0, 5.0), size);
+        let p = point_under_cursor(&cam, &ray, &s.pos, 0.03, 0.025).expect("plane");
+        let (_, _, forward) = cam.basis();
+        assert!(((p - centre(&s.pos)).dot(forward) - 0.025).abs() < 1e-4);
+    }
+}

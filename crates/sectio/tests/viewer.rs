@@ -1,0 +1,235 @@
+//! The real viewer, end to end, under Xvfb: scripted input selects a particle, drags the
+//! object, defines a blade with three clicks and cuts it in two; the screenshot shows it.
+//!
+//! Needs `xvfb-run` and a Vulkan adapter (lavapipe in CI). Without them the test says so
+//! and passes, unless `SECTIO_REQUIRE_GPU=1`, which makes their absence a failure.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use glam::{Vec2, Vec3};
+use sectio_render::Camera;
+
+fn sectio() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_sectio"))
+}
+
+fn required() -> bool {
+    std::env::var("SECTIO_REQUIRE_GPU").as_deref() == Ok("1")
+}
+
+/// Whether the viewer can run here: Xvfb and an adapter.
+fn can_run() -> bool {
+    let xvfb = Command::new("xvfb-run")
+        .arg("--help")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok();
+    let adapter = sectio()
+        .args(["info", "--adapters"])
+        .output()
+        .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).contains("--backend gpu  picks gpu:"));
+    if xvfb && adapter {
+        return true;
+    }
+    let why = format!("xvfb-run found: {xvfb}, a Vulkan adapter found: {adapter}");
+    assert!(
+        !required(),
+        "SECTIO_REQUIRE_GPU=1 but the viewer cannot run: {why}"
+    );
+    eprintln!("skipping the viewer test: {why}");
+    false
+}
+
+fn temp_dir() -> PathBuf {
+    let d = std::env::temp_dir().join(format!("sectio-viewer-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("temp dir");
+    d
+}
+
+/// Run the viewer with a script; returns the dumped state.
+fn run_viewer(dir: &Path, scene: &str, script: &str) -> serde_json::Value {
+    std::fs::write(dir.join("box.toml"), scene).expect("scene");
+    std::fs::write(dir.join("script.txt"), script).expect("script");
+    let mut child = Command::new("xvfb-run")
+        .args(["-a", "-s", "-screen 0 1280x800x24"])
+        .arg(env!("CARGO_BIN_EXE_sectio"))
+        .arg("view")
+        .arg(dir.join("box.toml"))
+        .arg("--script")
+        .arg(dir.join("script.txt"))
+        .arg("--screenshot")
+        .arg(dir.join("shot.png"))
+        .arg("--dump-state")
+        .arg(dir.join("state.json"))
+        .args(["--quit-after-frames", "5000", "--window-size", "1280x800"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("xvfb-run starts");
+    let started = Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().expect("wait") {
+            let out = child.wait_with_output().expect("output");
+            assert!(
+                status.success(),
+                "the viewer failed: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            break;
+        }
+        if started.elapsed() > Duration::from_secs(180) {
+            let _ = child.kill();
+            panic!("the viewer did not quit within 180 s");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let text =
+        std::fs::read_to_string(dir.join("state.json")).expect("the viewer dumped its state");
+    serde_json::from_str(&text).expect("json")
+}
+
+fn vec3(v: &serde_json::Value) -> Vec3 {
+    let a: Vec<f32> = v
+        .as_array()
+        .expect("array")
+        .iter()
+        .map(|x| x.as_f64().expect("number") as f32)
+        .collect();
+    Vec3::new(a[0], a[1], a[2])
+}
+
+fn camera(v: &serde_json::Value) -> Camera {
+    serde_json::from_value(v.clone()).expect("camera")
+}
+
+const SCENE: &str = r#"
+[object]
+size = [0.3, 0.15, 0.2]
+step = 0.025
+[material]
+preset = "soft"
+[world]
+friction = 0.2
+"#;
+
+/// Window coordinates: the side panel takes the left 330 points, the object sits in the
+/// middle of the rest. The blade is drawn from the front view (key 1), so its plane faces
+/// the camera: A and B left and right above the object, D above them.
+const SCRIPT: &str = "
+1.0 click 805 450
+2.0 press 805 450
+2.3 move 830 450
+2.5 move 900 450
+2.7 move 1000 450
+4.5 release 1000 450
+5.0 key 1
+5.5 key B
+6.0 click 420 200
+6.5 click 1200 200
+7.0 click 810 60
+7.5 key C
+10.0 quit
+";
+
+#[test]
+fn scripted_input_selects_drags_defines_a_blade_and_cuts() {
+    if !can_run() {
+        return;
+    }
+    let dir = temp_dir();
+    let state = run_viewer(&dir, SCENE, SCRIPT);
+    let context = serde_json::to_string_pretty(&state).unwrap_or_default();
+
+    // A click selects the particle under it.
+    let pick = &state["picks"][0];
+    let particle = pick["particle"]
+        .as_u64()
+        .expect("a click picked a particle");
+    assert_eq!(pick["selected"], true, "{context}");
+    assert_eq!(
+        state["selection"],
+        serde_json::json!([particle]),
+        "{context}"
+    );
+    let cam = camera(&pick["camera"]);
+    let size = Vec2::from_array(serde_json::from_value(pick["view_size"].clone()).expect("size"));
+    let pixel = Vec2::from_array(serde_json::from_value(pick["pixel"].clone()).expect("pixel"));
+    let seen = cam
+        .project(vec3(&pick["position"]), size)
+        .expect("in front of the camera");
+    assert!(
+        seen.distance(pixel) < 20.0,
+        "the picked particle is drawn at {seen}, the click was at {pixel}"
+    );
+
+    // A drag to the right on screen moves the object that way.
+    let drag = &state["drags"][0];
+    let (start, end) = (vec3(&drag["start"]), vec3(&drag["end"]));
+    let (right, _, _) = camera(&drag["camera"]).basis();
+    let moved = (end - start).dot(right);
+    assert!(
+        moved > 0.02,
+        "the dragged particle moved {moved} m along the screen's right: {context}"
+    );
+
+    // Three clicks define a blade whose direction points up the screen (front view), and
+    // cutting continuously through the object leaves two pieces.
+    let blades = state["blades"].as_array().expect("blades");
+    assert_eq!(blades.len(), 1, "{context}");
+    assert!(
+        vec3(&blades[0]["direction"]).dot(Vec3::Y) > 0.9,
+        "{context}"
+    );
+    let pieces = state["pieces"].as_array().expect("pieces");
+    assert_eq!(pieces.len(), 2, "{context}");
+    for p in pieces {
+        assert!(
+            p["particles"].as_u64().expect("count") > 819 / 5,
+            "{context}"
+        );
+    }
+
+    // The screenshot is the whole window and is not blank.
+    let decoder = png::Decoder::new(std::io::BufReader::new(
+        std::fs::File::open(dir.join("shot.png")).expect("screenshot"),
+    ));
+    let mut reader = decoder.read_info().expect("png");
+    let mut buf = vec![0; reader.output_buffer_size().expect("size")];
+    let info = reader.next_frame(&mut buf).expect("pixels");
+    assert_eq!((info.width, info.height), (1280, 800));
+    let mut colours: Vec<&[u8]> = buf.chunks(4).collect();
+    colours.sort_unstable();
+    colours.dedup();
+    assert!(
+        colours.len() > 200,
+        "only {} colours: blank?",
+        colours.len()
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_view_arguments_are_clear_errors() {
+    let dir = temp_dir();
+    let script = dir.join("bad.txt");
+    std::fs::write(&script, "1.0 jump 3 4\n").expect("write");
+    let o = sectio()
+        .args(["view", "--script"])
+        .arg(&script)
+        .output()
+        .expect("runs");
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("line 1") && err.contains("jump"), "{err}");
+    let o = sectio()
+        .args(["view", "--window-size", "huge"])
+        .output()
+        .expect("runs");
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("WIDTHxHEIGHT"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
