@@ -310,3 +310,57 @@ fn the_gpu_bench_reports_json() {
     );
     assert!(cut[2] > 0);
 }
+
+#[test]
+fn png_every_renders_pictures_of_the_run() {
+    if !gpu_available() {
+        return;
+    }
+    let out = temp_dir("png");
+    let o = sectio()
+        .arg("run")
+        .arg(scene("default.toml"))
+        .args([
+            "--steps",
+            "3000",
+            "--png-every",
+            "1500",
+            "--png-size",
+            "320x200",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for name in ["000000.png", "001500.png", "003000.png"] {
+        let f = std::fs::File::open(out.join("png").join(name)).expect(name);
+        let mut reader = png::Decoder::new(std::io::BufReader::new(f))
+            .read_info()
+            .expect("png");
+        let mut buf = vec![0; reader.output_buffer_size().expect("size")];
+        let info = reader.next_frame(&mut buf).expect("pixels");
+        assert_eq!((info.width, info.height), (320, 200), "{name}");
+        // Not blank: the floor's two tiles, the walls and the shaded faces of the object,
+        // none of them filling the picture.
+        let mut colours: Vec<&[u8]> = buf.chunks(4).collect();
+        colours.sort_unstable();
+        let mut runs: Vec<usize> = colours.chunk_by(|a, b| a == b).map(<[_]>::len).collect();
+        runs.sort_unstable();
+        let commonest = runs.last().copied().unwrap_or(0) as f64 / (320.0 * 200.0);
+        assert!(runs.len() >= 8, "{name}: only {} colours", runs.len());
+        assert!(
+            commonest < 0.8,
+            "{name}: one colour covers {commonest:.2} of it"
+        );
+    }
+    let o = sectio()
+        .arg("run")
+        .arg(scene("default.toml"))
+        .args(["--steps", "10", "--png-every", "5", "--png-size", "wide"])
+        .output()
+        .expect("runs");
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("WIDTHxHEIGHT"));
+    let _ = std::fs::remove_dir_all(&out);
+}

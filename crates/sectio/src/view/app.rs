@@ -313,8 +313,10 @@ impl ViewerApp {
         let on_gpu = s.sim.engine().as_any().is::<GpuEngine>();
         // With the GPU engine the positions stay on the device; they are read back for
         // picking while the pointer is in the view, at most every few frames.
-        let want_cpu =
-            !on_gpu || self.frames.is_multiple_of(6) || self.drag.is_some() || self.snap.pos.is_empty();
+        let want_cpu = !on_gpu
+            || self.frames.is_multiple_of(6)
+            || self.drag.is_some()
+            || self.snap.pos.is_empty();
         if want_cpu {
             if let Err(e) = s.sim.sync() {
                 s.error = Some(e.to_string());
@@ -762,10 +764,10 @@ impl ViewerApp {
     fn display_panel(&mut self, ui: &mut egui::Ui) {
         egui::CollapsingHeader::new("Display").show(ui, |ui| {
             let l = &mut self.settings.layers;
-            ui.checkbox(&mut l.surface, "surface");
-            ui.checkbox(&mut l.particles, "particles");
+            ui.checkbox(&mut l.surface, "surface (F)");
+            ui.checkbox(&mut l.particles, "particles (P)");
             ui.horizontal(|ui| {
-                ui.label("springs:");
+                ui.label("springs (S):");
                 ui.checkbox(&mut l.springs[0], "structural");
                 ui.checkbox(&mut l.springs[1], "shear");
                 ui.checkbox(&mut l.springs[2], "bend");
@@ -1062,6 +1064,17 @@ impl ViewerApp {
         }
         if pressed(Key::H) {
             self.settings.hints = !self.settings.hints;
+        }
+        let layers = &mut self.settings.layers;
+        if pressed(Key::P) {
+            layers.particles = !layers.particles;
+        }
+        if pressed(Key::F) {
+            layers.surface = !layers.surface;
+        }
+        if pressed(Key::S) {
+            let on = !layers.springs.iter().any(|&k| k);
+            layers.springs = [on; 3];
         }
         if pressed(Key::Home) {
             self.frame_object();
@@ -1400,7 +1413,7 @@ impl ViewerApp {
                          right drag / shift drag: pan · wheel: zoom · Home: frame · 1 2 3 0: front, side, top, corner\n\
                          B: new blade (A, B, D) · D: re-aim · Enter / Backspace: cut / back one Δs\n\
                          C / V: cut / back off continuously · Tab: next blade · Esc: cancel\n\
-                         Space: pause · N: one step · R: reset · H: hide these hints";
+                         P / F / S: particles / surface / springs · Space: pause · N: one step · R: reset · H: hide these hints";
             painter.text(
                 rect.left_bottom() + egui::vec2(10.0, -10.0),
                 egui::Align2::LEFT_BOTTOM,
@@ -1563,10 +1576,17 @@ impl eframe::App for ViewerApp {
         self.exchange();
         let ctx = ui.ctx().clone();
         self.keys(&ctx);
-        egui::Panel::left("controls")
-            .resizable(true)
-            .default_size(330.0)
-            .show(ui, |ui| self.side_panel(ui));
+        // A fixed width in scripted runs, so that window coordinates mean the same place.
+        let panel = egui::Panel::left("controls");
+        let panel = if self.opts.persist {
+            panel
+                .resizable(true)
+                .default_size(330.0)
+                .size_range(240.0..=560.0)
+        } else {
+            panel.resizable(false).exact_size(330.0)
+        };
+        panel.show(ui, |ui| self.side_panel(ui));
         egui::CentralPanel::no_frame().show(ui, |ui| self.view(ui));
         self.frames += 1;
         self.finish_if_due(&ctx);
@@ -1577,5 +1597,25 @@ impl eframe::App for ViewerApp {
         if self.opts.persist {
             eframe::set_value(storage, SETTINGS_KEY, &self.settings);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Settings;
+
+    #[test]
+    fn settings_survive_a_round_trip_and_old_files_get_defaults() {
+        let mut s = Settings::default();
+        s.drag_strength = 123.0;
+        s.layers.springs = [true, false, true];
+        let text = serde_json::to_string(&s).expect("serialize");
+        let back: Settings = serde_json::from_str(&text).expect("deserialize");
+        assert_eq!(back.drag_strength, 123.0);
+        assert_eq!(back.layers.springs, [true, false, true]);
+        // A file from an older version, with fields missing, still loads.
+        let old: Settings = serde_json::from_str(r#"{"hints": false}"#).expect("partial");
+        assert!(!old.hints);
+        assert_eq!(old.continuous_every, Settings::default().continuous_every);
     }
 }
