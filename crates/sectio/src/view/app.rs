@@ -1606,8 +1606,10 @@ mod tests {
 
     #[test]
     fn settings_survive_a_round_trip_and_old_files_get_defaults() {
-        let mut s = Settings::default();
-        s.drag_strength = 123.0;
+        let mut s = Settings {
+            drag_strength: 123.0,
+            ..Settings::default()
+        };
         s.layers.springs = [true, false, true];
         let text = serde_json::to_string(&s).expect("serialize");
         let back: Settings = serde_json::from_str(&text).expect("deserialize");
