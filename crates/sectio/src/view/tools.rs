@@ -157,6 +157,36 @@ impl BladeDraft {
     }
 }
 
+/// The scene text with a new object size and grid step: each side snapped to a whole
+/// number of steps (at least one), in decimals without f32 noise, so the scene's own
+/// validation accepts it. Everything else in the text is kept.
+pub fn resized_scene(text: &str, size: [f32; 3], step: f32) -> Result<String, String> {
+    if !(step.is_finite() && step > 0.0) {
+        return Err(format!("step p = {step}: must be a number > 0"));
+    }
+    let mut table: toml::Table = text
+        .parse()
+        .map_err(|e| format!("the scene text does not parse: {e}"))?;
+    let decimal = |v: f64| (v * 1e6).round() / 1e6;
+    let p = decimal(f64::from(step));
+    let sides: Vec<toml::Value> = size
+        .iter()
+        .map(|&s| {
+            let n = (f64::from(s) / p).round().max(1.0);
+            toml::Value::Float(decimal(n * p))
+        })
+        .collect();
+    let object = table
+        .entry("object")
+        .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+    let o = object
+        .as_table_mut()
+        .ok_or("the scene's object is not a table")?;
+    o.insert("size".into(), toml::Value::Array(sides));
+    o.insert("step".into(), toml::Value::Float(p));
+    toml::to_string(&table).map_err(|e| e.to_string())
+}
+
 /// Pixel position inside the 3D view from window coordinates.
 pub fn view_pixel(window: Vec2, view_min: Vec2) -> Vec2 {
     window - view_min
@@ -287,6 +317,19 @@ mod tests {
             assert_eq!(clamp_step(w / 2.0, w), w / 2.0);
             assert!(Blade::new(Vec3::ZERO, Vec3::X, Vec3::Y, w, clamp_step(5.0, w)).is_ok());
         }
+    }
+
+    #[test]
+    fn a_rebuild_snaps_the_size_to_the_step_and_keeps_the_rest() {
+        let text =
+            "[object]\nsize = [0.3, 0.15, 0.2]\nstep = 0.025\n[material]\npreset = \"soft\"\n";
+        let out = resized_scene(text, [0.2837, 0.1, 0.001], 0.02).expect("resized");
+        let scene = sectio_core::scene::Scene::parse(&out, std::path::Path::new("x.toml"), "x")
+            .expect(&out);
+        assert_eq!(scene.lattice.dims, [15, 6, 2]);
+        assert_eq!(scene.preset.as_deref(), Some("soft"));
+        assert!(resized_scene(text, [0.1; 3], 0.0).is_err());
+        assert!(resized_scene("object = 3", [0.1; 3], 0.01).is_err());
     }
 
     #[test]

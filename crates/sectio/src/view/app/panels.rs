@@ -1,0 +1,483 @@
+//! The side panel: run controls, numbers, blades, display, object, material, world and
+//! solver, each a function of its own; and the camera presets its buttons share with the
+//! keys.
+
+use egui::Color32;
+use glam::Vec3;
+use sectio_core::engine::Backend;
+use sectio_core::lattice::SpringKind;
+use sectio_core::{Integrator, MaterialPreset, Params, Vec3s};
+use sectio_render::Camera;
+
+use super::{Tool, View3, ViewerApp, engine_for};
+use crate::view::tools::{self, BladeDraft};
+
+impl ViewerApp {
+    pub(super) fn side_panel(&mut self, ui: &mut egui::Ui) {
+        egui::ScrollArea::vertical().show(ui, |ui| {
+            ui.heading("Sectio");
+            ui.label(format!(
+                "{} — {}",
+                self.scene.name,
+                self.opts.scene_path.display()
+            ));
+            ui.separator();
+            self.run_controls(ui);
+            ui.separator();
+            self.stats_panel(ui);
+            self.blade_panel(ui);
+            self.display_panel(ui);
+            self.object_panel(ui);
+            self.material_panel(ui);
+            self.world_panel(ui);
+            self.solver_panel(ui);
+        });
+    }
+
+    fn run_controls(&mut self, ui: &mut egui::Ui) {
+        ui.horizontal(|ui| {
+            let running = self.snap.running;
+            if ui.button(if running { "Pause" } else { "Run" }).clicked() {
+                self.with_sim(|s| s.running = !s.running);
+            }
+            if ui
+                .add_enabled(!running, egui::Button::new("Step"))
+                .clicked()
+            {
+                self.with_sim(|s| s.step_once += 1);
+            }
+            if ui.button("Reset").clicked() {
+                let scene = self.scene.clone();
+                self.replace_sim(scene, true);
+                self.say("reset");
+            }
+        });
+        let mut speed = self.settings.speed;
+        if ui
+            .add(
+                egui::Slider::new(&mut speed, 0.01..=4.0)
+                    .logarithmic(true)
+                    .text("speed (× real time)"),
+            )
+            .changed()
+        {
+            self.settings.speed = speed;
+            self.with_sim(|s| s.speed = speed);
+        }
+        if let Some(e) = &self.snap.error {
+            ui.colored_label(Color32::from_rgb(255, 110, 90), e);
+        }
+        if !self.thread.is_alive() {
+            ui.colored_label(
+                Color32::from_rgb(255, 110, 90),
+                "the simulation thread stopped; Reset starts a new one",
+            );
+        }
+        if self.opts.script.as_ref().is_some_and(|s| !s.is_done()) {
+            ui.label("playing a script");
+        }
+    }
+
+    fn stats_panel(&mut self, ui: &mut egui::Ui) {
+        egui::CollapsingHeader::new("Numbers")
+            .default_open(true)
+            .show(ui, |ui| {
+                let fps = self.frames_per_s();
+                egui::Grid::new("stats").num_columns(2).show(ui, |ui| {
+                    let row = |ui: &mut egui::Ui, k: &str, v: String| {
+                        ui.label(k);
+                        ui.label(v);
+                        ui.end_row();
+                    };
+                    row(ui, "frames/s", format!("{fps:.1}"));
+                    row(ui, "steps/s", format!("{:.0}", self.snap.steps_per_s));
+                    row(ui, "real time", format!("{:.2}×", self.snap.realtime));
+                    row(
+                        ui,
+                        "time",
+                        format!("{:.3} s ({} steps)", self.snap.time, self.snap.steps),
+                    );
+                    row(ui, "particles", format!("{}", self.snap.pos.len()));
+                    if let Some(c) = self.snap.springs {
+                        row(
+                            ui,
+                            "springs",
+                            format!(
+                                "{} ({} / {} / {})",
+                                c.total(),
+                                c.structural,
+                                c.shear,
+                                c.bend
+                            ),
+                        );
+                    }
+                    row(ui, "pieces", format!("{}", self.snap.pieces));
+                    row(ui, "engine", self.snap.engine.clone());
+                });
+                if !self.metrics.is_empty() {
+                    egui::Grid::new("pieces")
+                        .num_columns(4)
+                        .striped(true)
+                        .show(ui, |ui| {
+                            ui.label("piece");
+                            ui.label("particles");
+                            ui.label("shift");
+                            ui.label("shape err");
+                            ui.end_row();
+                            for m in self.metrics.iter().take(12) {
+                                ui.label(format!("{}", m.id));
+                                ui.label(format!("{}", m.particles));
+                                ui.label(format!("{:.3}", m.centroid_shift));
+                                ui.label(format!("{:.4}", m.shape_error));
+                                ui.end_row();
+                            }
+                        });
+                }
+            });
+    }
+
+    fn blade_panel(&mut self, ui: &mut egui::Ui) {
+        egui::CollapsingHeader::new("Blade")
+            .default_open(true)
+            .show(ui, |ui| {
+                ui.horizontal(|ui| {
+                    if ui
+                        .selectable_label(self.tool == Tool::Blade, "New (B)")
+                        .clicked()
+                    {
+                        self.start_blade_tool();
+                    }
+                    if ui
+                        .selectable_label(self.tool == Tool::Aim, "Re-aim (D)")
+                        .clicked()
+                    {
+                        self.tool = if self.tool == Tool::Aim {
+                            Tool::Select
+                        } else {
+                            Tool::Aim
+                        };
+                    }
+                });
+                let names: Vec<String> = self.snap.blades.iter().map(|b| b.name.clone()).collect();
+                if names.is_empty() {
+                    ui.label("No blade: press B and click A, B, then D.");
+                    return;
+                }
+                self.active_blade = self.active_blade.min(names.len() - 1);
+                egui::ComboBox::from_label("active")
+                    .selected_text(names[self.active_blade].clone())
+                    .show_ui(ui, |ui| {
+                        for (k, n) in names.iter().enumerate() {
+                            ui.selectable_value(&mut self.active_blade, k, n);
+                        }
+                    });
+                let b = self.snap.blades[self.active_blade].blade;
+                let mut ds = b.step();
+                let range = tools::step_range(b.width());
+                if ui
+                    .add(
+                        egui::Slider::new(&mut ds, range)
+                            .text("Δs [m]")
+                            .logarithmic(true),
+                    )
+                    .changed()
+                {
+                    let blade = self.active_blade;
+                    let ds = tools::clamp_step(ds, b.width());
+                    if let Err(e) = self.with_sim(|s| s.sim.set_blade_step(blade, ds)) {
+                        self.say(e.to_string());
+                    }
+                }
+                ui.label(format!(
+                    "width w = {:.3} m, travelled {:.3} m",
+                    b.width(),
+                    b.travel()
+                ));
+                ui.horizontal(|ui| {
+                    if ui.button("Cut one Δs (Enter)").clicked() {
+                        self.move_active_blade(true);
+                    }
+                    if ui.button("Back one Δs (Backspace)").clicked() {
+                        self.move_active_blade(false);
+                    }
+                });
+                ui.horizontal(|ui| {
+                    let c = self.snap.continuous;
+                    let cutting = c.is_some_and(|c| c.forward);
+                    let backing = c.is_some_and(|c| !c.forward);
+                    if ui
+                        .selectable_label(cutting, "Cut continuously (C)")
+                        .clicked()
+                    {
+                        self.set_continuous(true);
+                    }
+                    if ui.selectable_label(backing, "Back off (V)").clicked() {
+                        self.set_continuous(false);
+                    }
+                });
+                ui.add(
+                    egui::Slider::new(&mut self.settings.continuous_every, 1..=50)
+                        .text("steps per Δs"),
+                );
+            });
+    }
+
+    fn display_panel(&mut self, ui: &mut egui::Ui) {
+        egui::CollapsingHeader::new("Display").show(ui, |ui| {
+            let l = &mut self.settings.layers;
+            ui.checkbox(&mut l.surface, "surface (F)");
+            ui.checkbox(&mut l.particles, "particles (P)");
+            ui.horizontal(|ui| {
+                ui.label("springs (S):");
+                ui.checkbox(&mut l.springs[0], "structural");
+                ui.checkbox(&mut l.springs[1], "shear");
+                ui.checkbox(&mut l.springs[2], "bend");
+            });
+            ui.add(
+                egui::Slider::new(&mut self.settings.drag_strength, 10.0..=1e5)
+                    .logarithmic(true)
+                    .text("drag strength [N/m per kg]"),
+            );
+            ui.checkbox(&mut self.settings.hints, "hints on screen (H)");
+            ui.horizontal(|ui| {
+                if ui.button("Frame (Home)").clicked() {
+                    self.frame_object();
+                }
+                for (label, v) in [
+                    ("Front 1", View3::Front),
+                    ("Side 2", View3::Side),
+                    ("Top 3", View3::Top),
+                    ("Corner 0", View3::Corner),
+                ] {
+                    if ui.button(label).clicked() {
+                        self.set_view(v);
+                    }
+                }
+            });
+        });
+    }
+
+    fn object_panel(&mut self, ui: &mut egui::Ui) {
+        egui::CollapsingHeader::new("Object").show(ui, |ui| {
+            for (k, axis) in ["L (x)", "h (y)", "l (z)"].iter().enumerate() {
+                ui.add(
+                    egui::Slider::new(&mut self.edit_size[k], 0.01..=1.0)
+                        .text(format!("{axis} [m]")),
+                );
+            }
+            ui.add(
+                egui::Slider::new(&mut self.edit_step, 0.002..=0.1)
+                    .logarithmic(true)
+                    .text("step p [m]"),
+            );
+            let n: f64 = self
+                .edit_size
+                .iter()
+                .map(|s| f64::from((s / self.edit_step).round() + 1.0))
+                .product();
+            ui.label(format!("≈ {n:.0} particles"));
+            if ui.button("Rebuild").clicked() {
+                self.rebuild();
+            }
+        });
+    }
+
+    /// A parameter edit applied to the running simulation.
+    fn edit_params(&mut self, f: impl FnOnce(&mut Params)) {
+        if let Some(mut p) = self.snap.params {
+            f(&mut p);
+            self.snap.params = Some(p);
+            self.with_sim(|s| s.sim.params = p);
+        }
+    }
+
+    fn material_panel(&mut self, ui: &mut egui::Ui) {
+        egui::CollapsingHeader::new("Material").show(ui, |ui| {
+            let Some(mut p) = self.snap.params else {
+                return;
+            };
+            let mut changed = false;
+            ui.horizontal(|ui| {
+                for name in MaterialPreset::NAMES {
+                    if ui.button(name).clicked()
+                        && let Some(preset) = MaterialPreset::from_name(name)
+                    {
+                        p.material = preset.material(self.scene.lattice.step, p.particle_mass);
+                        changed = true;
+                    }
+                }
+            });
+            for kind in SpringKind::ALL {
+                let s = p.material.of_kind_mut(kind);
+                ui.label(kind.name());
+                changed |= ui
+                    .add(
+                        egui::Slider::new(&mut s.stiffness, 0.0..=1e5)
+                            .logarithmic(true)
+                            .text("k [N/m]"),
+                    )
+                    .changed();
+                changed |= ui
+                    .add(
+                        egui::Slider::new(&mut s.damping, 0.0..=100.0)
+                            .logarithmic(true)
+                            .text("c [N·s/m]"),
+                    )
+                    .changed();
+            }
+            let est = p.stability();
+            if p.solver.h() > est.max_h {
+                ui.colored_label(
+                    Color32::from_rgb(255, 170, 60),
+                    format!("unstable: h must be ≲ {:.2e} s", est.max_h),
+                );
+            }
+            if changed {
+                self.edit_params(|q| q.material = p.material);
+            }
+        });
+    }
+
+    fn world_panel(&mut self, ui: &mut egui::Ui) {
+        egui::CollapsingHeader::new("World").show(ui, |ui| {
+            let Some(mut p) = self.snap.params else {
+                return;
+            };
+            let w = &mut p.world;
+            let mut changed = ui
+                .add(egui::Slider::new(&mut w.gravity.y, -30.0..=30.0).text("gravity y [m/s²]"))
+                .changed();
+            for (k, axis) in ["x", "y", "z"].iter().enumerate() {
+                changed |= ui
+                    .add(
+                        egui::Slider::new(&mut w.wind[k], -20.0..=20.0)
+                            .text(format!("wind {axis} [m/s]")),
+                    )
+                    .changed();
+            }
+            changed |= ui
+                .add(egui::Slider::new(&mut w.drag, 0.0..=1.0).text("air drag [N·s/m]"))
+                .changed();
+            changed |= ui
+                .add(egui::Slider::new(&mut w.restitution, 0.0..=1.0).text("restitution"))
+                .changed();
+            changed |= ui
+                .add(egui::Slider::new(&mut w.friction, 0.0..=2.0).text("friction μ"))
+                .changed();
+            if changed {
+                let world = p.world;
+                self.edit_params(|q| q.world = world);
+            }
+        });
+    }
+
+    fn solver_panel(&mut self, ui: &mut egui::Ui) {
+        egui::CollapsingHeader::new("Solver").show(ui, |ui| {
+            let Some(mut p) = self.snap.params else {
+                return;
+            };
+            let mut changed = false;
+            egui::ComboBox::from_label("integrator")
+                .selected_text(p.solver.integrator.name())
+                .show_ui(ui, |ui| {
+                    for i in [Integrator::SymplecticEuler, Integrator::Paper] {
+                        changed |= ui
+                            .selectable_value(&mut p.solver.integrator, i, i.name())
+                            .changed();
+                    }
+                });
+            changed |= ui
+                .add(
+                    egui::Slider::new(&mut p.solver.dt, 1e-6..=1e-2)
+                        .logarithmic(true)
+                        .text("dt [s]"),
+                )
+                .changed();
+            changed |= ui
+                .add(egui::Slider::new(&mut p.solver.substeps, 1..=64).text("substeps"))
+                .changed();
+            if changed {
+                let solver = p.solver;
+                self.edit_params(|q| q.solver = solver);
+            }
+            let mut backend = self.backend;
+            egui::ComboBox::from_label("backend")
+                .selected_text(backend.name())
+                .show_ui(ui, |ui| {
+                    ui.selectable_value(&mut backend, Backend::Cpu, "cpu");
+                    let gpu = format!("gpu: {}", self.gpu_name.as_deref().unwrap_or("?"));
+                    ui.selectable_value(&mut backend, Backend::Gpu, gpu);
+                    ui.selectable_value(&mut backend, Backend::Auto, "auto");
+                });
+            if backend != self.backend {
+                self.switch_backend(backend);
+            }
+        });
+    }
+
+    fn switch_backend(&mut self, backend: Backend) {
+        let engine = match engine_for(backend, &self.render_state, self.opts.threads) {
+            Ok(e) => e,
+            Err(e) => return self.say(format!("backend {}: {e}", backend.name())),
+        };
+        let placeholder = match self.scene.simulation(Some(1)) {
+            Ok(p) => p,
+            Err(e) => return self.say(e.to_string()),
+        };
+        let result = {
+            let mut s = self.thread.lock();
+            let sim = std::mem::replace(&mut s.sim, placeholder);
+            match sim.with_engine(engine) {
+                Ok(sim) => {
+                    s.sim = sim;
+                    s.generation += 1;
+                    Ok(())
+                }
+                Err(e) => Err(e.to_string()),
+            }
+        };
+        match result {
+            Ok(()) => {
+                self.backend = backend;
+                self.snap.pos = Vec3s::default();
+                self.say(format!("now on {}", backend.name()));
+            }
+            Err(e) => self.say(format!("backend {}: {e}", backend.name())),
+        }
+    }
+
+    pub(super) fn frame_object(&mut self) {
+        if self.snap.pos.is_empty() {
+            return;
+        }
+        let (mut lo, mut hi) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
+        for p in self.snap.pos.iter() {
+            lo = lo.min(p);
+            hi = hi.max(p);
+        }
+        let keep = self.camera;
+        self.camera = Camera {
+            yaw: keep.yaw,
+            pitch: keep.pitch,
+            ..Camera::framing(lo, hi)
+        };
+    }
+
+    /// Look from the front (along −z), the side (along −x), the top, or the corner.
+    pub(super) fn set_view(&mut self, view: View3) {
+        let (yaw, pitch) = match view {
+            View3::Front => (0.0, 0.0),
+            View3::Side => (std::f32::consts::FRAC_PI_2, 0.0),
+            View3::Top => (0.0, 89f32.to_radians()),
+            View3::Corner => (Camera::default().yaw, Camera::default().pitch),
+        };
+        self.camera.yaw = yaw;
+        self.camera.pitch = pitch;
+    }
+
+    pub(super) fn start_blade_tool(&mut self) {
+        self.tool = Tool::Blade;
+        self.draft = BladeDraft::default();
+        self.say("blade: click A, then B, then D");
+    }
+}
