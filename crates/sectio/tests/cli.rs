@@ -14,6 +14,16 @@ fn scene(name: &str) -> PathBuf {
         .join(name)
 }
 
+/// `springs_cut` of each algorithm in a `bench --cut --json` line.
+fn springs_cut_by_algorithm(v: &serde_json::Value) -> Vec<u64> {
+    v["algorithms"]
+        .as_array()
+        .expect("algorithms")
+        .iter()
+        .map(|a| a["springs_cut"].as_u64().expect("count"))
+        .collect()
+}
+
 fn temp_dir(tag: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("sectio-cli-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -167,12 +177,8 @@ fn bench_reports_json() {
         .expect("runs");
     assert!(o.status.success());
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
-    let algs = v["algorithms"].as_array().expect("algorithms");
-    assert_eq!(algs.len(), 3);
-    let cut: Vec<u64> = algs
-        .iter()
-        .map(|a| a["springs_cut"].as_u64().expect("count"))
-        .collect();
+    let cut = springs_cut_by_algorithm(&v);
+    assert_eq!(cut.len(), 3);
     assert_eq!(
         cut[0], cut[1],
         "brute and bounding volume cut the same springs"
@@ -298,12 +304,7 @@ fn the_gpu_bench_reports_json() {
         .expect("runs");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
-    let cut: Vec<u64> = v["algorithms"]
-        .as_array()
-        .expect("algorithms")
-        .iter()
-        .map(|a| a["springs_cut"].as_u64().expect("count"))
-        .collect();
+    let cut = springs_cut_by_algorithm(&v);
     assert_eq!(
         cut[0], cut[1],
         "brute and bounding volume cut the same springs"

@@ -405,6 +405,13 @@ impl ViewerApp {
         self.camera.ray(px, size)
     }
 
+    /// Where a click of the blade tools points: the hit on the object, else the working
+    /// plane a quarter step past its centre (see `tools::point_under_cursor`).
+    fn point_at(&self, ray: &sectio_render::Ray) -> Option<Vec3> {
+        let step = self.scene.lattice.step;
+        tools::point_under_cursor(&self.camera, ray, &self.snap.pos, self.radius(), step / 4.0)
+    }
+
     fn radius(&self) -> f32 {
         self.scene.lattice.step / 3.0
     }
@@ -625,13 +632,7 @@ impl ViewerApp {
                 self.hovered = Some(i);
                 self.cursor_point = Some(hit);
             } else {
-                self.cursor_point = tools::point_under_cursor(
-                    &self.camera,
-                    &ray,
-                    &self.snap.pos,
-                    radius,
-                    self.scene.lattice.step / 4.0,
-                );
+                self.cursor_point = self.point_at(&ray);
             }
         }
         if response.clicked()
@@ -729,13 +730,7 @@ impl ViewerApp {
                 }
             }
             Tool::Blade => {
-                let Some(point) = tools::point_under_cursor(
-                    &self.camera,
-                    &ray,
-                    &self.snap.pos,
-                    radius,
-                    self.scene.lattice.step / 4.0,
-                ) else {
+                let Some(point) = self.point_at(&ray) else {
                     return;
                 };
                 let (w, ds) = (self.blade_width(), self.blade_ds());
@@ -752,13 +747,7 @@ impl ViewerApp {
                 }
             }
             Tool::Aim => {
-                let Some(point) = tools::point_under_cursor(
-                    &self.camera,
-                    &ray,
-                    &self.snap.pos,
-                    radius,
-                    self.scene.lattice.step / 4.0,
-                ) else {
+                let Some(point) = self.point_at(&ray) else {
                     return;
                 };
                 let blade = self.active_blade;
