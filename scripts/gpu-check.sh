@@ -4,11 +4,12 @@
 # benchmarks, and a short table to paste into a closing note.
 #   scripts/gpu-check.sh            (OUT=dir keeps the JSON lines; default /tmp/sectio-gpu)
 # A dry run on a machine without one, on lavapipe and small sizes:
-#   SOFTWARE_OK=1 SIZES=16,24 CUT_SIZE=24 STEPS=20 scripts/gpu-check.sh
+#   SOFTWARE_OK=1 SIZES=16,24 CUT_SIZE=24 RENDER_SIZE=20 STEPS=20 scripts/gpu-check.sh
 set -euo pipefail
 sizes=${SIZES:-64,100,160}
 cut_size=${CUT_SIZE:-160}
 steps=${STEPS:-500}
+render_size=${RENDER_SIZE:-100}
 backend=auto
 [ "${SOFTWARE_OK:-0}" = 1 ] && backend=gpu
 root=$(cd "$(dirname "$0")/.." && pwd)
@@ -42,6 +43,8 @@ echo "== benchmarks"
 "$sectio" bench --backend cpu --size "${sizes##*,}" --json | tee -a "$out/bench.jsonl"
 "$sectio" bench --backend "$backend" --size "$sizes" --steps "$steps" --reps 5 --json | tee -a "$out/bench.jsonl"
 "$sectio" bench --backend "$backend" --size "$cut_size" --cut --json | tee -a "$out/bench.jsonl"
+# The viewer's target: frames/s at 1M particles while simulating, offscreen at 1920x1080.
+"$sectio" bench --backend "$backend" --size "${render_size}" --render 1920x1080 --frames 120 --json | tee -a "$out/bench.jsonl"
 
 echo "== table ($(( $(date +%s) - start )) s so far)"
 python3 - "$out/bench.jsonl" <<'PY'
@@ -57,6 +60,9 @@ for r in rows:
         print(f"| step {r['n']}^3 ({r['particles']:,} particles) | {r['engine']} | "
               f"{rate(r['particle_steps_per_s'])} particle-steps/s "
               f"({r['median_s']/r['steps']*1e3:.3f} ms/step, {r['implied_gb_per_s']:.1f} GB/s) |")
+    elif r["bench"] == "render":
+        print(f"| viewer frame {r['n']}^3 ({r['particles']:,} particles), {r['width']}x{r['height']} | {r['engine']} | "
+              f"{r['frames_per_s']:.1f} frames/s, one simulation step per frame |")
     else:
         for a in r["algorithms"]:
             print(f"| blade step {r['n']}^3, {a['algorithm']} | {r['engine']} | "

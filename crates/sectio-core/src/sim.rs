@@ -172,6 +172,11 @@ impl Simulation {
         self.engine.device_masks()
     }
 
+    /// Wait until the engine's device has done what it was given (for timing).
+    pub fn engine_finish(&mut self) -> Result<(), EngineError> {
+        self.engine.finish()
+    }
+
     /// Make `state.pos` and `state.vel` current (a read-back with the GPU engine).
     pub fn sync(&mut self) -> Result<(), EngineError> {
         self.engine.sync(&mut self.state)

@@ -648,15 +648,22 @@ pub fn write_png(path: &std::path::Path, rgba: &[u8], [w, h]: [u32; 2]) -> Resul
 /// A device for offscreen rendering (headless `--png-every`): the best adapter there is,
 /// software included.
 pub fn offscreen_device() -> Result<(wgpu::Device, wgpu::Queue), String> {
+    offscreen_device_and_adapter().map(|(d, q, _)| (d, q))
+}
+
+/// [`offscreen_device`] and the adapter's description (to put a GPU engine on it too).
+pub fn offscreen_device_and_adapter()
+-> Result<(wgpu::Device, wgpu::Queue, wgpu::AdapterInfo), String> {
     let adapter = sectio_gpu::select(sectio_core::Backend::Gpu)
-        .map_err(|e| format!("cannot render PNG frames: {e}"))?
-        .ok_or("cannot render PNG frames: no adapter")?;
-    pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+        .map_err(|e| format!("cannot render offscreen: {e}"))?
+        .ok_or("cannot render offscreen: no adapter")?;
+    let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
         label: Some("sectio offscreen"),
         required_limits: adapter.limits(),
         ..wgpu::DeviceDescriptor::default()
     }))
-    .map_err(|e| format!("cannot render PNG frames: {e}"))
+    .map_err(|e| format!("cannot render offscreen: {e}"))?;
+    Ok((device, queue, adapter.get_info()))
 }
 
 #[cfg(test)]

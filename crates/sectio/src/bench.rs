@@ -47,6 +47,13 @@ pub struct BenchArgs {
     /// Measure the blade step of each cut algorithm instead of the physics step.
     #[arg(long)]
     pub cut: bool,
+    /// Measure frames/s of the viewer's renderer drawing offscreen while simulating (one
+    /// step per frame) instead; WIDTHxHEIGHT.
+    #[arg(long, conflicts_with = "cut")]
+    pub render: Option<String>,
+    /// Frames per repetition with --render.
+    #[arg(long, default_value_t = 60)]
+    pub frames: usize,
 }
 
 /// Bytes a GPU step moves per particle when neighbours come from cache: position and
@@ -113,6 +120,13 @@ pub fn bench(args: &BenchArgs) -> CliResult {
             Backend::NAMES
         )
     })?;
+    if let Some(size) = &args.render {
+        let size = crate::run::parse_size(size, "--render")?;
+        for &n in &args.size {
+            bench_render(args, n, size, backend)?;
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
     let mut engine: Box<dyn Engine> = match sectio_gpu::select(backend)? {
         Some(adapter) => Box::new(sectio_gpu::GpuEngine::new(&adapter)?),
         None => Box::new(CpuEngine::new(args.threads)?),
@@ -290,6 +304,125 @@ fn bench_cut(args: &BenchArgs, n: usize, engine: &mut dyn Engine) -> CliResult {
         println!(
             "  brute / bounding-volume = {:.1}×, brute / swept = {:.1}×; recounting the pieces from scratch: {:.1} ms",
             r.brute_over_bounding_volume, r.brute_over_swept, r.recount_ms
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Serialize)]
+struct RenderBench {
+    bench: &'static str,
+    engine: String,
+    n: usize,
+    particles: usize,
+    width: u32,
+    height: u32,
+    frames: usize,
+    times_s: Vec<f64>,
+    frames_per_s: f64,
+}
+
+/// Frames/s of simulating and drawing: each frame is one simulation step and one frame of
+/// the viewer's renderer (surface, room) into an offscreen target, waited for. With the
+/// GPU backend the engine and the renderer share the device and the frame is drawn from
+/// the engine's buffer; with the CPU backend the positions are uploaded every frame.
+fn bench_render(args: &BenchArgs, n: usize, size: [u32; 2], backend: Backend) -> CliResult {
+    use sectio_render::geometry::{Cached, colour_codes};
+    use sectio_render::{Camera, Frame, Layers, Positions, Renderer, shapes};
+    let (device, queue, info) = sectio_render::offscreen_device_and_adapter()?;
+    let hardware = info.device_type != wgpu::DeviceType::Cpu;
+    let engine: Box<dyn Engine> = match backend {
+        Backend::Gpu => Box::new(sectio_gpu::GpuEngine::on_device(
+            device.clone(),
+            queue.clone(),
+            info,
+        )?),
+        Backend::Auto if hardware => Box::new(sectio_gpu::GpuEngine::on_device(
+            device.clone(),
+            queue.clone(),
+            info,
+        )?),
+        _ => Box::new(CpuEngine::new(args.threads)?),
+    };
+    let (lattice, params, state) = peer_setup(n, 0);
+    let mut sim = sectio_core::sim::Simulation::new(
+        lattice.clone(),
+        params,
+        state,
+        Vec::new(),
+        Vec::new(),
+        CutAlgorithm::Swept,
+        None,
+    )?
+    .with_engine(engine)?;
+    let mut renderer = Renderer::new(&device, &queue);
+    let mut geometry = Cached::default();
+    let layers = Layers::default();
+    geometry.update(&lattice, &sim.state.alive, 0, layers.springs);
+    let camera = Camera::framing(lattice.origin, lattice.origin + lattice.size());
+    let (opaque, lines) = shapes::room(&params.world.room);
+    let codes = colour_codes(&sim.state.piece, &sim.state.flags, None, None);
+    let mut frame = |sim: &mut sectio_core::sim::Simulation| -> CliResult {
+        sim.step()?;
+        let gpu = sim
+            .engine()
+            .as_any()
+            .downcast_ref::<sectio_gpu::GpuEngine>()
+            .and_then(sectio_gpu::GpuEngine::positions_now);
+        let positions = match &gpu {
+            Some(b) => Positions::Device(b),
+            None => Positions::Cpu(&sim.state.pos),
+        };
+        renderer.render(&Frame {
+            camera: &camera,
+            size,
+            positions,
+            particles: lattice.len(),
+            codes: &codes,
+            surface: &geometry.surface,
+            springs: &geometry.springs,
+            geometry_version: geometry.version,
+            layers,
+            particle_radius: lattice.step / 3.0,
+            opaque: &opaque,
+            translucent: &[],
+            lines: &lines,
+            background: crate::pictures::BACKGROUND,
+        });
+        sim.engine_finish()?;
+        device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| format!("waiting for the GPU: {e}"))?;
+        Ok(ExitCode::SUCCESS)
+    };
+    for _ in 0..3 {
+        frame(&mut sim)?;
+    }
+    let mut times = Vec::new();
+    for _ in 0..args.reps {
+        let t = Instant::now();
+        for _ in 0..args.frames {
+            frame(&mut sim)?;
+        }
+        times.push(t.elapsed().as_secs_f64());
+    }
+    let r = RenderBench {
+        bench: "render",
+        engine: sim.engine_description(),
+        n,
+        particles: lattice.len(),
+        width: size[0],
+        height: size[1],
+        frames: args.frames,
+        frames_per_s: args.frames as f64 / median(&times),
+        times_s: times,
+    };
+    if args.json {
+        println!("{}", serde_json::to_string(&r)?);
+    } else {
+        println!(
+            "render {}³ = {} particles at {}×{} on {}: {:.1} frames/s, one simulation step per frame (median of {} × {} frames)",
+            r.n, r.particles, r.width, r.height, r.engine, r.frames_per_s, args.reps, args.frames
         );
     }
     Ok(ExitCode::SUCCESS)
