@@ -79,7 +79,8 @@ pub fn view(args: &ViewArgs) -> CliResult {
         None => None,
     };
     let [w, h] = crate::run::parse_size(&args.window_size, "--window-size")?;
-    let scripted = script.is_some() || args.quit_after_frames.is_some();
+    // A script must see the same window every time: no saved settings, a fixed layout.
+    let scripted = script.is_some();
     let opts = app::ViewOptions {
         scene_path: path,
         scene_text: text,
