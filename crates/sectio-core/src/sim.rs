@@ -150,11 +150,24 @@ impl Simulation {
     }
 
     /// Run on another engine from now on; it takes the current state.
-    pub fn with_engine(mut self, mut engine: Box<dyn Engine>) -> Result<Self, EngineError> {
-        self.engine.sync(&mut self.state)?;
+    pub fn with_engine(mut self, engine: Box<dyn Engine>) -> Result<Self, EngineError> {
+        self.set_engine(engine)?;
+        Ok(self)
+    }
+
+    /// Switch engines in place. The current state is read back first (a blow-up the old
+    /// engine reports does not stop the switch: its state is what there is); if the new
+    /// engine cannot take it, the old engine stays and nothing is lost.
+    pub fn set_engine(&mut self, mut engine: Box<dyn Engine>) -> Result<(), EngineError> {
+        match self.engine.sync(&mut self.state) {
+            Ok(()) | Err(EngineError::BlowUp(_)) => {}
+            Err(e) => return Err(e),
+        }
+        // The GPU engine keeps no row bounds; the CPU cut needs them current.
+        self.state.refresh_bounds(&self.lattice);
         engine.upload(&self.state)?;
         self.engine = engine;
-        Ok(self)
+        Ok(())
     }
 
     /// The engine, for callers that know its type.

@@ -47,11 +47,49 @@ use crate::lattice::{Lattice, OFFSETS, kind_of_bit};
 use crate::params::{Integrator, Params, Room};
 use crate::state::{RowBounds, State, Vec3s, flags};
 
-/// A force applied to one particle during the next step [N].
+/// A force on one particle during the next step: a constant part plus, for the grab tool,
+/// a damped spring to a target, evaluated at every integration from the particle's own
+/// position and velocity (so a stiff pull stays stable however seldom the target moves):
+/// `force + stiffness·(target − x) − damping·v` [N].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ExternalForce {
     pub particle: u32,
     pub force: Vec3,
+    /// [N/m]; 0 for a plain force.
+    pub stiffness: f32,
+    /// [N·s/m].
+    pub damping: f32,
+    pub target: Vec3,
+}
+
+impl ExternalForce {
+    /// A constant force.
+    pub fn constant(particle: u32, force: Vec3) -> Self {
+        ExternalForce {
+            particle,
+            force,
+            stiffness: 0.0,
+            damping: 0.0,
+            target: Vec3::ZERO,
+        }
+    }
+
+    /// The force on the particle at position `x` with velocity `v`.
+    #[inline]
+    pub fn at(&self, x: Vec3, v: Vec3) -> Vec3 {
+        self.force + self.stiffness * (self.target - x) - self.damping * v
+    }
+
+    /// A damped spring pulling the particle toward `target`.
+    pub fn pull(particle: u32, target: Vec3, stiffness: f32, damping: f32) -> Self {
+        ExternalForce {
+            particle,
+            force: Vec3::ZERO,
+            stiffness,
+            damping,
+            target,
+        }
+    }
 }
 
 /// Scratch memory of the CPU stepper: the back buffer. Holds no simulation data between
@@ -145,7 +183,7 @@ impl Motion {
 #[derive(Clone, Copy, Debug)]
 struct Special {
     particle: usize,
-    force: Vec3,
+    force: ExternalForce,
     pinned: bool,
 }
 
@@ -268,7 +306,7 @@ fn specials(state: &State, external: &[ExternalForce]) -> Vec<Special> {
         .filter(|(_, f)| **f & flags::PINNED != 0)
         .map(|(i, _)| Special {
             particle: i,
-            force: Vec3::ZERO,
+            force: ExternalForce::constant(i as u32, Vec3::ZERO),
             pinned: true,
         })
         .collect();
@@ -277,7 +315,7 @@ fn specials(state: &State, external: &[ExternalForce]) -> Vec<Special> {
         if i < state.len() {
             list.push(Special {
                 particle: i,
-                force: e.force,
+                force: *e,
                 pinned: state.is_pinned(i),
             });
         }
@@ -467,9 +505,12 @@ fn finish_row(
     let forces = w.at(s, iy * nz, nz);
     for p in specials {
         let k = forces.start + p.particle - base;
-        w.f[0][k] += p.force.x;
-        w.f[1][k] += p.force.y;
-        w.f[2][k] += p.force.z;
+        let e = &p.force;
+        let (x, v) = (state.pos.get(p.particle), state.vel.get(p.particle));
+        let f = e.at(x, v);
+        w.f[0][k] += f.x;
+        w.f[1][k] += f.y;
+        w.f[2][k] += f.z;
     }
     let r = base..base + nz;
     let (pos, vel) = (&state.pos, &state.vel);

@@ -430,10 +430,7 @@ fn pinned_particles_stay_and_forces_push() {
         .filter(|&i| state.is_pinned(i))
         .map(|i| state.pos.get(i))
         .collect();
-    let push = sectio_core::ExternalForce {
-        particle: 0,
-        force: Vec3::new(5.0, 0.0, 0.0),
-    };
+    let push = sectio_core::ExternalForce::constant(0, Vec3::new(5.0, 0.0, 0.0));
     let mut stepper = Stepper::new();
     for _ in 0..2000 {
         stepper

@@ -47,6 +47,8 @@ pub const CHECK_EVERY: u64 = 256;
 /// Broken springs read back with the count; more need a second read-back.
 pub const FIRST_READ: u32 = 16_384;
 const WORKGROUP: u32 = 256;
+/// Two vec4 per forced particle (step.wgsl).
+const FORCE_SLOT_BYTES: usize = 32;
 const MAX_GROUPS: u32 = 65_535;
 
 /// Device buffers for one lattice size.
@@ -96,7 +98,7 @@ pub struct GpuEngine {
     /// The flag words as on the device: pinned bit, force slot.
     device_flags: Vec<u32>,
     /// Particles that have a force slot, in slot order, and their forces.
-    forced: Vec<(u32, glam::Vec3)>,
+    forced: Vec<(u32, [f32; 8])>,
     steps_since_check: u64,
     /// Staging buffer of the blade step's read-back.
     cut_staging: Option<wgpu::Buffer>,
@@ -230,33 +232,24 @@ impl GpuEngine {
             adapter: info.name.clone(),
             message: e.to_string(),
         })?;
-        let errors = Arc::new(Mutex::new(Vec::new()));
-        let sink = Arc::clone(&errors);
-        // The device is ours: its errors become the engine's errors instead of a panic.
-        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
-            if let Ok(mut v) = sink.lock() {
-                v.push(e.to_string());
-            }
-        }));
-        Self::build(device, queue, info, errors)
+        Self::on_device(device, queue, info)
     }
 
     /// On a device that already exists (the viewer's, so that it can draw straight from
-    /// the engine's buffers). Its owner keeps handling its uncaptured errors.
+    /// the engine's buffers). Its uncaptured errors, the renderer's included, become the
+    /// engine's errors from now on (wgpu's default would panic).
     pub fn on_device(
         device: wgpu::Device,
         queue: wgpu::Queue,
         info: wgpu::AdapterInfo,
     ) -> Result<Self, GpuError> {
-        Self::build(device, queue, info, Arc::new(Mutex::new(Vec::new())))
-    }
-
-    fn build(
-        device: wgpu::Device,
-        queue: wgpu::Queue,
-        info: wgpu::AdapterInfo,
-        errors: Arc<Mutex<Vec<String>>>,
-    ) -> Result<Self, GpuError> {
+        let errors = Arc::new(Mutex::new(Vec::new()));
+        let sink = Arc::clone(&errors);
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            if let Ok(mut v) = sink.lock() {
+                v.push(e.to_string());
+            }
+        }));
         let pipelines = Pipelines::new(&device);
         let uniform_buffer = |label, words: usize| {
             device.create_buffer(&wgpu::BufferDescriptor {
@@ -360,7 +353,11 @@ impl GpuEngine {
         ];
         let alive = self.storage_buffer("alive", words, none);
         let flags = self.storage_buffer("flags", words, none);
-        let forces = self.storage_buffer("forces", (16 * force_slots.max(1)) as u64, none);
+        let forces = self.storage_buffer(
+            "forces",
+            (FORCE_SLOT_BYTES * force_slots.max(1)) as u64,
+            none,
+        );
         let stats = self.storage_buffer("stats", 16, none);
         let candidates = self.storage_buffer("candidates", words + 4, none);
         // Room for every spring of a plane through the whole lattice, at least.
@@ -526,11 +523,27 @@ impl GpuEngine {
         external: &[ExternalForce],
     ) -> Result<(), EngineError> {
         let n = state.len();
-        let mut wanted: Vec<(u32, glam::Vec3)> = Vec::new();
+        // Per particle, the sums the kernel needs (see step.wgsl): F, Σk, Σk·t, Σc.
+        let mut wanted: Vec<(u32, [f32; 8])> = Vec::new();
         for e in external.iter().filter(|e| (e.particle as usize) < n) {
+            let kt = e.target * e.stiffness;
+            let add = [
+                e.force.x,
+                e.force.y,
+                e.force.z,
+                e.stiffness,
+                kt.x,
+                kt.y,
+                kt.z,
+                e.damping,
+            ];
             match wanted.iter_mut().find(|w| w.0 == e.particle) {
-                Some(w) => w.1 += e.force,
-                None => wanted.push((e.particle, e.force)),
+                Some(w) => {
+                    for (a, b) in w.1.iter_mut().zip(add) {
+                        *a += b;
+                    }
+                }
+                None => wanted.push((e.particle, add)),
             }
         }
         if wanted == self.forced {
@@ -547,9 +560,9 @@ impl GpuEngine {
         };
         let mut changed: Vec<u32> = self.forced.iter().map(|f| f.0).collect();
         changed.extend(wanted.iter().map(|w| w.0));
-        let mut forces = Vec::with_capacity(wanted.len() * 4);
+        let mut forces = Vec::with_capacity(wanted.len() * 8);
         for (_, f) in &wanted {
-            forces.extend([f.x, f.y, f.z, 0.0].map(f32::to_bits));
+            forces.extend(f.map(f32::to_bits));
         }
         if !forces.is_empty() {
             self.queue.write_buffer(&forces_buf, 0, &bytes(&forces));
@@ -569,7 +582,11 @@ impl GpuEngine {
 
     /// A larger force buffer (the other buffers are kept).
     fn allocate_forces(&self, slots: usize) -> (wgpu::Buffer, usize) {
-        let buf = self.storage_buffer("forces", (16 * slots) as u64, wgpu::BufferUsages::empty());
+        let buf = self.storage_buffer(
+            "forces",
+            (FORCE_SLOT_BYTES * slots) as u64,
+            wgpu::BufferUsages::empty(),
+        );
         (buf, slots)
     }
 
@@ -789,7 +806,8 @@ impl Engine for GpuEngine {
             None => self.staging(first + 4),
         };
         let out = self.read_back_via(&staging, &[(&broken, 0, first), (&candidates, 0, 4)]);
-        self.cut_staging = Some(staging);
+        // After a failed read-back the buffer may still be mapped: start afresh next time.
+        self.cut_staging = out.is_ok().then_some(staging);
         let out = out?;
         let head = words(&out[0]);
         let count = head[0];

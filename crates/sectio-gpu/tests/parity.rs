@@ -106,15 +106,13 @@ fn positions_agree_with_the_cpu_after_k_steps() {
     cases.push(("peers n = 12".into(), peers, 200));
     let mut sim = pushed.simulation(None).expect("sim");
     let last = sim.lattice.len() as u32 - 1;
+    let pulled = sim.state.pos.get(last as usize - 40) + Vec3::new(0.05, 0.03, 0.0);
     sim.external = vec![
-        ExternalForce {
-            particle: last,
-            force: Vec3::new(0.0, 2.0, 0.0),
-        },
-        ExternalForce {
-            particle: last - 3,
-            force: Vec3::new(0.5, 0.0, -1.0),
-        },
+        ExternalForce::constant(last, Vec3::new(0.0, 2.0, 0.0)),
+        ExternalForce::constant(last - 3, Vec3::new(0.5, 0.0, -1.0)),
+        // The grab tool's pull, twice on one particle (they add up).
+        ExternalForce::pull(last - 40, pulled, 30.0, 0.5),
+        ExternalForce::pull(last - 40, pulled + Vec3::Y * 0.02, 10.0, 0.2),
     ];
     cases.push((
         "pinned, pushed, paper integrator, 3 substeps".into(),

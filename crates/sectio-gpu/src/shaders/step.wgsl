@@ -35,8 +35,10 @@ struct StepParams {
 @group(0) @binding(1) var<storage, read> pos_in: array<f32>;
 @group(0) @binding(2) var<storage, read> vel_in: array<f32>;
 @group(0) @binding(3) var<storage, read> alive: array<u32>;
-// bit 0: pinned; bits 8..31: 1 + index into `forces`, or 0 for none
+// bit 0: pinned; bits 8..31: 1 + the particle's slot in `forces`, or 0 for none
 @group(0) @binding(4) var<storage, read> flags: array<u32>;
+// Two vec4 per slot: (constant force.xyz, Σ stiffness), (Σ stiffness·target.xyz,
+// Σ damping); the force is F + Σk·t − Σk·x − Σc·v, evaluated every integration.
 @group(0) @binding(5) var<storage, read> forces: array<vec4<f32>>;
 @group(0) @binding(6) var<storage, read_write> pos_out: array<f32>;
 @group(0) @binding(7) var<storage, read_write> vel_out: array<f32>;
@@ -130,7 +132,9 @@ fn integrate(
         let fl = flags[i];
         let slot = fl >> 8u;
         if slot != 0u {
-            f += forces[slot - 1u].xyz;
+            let a = forces[2u * (slot - 1u)];
+            let b = forces[2u * (slot - 1u) + 1u];
+            f += a.xyz + (b.xyz - a.w * x) - b.w * v;
         }
         let a = f * P.inv_mass.x + P.gravity_h.xyz - P.wind_drag.w * (v - P.wind_drag.xyz);
         var x1: vec3<f32>;

@@ -13,7 +13,6 @@ use sectio_core::pieces::PieceMetrics;
 use sectio_core::scene::Scene;
 use sectio_core::sim::{NamedBlade, Simulation};
 use sectio_core::state::flags;
-use sectio_core::step::ExternalForce;
 use sectio_core::{Params, Vec3s};
 use sectio_gpu::GpuEngine;
 use sectio_render::geometry::{Cached, colour_codes};
@@ -179,6 +178,22 @@ pub struct ViewerApp {
     screenshot_rx: Option<Receiver<std::sync::Arc<egui::ColorImage>>>,
     screenshot_done: bool,
     quitting: bool,
+    /// wgpu errors of the window's device while the CPU engine runs (the GPU engine
+    /// takes them over while it runs).
+    device_errors: std::sync::Arc<std::sync::Mutex<Vec<String>>>,
+}
+
+/// Keep the device's uncaptured errors instead of wgpu's default panic.
+fn install_error_log(device: &wgpu::Device) -> std::sync::Arc<std::sync::Mutex<Vec<String>>> {
+    let log = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let sink = std::sync::Arc::clone(&log);
+    device.on_uncaptured_error(std::sync::Arc::new(move |e: wgpu::Error| {
+        eprintln!("sectio view: wgpu: {e}");
+        if let Ok(mut v) = sink.lock() {
+            v.push(e.to_string());
+        }
+    }));
+    log
 }
 
 fn engine_for(
@@ -228,6 +243,8 @@ impl ViewerApp {
             Settings::default()
         };
         let backend = opts.backend;
+        // Before the GPU engine, which takes the device's errors over while it runs.
+        let device_errors = install_error_log(&rs.device);
         let sim = build_sim(&scene, backend, &rs, opts.threads)?;
         let lat = &scene.lattice;
         let camera = Camera::framing(lat.origin, lat.origin + lat.size());
@@ -278,6 +295,7 @@ impl ViewerApp {
             screenshot_rx: None,
             screenshot_done: false,
             quitting: false,
+            device_errors,
             opts,
         })
     }
@@ -329,14 +347,8 @@ impl ViewerApp {
         let n = s.sim.state.len();
         s.sim.external = pulls
             .into_iter()
-            .filter(|&(i, _)| i < n && i < self.snap.pos.len())
-            .map(|(i, target)| {
-                let (x, v) = (self.snap.pos.get(i), self.snap.vel.get(i));
-                ExternalForce {
-                    particle: i as u32,
-                    force: tools::drag_force(x, v, target, strength * m, m),
-                }
-            })
+            .filter(|&(i, _)| i < n)
+            .map(|(i, target)| tools::grab_pull(i as u32, target, strength, m))
             .collect();
         let topology = s.sim.totals.springs_cut;
         if topology != self.snap.topology
@@ -489,15 +501,20 @@ impl ViewerApp {
         }
     }
 
-    /// Replace the simulation (reset, rebuild, other backend), keeping the edited
-    /// parameters when `keep_params`.
-    fn replace_sim(&mut self, scene: Scene, keep_params: bool) {
+    /// Replace the simulation (reset, rebuild), keeping the edited parameters: all of
+    /// them when `keep_material`, else the world and the solver (a new grid step needs
+    /// its own spring constants).
+    fn replace_sim(&mut self, scene: Scene, keep_material: bool) {
         let params = self.snap.params;
         let blades = self.snap.blades.clone();
         match build_sim(&scene, self.backend, &self.render_state, self.opts.threads) {
             Ok(mut sim) => {
-                if keep_params && let Some(p) = params {
-                    sim.params = p;
+                if let Some(p) = params {
+                    sim.params.world = p.world;
+                    sim.params.solver = p.solver;
+                    if keep_material {
+                        sim.params = p;
+                    }
                 }
                 // Blades the user made survive a reset.
                 for b in blades.into_iter().skip(sim.blades.len()) {
@@ -516,12 +533,21 @@ impl ViewerApp {
                     s.generation = generation;
                     s.speed = self.settings.speed;
                 }
+                self.engine_changed();
                 self.scene = scene;
                 self.drag = None;
                 self.snap.pos = Vec3s::default();
                 self.metrics_at = None;
             }
             Err(e) => self.say(format!("cannot rebuild: {e}")),
+        }
+    }
+
+    /// The window's device errors come back to the viewer when the CPU engine runs.
+    fn engine_changed(&mut self) {
+        let on_gpu = self.thread.lock().sim.engine().as_any().is::<GpuEngine>();
+        if !on_gpu {
+            self.device_errors = install_error_log(&self.render_state.device);
         }
     }
 
@@ -844,7 +870,11 @@ impl ViewerApp {
             surface: &self.geometry.surface,
             springs: &self.geometry.springs,
             geometry_version: self.geometry.version,
-            layers: self.settings.layers,
+            layers: Layers {
+                // A sheet or a rod has no cells, hence no surface: show its particles.
+                particles: self.settings.layers.particles || self.geometry.surface.is_empty(),
+                ..self.settings.layers
+            },
             particle_radius: self.radius(),
             opaque: &opaque,
             translucent: &translucent,

@@ -5,6 +5,7 @@
 use glam::{Vec2, Vec3};
 use sectio_core::Vec3s;
 use sectio_core::blade::{Blade, BladeError};
+use sectio_core::step::ExternalForce;
 use sectio_render::{Camera, Ray};
 
 /// The particle whose sphere (radius `radius`) the ray meets first, and the hit point.
@@ -60,12 +61,12 @@ pub fn point_under_cursor(
     ray.hit_plane(centre(pos) + forward * offset, forward)
 }
 
-/// The grab tool: a spring of stiffness `strength` [N/m] from the particle to the point
-/// under the cursor, critically damped for the particle's mass so it pulls without
-/// ringing. Returns the force on the particle.
-pub fn drag_force(particle: Vec3, velocity: Vec3, target: Vec3, strength: f32, mass: f32) -> Vec3 {
-    let damping = 2.0 * (strength * mass).sqrt();
-    strength * (target - particle) - damping * velocity
+/// The grab tool's pull on one particle: a spring of `strength` [N/m per kg] times the
+/// particle's mass toward the point under the cursor, critically damped so it pulls
+/// without ringing. The step evaluates it at every integration.
+pub fn grab_pull(particle: u32, target: Vec3, strength: f32, mass: f32) -> ExternalForce {
+    let k = strength * mass;
+    ExternalForce::pull(particle, target, k, 2.0 * (k * mass).sqrt())
 }
 
 /// The particles within `reach` of particle `i` (itself first): what one grab pulls.
@@ -239,15 +240,16 @@ mod tests {
 
     #[test]
     fn the_drag_force_pulls_toward_the_target_and_damps() {
-        let f = drag_force(Vec3::ZERO, Vec3::ZERO, Vec3::X, 50.0, 0.1);
+        let pull = grab_pull(0, Vec3::X, 500.0, 0.1);
+        let f = pull.at(Vec3::ZERO, Vec3::ZERO);
         assert!((f - Vec3::new(50.0, 0.0, 0.0)).length() < 1e-5);
-        let moving = drag_force(Vec3::ZERO, Vec3::new(1.0, 0.0, 0.0), Vec3::ZERO, 50.0, 0.1);
+        let moving = grab_pull(0, Vec3::ZERO, 500.0, 0.1).at(Vec3::ZERO, Vec3::X);
         assert!(moving.x < 0.0, "it brakes a particle moving away");
         // A critically damped pull brings a free particle in without overshoot.
         let (mut x, mut v, dt, m) = (Vec3::ZERO, Vec3::ZERO, 1e-3, 0.1);
         let mut max_x = 0.0f32;
         for _ in 0..5000 {
-            v += drag_force(x, v, Vec3::X, 50.0, m) / m * dt;
+            v += pull.at(x, v) / m * dt;
             x += v * dt;
             max_x = max_x.max(x.x);
         }

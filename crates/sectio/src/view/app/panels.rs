@@ -67,6 +67,14 @@ impl ViewerApp {
         if let Some(e) = &self.snap.error {
             ui.colored_label(Color32::from_rgb(255, 110, 90), e);
         }
+        if let Some(e) = self
+            .device_errors
+            .lock()
+            .ok()
+            .and_then(|v| v.last().cloned())
+        {
+            ui.colored_label(Color32::from_rgb(255, 110, 90), format!("GPU: {e}"));
+        }
         if !self.thread.is_alive() {
             ui.colored_label(
                 Color32::from_rgb(255, 110, 90),
@@ -276,6 +284,12 @@ impl ViewerApp {
                 .map(|s| f64::from((s / self.edit_step).round() + 1.0))
                 .product();
             ui.label(format!("≈ {n:.0} particles"));
+            if n > 4e6 {
+                ui.colored_label(
+                    Color32::from_rgb(255, 170, 60),
+                    "over 4M particles: building and drawing will be slow on this machine's CPU",
+                );
+            }
             if ui.button("Rebuild").clicked() {
                 self.rebuild();
             }
@@ -420,24 +434,18 @@ impl ViewerApp {
             Ok(e) => e,
             Err(e) => return self.say(format!("backend {}: {e}", backend.name())),
         };
-        let placeholder = match self.scene.simulation(Some(1)) {
-            Ok(p) => p,
-            Err(e) => return self.say(e.to_string()),
-        };
         let result = {
             let mut s = self.thread.lock();
-            let sim = std::mem::replace(&mut s.sim, placeholder);
-            match sim.with_engine(engine) {
-                Ok(sim) => {
-                    s.sim = sim;
-                    s.generation += 1;
-                    Ok(())
-                }
-                Err(e) => Err(e.to_string()),
+            let result = s.sim.set_engine(engine).map_err(|e| e.to_string());
+            if result.is_ok() {
+                s.error = None;
+                s.generation += 1;
             }
+            result
         };
         match result {
             Ok(()) => {
+                self.engine_changed();
                 self.backend = backend;
                 self.snap.pos = Vec3s::default();
                 self.say(format!("now on {}", backend.name()));
