@@ -56,6 +56,13 @@ impl Vec3s {
     pub fn iter(&self) -> impl Iterator<Item = Vec3> + '_ {
         (0..self.len()).map(|i| self.get(i))
     }
+
+    /// The smallest box holding every point, as (min, max); None when there are none.
+    pub fn bounds(&self) -> Option<(Vec3, Vec3)> {
+        let mut points = self.iter();
+        let first = points.next()?;
+        Some(points.fold((first, first), |(lo, hi), p| (lo.min(p), hi.max(p))))
+    }
 }
 
 /// Per-particle flag bits.

@@ -243,13 +243,7 @@ impl GpuEngine {
         queue: wgpu::Queue,
         info: wgpu::AdapterInfo,
     ) -> Result<Self, GpuError> {
-        let errors = Arc::new(Mutex::new(Vec::new()));
-        let sink = Arc::clone(&errors);
-        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
-            if let Ok(mut v) = sink.lock() {
-                v.push(e.to_string());
-            }
-        }));
+        let errors = crate::error_log(&device, "");
         let pipelines = Pipelines::new(&device);
         let uniform_buffer = |label, words: usize| {
             device.create_buffer(&wgpu::BufferDescriptor {
@@ -287,15 +281,8 @@ impl GpuEngine {
         &self.adapter
     }
 
-    /// The current positions (x, then y, then z), for drawing; commands recorded so far are
-    /// submitted first, so a draw submitted after this sees them.
-    pub fn positions(&mut self) -> Option<wgpu::Buffer> {
-        self.flush().ok()?;
-        self.buffers.as_ref().map(|b| b.pos[self.front].clone())
-    }
-
-    /// The current positions without submitting anything (a draw may see them one batch
-    /// of steps late).
+    /// The current positions (x, then y, then z), for drawing. Nothing is submitted, so a
+    /// draw may see them one batch of steps late.
     pub fn positions_now(&self) -> Option<wgpu::Buffer> {
         self.buffers.as_ref().map(|b| b.pos[self.front].clone())
     }
@@ -600,20 +587,24 @@ impl GpuEngine {
     }
 
     /// Read the blow-up flag; an error if it is set.
-    fn check_blow_up(&mut self, state: &State) -> Result<[u32; 4], EngineError> {
+    fn check_blow_up(&mut self, state: &State) -> Result<(), EngineError> {
         let stats = self.buffers()?.stats.clone();
         let out = self.read_back(&[(&stats, 0, 16)])?;
-        let w = words(&out[0]);
+        self.verdict(&words(&out[0]), state)
+    }
+
+    /// The stats words just read back: the blow-up check is done for now, and fails if
+    /// the sticky flag is set.
+    fn verdict(&mut self, stats: &[u32], state: &State) -> Result<(), EngineError> {
         self.steps_since_check = 0;
-        let s = [w[0], w[1], w[2], w[3]];
-        if s[2] != 0 {
+        if stats[2] != 0 {
             return Err(BlowUp {
                 time: state.time,
                 step: state.steps,
             }
             .into());
         }
-        Ok(s)
+        Ok(())
     }
 
     /// Broken springs as (lower particle, bit), from the whole mask buffer: what the
@@ -656,7 +647,8 @@ fn floats(b: &[u8]) -> Vec<f32> {
     words(b).into_iter().map(f32::from_bits).collect()
 }
 
-fn vec3s_bytes(v: &sectio_core::Vec3s) -> Vec<u8> {
+/// Positions or velocities in the device layout: all x, then all y, then all z.
+pub fn vec3s_bytes(v: &sectio_core::Vec3s) -> Vec<u8> {
     let mut out = Vec::with_capacity(12 * v.len());
     for a in [&v.x, &v.y, &v.z] {
         out.extend(a.iter().flat_map(|f| f.to_le_bytes()));
@@ -858,16 +850,8 @@ impl Engine for GpuEngine {
         fill_vec3s(&mut state.pos, &out[0]);
         fill_vec3s(&mut state.vel, &out[1]);
         let s = words(&out[2]);
-        self.steps_since_check = 0;
         state.reach = f32::from_bits(s[0]) + 2.0 * f32::from_bits(s[1]).sqrt();
-        if s[2] != 0 {
-            return Err(BlowUp {
-                time: state.time,
-                step: state.steps,
-            }
-            .into());
-        }
-        Ok(())
+        self.verdict(&s, state)
     }
 
     fn upload(&mut self, state: &State) -> Result<(), EngineError> {

@@ -15,7 +15,7 @@ mod uniforms;
 
 use sectio_core::engine::{Backend, CpuEngine, Engine};
 
-pub use gpu_engine::GpuEngine;
+pub use gpu_engine::{GpuEngine, vec3s_bytes};
 
 /// The WGSL modules, by file name, for validation and for people reading along.
 pub const SHADERS: [(&str, &str); 2] = [
@@ -177,6 +177,51 @@ pub fn engine_for(backend: Backend, threads: Option<usize>) -> Result<Box<dyn En
     match select(backend)? {
         Some(adapter) => Ok(Box::new(GpuEngine::new(&adapter)?)),
         None => Ok(Box::new(CpuEngine::new(threads)?)),
+    }
+}
+
+/// Keep `device`'s uncaptured errors (wgpu's default handler panics) in a log, and print
+/// each with `echo` in front unless `echo` is empty.
+pub fn error_log(
+    device: &wgpu::Device,
+    echo: &'static str,
+) -> std::sync::Arc<std::sync::Mutex<Vec<String>>> {
+    let log = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let sink = std::sync::Arc::clone(&log);
+    device.on_uncaptured_error(std::sync::Arc::new(move |e: wgpu::Error| {
+        if !echo.is_empty() {
+            eprintln!("{echo}{e}");
+        }
+        if let Ok(mut v) = sink.lock() {
+            v.push(e.to_string());
+        }
+    }));
+    log
+}
+
+/// The engine for a backend choice on a device that already exists (the viewer's, the
+/// offscreen renderer's), so that drawing can read the engine's buffers: `gpu`, or
+/// `auto` on a hardware adapter, gives the GPU engine on it; otherwise the CPU engine.
+pub fn engine_on_device(
+    backend: Backend,
+    device: &wgpu::Device,
+    queue: &wgpu::Queue,
+    info: wgpu::AdapterInfo,
+    threads: Option<usize>,
+) -> Result<Box<dyn Engine>, GpuError> {
+    let hardware = info.device_type != wgpu::DeviceType::Cpu;
+    match backend {
+        Backend::Gpu => Ok(Box::new(GpuEngine::on_device(
+            device.clone(),
+            queue.clone(),
+            info,
+        )?)),
+        Backend::Auto if hardware => Ok(Box::new(GpuEngine::on_device(
+            device.clone(),
+            queue.clone(),
+            info,
+        )?)),
+        _ => Ok(Box::new(CpuEngine::new(threads)?)),
     }
 }
 

@@ -83,6 +83,11 @@ impl Camera {
         }
     }
 
+    /// A camera that shows a lattice at rest whole.
+    pub fn framing_lattice(lattice: &sectio_core::Lattice) -> Self {
+        Camera::framing(lattice.origin, lattice.origin + lattice.size())
+    }
+
     /// Unit vector from the target to the eye.
     pub fn back(&self) -> Vec3 {
         let (sy, cy) = self.yaw.sin_cos();

@@ -429,11 +429,8 @@ impl Renderer {
         ]));
         queue.write_buffer(&self.view, 0, &view);
         if let Positions::Cpu(p) = frame.positions {
-            let mut bytes = Vec::with_capacity(12 * p.len());
-            for a in [&p.x, &p.y, &p.z] {
-                bytes.extend(bytes_of_f32(a));
-            }
-            self.positions.write(&device, &queue, &bytes);
+            self.positions
+                .write(&device, &queue, &sectio_gpu::vec3s_bytes(p));
         }
         self.codes
             .write(&device, &queue, &bytes_of_u32(frame.codes));

@@ -17,7 +17,7 @@ use glam::Vec3;
 use sectio_core::bench::{PEER_STEP, peer_setup};
 use sectio_core::blade::Blade;
 use sectio_core::cut::{BladeStep, CutAlgorithm};
-use sectio_core::engine::{Backend, CpuEngine, Engine};
+use sectio_core::engine::{Backend, Engine};
 use sectio_core::pieces::PieceTracker;
 use sectio_core::{Lattice, State};
 use serde::Serialize;
@@ -113,13 +113,7 @@ pub fn bench(args: &BenchArgs) -> CliResult {
     if args.threads == Some(0) {
         return Err("--threads 0: must be at least 1".into());
     }
-    let backend = Backend::from_name(&args.backend).ok_or_else(|| {
-        format!(
-            "--backend {}: not a backend; allowed {:?}",
-            args.backend,
-            Backend::NAMES
-        )
-    })?;
+    let backend = crate::run::parse_backend(&args.backend)?;
     if let Some(size) = &args.render {
         let size = crate::run::parse_size(size, "--render")?;
         for &n in &args.size {
@@ -127,10 +121,7 @@ pub fn bench(args: &BenchArgs) -> CliResult {
         }
         return Ok(ExitCode::SUCCESS);
     }
-    let mut engine: Box<dyn Engine> = match sectio_gpu::select(backend)? {
-        Some(adapter) => Box::new(sectio_gpu::GpuEngine::new(&adapter)?),
-        None => Box::new(CpuEngine::new(args.threads)?),
-    };
+    let mut engine = sectio_gpu::engine_for(backend, args.threads)?;
     let on_gpu = engine.describe().starts_with("gpu");
     let steps = args.steps.unwrap_or(if on_gpu { 200 } else { 15 });
     for &n in &args.size {
@@ -330,20 +321,7 @@ fn bench_render(args: &BenchArgs, n: usize, size: [u32; 2], backend: Backend) ->
     use sectio_render::geometry::{Cached, colour_codes};
     use sectio_render::{Camera, Frame, Layers, Positions, Renderer, shapes};
     let (device, queue, info) = sectio_render::offscreen_device_and_adapter()?;
-    let hardware = info.device_type != wgpu::DeviceType::Cpu;
-    let engine: Box<dyn Engine> = match backend {
-        Backend::Gpu => Box::new(sectio_gpu::GpuEngine::on_device(
-            device.clone(),
-            queue.clone(),
-            info,
-        )?),
-        Backend::Auto if hardware => Box::new(sectio_gpu::GpuEngine::on_device(
-            device.clone(),
-            queue.clone(),
-            info,
-        )?),
-        _ => Box::new(CpuEngine::new(args.threads)?),
-    };
+    let engine = sectio_gpu::engine_on_device(backend, &device, &queue, info, args.threads)?;
     let (lattice, params, state) = peer_setup(n, 0);
     let mut sim = sectio_core::sim::Simulation::new(
         lattice.clone(),
@@ -359,7 +337,7 @@ fn bench_render(args: &BenchArgs, n: usize, size: [u32; 2], backend: Backend) ->
     let mut geometry = Cached::default();
     let layers = Layers::default();
     geometry.update(&lattice, &sim.state.alive, 0, layers.springs);
-    let camera = Camera::framing(lattice.origin, lattice.origin + lattice.size());
+    let camera = Camera::framing_lattice(&lattice);
     let (opaque, lines) = shapes::room(&params.world.room);
     let codes = colour_codes(&sim.state.piece, &sim.state.flags, None, None);
     let mut frame = |sim: &mut sectio_core::sim::Simulation| -> CliResult {
@@ -383,7 +361,7 @@ fn bench_render(args: &BenchArgs, n: usize, size: [u32; 2], backend: Backend) ->
             springs: &geometry.springs,
             geometry_version: geometry.version,
             layers,
-            particle_radius: lattice.step / 3.0,
+            particle_radius: crate::pictures::particle_radius(&lattice),
             opaque: &opaque,
             translucent: &[],
             lines: &lines,

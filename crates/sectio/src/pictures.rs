@@ -3,18 +3,24 @@
 
 use std::path::{Path, PathBuf};
 
-use sectio_core::sim::Simulation;
+use sectio_core::sim::{NamedBlade, Simulation};
+use sectio_core::{Lattice, Room};
 use sectio_render::geometry::{Cached, colour_codes};
 use sectio_render::{Camera, Frame, Layers, PlainVertex, Positions, Renderer, shapes};
 
 /// Background of the 3D view (sRGB-ish dark blue grey, linear values).
 pub const BACKGROUND: [f64; 3] = [0.018, 0.020, 0.026];
 
-/// What a picture shows besides the object: the room and the blades.
-pub fn decorations(sim: &Simulation, highlight: Option<usize>) -> [Vec<PlainVertex>; 3] {
-    let (opaque, mut lines) = shapes::room(&sim.params.world.room);
+/// What a picture shows besides the object: the room and the blades (`highlight` drawn
+/// stronger), as opaque triangles, translucent triangles and lines.
+pub fn decorations(
+    room: &Room,
+    blades: &[NamedBlade],
+    highlight: Option<usize>,
+) -> [Vec<PlainVertex>; 3] {
+    let (opaque, mut lines) = shapes::room(room);
     let mut translucent = Vec::new();
-    for (k, b) in sim.blades.iter().enumerate() {
+    for (k, b) in blades.iter().enumerate() {
         let (t, l) = shapes::blade(&b.blade, [0.75, 0.8, 0.9], highlight == Some(k));
         translucent.extend(t);
         lines.extend(l);
@@ -22,9 +28,9 @@ pub fn decorations(sim: &Simulation, highlight: Option<usize>) -> [Vec<PlainVert
     [opaque, translucent, lines]
 }
 
-/// Radius of a particle's sphere in the pictures: a third of the grid step.
-pub fn particle_radius(sim: &Simulation) -> f32 {
-    sim.lattice.step / 3.0
+/// Radius of a particle's sphere in the pictures and the viewer: a third of the step.
+pub fn particle_radius(lattice: &Lattice) -> f32 {
+    lattice.step / 3.0
 }
 
 pub struct PngWriter {
@@ -38,14 +44,11 @@ pub struct PngWriter {
 impl PngWriter {
     pub fn new(sim: &Simulation, dir: &Path, size: [u32; 2]) -> Result<Self, String> {
         let (device, queue) = sectio_render::offscreen_device()?;
-        let lat = &sim.lattice;
-        let min = lat.origin;
-        let max = lat.origin + lat.size();
         std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
         Ok(PngWriter {
             renderer: Renderer::new(&device, &queue),
             geometry: Cached::default(),
-            camera: Camera::framing(min, max),
+            camera: Camera::framing_lattice(&sim.lattice),
             size,
             dir: dir.to_path_buf(),
         })
@@ -62,7 +65,7 @@ impl PngWriter {
             layers.springs,
         );
         let codes = colour_codes(&s.piece, &s.flags, None, None);
-        let [opaque, translucent, lines] = decorations(sim, None);
+        let [opaque, translucent, lines] = decorations(&sim.params.world.room, &sim.blades, None);
         self.renderer.render(&Frame {
             camera: &self.camera,
             size: self.size,
@@ -73,7 +76,7 @@ impl PngWriter {
             springs: &self.geometry.springs,
             geometry_version: self.geometry.version,
             layers,
-            particle_radius: particle_radius(sim),
+            particle_radius: particle_radius(&sim.lattice),
             opaque: &opaque,
             translucent: &translucent,
             lines: &lines,

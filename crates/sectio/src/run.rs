@@ -73,6 +73,16 @@ pub fn run_default() -> CliResult {
     )
 }
 
+/// The value of `--backend`.
+pub fn parse_backend(name: &str) -> Result<Backend, String> {
+    Backend::from_name(name).ok_or_else(|| {
+        format!(
+            "--backend {name}: not a backend; allowed {:?}",
+            Backend::NAMES
+        )
+    })
+}
+
 /// "1280x720" → [1280, 720].
 pub fn parse_size(s: &str, option: &str) -> Result<[u32; 2], String> {
     let bad = || format!("{option} {s}: expected WIDTHxHEIGHT, each 16 to 8192, e.g. 1280x720");
@@ -110,12 +120,7 @@ fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
     let png_size = parse_size(&args.png_size, "--png-size")?;
     let backend = match &args.backend {
         None => scene.backend,
-        Some(name) => Backend::from_name(name).ok_or_else(|| {
-            format!(
-                "--backend {name}: not a backend; allowed {:?}",
-                Backend::NAMES
-            )
-        })?,
+        Some(name) => parse_backend(name)?,
     };
     let mut sim = scene.simulation(args.threads)?;
     if let Some(adapter) = sectio_gpu::select(backend)? {

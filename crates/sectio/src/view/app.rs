@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use egui::{Color32, Key, PointerButton, Pos2, Rect, Sense};
 use glam::{Vec2, Vec3};
-use sectio_core::engine::{Backend, CpuEngine};
+use sectio_core::engine::Backend;
 use sectio_core::pieces::PieceMetrics;
 use sectio_core::scene::Scene;
 use sectio_core::sim::{NamedBlade, Simulation};
@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 use super::script::{Input, Script, events};
 use super::sim_thread::{Continuous, SimThread};
 use super::tools::{self, BladeDraft, DraftStep};
-use crate::pictures::BACKGROUND;
+use crate::pictures::{BACKGROUND, decorations, particle_radius};
 
 mod panels;
 
@@ -183,17 +183,9 @@ pub struct ViewerApp {
     device_errors: std::sync::Arc<std::sync::Mutex<Vec<String>>>,
 }
 
-/// Keep the device's uncaptured errors instead of wgpu's default panic.
+/// Keep the window device's uncaptured errors instead of wgpu's default panic.
 fn install_error_log(device: &wgpu::Device) -> std::sync::Arc<std::sync::Mutex<Vec<String>>> {
-    let log = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
-    let sink = std::sync::Arc::clone(&log);
-    device.on_uncaptured_error(std::sync::Arc::new(move |e: wgpu::Error| {
-        eprintln!("sectio view: wgpu: {e}");
-        if let Ok(mut v) = sink.lock() {
-            v.push(e.to_string());
-        }
-    }));
-    log
+    sectio_gpu::error_log(device, "sectio view: wgpu: ")
 }
 
 fn engine_for(
@@ -201,17 +193,14 @@ fn engine_for(
     rs: &egui_wgpu::RenderState,
     threads: Option<usize>,
 ) -> Result<Box<dyn sectio_core::Engine>, String> {
-    let hardware = rs.adapter.get_info().device_type != wgpu::DeviceType::Cpu;
-    match backend {
-        Backend::Gpu => Ok(Box::new(
-            GpuEngine::on_device(rs.device.clone(), rs.queue.clone(), rs.adapter.get_info())
-                .map_err(|e| e.to_string())?,
-        )),
-        Backend::Auto if hardware => engine_for(Backend::Gpu, rs, threads),
-        _ => Ok(Box::new(
-            CpuEngine::new(threads).map_err(|e| e.to_string())?,
-        )),
-    }
+    sectio_gpu::engine_on_device(
+        backend,
+        &rs.device,
+        &rs.queue,
+        rs.adapter.get_info(),
+        threads,
+    )
+    .map_err(|e| e.to_string())
 }
 
 fn build_sim(
@@ -247,7 +236,7 @@ impl ViewerApp {
         let device_errors = install_error_log(&rs.device);
         let sim = build_sim(&scene, backend, &rs, opts.threads)?;
         let lat = &scene.lattice;
-        let camera = Camera::framing(lat.origin, lat.origin + lat.size());
+        let camera = Camera::framing_lattice(lat);
         let gpu_name = Some(rs.adapter.get_info()).map(|i| {
             format!(
                 "{} ({})",
@@ -355,7 +344,9 @@ impl ViewerApp {
             || sim_gen != self.snap.generation
             || self.snap.alive.is_empty()
         {
+            // Masks and spring counts change only when springs break or the sim is replaced.
             self.snap.alive.clone_from(&s.sim.state.alive);
+            self.snap.springs = Some(s.sim.spring_counts());
         }
         self.snap.piece.clone_from(&s.sim.state.piece);
         self.snap.flags.clone_from(&s.sim.state.flags);
@@ -365,7 +356,6 @@ impl ViewerApp {
         self.snap.params = Some(s.sim.params);
         self.snap.time = s.sim.state.time;
         self.snap.steps = s.sim.state.steps;
-        self.snap.springs = Some(s.sim.spring_counts());
         self.snap.pieces = s.sim.pieces().len();
         self.snap.steps_per_s = s.steps_per_s;
         self.snap.realtime = s.realtime;
@@ -425,7 +415,7 @@ impl ViewerApp {
     }
 
     fn radius(&self) -> f32 {
-        self.scene.lattice.step / 3.0
+        particle_radius(&self.scene.lattice)
     }
 
     fn blade_width(&self) -> f32 {
@@ -563,7 +553,7 @@ impl ViewerApp {
                 let lat = scene.lattice.clone();
                 self.edit_size = lat.size().to_array();
                 self.replace_sim(scene, false);
-                self.camera = Camera::framing(lat.origin, lat.origin + lat.size());
+                self.camera = Camera::framing_lattice(&lat);
                 self.say(format!("rebuilt: {} particles", lat.len()));
             }
             Err(e) => self.say(e.to_string()),
@@ -790,18 +780,12 @@ impl ViewerApp {
 
     /// Plain geometry of this frame: room, blades, the draft and the markers.
     fn decorations(&self) -> [Vec<PlainVertex>; 3] {
-        let (opaque, mut lines) = shapes::room(
-            &self
-                .snap
-                .params
-                .map_or(self.scene.params.world.room, |p| p.world.room),
-        );
-        let mut translucent = Vec::new();
-        for (k, b) in self.snap.blades.iter().enumerate() {
-            let (t, l) = shapes::blade(&b.blade, [0.75, 0.8, 0.9], k == self.active_blade);
-            translucent.extend(t);
-            lines.extend(l);
-        }
+        let room = self
+            .snap
+            .params
+            .map_or(self.scene.params.world.room, |p| p.world.room);
+        let [opaque, mut translucent, mut lines] =
+            decorations(&room, &self.snap.blades, Some(self.active_blade));
         let step = self.scene.lattice.step;
         if self.tool == Tool::Blade {
             let cursor = self.cursor_point;

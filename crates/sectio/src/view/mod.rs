@@ -14,7 +14,6 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Args;
-use sectio_core::engine::Backend;
 use sectio_core::scene::Scene;
 
 use crate::run::CliResult;
@@ -64,8 +63,7 @@ pub fn view(args: &ViewArgs) -> CliResult {
     let scene = Scene::parse(&text, &path, &name)?;
     let backend = match &args.backend {
         None => scene.backend,
-        Some(b) => Backend::from_name(b)
-            .ok_or_else(|| format!("--backend {b}: not a backend; allowed {:?}", Backend::NAMES))?,
+        Some(b) => crate::run::parse_backend(b)?,
     };
     if args.threads == Some(0) {
         return Err("--threads 0: must be at least 1".into());

@@ -143,22 +143,17 @@ fn passed_through(sim: &Simulation, blade: usize) -> bool {
     // The CPU step keeps row bounds; with the GPU engine the mirror's positions are the
     // last ones read back (the viewer reads them every few frames).
     let on_cpu = sim.engine().as_any().is::<sectio_core::CpuEngine>();
-    let bounds = &sim.state.row_bounds;
-    let (mut lo, mut hi) = (
-        glam::Vec3::splat(f32::INFINITY),
-        glam::Vec3::splat(f32::NEG_INFINITY),
-    );
-    if !on_cpu || bounds.is_empty() {
-        for p in sim.state.pos.iter() {
-            lo = lo.min(p);
-            hi = hi.max(p);
-        }
+    let rows = &sim.state.row_bounds;
+    let bounds = if on_cpu && !rows.is_empty() {
+        rows.iter()
+            .map(|r| (r.min, r.max))
+            .reduce(|(lo, hi), (a, b)| (lo.min(a), hi.max(b)))
     } else {
-        for r in bounds {
-            lo = lo.min(r.min);
-            hi = hi.max(r.max);
-        }
-    }
+        sim.state.pos.bounds()
+    };
+    let Some((lo, hi)) = bounds else {
+        return true;
+    };
     let back = b.travel() - b.width();
     (0..8).all(|k| {
         let c = glam::Vec3::new(

@@ -30,15 +30,7 @@ pub fn pick(ray: &Ray, pos: &Vec3s, radius: f32) -> Option<(usize, Vec3)> {
 
 /// The centre of the particles' bounds.
 pub fn centre(pos: &Vec3s) -> Vec3 {
-    if pos.is_empty() {
-        return Vec3::ZERO;
-    }
-    let (mut lo, mut hi) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
-    for p in pos.iter() {
-        lo = lo.min(p);
-        hi = hi.max(p);
-    }
-    (lo + hi) * 0.5
+    pos.bounds().map_or(Vec3::ZERO, |(lo, hi)| (lo + hi) * 0.5)
 }
 
 /// Where a click points in space: the hit on the object, else the working plane through

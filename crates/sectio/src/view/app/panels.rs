@@ -3,7 +3,6 @@
 //! keys.
 
 use egui::Color32;
-use glam::Vec3;
 use sectio_core::engine::Backend;
 use sectio_core::lattice::SpringKind;
 use sectio_core::{Integrator, MaterialPreset, Params, Vec3s};
@@ -455,14 +454,9 @@ impl ViewerApp {
     }
 
     pub(super) fn frame_object(&mut self) {
-        if self.snap.pos.is_empty() {
+        let Some((lo, hi)) = self.snap.pos.bounds() else {
             return;
-        }
-        let (mut lo, mut hi) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
-        for p in self.snap.pos.iter() {
-            lo = lo.min(p);
-            hi = hi.max(p);
-        }
+        };
         let keep = self.camera;
         self.camera = Camera {
             yaw: keep.yaw,
