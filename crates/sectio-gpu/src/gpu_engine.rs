@@ -473,29 +473,20 @@ impl GpuEngine {
         }
         self.queue.submit(Some(enc.finish()));
         self.pending_steps = 0;
-        let (tx, rx) = std::sync::mpsc::channel();
-        staging.map_async(wgpu::MapMode::Read, .., move |r| {
-            let _ = tx.send(r);
+        let out = crate::with_mapped(&self.device, staging, |view| {
+            let mut rest = view;
+            ranges
+                .iter()
+                .map(|r| {
+                    let (this, next) = rest.split_at(r.2 as usize);
+                    rest = next;
+                    this.to_vec()
+                })
+                .collect()
         });
-        self.device
-            .poll(wgpu::PollType::wait_indefinitely())
-            .map_err(|e| EngineError::Device(format!("waiting for the GPU: {e}")))?;
+        // A device error says more than the failed mapping it causes.
         self.device_error()?;
-        rx.recv()
-            .map_err(|_| EngineError::Device("the read-back was dropped".into()))?
-            .map_err(|e| EngineError::Device(format!("mapping the read-back: {e}")))?;
-        let view = staging
-            .get_mapped_range(..)
-            .map_err(|e| EngineError::Device(format!("mapping the read-back: {e:?}")))?;
-        let mut out = Vec::with_capacity(ranges.len());
-        let mut at = 0usize;
-        for r in ranges {
-            out.push(view[at..at + r.2 as usize].to_vec());
-            at += r.2 as usize;
-        }
-        drop(view);
-        staging.unmap();
-        Ok(out)
+        out.map_err(EngineError::Device)
     }
 
     /// The flag word of particle `i`: its pinned bit, and 1 + its force slot.

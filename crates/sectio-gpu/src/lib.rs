@@ -199,6 +199,32 @@ pub fn error_log(
     log
 }
 
+/// Map a staging buffer whose copies are submitted, wait for the device, and hand its
+/// bytes to `read`; the buffer is unmapped again after.
+pub fn with_mapped<R>(
+    device: &wgpu::Device,
+    staging: &wgpu::Buffer,
+    read: impl FnOnce(&[u8]) -> R,
+) -> Result<R, String> {
+    let (tx, rx) = std::sync::mpsc::channel();
+    staging.map_async(wgpu::MapMode::Read, .., move |r| {
+        let _ = tx.send(r);
+    });
+    device
+        .poll(wgpu::PollType::wait_indefinitely())
+        .map_err(|e| format!("waiting for the GPU: {e}"))?;
+    rx.recv()
+        .map_err(|_| "the read-back was dropped".to_string())?
+        .map_err(|e| format!("mapping the read-back: {e}"))?;
+    let view = staging
+        .get_mapped_range(..)
+        .map_err(|e| format!("mapping the read-back: {e:?}"))?;
+    let out = read(&view);
+    drop(view);
+    staging.unmap();
+    Ok(out)
+}
+
 /// The engine for a backend choice on a device that already exists (the viewer's, the
 /// offscreen renderer's), so that drawing can read the engine's buffers: `gpu`, or
 /// `auto` on a hardware adapter, gives the GPU engine on it; otherwise the CPU engine.

@@ -595,26 +595,16 @@ impl Renderer {
             },
         );
         self.queue.submit(Some(enc.finish()));
-        let (tx, rx) = std::sync::mpsc::channel();
-        staging.map_async(wgpu::MapMode::Read, .., move |r| {
-            let _ = tx.send(r);
-        });
-        self.device
-            .poll(wgpu::PollType::wait_indefinitely())
-            .map_err(|e| format!("waiting for the GPU: {e}"))?;
-        rx.recv()
-            .map_err(|e| e.to_string())?
-            .map_err(|e| format!("reading the frame back: {e}"))?;
-        let view = staging
-            .get_mapped_range(..)
-            .map_err(|e| format!("reading the frame back: {e:?}"))?;
-        let mut out = Vec::with_capacity((4 * w * h) as usize);
-        for y in 0..h as usize {
-            let start = y * row as usize;
-            out.extend_from_slice(&view[start..start + 4 * w as usize]);
-        }
-        drop(view);
-        staging.unmap();
+        // Rows come padded to the copy alignment; keep the pixels.
+        let out = sectio_gpu::with_mapped(&self.device, &staging, |view| {
+            let mut out = Vec::with_capacity((4 * w * h) as usize);
+            for y in 0..h as usize {
+                let start = y * row as usize;
+                out.extend_from_slice(&view[start..start + 4 * w as usize]);
+            }
+            out
+        })
+        .map_err(|e| format!("reading the frame back: {e}"))?;
         Ok((out, [w, h]))
     }
 
