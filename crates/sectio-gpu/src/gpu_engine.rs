@@ -13,6 +13,8 @@
 //! changes what the kernels read (parameters, external forces): nothing is read back per
 //! step. A blow-up is noticed from a sticky flag the step sets, read every
 //! [`CHECK_EVERY`] steps and at every read-back (8 bytes).
+//! `sync` reads the positions back once per change: a second call before the next step
+//! (a frame and a summary at the same step) returns what the first found.
 //!
 //! A blade step is one more submission: the prefilter appends candidates, a one-thread
 //! kernel writes the indirect dispatch, the cut kernel tests the candidates' springs (or
@@ -100,6 +102,9 @@ pub struct GpuEngine {
     /// Particles that have a force slot, in slot order, and their forces.
     forced: Vec<(u32, [f32; 8])>,
     steps_since_check: u64,
+    /// What the last `sync` found, while the device state has not changed since: a
+    /// second sync (a frame and a summary at the same step) reads nothing back.
+    synced: Option<Result<(), EngineError>>,
     /// Staging buffer of the blade step's read-back.
     cut_staging: Option<wgpu::Buffer>,
     errors: Arc<Mutex<Vec<String>>>,
@@ -270,6 +275,7 @@ impl GpuEngine {
             device_flags: Vec::new(),
             forced: Vec::new(),
             steps_since_check: 0,
+            synced: None,
             cut_staging: None,
             errors,
         };
@@ -683,6 +689,7 @@ impl Engine for GpuEngine {
                 lattice.len()
             )));
         }
+        self.synced = None;
         self.set_external(state, external)?;
         let groups = groups_for(n);
         let words = step_words(lattice, params, groups * WORKGROUP);
@@ -829,6 +836,9 @@ impl Engine for GpuEngine {
     }
 
     fn sync(&mut self, state: &mut State) -> Result<(), EngineError> {
+        if let Some(result) = &self.synced {
+            return result.clone();
+        }
         let b = self.buffers()?;
         let (pos, vel, stats, n) = (
             b.pos[self.front].clone(),
@@ -842,10 +852,13 @@ impl Engine for GpuEngine {
         fill_vec3s(&mut state.vel, &out[1]);
         let s = words(&out[2]);
         state.reach = f32::from_bits(s[0]) + 2.0 * f32::from_bits(s[1]).sqrt();
-        self.verdict(&s, state)
+        let result = self.verdict(&s, state);
+        self.synced = Some(result.clone());
+        result
     }
 
     fn upload(&mut self, state: &State) -> Result<(), EngineError> {
+        self.synced = None;
         self.flush()?;
         let n = state.len();
         let limits = self.device.limits();
