@@ -101,7 +101,6 @@ struct Drag {
 #[derive(Default)]
 struct Snapshot {
     pos: Vec3s,
-    vel: Vec3s,
     piece: Vec<u32>,
     flags: Vec<u8>,
     alive: Vec<u32>,
@@ -320,7 +319,7 @@ impl ViewerApp {
         let sim_gen = s.generation;
         let on_gpu = s.sim.engine().as_any().is::<GpuEngine>();
         // With the GPU engine the positions stay on the device; they are read back for
-        // picking while the pointer is in the view, at most every few frames.
+        // picking every few frames, and every frame while dragging.
         let want_cpu = !on_gpu
             || self.frames.is_multiple_of(6)
             || self.drag.is_some()
@@ -330,7 +329,6 @@ impl ViewerApp {
                 s.error = Some(e.to_string());
             }
             self.snap.pos.clone_from(&s.sim.state.pos);
-            self.snap.vel.clone_from(&s.sim.state.vel);
         }
         let m = s.sim.params.particle_mass;
         let n = s.sim.state.len();
