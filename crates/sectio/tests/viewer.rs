@@ -118,20 +118,25 @@ friction = 0.2
 
 /// Window coordinates: the side panel takes the left 330 points, the object sits in the
 /// middle of the rest. The blade is drawn from the front view (key 1), so its plane faces
-/// the camera: A and B left and right above the object, D above them.
+/// the camera: A and B left and right above the object, D above them. The cut comes
+/// before the drag: on the body at rest that plane lies between two lattice planes,
+/// while a body the drag has turned meets it at an angle, where a soft body's particles
+/// near the plane can be cut loose from both sides (see the closing note of issue 5).
+/// Back in the corner view (key 0), the drag pulls one of the halves to the right.
 const SCRIPT: &str = "
 1.0 click 805 450
-2.0 press 805 450
-2.3 move 830 450
-2.5 move 900 450
-2.7 move 1000 450
-4.5 release 1000 450
-5.0 key 1
-5.5 key B
-6.0 click 420 200
-6.5 click 1200 200
-7.0 click 810 60
-7.5 key C
+1.5 key 1
+2.0 key B
+2.5 click 420 200
+3.0 click 1200 200
+3.5 click 810 60
+4.0 key C
+6.5 key 0
+7.0 press 805 450
+7.3 move 830 450
+7.5 move 900 450
+7.7 move 1000 450
+9.5 release 1000 450
 10.0 quit
 ";
 
