@@ -39,7 +39,7 @@ fn relative_gap(a: &State, b: &State, size: f32) -> f32 {
 }
 
 /// Positions after K steps agree within this fraction of the body's size (measured on
-/// lavapipe: at most 1.2e-7; the sums of the spring terms go in another order).
+/// lavapipe: at most 1.5e-7; the sums of the spring terms go in another order).
 const POSITION_TOLERANCE: f32 = 1e-5;
 
 /// A second simulation of the same scene state (the scenes build them fresh).
