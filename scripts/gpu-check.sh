@@ -65,7 +65,7 @@ for r in rows:
               f"{r['frames_per_s']:.1f} frames/s, one simulation step per frame |")
     else:
         for a in r["algorithms"]:
-            print(f"| blade step {r['n']}^3, {a['algorithm']} | {r['engine']} | "
+            print(f"| blade move {r['n']}^3, {a['algorithm']} | {r['engine']} | "
                   f"median {a['median_ms']:.3f} ms, max {a['max_ms']:.3f} ms; "
                   f"pieces {a['pieces_median_ms']:.3f} ms median |")
 PY

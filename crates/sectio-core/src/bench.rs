@@ -11,7 +11,7 @@
 
 use glam::Vec3;
 
-use crate::lattice::{Lattice, OFFSETS};
+use crate::lattice::{Lattice, OFFSETS, break_spring};
 use crate::params::{Integrator, Material, Params, Room, Solver, SpringParams, World};
 use crate::state::State;
 
@@ -99,8 +99,12 @@ pub fn peer_setup(n: usize, seed: u64) -> (Lattice, Params, State) {
         for (b, o) in OFFSETS.iter().enumerate() {
             let (jx, jy) = (ix + o[0], iy + o[1]);
             let crosses = ix.min(jx) < cx && ix.max(jx) >= cx;
-            if crosses && iy < cy && jy < cy {
-                state.alive[i] &= !(1 << b);
+            if crosses
+                && iy < cy
+                && jy < cy
+                && let Some(j) = lattice.neighbour(i, b)
+            {
+                break_spring(&mut state.alive, i, j, b as u32);
             }
         }
     }

@@ -3,17 +3,17 @@
 //! C is the foot of the perpendicular from D onto line AB, d = (D − C)/|D − C| points from
 //! the edge into the blade's body, A' = A + d·w and B' = B + d·w close the rectangle
 //! A B B' A', and the blade plane has normal n = u × d with u = (B − A)/|B − A|.
-//! The blade cuts only when it moves edge first, along −d, in steps of Δs with 0 < Δs < w;
+//! The blade cuts only when it moves edge first, along −d, in moves of Δs with 0 < Δs < w;
 //! moved along +d or repositioned it never cuts.
 //!
 //! # Decision: a stroke is measured from an anchor
 //!
 //! The blade keeps the edge's start point where the current aim began (`anchor`) and the
 //! distance travelled along −d since then (`travel`). The edge is at `anchor − d·travel`.
-//! A blade step covers the travel interval [from, to), and every test compares a point's
+//! A blade move covers the travel interval [from, to), and every test compares a point's
 //! coordinate along −d, measured from the same anchor, with those two numbers. So the
-//! intervals of consecutive steps tile exactly, without rounding gaps, and a stroke cut in
-//! one step equals the same stroke cut in many.
+//! intervals of consecutive moves tile exactly, without rounding gaps, and a stroke cut in
+//! one move equals the same stroke cut in many.
 
 use glam::Vec3;
 use serde::Serialize;
@@ -34,8 +34,8 @@ pub enum BladeError {
     DirectionDegenerate { d: [f32; 3] },
     #[error("blade width is {0}: it must be a finite number > 0")]
     Width(f32),
-    #[error("blade step Δs is {ds}: it must satisfy 0 < Δs < width = {width}")]
-    Step { ds: f32, width: f32 },
+    #[error("blade Δs is {ds}: it must satisfy 0 < Δs < width = {width}")]
+    Ds { ds: f32, width: f32 },
 }
 
 /// The blade and where it is.
@@ -53,8 +53,8 @@ pub struct Blade {
     n: Vec3,
     /// Width w [m].
     width: f32,
-    /// Step Δs [m].
-    step: f32,
+    /// Advance per blade move Δs [m].
+    ds: f32,
     /// Distance travelled along −d since `anchor` [m].
     travel: f32,
 }
@@ -71,19 +71,19 @@ fn finite(field: &'static str, v: Vec3) -> Result<Vec3, BladeError> {
 }
 
 impl Blade {
-    /// Build a blade from A, B, D, width w and step Δs (SPEC §3).
+    /// Build a blade from A, B, D, width w and advance Δs (SPEC §3).
     pub fn new(
         a: Vec3,
         b: Vec3,
         d_point: Vec3,
         width: f32,
-        step: f32,
+        ds: f32,
     ) -> Result<Blade, BladeError> {
         let (a, b, dp) = (finite("A", a)?, finite("B", b)?, finite("D", d_point)?);
         if !(width.is_finite() && width > 0.0) {
             return Err(BladeError::Width(width));
         }
-        check_step(step, width)?;
+        check_ds(ds, width)?;
         let ab = b - a;
         let length = ab.length();
         let scale = a.abs().max(b.abs()).max_element().max(1.0);
@@ -100,7 +100,7 @@ impl Blade {
             d,
             n: u.cross(d).normalize(),
             width,
-            step,
+            ds,
             travel: 0.0,
         })
     }
@@ -146,8 +146,9 @@ impl Blade {
         self.width
     }
 
-    pub fn step(&self) -> f32 {
-        self.step
+    /// Δs: how far one blade move advances the blade [m].
+    pub fn ds(&self) -> f32 {
+        self.ds
     }
 
     pub fn anchor(&self) -> Vec3 {
@@ -159,23 +160,23 @@ impl Blade {
     }
 
     /// Change Δs; refused unless 0 < Δs < w.
-    pub fn set_step(&mut self, step: f32) -> Result<(), BladeError> {
-        check_step(step, self.width)?;
-        self.step = step;
+    pub fn set_ds(&mut self, ds: f32) -> Result<(), BladeError> {
+        check_ds(ds, self.width)?;
+        self.ds = ds;
         Ok(())
     }
 
     /// Re-aim: a new D gives a new direction; the edge stays where it is.
     pub fn aim(&mut self, d_point: Vec3) -> Result<(), BladeError> {
         let a = self.a();
-        let next = Blade::new(a, self.b(), d_point, self.width, self.step)?;
+        let next = Blade::new(a, self.b(), d_point, self.width, self.ds)?;
         *self = next;
         Ok(())
     }
 
     /// Move the blade anywhere (never cuts): a new edge A→B and direction point D.
     pub fn reposition(&mut self, a: Vec3, b: Vec3, d_point: Vec3) -> Result<(), BladeError> {
-        *self = Blade::new(a, b, d_point, self.width, self.step)?;
+        *self = Blade::new(a, b, d_point, self.width, self.ds)?;
         Ok(())
     }
 
@@ -187,7 +188,7 @@ impl Blade {
         (from, self.travel)
     }
 
-    /// Set the travel directly (the tests use it to make one long step).
+    /// Set the travel directly (the tests use it to make one long move).
     pub fn set_travel(&mut self, travel: f32) {
         self.travel = travel;
     }
@@ -214,11 +215,11 @@ impl Blade {
     }
 }
 
-fn check_step(step: f32, width: f32) -> Result<(), BladeError> {
-    if step.is_finite() && step > 0.0 && step < width {
+fn check_ds(ds: f32, width: f32) -> Result<(), BladeError> {
+    if ds.is_finite() && ds > 0.0 && ds < width {
         Ok(())
     } else {
-        Err(BladeError::Step { ds: step, width })
+        Err(BladeError::Ds { ds, width })
     }
 }
 
@@ -266,11 +267,11 @@ mod tests {
         ));
         assert!(matches!(
             Blade::new(Vec3::ZERO, Vec3::X, Vec3::Y, 0.1, 0.1),
-            Err(BladeError::Step { .. })
+            Err(BladeError::Ds { .. })
         ));
         assert!(matches!(
             Blade::new(Vec3::ZERO, Vec3::X, Vec3::Y, 0.1, 0.0),
-            Err(BladeError::Step { .. })
+            Err(BladeError::Ds { .. })
         ));
         assert!(matches!(
             Blade::new(Vec3::NAN, Vec3::X, Vec3::Y, 0.1, 0.01),

@@ -1,6 +1,6 @@
 //! One contract, two backends: where the physics step and the cut run.
 //!
-//! An [`Engine`] advances a [`State`] and breaks the springs a blade step cuts. The CPU
+//! An [`Engine`] advances a [`State`] and breaks the springs a blade move cuts. The CPU
 //! engine ([`CpuEngine`], here) works on the `State` itself. The GPU engine
 //! (`sectio-gpu`) keeps positions, velocities and masks resident on the device and treats
 //! the `State` as a mirror:
@@ -17,10 +17,13 @@
 //! ("call `sync` before reading positions"), keeps both backends behind the same few
 //! calls, and lets the pieces follow the cut on the CPU from the broken springs alone.
 
+use std::sync::Arc;
+
+use glam::Vec3;
 pub use rayon::ThreadPoolBuildError;
 use serde::{Deserialize, Serialize};
 
-use crate::cut::{BladeStep, CutAlgorithm, CutReport, cut};
+use crate::cut::{BladeMove, CutAlgorithm, CutReport, cut};
 use crate::lattice::Lattice;
 use crate::params::Params;
 use crate::state::State;
@@ -56,6 +59,30 @@ impl Backend {
     }
 }
 
+/// The worker threads of a simulation: `threads` of them, or rayon's global pool (one per
+/// core) for None. Built once, by whoever owns the simulation ([`crate::sim::Simulation`]),
+/// and shared with its CPU engine, so pools never nest.
+pub fn thread_pool(
+    threads: Option<usize>,
+) -> Result<Option<Arc<rayon::ThreadPool>>, ThreadPoolBuildError> {
+    threads
+        .map(|t| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .map(Arc::new)
+        })
+        .transpose()
+}
+
+/// Run `f` on `pool`'s threads (None: the global pool).
+pub fn install<R: Send>(pool: Option<&rayon::ThreadPool>, f: impl FnOnce() -> R + Send) -> R {
+    match pool {
+        Some(p) => p.install(f),
+        None => f(),
+    }
+}
+
 /// What can go wrong in an engine.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum EngineError {
@@ -71,9 +98,15 @@ pub trait Engine: Send {
     /// Which backend and device, for people ("cpu, 2 threads", "gpu: NVIDIA H100 (Vulkan)").
     fn describe(&self) -> String;
 
-    /// The engine itself, for callers that know its type (the viewer draws straight from
-    /// the GPU engine's buffers).
-    fn as_any(&self) -> &dyn std::any::Any;
+    /// Which backend this is ([`Backend::Cpu`] or [`Backend::Gpu`]).
+    fn backend(&self) -> Backend;
+
+    /// The smallest box holding every particle as the engine last saw it: after each step
+    /// on the CPU (from the step's row bounds), as of the last [`Engine::sync`] on the GPU.
+    /// None for an empty state.
+    fn particle_bounds(&self, state: &State) -> Option<(Vec3, Vec3)> {
+        state.pos.bounds()
+    }
 
     /// Advance by one step of `params.solver.dt` (all substeps). `state.time` and
     /// `state.steps` advance; on the CPU everything else does too.
@@ -85,13 +118,13 @@ pub trait Engine: Send {
         external: &[ExternalForce],
     ) -> Result<(), EngineError>;
 
-    /// Break the springs one blade step cuts; the report lists every broken spring and
+    /// Break the springs one blade move cuts; the report lists every broken spring and
     /// `state.alive` has them cleared.
     fn cut(
         &mut self,
         lattice: &Lattice,
         state: &mut State,
-        step: BladeStep<'_>,
+        blade_move: BladeMove<'_>,
         algorithm: CutAlgorithm,
     ) -> Result<CutReport, EngineError>;
 
@@ -118,31 +151,29 @@ pub trait Engine: Send {
     }
 }
 
-/// The CPU backend: [`Stepper`] and [`cut`] on a rayon pool.
+/// The CPU backend: [`Stepper`] and [`cut`] on a rayon pool it shares with its owner.
 pub struct CpuEngine {
     stepper: Stepper,
-    pool: Option<rayon::ThreadPool>,
+    pool: Option<Arc<rayon::ThreadPool>>,
 }
 
 impl CpuEngine {
-    /// On `threads` worker threads (None: rayon's global pool, one per core).
-    pub fn new(threads: Option<usize>) -> Result<Self, rayon::ThreadPoolBuildError> {
-        let pool = match threads {
-            Some(t) => Some(rayon::ThreadPoolBuilder::new().num_threads(t).build()?),
-            None => None,
-        };
-        Ok(CpuEngine {
+    /// On `pool`'s threads (None: rayon's global pool, one per core); see [`thread_pool`].
+    pub fn new(pool: Option<Arc<rayon::ThreadPool>>) -> Self {
+        CpuEngine {
             stepper: Stepper::new(),
             pool,
-        })
+        }
     }
 
     /// Run `f` on this engine's threads.
     pub fn install<R: Send>(&self, f: impl FnOnce() -> R + Send) -> R {
-        match &self.pool {
-            Some(p) => p.install(f),
-            None => f(),
-        }
+        install(self.pool.as_deref(), f)
+    }
+
+    /// The stepper, to put position stages in its slots ([`Stepper::add_stage`]).
+    pub fn stepper_mut(&mut self) -> &mut Stepper {
+        &mut self.stepper
     }
 
     pub fn threads(&self) -> usize {
@@ -157,8 +188,20 @@ impl Engine for CpuEngine {
         format!("cpu, {} thread(s)", self.threads())
     }
 
-    fn as_any(&self) -> &dyn std::any::Any {
-        self
+    fn backend(&self) -> Backend {
+        Backend::Cpu
+    }
+
+    fn particle_bounds(&self, state: &State) -> Option<(Vec3, Vec3)> {
+        // The step keeps the bounds of every row; a state not stepped yet has none.
+        if state.row_bounds.is_empty() {
+            return state.pos.bounds();
+        }
+        state
+            .row_bounds
+            .iter()
+            .map(|r| (r.min, r.max))
+            .reduce(|(lo, hi), (a, b)| (lo.min(a), hi.max(b)))
     }
 
     fn step(
@@ -169,12 +212,9 @@ impl Engine for CpuEngine {
         external: &[ExternalForce],
     ) -> Result<(), EngineError> {
         let stepper = &mut self.stepper;
-        let pool = &self.pool;
-        let mut f = || stepper.step(lattice, params, state, external);
-        match pool {
-            Some(p) => p.install(f),
-            None => f(),
-        }
+        install(self.pool.as_deref(), || {
+            stepper.step(lattice, params, state, external)
+        })
         .map_err(EngineError::from)
     }
 
@@ -182,10 +222,10 @@ impl Engine for CpuEngine {
         &mut self,
         lattice: &Lattice,
         state: &mut State,
-        step: BladeStep<'_>,
+        blade_move: BladeMove<'_>,
         algorithm: CutAlgorithm,
     ) -> Result<CutReport, EngineError> {
-        Ok(self.install(|| cut(lattice, state, step, algorithm)))
+        Ok(self.install(|| cut(lattice, state, blade_move, algorithm)))
     }
 
     fn sync(&mut self, _state: &mut State) -> Result<(), EngineError> {

@@ -33,8 +33,11 @@ impl SpringKind {
     }
 }
 
+/// Spring directions per particle: bits of the alive mask.
+pub const BITS: usize = 24;
+
 /// Neighbour offsets, ordered so that `OFFSETS[b ^ 1] == -OFFSETS[b]`.
-pub const OFFSETS: [[i32; 3]; 24] = [
+pub const OFFSETS: [[i32; 3]; BITS] = [
     [1, 0, 0],
     [-1, 0, 0],
     [0, 1, 0],
@@ -61,6 +64,21 @@ pub const OFFSETS: [[i32; 3]; 24] = [
     [0, 0, -2],
 ];
 
+/// The bit of the same spring seen from its other end (the opposite direction).
+pub const fn twin_bit(b: u32) -> u32 {
+    b ^ 1
+}
+
+/// Break spring (`i`, bit `b`) whose other end is `j`: its two bits, on both ends, are
+/// always cleared together. Returns false if it was already broken.
+#[inline]
+pub fn break_spring(alive: &mut [u32], i: usize, j: usize, b: u32) -> bool {
+    let was_alive = alive[i] & (1 << b) != 0;
+    alive[i] &= !(1 << b);
+    alive[j] &= !(1 << twin_bit(b));
+    was_alive
+}
+
 /// The kind of the spring in bit `b`.
 pub const fn kind_of_bit(b: usize) -> SpringKind {
     if b < 6 {
@@ -72,7 +90,7 @@ pub const fn kind_of_bit(b: usize) -> SpringKind {
     }
 }
 
-/// Rest length of bit `b`'s spring in units of the grid step.
+/// Rest length of bit `b`'s spring in units of the spacing p.
 pub fn rest_factor(b: usize) -> f32 {
     match kind_of_bit(b) {
         SpringKind::Structural => 1.0,
@@ -86,15 +104,19 @@ pub fn rest_factor(b: usize) -> f32 {
 pub struct Lattice {
     /// Particles along x, y, z.
     pub dims: [usize; 3],
-    /// Grid step p [m].
-    pub step: f32,
+    /// Spacing p between neighbouring particles [m] (scenes call it `object.step`).
+    pub spacing: f32,
     /// Rest position of particle (0, 0, 0) [m].
     pub origin: Vec3,
 }
 
 impl Lattice {
-    pub fn new(dims: [usize; 3], step: f32, origin: Vec3) -> Self {
-        Lattice { dims, step, origin }
+    pub fn new(dims: [usize; 3], spacing: f32, origin: Vec3) -> Self {
+        Lattice {
+            dims,
+            spacing,
+            origin,
+        }
     }
 
     /// Number of particles N = nx·ny·nz.
@@ -122,7 +144,7 @@ impl Lattice {
             (self.dims[0] - 1) as f32,
             (self.dims[1] - 1) as f32,
             (self.dims[2] - 1) as f32,
-        ) * self.step
+        ) * self.spacing
     }
 
     pub fn index(&self, c: [usize; 3]) -> usize {
@@ -135,7 +157,7 @@ impl Lattice {
         [i / (ny * nz), (i / nz) % ny, i % nz]
     }
 
-    /// Index step of offset `b` (may be negative).
+    /// Index difference to the neighbour through bit `b` (may be negative).
     pub fn index_offset(&self, b: usize) -> isize {
         let [ox, oy, oz] = OFFSETS[b];
         let (ny, nz) = (self.dims[1] as isize, self.dims[2] as isize);
@@ -156,17 +178,17 @@ impl Lattice {
     /// Rest position of particle `i` (the undeformed grid).
     pub fn rest_position(&self, i: usize) -> Vec3 {
         let [x, y, z] = self.coords(i);
-        self.origin + Vec3::new(x as f32, y as f32, z as f32) * self.step
+        self.origin + Vec3::new(x as f32, y as f32, z as f32) * self.spacing
     }
 
     /// Rest length of bit `b`'s spring [m].
     pub fn rest_length(&self, b: usize) -> f32 {
-        rest_factor(b) * self.step
+        rest_factor(b) * self.spacing
     }
 
     /// Mask with every spring whose neighbour exists (the uncut lattice).
     pub fn full_mask(&self, i: usize) -> u32 {
-        (0..24).fold(0u32, |m, b| {
+        (0..BITS).fold(0u32, |m, b| {
             if self.neighbour(i, b).is_some() {
                 m | (1 << b)
             } else {
@@ -220,7 +242,7 @@ mod tests {
 
     #[test]
     fn offsets_pair_up() {
-        for b in 0..24 {
+        for b in 0..BITS {
             let o = OFFSETS[b];
             let p = OFFSETS[b ^ 1];
             assert_eq!([-o[0], -o[1], -o[2]], p, "bit {b}");
@@ -236,7 +258,7 @@ mod tests {
         let l = Lattice::new([4, 3, 5], 0.1, Vec3::ZERO);
         for i in 0..l.len() {
             assert_eq!(l.index(l.coords(i)), i);
-            for b in 0..24 {
+            for b in 0..BITS {
                 if let Some(j) = l.neighbour(i, b) {
                     assert_eq!(j as isize - i as isize, l.index_offset(b));
                     assert_eq!(l.neighbour(j, b ^ 1), Some(i));

@@ -12,6 +12,7 @@ pub mod engine;
 pub mod lattice;
 pub mod params;
 pub mod pieces;
+pub mod ranges;
 pub mod scene;
 pub mod sim;
 pub mod state;

@@ -171,6 +171,7 @@ pub enum Integrator {
 
 impl Integrator {
     pub const NAMES: [&'static str; 2] = ["paper", "symplectic-euler"];
+    pub const ALL: [Integrator; 2] = [Integrator::Paper, Integrator::SymplecticEuler];
 
     pub fn from_name(s: &str) -> Option<Self> {
         match s {
@@ -186,13 +187,22 @@ impl Integrator {
             Self::SymplecticEuler => "symplectic-euler",
         }
     }
+
+    /// The number the GPU kernels know this scheme by (`INTEGRATOR_*` in the WGSL
+    /// prelude).
+    pub const fn code(self) -> u32 {
+        match self {
+            Self::SymplecticEuler => 0,
+            Self::Paper => 1,
+        }
+    }
 }
 
 /// How time advances.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Solver {
     pub integrator: Integrator,
-    /// One simulation step [s], in (0, 0.1]. Default 2e-4. Blade steps and scripted
+    /// One simulation step [s], in (0, 0.1]. Default 2e-4. Blade moves and scripted
     /// actions happen once per step.
     pub dt: f32,
     /// Integrations per step, each of dt/substeps, in [1, 1000]. Default 1.

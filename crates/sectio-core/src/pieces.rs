@@ -8,8 +8,8 @@
 //! particle index. Cuts only remove springs, so a piece can only split: each new component
 //! lies inside one old piece. The largest component of an old piece keeps its id (ties: the
 //! lower root), the others get fresh ids in order of their lowest particle. That recount
-//! takes tens of milliseconds at 1M particles, too slow to follow every blade step, so
-//! after a blade step the tracker instead searches from the ends of each broken spring
+//! takes tens of milliseconds at 1M particles, too slow to follow every blade move, so
+//! after a blade move the tracker instead searches from the ends of each broken spring
 //! ([`PieceTracker::after_cut`]): microseconds while the blade is inside the body, a
 //! search or a recount only on the step where a piece comes off.
 //!
@@ -235,7 +235,7 @@ impl PieceTracker {
         self.pieces.len()
     }
 
-    /// Follow the springs one blade step broke (each as (lower, higher) particle); returns
+    /// Follow the springs one blade move broke (each as (lower, higher) particle); returns
     /// true if a piece split.
     ///
     /// For each broken spring whose ends are still in one piece, two searches start from
@@ -527,7 +527,7 @@ pub fn piece_metrics(lattice: &Lattice, state: &State) -> Vec<PieceMetrics> {
     }
     let mut out: Vec<PieceMetrics> = total
         .iter()
-        .map(|(id, s)| s.metrics(*id, f64::from(lattice.step)))
+        .map(|(id, s)| s.metrics(*id, f64::from(lattice.spacing)))
         .collect();
     out.sort_by(|a, b| b.particles.cmp(&a.particles).then(a.id.cmp(&b.id)));
     out
@@ -696,7 +696,7 @@ mod incremental_tests {
             let mut state = State::at_rest(&lattice);
             let mut tracker = PieceTracker::new(&lattice, &mut state);
             let mut rng = SplitMix64(seed);
-            // Cut in batches, like blade steps, then compare with a fresh labelling.
+            // Cut in batches, like blade moves, then compare with a fresh labelling.
             for _ in 0..30 {
                 let mut broken = Vec::new();
                 for _ in 0..(rng.next_u64() % 60) {

@@ -19,6 +19,7 @@ use crate::lattice::Lattice;
 use crate::params::{
     Integrator, Material, MaterialPreset, Params, Room, Solver, SpringParams, World,
 };
+use crate::ranges::{self, FieldRange};
 use crate::sim::{Action, ActionKind, NamedBlade, Simulation};
 use crate::state::{State, flags};
 
@@ -218,74 +219,44 @@ impl Ctx<'_> {
         Ok(Vec3::new(v[0] as f32, v[1] as f32, v[2] as f32))
     }
 
-    /// A number in [lo, hi] (hi may be infinite); `open_lo` excludes lo.
-    fn range(
-        &self,
-        field: &str,
-        v: f64,
-        lo: f64,
-        open_lo: bool,
-        hi: f64,
-    ) -> Result<f64, SceneError> {
-        let v = self.finite(field, v)?;
-        let ok_lo = if open_lo { v > lo } else { v >= lo };
-        if ok_lo && v <= hi {
-            return Ok(v);
-        }
-        let lo_s = if open_lo {
-            format!("> {lo}")
-        } else {
-            format!(">= {lo}")
-        };
-        let allowed = if hi.is_finite() {
-            format!("{lo_s} and <= {hi}")
-        } else {
-            lo_s
-        };
-        Err(self.err(
-            field,
-            format!("value {v} is out of range: allowed {allowed}"),
-        ))
+    /// A number inside `range` (`field` names where it is written: a range's key may be a
+    /// template such as `material.[kind].stiffness`).
+    fn within(&self, field: &str, v: f64, range: &FieldRange) -> Result<f64, SceneError> {
+        range.check(v).map_err(|m| self.err(field, m))
     }
 
-    /// An optional number in range as f32, or `default` when the field is absent.
-    fn range_or(
+    /// An optional number inside `range` as f32, or `default` when the field is absent.
+    fn within_or(
         &self,
         field: &str,
         v: Option<f64>,
         default: f32,
-        (lo, open_lo, hi): (f64, bool, f64),
+        range: &FieldRange,
     ) -> Result<f32, SceneError> {
         v.map_or(Ok(default), |v| {
-            self.range(field, v, lo, open_lo, hi).map(|v| v as f32)
+            self.within(field, v, range).map(|v| v as f32)
         })
     }
 
-    /// An optional integer in [lo, hi].
-    fn int_opt(
+    /// A whole number inside `range`.
+    fn int_within(&self, field: &str, v: i64, range: &FieldRange) -> Result<i64, SceneError> {
+        range.check_int(v).map_err(|m| self.err(field, m))
+    }
+
+    /// An optional whole number inside `range`.
+    fn int_within_opt(
         &self,
         field: &str,
         v: Option<i64>,
-        lo: i64,
-        hi: i64,
+        range: &FieldRange,
     ) -> Result<Option<i64>, SceneError> {
-        v.map(|v| self.int(field, v, lo, hi)).transpose()
+        v.map(|v| self.int_within(field, v, range)).transpose()
     }
 
     fn vec3_or(&self, field: &str, v: Option<[f64; 3]>, default: Vec3) -> Result<Vec3, SceneError> {
         v.map_or(Ok(default), |v| self.vec3(field, v))
     }
 
-    fn int(&self, field: &str, v: i64, lo: i64, hi: i64) -> Result<i64, SceneError> {
-        if (lo..=hi).contains(&v) {
-            Ok(v)
-        } else {
-            Err(self.err(
-                field,
-                format!("value {v} is out of range: allowed {lo} to {hi}"),
-            ))
-        }
-    }
 }
 
 /// Line and column (1-based) of a dotted field path like `blades[1].width` or
@@ -407,10 +378,10 @@ impl Scene {
 
     fn from_raw(raw: RawScene, ctx: &Ctx<'_>, name: &str) -> Result<Scene, SceneError> {
         let o = &raw.object;
-        let step = ctx.range("object.step", o.step, 0.0, true, 10.0)?;
+        let step = ctx.within("object.step", o.step, &ranges::OBJECT_STEP)?;
         let mut dims = [0usize; 3];
         for (axis, (&len, label)) in o.size.iter().zip(["L (x)", "h (y)", "l (z)"]).enumerate() {
-            let len = ctx.range("object.size", len, 0.0, false, 1000.0)?;
+            let len = ctx.within("object.size", len, &ranges::OBJECT_SIZE)?;
             let cells = len / step;
             let whole = cells.round();
             if (cells - whole).abs() > 1e-6 * cells.max(1.0) {
@@ -468,14 +439,12 @@ impl Scene {
                     "give either object.mass (total) or object.density, not both",
                 ));
             }
-            (None, Some(m)) => ctx.range("object.mass", m, 0.0, true, f64::INFINITY)? / n as f64,
+            (None, Some(m)) => ctx.within("object.mass", m, &ranges::OBJECT_MASS)? / n as f64,
             (d, None) => {
-                let d = ctx.range(
+                let d = ctx.within(
                     "object.density",
                     d.unwrap_or(1000.0),
-                    0.0,
-                    true,
-                    f64::INFINITY,
+                    &ranges::OBJECT_DENSITY,
                 )?;
                 d * step.powi(3)
             }
@@ -508,7 +477,7 @@ impl Scene {
         };
         let threads = match raw.solver.threads {
             None | Some(0) => None,
-            Some(t) => Some(ctx.int("solver.threads", t, 0, 1024)? as usize),
+            Some(t) => Some(ctx.int_within("solver.threads", t, &ranges::SOLVER_THREADS)? as usize),
         };
         let params = Params {
             material,
@@ -524,13 +493,13 @@ impl Scene {
         let output = OutputSettings {
             duration: out
                 .duration
-                .map(|d| ctx.range("output.duration", d, 0.0, true, 1e6))
+                .map(|d| ctx.within("output.duration", d, &ranges::OUTPUT_DURATION))
                 .transpose()?,
             steps: ctx
-                .int_opt("output.steps", out.steps, 1, i64::MAX)?
+                .int_within_opt("output.steps", out.steps, &ranges::OUTPUT_STEPS)?
                 .map(|v| v as u64),
             frames_every: ctx
-                .int_opt("output.frames_every", out.frames_every, 1, i64::MAX)?
+                .int_within_opt("output.frames_every", out.frames_every, &ranges::OUTPUT_FRAMES_EVERY)?
                 .map(|v| v as u64),
         };
         Ok(Scene {
@@ -611,19 +580,19 @@ fn world(w: &RawWorld, ctx: &Ctx<'_>) -> Result<World, SceneError> {
     Ok(World {
         gravity: ctx.vec3_or("world.gravity", w.gravity, d.gravity)?,
         wind: ctx.vec3_or("world.wind", w.wind, d.wind)?,
-        drag: ctx.range_or("world.drag", w.drag, d.drag, (0.0, false, 1e6))?,
+        drag: ctx.within_or("world.drag", w.drag, d.drag, &ranges::WORLD_DRAG)?,
         room,
-        restitution: ctx.range_or(
+        restitution: ctx.within_or(
             "world.restitution",
             w.restitution,
             d.restitution,
-            (0.0, false, 1.0),
+            &ranges::WORLD_RESTITUTION,
         )?,
-        friction: ctx.range_or(
+        friction: ctx.within_or(
             "world.friction",
             w.friction,
             d.friction,
-            (0.0, false, 100.0),
+            &ranges::WORLD_FRICTION,
         )?,
     })
 }
@@ -643,13 +612,11 @@ fn material(
             ));
         }
         (None, Some(e)) => {
-            let e = ctx.range("material.youngs_modulus", e, 0.0, false, 1e12)?;
-            let z = ctx.range(
+            let e = ctx.within("material.youngs_modulus", e, &ranges::MATERIAL_YOUNGS_MODULUS)?;
+            let z = ctx.within(
                 "material.damping_ratio",
                 m.damping_ratio.unwrap_or(0.05),
-                0.0,
-                false,
-                10.0,
+                &ranges::MATERIAL_DAMPING_RATIO,
             )?;
             Material::from_modulus(e as f32, z as f32, step, mass)
         }
@@ -687,11 +654,11 @@ fn material(
         };
         if let Some(k) = raw.stiffness {
             target.stiffness =
-                ctx.range(&format!("material.{kind}.stiffness"), k, 0.0, false, 1e12)? as f32;
+                ctx.within(&format!("material.{kind}.stiffness"), k, &ranges::SPRING_STIFFNESS)? as f32;
         }
         if let Some(c) = raw.damping {
             target.damping =
-                ctx.range(&format!("material.{kind}.damping"), c, 0.0, false, 1e9)? as f32;
+                ctx.within(&format!("material.{kind}.damping"), c, &ranges::SPRING_DAMPING)? as f32;
         }
     }
     Ok((mat, preset))
@@ -713,9 +680,9 @@ fn solver(s: &RawSolver, ctx: &Ctx<'_>) -> Result<Solver, SceneError> {
     };
     Ok(Solver {
         integrator,
-        dt: ctx.range_or("solver.dt", s.dt, d.dt, (0.0, true, 0.1))?,
+        dt: ctx.within_or("solver.dt", s.dt, d.dt, &ranges::SOLVER_DT)?,
         substeps: ctx
-            .int_opt("solver.substeps", s.substeps, 1, 1000)?
+            .int_within_opt("solver.substeps", s.substeps, &ranges::SOLVER_SUBSTEPS)?
             .map_or(d.substeps, |v| v as u32),
     })
 }
@@ -780,14 +747,14 @@ fn pins(list: &[RawPin], ctx: &Ctx<'_>, lattice: &Lattice) -> Result<Vec<usize>,
 pub fn above_diagonal(lattice: &Lattice) -> (Vec3, Vec3, Vec3) {
     let lo = lattice.origin;
     let hi = lo + lattice.size();
-    let y = hi.y + 0.5 * lattice.step;
+    let y = hi.y + 0.5 * lattice.spacing;
     let (c0, c1) = (Vec3::new(lo.x, y, lo.z), Vec3::new(hi.x, y, hi.z));
     let ext = (c1 - c0) * 0.25;
     let (cx, cz) = (lattice.dims[0] - 1, lattice.dims[2] - 1);
     let g = gcd(cx, cz).max(1) as f32;
     let diagonal = ((cx * cx + cz * cz) as f32).sqrt().max(1.0);
     let along = (c1 - c0).normalize_or(Vec3::X);
-    let side = along.cross(Vec3::Y).normalize_or(Vec3::Z) * (0.5 * g * lattice.step / diagonal);
+    let side = along.cross(Vec3::Y).normalize_or(Vec3::Z) * (0.5 * g * lattice.spacing / diagonal);
     let (a, b) = (c0 - ext + side, c1 + ext + side);
     (a, b, a + Vec3::Y)
 }
@@ -830,18 +797,12 @@ fn blades(
                 ));
             }
         };
-        let p = f64::from(lattice.step);
-        let width = ctx.range(
-            &f("width"),
-            rb.width.unwrap_or(2.0 * p),
-            0.0,
-            true,
-            f64::INFINITY,
-        )?;
+        let p = f64::from(lattice.spacing);
+        let width = ctx.within(&f("width"), rb.width.unwrap_or(2.0 * p), &ranges::BLADE_WIDTH)?;
         let step = ctx.finite(&f("step"), rb.step.unwrap_or(0.25 * p))?;
         let blade = Blade::new(a, b, d, width as f32, step as f32).map_err(|e| {
             let field = match e {
-                BladeError::Step { .. } => f("step"),
+                BladeError::Ds { .. } => f("step"),
                 BladeError::Width(_) => f("width"),
                 BladeError::EdgeDegenerate { .. } => f("b"),
                 BladeError::DirectionDegenerate { .. } => f("d"),
@@ -875,7 +836,7 @@ fn implicit_preset_blades(
             continue;
         }
         let (a, b, d) = above_diagonal(lattice);
-        let p = lattice.step;
+        let p = lattice.spacing;
         let blade = Blade::new(a, b, d, 2.0 * p, 0.25 * p)
             .map_err(|e| ctx.err(&format!("actions[{k}].blade"), e.to_string()))?;
         blades.push(NamedBlade {
@@ -894,7 +855,7 @@ fn actions(
     let mut out = Vec::new();
     for (k, ra) in list.iter().enumerate() {
         let f = |name: &str| format!("actions[{k}].{name}");
-        let at = ctx.range(&f("at"), ra.at, 0.0, false, 1e9)?;
+        let at = ctx.within(&f("at"), ra.at, &ranges::ACTION_AT)?;
         let blade = blades
             .iter()
             .position(|b| b.name == ra.blade)
@@ -910,10 +871,10 @@ fn actions(
             })?;
         let kind = match (ra.cut, ra.retract, ra.a, ra.b, ra.d, ra.aim) {
             (Some(c), None, None, None, None, None) => {
-                ActionKind::Cut(ctx.range(&f("cut"), c, 0.0, true, 1e6)? as f32)
+                ActionKind::Cut(ctx.within(&f("cut"), c, &ranges::ACTION_DISTANCE)? as f32)
             }
             (None, Some(r), None, None, None, None) => {
-                ActionKind::Retract(ctx.range(&f("retract"), r, 0.0, true, 1e6)? as f32)
+                ActionKind::Retract(ctx.within(&f("retract"), r, &ranges::ACTION_DISTANCE)? as f32)
             }
             (None, None, Some(a), Some(b), Some(d), None) => {
                 let (a, b, d) = (
@@ -936,25 +897,25 @@ fn actions(
             }
         };
         // Δs is checked by the blade itself, against its width.
-        let step = match ra.step {
+        let ds = match ra.step {
             None => None,
             Some(ds) => {
                 let ds = ctx.finite(&f("step"), ds)? as f32;
                 let mut probe = blades[blade].blade;
                 probe
-                    .set_step(ds)
+                    .set_ds(ds)
                     .map_err(|e| ctx.err(&f("step"), e.to_string()))?;
                 Some(ds)
             }
         };
         let every = ctx
-            .int_opt(&f("every"), ra.every, 1, 1_000_000)?
+            .int_within_opt(&f("every"), ra.every, &ranges::ACTION_EVERY)?
             .unwrap_or(1) as u32;
         out.push(Action {
             at,
             blade,
             kind,
-            step,
+            ds,
             every,
         });
     }

@@ -3,7 +3,8 @@
 //!
 //! # One step, in order
 //!
-//! 1. physics (`Stepper::step`: springs, integration, walls; `substeps` times);
+//! 1. physics on the engine (`Stepper::step` on the CPU: the stages of
+//!    [`crate::step::Stage::ORDER`], `substeps` times);
 //! 2. scripted actions whose time has come (start a stroke, reposition, re-aim, change Δs);
 //! 3. strokes in progress advance their blade by one Δs every `every` steps and cut;
 //! 4. pieces are recomputed if a spring broke.
@@ -12,14 +13,25 @@
 //! engine, `state.pos` and `state.vel` are current only after [`Simulation::sync`]; the
 //! masks, flags and pieces always are.
 //!
+//! # Decision: one owner for threads and strokes
+//!
+//! The simulation owns the worker pool (rapier's `Option<Arc<ThreadPool>>`) and hands the
+//! same pool to its CPU engine, so the step, the cut and the piece metrics run on one set
+//! of threads and never nest pools. Strokes ([`Stroke`]) are the simulation's too: scenes'
+//! scripted actions and the viewer's continuous cut start and stop them through the same
+//! calls ([`Simulation::start_stroke`], [`Simulation::stop_stroke`]), and "the blade is
+//! through" asks the engine for the particles' bounds ([`Engine::particle_bounds`]).
+//!
 //! The viewer and scripted actions use the same blade API ([`Simulation::move_blade`],
-//! [`Simulation::reposition_blade`], [`Simulation::aim_blade`], [`Simulation::set_blade_step`]).
+//! [`Simulation::reposition_blade`], [`Simulation::aim_blade`], [`Simulation::set_blade_ds`]).
+
+use std::sync::Arc;
 
 use glam::Vec3;
 
 use crate::blade::{Blade, BladeError};
-use crate::cut::{BladeStep, CutAlgorithm, CutReport};
-use crate::engine::{CpuEngine, Engine, EngineError};
+use crate::cut::{BladeMove, CutAlgorithm, CutReport};
+use crate::engine::{CpuEngine, Engine, EngineError, install, thread_pool};
 use crate::lattice::{Lattice, SpringCounts};
 use crate::params::Params;
 use crate::pieces::{Piece, PieceMetrics, PieceTracker, piece_metrics};
@@ -55,24 +67,87 @@ pub struct Action {
     pub blade: usize,
     pub kind: ActionKind,
     /// New Δs, applied first.
-    pub step: Option<f32>,
-    /// Simulation steps per blade step of a stroke (≥ 1).
+    pub ds: Option<f32>,
+    /// Simulation steps per blade move of a stroke (≥ 1).
     pub every: u32,
 }
 
-#[derive(Clone, Copy, Debug)]
-struct Stroke {
-    blade: usize,
-    /// Distance still to go; positive cuts, negative retracts.
-    remaining: f32,
-    every: u32,
+/// When a stroke ends.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum StrokeEnd {
+    /// After this distance [m].
+    After(f32),
+    /// Cutting: once the blade's back has passed every particle (the cut is over).
+    /// Retracting: when stopped.
+    Through,
+    /// When [`Simulation::stop_stroke`] is called.
+    WhenStopped,
+}
+
+/// A blade moving by itself, one Δs every `every` simulation steps.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Stroke {
+    pub blade: usize,
+    /// True: along −d, cutting; false: along +d, backing off.
+    pub cutting: bool,
+    pub end: StrokeEnd,
+    /// Simulation steps per blade move (≥ 1).
+    pub every: u32,
+    /// Steps to wait before the next blade move.
     wait: u32,
 }
 
-/// The next blade step of a move with `remaining` still to go: Δs, with the sign of the
-/// move, or what is left. A leftover below 10⁻⁴·Δs is rounding (0.1 m is not ten steps of
-/// 0.01 m in f32) and goes with this step rather than making a step of its own.
-fn next_blade_step(remaining: f32, ds: f32) -> f32 {
+impl Stroke {
+    /// A cutting stroke of `distance` [m].
+    pub fn cut(blade: usize, distance: f32) -> Self {
+        Self::new(blade, true, StrokeEnd::After(distance))
+    }
+
+    /// A cutting stroke that stops once the blade is through the body.
+    pub fn cut_through(blade: usize) -> Self {
+        Self::new(blade, true, StrokeEnd::Through)
+    }
+
+    /// Backing off by `distance` [m].
+    pub fn retract(blade: usize, distance: f32) -> Self {
+        Self::new(blade, false, StrokeEnd::After(distance))
+    }
+
+    /// Backing off until stopped.
+    pub fn retract_until_stopped(blade: usize) -> Self {
+        Self::new(blade, false, StrokeEnd::WhenStopped)
+    }
+
+    /// One blade move every `every` simulation steps (at least 1).
+    pub fn every(mut self, every: u32) -> Self {
+        self.every = every.max(1);
+        self
+    }
+
+    fn new(blade: usize, cutting: bool, end: StrokeEnd) -> Self {
+        Stroke {
+            blade,
+            cutting,
+            end,
+            every: 1,
+            wait: 0,
+        }
+    }
+
+    /// The signed distance of the next blade move (positive cuts), given Δs.
+    fn next_move(&self, ds: f32) -> f32 {
+        let sign = if self.cutting { 1.0 } else { -1.0 };
+        match self.end {
+            StrokeEnd::After(left) => next_blade_move(sign * left, ds),
+            StrokeEnd::Through | StrokeEnd::WhenStopped => sign * ds,
+        }
+    }
+}
+
+/// The next blade move of a move with `remaining` still to go: Δs, with the sign of the
+/// move, or what is left. A leftover below 10⁻⁴·Δs is rounding (0.1 m is not ten moves of
+/// 0.01 m in f32) and goes with this move rather than making a move of its own.
+fn next_blade_move(remaining: f32, ds: f32) -> f32 {
     let left = remaining.abs();
     remaining.signum() * if left <= ds * (1.0 + 1e-4) { left } else { ds }
 }
@@ -91,7 +166,7 @@ pub enum SimError {
 /// Totals since the start, for summaries.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct CutTotals {
-    pub blade_steps: u64,
+    pub blade_moves: u64,
     pub springs_cut: u64,
 }
 
@@ -111,7 +186,7 @@ pub struct Simulation {
     strokes: Vec<Stroke>,
     engine: Box<dyn Engine>,
     pieces: PieceTracker,
-    pool: Option<rayon::ThreadPool>,
+    pool: Option<Arc<rayon::ThreadPool>>,
 }
 
 impl Simulation {
@@ -125,12 +200,9 @@ impl Simulation {
         cut_algorithm: CutAlgorithm,
         threads: Option<usize>,
     ) -> Result<Self, rayon::ThreadPoolBuildError> {
-        let pool = match threads {
-            Some(t) => Some(rayon::ThreadPoolBuilder::new().num_threads(t).build()?),
-            None => None,
-        };
+        let pool = thread_pool(threads)?;
         actions.sort_by(|a, b| a.at.total_cmp(&b.at));
-        let pieces = PieceTracker::new(&lattice, &mut state);
+        let pieces = install(pool.as_deref(), || PieceTracker::new(&lattice, &mut state));
         Ok(Simulation {
             lattice,
             params,
@@ -143,7 +215,7 @@ impl Simulation {
             actions,
             next_action: 0,
             strokes: Vec::new(),
-            engine: Box::new(CpuEngine::new(None)?),
+            engine: Box::new(CpuEngine::new(pool.clone())),
             pieces,
             pool,
         })
@@ -170,9 +242,26 @@ impl Simulation {
         Ok(())
     }
 
-    /// The engine, for callers that know its type.
+    /// Back to the CPU engine, on this simulation's threads.
+    pub fn use_cpu(&mut self) -> Result<(), EngineError> {
+        self.set_engine(Box::new(CpuEngine::new(self.pool.clone())))
+    }
+
+    /// The engine the step and the cut run on.
     pub fn engine(&self) -> &dyn Engine {
         self.engine.as_ref()
+    }
+
+    /// The worker threads (None: rayon's global pool, one per core).
+    pub fn thread_pool(&self) -> Option<&Arc<rayon::ThreadPool>> {
+        self.pool.as_ref()
+    }
+
+    /// How many worker threads the CPU work runs on.
+    pub fn threads(&self) -> usize {
+        self.pool
+            .as_ref()
+            .map_or_else(rayon::current_num_threads, |p| p.current_num_threads())
     }
 
     /// Which backend and device run the step and the cut.
@@ -207,23 +296,10 @@ impl Simulation {
         self.engine.upload(&self.state)
     }
 
-    fn run<R: Send>(pool: &Option<rayon::ThreadPool>, f: impl FnOnce() -> R + Send) -> R {
-        match pool {
-            Some(p) => p.install(f),
-            None => f(),
-        }
-    }
-
     /// One simulation step (see the module docs for the order).
     pub fn step(&mut self) -> Result<(), EngineError> {
-        let (lattice, params, state, external, engine) = (
-            &self.lattice,
-            &self.params,
-            &mut self.state,
-            &self.external,
-            &mut self.engine,
-        );
-        Self::run(&self.pool, || engine.step(lattice, params, state, external))?;
+        self.engine
+            .step(&self.lattice, &self.params, &mut self.state, &self.external)?;
         while self.next_action < self.actions.len()
             && self.actions[self.next_action].at <= self.state.time + 1e-9
         {
@@ -240,48 +316,104 @@ impl Simulation {
     }
 
     fn start_action(&mut self, a: Action) -> Result<(), SimError> {
-        if let Some(ds) = a.step {
-            self.set_blade_step(a.blade, ds)?;
+        if let Some(ds) = a.ds {
+            self.set_blade_ds(a.blade, ds)?;
         }
-        let distance = match a.kind {
-            ActionKind::Cut(d) => d,
-            ActionKind::Retract(d) => -d,
+        let stroke = match a.kind {
+            ActionKind::Cut(d) => Stroke::cut(a.blade, d),
+            ActionKind::Retract(d) => Stroke::retract(a.blade, d),
             ActionKind::Reposition { a: pa, b, d } => {
                 return self.reposition_blade(a.blade, pa, b, d);
             }
             ActionKind::Aim(d) => return self.aim_blade(a.blade, d),
         };
-        self.blade(a.blade)?;
-        self.strokes.retain(|s| s.blade != a.blade);
+        self.start_stroke(stroke.every(a.every))
+    }
+
+    /// Start a stroke; it replaces the blade's stroke in progress, if any. The blade moves
+    /// for the first time in the next step.
+    pub fn start_stroke(&mut self, stroke: Stroke) -> Result<(), SimError> {
+        self.blade(stroke.blade)?;
+        self.strokes.retain(|s| s.blade != stroke.blade);
         self.strokes.push(Stroke {
-            blade: a.blade,
-            remaining: distance,
-            every: a.every.max(1),
-            wait: 0,
+            every: stroke.every.max(1),
+            ..stroke
         });
         Ok(())
+    }
+
+    /// Stop the blade's stroke, if it has one; the blade stays where it is.
+    pub fn stop_stroke(&mut self, blade: usize) {
+        self.strokes.retain(|s| s.blade != blade);
+    }
+
+    /// The blade's stroke in progress.
+    pub fn stroke(&self, blade: usize) -> Option<&Stroke> {
+        self.strokes.iter().find(|s| s.blade == blade)
+    }
+
+    /// Every stroke in progress.
+    pub fn strokes(&self) -> &[Stroke] {
+        &self.strokes
     }
 
     fn advance_strokes(&mut self) -> Result<(), EngineError> {
         let mut strokes = std::mem::take(&mut self.strokes);
         let mut result = Ok(());
-        for s in &mut strokes {
+        let mut done = vec![false; strokes.len()];
+        for (k, s) in strokes.iter_mut().enumerate() {
             if s.wait > 0 {
                 s.wait -= 1;
                 continue;
             }
             s.wait = s.every - 1;
-            let ds = self.blades[s.blade].blade.step();
-            let d = next_blade_step(s.remaining, ds);
-            s.remaining -= d;
+            let Some(ds) = self.blades.get(s.blade).map(|b| b.blade.ds()) else {
+                done[k] = true;
+                continue;
+            };
+            let d = s.next_move(ds);
             if let Err(e) = self.blade_move_once(s.blade, d) {
                 result = Err(e);
                 break;
             }
+            done[k] = match &mut s.end {
+                StrokeEnd::After(left) => {
+                    *left -= d.abs();
+                    *left <= 0.0
+                }
+                StrokeEnd::Through => s.cutting && self.blade_through(s.blade),
+                StrokeEnd::WhenStopped => false,
+            };
         }
-        strokes.retain(|s| s.remaining != 0.0);
+        let mut k = 0;
+        strokes.retain(|_| {
+            k += 1;
+            !done[k - 1]
+        });
+        // A stroke started meanwhile (none can be, but keep what is there).
+        strokes.append(&mut self.strokes);
         self.strokes = strokes;
         result
+    }
+
+    /// Whether the blade's back edge is past every particle (a cut is over): the corners of
+    /// the particles' bounds, as the engine knows them, all lie behind it along −d.
+    pub fn blade_through(&self, blade: usize) -> bool {
+        let Some(b) = self.blades.get(blade).map(|b| b.blade) else {
+            return true;
+        };
+        let Some((lo, hi)) = self.engine.particle_bounds(&self.state) else {
+            return true;
+        };
+        let back = b.travel() - b.width();
+        (0..8).all(|k| {
+            let c = Vec3::new(
+                if k & 1 == 0 { lo.x } else { hi.x },
+                if k & 2 == 0 { lo.y } else { hi.y },
+                if k & 4 == 0 { lo.z } else { hi.z },
+            );
+            b.frame(c).y < back
+        })
     }
 
     /// True while a scripted or started stroke is still moving a blade.
@@ -304,35 +436,36 @@ impl Simulation {
             .ok_or(SimError::NoBlade(i, n))
     }
 
-    /// One blade step of at most Δs: cuts if `distance > 0`.
+    /// One blade move of at most Δs: cuts if `distance > 0`.
     fn blade_move_once(&mut self, blade: usize, distance: f32) -> Result<CutReport, EngineError> {
-        let (lattice, state, alg) = (&self.lattice, &mut self.state, self.cut_algorithm);
         let b = &mut self.blades[blade].blade;
         let (from, to) = b.advance(distance);
-        let step = BladeStep { blade: b, from, to };
-        let engine = &mut self.engine;
-        let report = if to > from {
-            Self::run(&self.pool, || engine.cut(lattice, state, step, alg))?
+        let mv = BladeMove { blade: b, from, to };
+        let report = if crate::cut::moves_cut(from, to) {
+            self.engine
+                .cut(&self.lattice, &mut self.state, mv, self.cut_algorithm)?
         } else {
             CutReport::default()
         };
-        self.totals.blade_steps += 1;
+        self.totals.blade_moves += 1;
         if report.springs_cut > 0 {
             self.totals.springs_cut += report.springs_cut;
-            self.pieces
-                .after_cut(&self.lattice, &mut self.state, &report.broken);
+            let (pieces, lattice, state) = (&mut self.pieces, &self.lattice, &mut self.state);
+            install(self.pool.as_deref(), || {
+                pieces.after_cut(lattice, state, &report.broken)
+            });
         }
         Ok(report)
     }
 
-    /// Move a blade by `distance` along −d in steps of at most Δs: cuts when positive, only
-    /// moves when negative. Returns what the steps cut together.
+    /// Move a blade by `distance` along −d in moves of at most Δs: cuts when positive, only
+    /// backs off when negative. Returns what the moves cut together.
     pub fn move_blade(&mut self, blade: usize, distance: f32) -> Result<CutReport, SimError> {
-        let ds = self.blade(blade)?.step();
+        let ds = self.blade(blade)?.ds();
         let mut left = distance;
         let mut total = CutReport::default();
         while left != 0.0 {
-            let d = next_blade_step(left, ds);
+            let d = next_blade_move(left, ds);
             left -= d;
             let r = self.blade_move_once(blade, d)?;
             total.springs_cut += r.springs_cut;
@@ -359,8 +492,8 @@ impl Simulation {
     }
 
     /// Change a blade's Δs (0 < Δs < w).
-    pub fn set_blade_step(&mut self, blade: usize, ds: f32) -> Result<(), SimError> {
-        Ok(self.blade_mut(blade)?.set_step(ds)?)
+    pub fn set_blade_ds(&mut self, blade: usize, ds: f32) -> Result<(), SimError> {
+        Ok(self.blade_mut(blade)?.set_ds(ds)?)
     }
 
     pub fn pieces(&self) -> Vec<Piece> {
@@ -371,7 +504,7 @@ impl Simulation {
     /// [`Simulation::sync`]).
     pub fn piece_metrics(&self) -> Vec<PieceMetrics> {
         let (lattice, state) = (&self.lattice, &self.state);
-        Self::run(&self.pool, || piece_metrics(lattice, state))
+        install(self.pool.as_deref(), || piece_metrics(lattice, state))
     }
 
     pub fn spring_counts(&self) -> SpringCounts {
@@ -380,6 +513,7 @@ impl Simulation {
 
     /// Recount pieces from scratch (after editing masks by hand).
     pub fn relabel_pieces(&mut self) {
-        self.pieces = PieceTracker::new(&self.lattice, &mut self.state);
+        let (lattice, state) = (&self.lattice, &mut self.state);
+        self.pieces = install(self.pool.as_deref(), || PieceTracker::new(lattice, state));
     }
 }

@@ -65,12 +65,10 @@ impl Vec3s {
     }
 }
 
-/// Per-particle flag bits.
+/// Per-particle flag bits: physics only (the viewer keeps its selection itself).
 pub mod flags {
     /// Held in place: position fixed, velocity zero.
     pub const PINNED: u8 = 1;
-    /// Selected by the user.
-    pub const SELECTED: u8 = 2;
 }
 
 /// Bounds of one row of particles after a step, used by the cut's bounding volume.
@@ -165,10 +163,6 @@ impl State {
 
     pub fn is_pinned(&self, i: usize) -> bool {
         self.flags[i] & flags::PINNED != 0
-    }
-
-    pub fn is_selected(&self, i: usize) -> bool {
-        self.flags[i] & flags::SELECTED != 0
     }
 
     /// True if every position and velocity is finite.

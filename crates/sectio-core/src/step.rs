@@ -2,15 +2,31 @@
 //!
 //! # Stages, in order (one *integration*; a step is `substeps` of them)
 //!
-//! 1. `accumulate_springs`: Hooke force k·(L − L₀) plus damping c·((v_j − v_i)·dir) along
-//!    each alive spring, evaluated once per spring and added to both ends (Newton's third
-//!    law).
-//! 2. `integrate`: gravity, air drag −drag·(v − wind), external forces; then the paper's
-//!    scheme or symplectic Euler ([`Integrator`]); pinned particles keep their place.
-//! 3. `collide_walls`: a particle past a wall is put back on it; its normal velocity is
-//!    reflected with the restitution and its tangential velocity reduced by Coulomb
-//!    friction μ·(1 + e)·|v_n| (the impulse of the bounce), never reversed. No particle ever
-//!    ends a step outside the room.
+//! [`Stage::ORDER`] is the one list both engines follow; the same names label the GPU's
+//! passes.
+//!
+//! 1. [`Stage::Forces`] (`accumulate_springs`, then body and external forces in
+//!    `finish_row`): Hooke force k·(L − L₀) plus damping c·((v_j − v_i)·dir) along each
+//!    alive spring, evaluated once per spring and added to both ends (Newton's third law);
+//!    gravity, air drag −drag·(v − wind) and [`ExternalForce`]s. **A new force goes here.**
+//! 2. [`Stage::Integrate`] (`integrate_axis`): the paper's scheme or symplectic Euler
+//!    ([`Integrator`]); pinned particles keep their place.
+//! 3. [`Stage::Constraints`]: position-level constraints and particle contacts, as
+//!    [`PositionStage`]s in [`Slot::Constraints`] (none are built in yet).
+//! 4. [`Stage::Collisions`] (`collide_walls`, then the [`PositionStage`]s in
+//!    [`Slot::Collisions`], the place for tools such as a blade obstacle): a particle past
+//!    a wall is put back on it; its normal velocity is reflected with the restitution and
+//!    its tangential velocity reduced by Coulomb friction μ·(1 + e)·|v_n| (the impulse of
+//!    the bounce), never reversed. No particle ever ends a step outside the room.
+//!
+//! # Decision: fused when nothing sits in the slots
+//!
+//! With no position stage registered (every scene today), stages 1, 2 and 4 run in one
+//! pass per row while the row is in cache: the fast path, measured with `sectio bench`.
+//! A registered stage needs every particle's new position before it runs, so the step then
+//! splits: stages 1-2 for all rows, the constraint stages, the walls for all rows, the
+//! collision stages, and the row statistics. Both orders give bit-identical results when
+//! the stages do nothing (tested), so a stage costs only its own work and one extra pass.
 //!
 //! # Method and decisions
 //!
@@ -43,7 +59,8 @@
 use glam::Vec3;
 use rayon::prelude::*;
 
-use crate::lattice::{Lattice, OFFSETS, kind_of_bit};
+use crate::cut::reach_bound;
+use crate::lattice::{BITS, Lattice, OFFSETS, kind_of_bit};
 use crate::params::{Integrator, Params, Room};
 use crate::state::{RowBounds, State, Vec3s, flags};
 
@@ -92,13 +109,86 @@ impl ExternalForce {
     }
 }
 
-/// Scratch memory of the CPU stepper: the back buffer. Holds no simulation data between
-/// steps.
-#[derive(Debug, Default)]
+/// The stages of one integration, in the order both engines run them (module docs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stage {
+    /// Springs, gravity, drag and wind, external forces.
+    Forces,
+    /// The time integration scheme; pins.
+    Integrate,
+    /// Position-level constraints and contacts ([`Slot::Constraints`]).
+    Constraints,
+    /// Walls, then tools ([`Slot::Collisions`]).
+    Collisions,
+}
+
+impl Stage {
+    pub const ORDER: [Stage; 4] = [
+        Stage::Forces,
+        Stage::Integrate,
+        Stage::Constraints,
+        Stage::Collisions,
+    ];
+
+    /// The stage's name in docs, GPU debug labels and profiles.
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Forces => "forces",
+            Stage::Integrate => "integrate",
+            Stage::Constraints => "constraints",
+            Stage::Collisions => "collisions",
+        }
+    }
+}
+
+/// Where a [`PositionStage`] runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Slot {
+    /// After integration, before the walls: constraints and contacts.
+    Constraints,
+    /// After the walls: tools (a blade obstacle, a probe).
+    Collisions,
+}
+
+/// The integration's result as a position stage sees it: the positions and velocities
+/// at its start (`prev`) and the new ones, which the stage corrects in place.
+pub struct Kinematics<'a> {
+    pub prev_pos: &'a Vec3s,
+    pub prev_vel: &'a Vec3s,
+    pub pos: &'a mut Vec3s,
+    pub vel: &'a mut Vec3s,
+}
+
+/// A stage that corrects positions (and velocities) after integration: a constraint,
+/// contacts, a tool. It runs once per integration, on every CPU thread it likes (it is
+/// called inside the engine's pool), and must give the same result for any number of
+/// threads.
+pub trait PositionStage: Send + Sync {
+    /// For profiles and errors.
+    fn name(&self) -> &str;
+    fn apply(&self, lattice: &Lattice, params: &Params, state: &State, k: Kinematics<'_>);
+}
+
+/// Scratch memory of the CPU stepper (the back buffer) and the position stages in its
+/// slots. Holds no simulation data between steps.
+#[derive(Default)]
 pub struct Stepper {
     next_pos: Vec3s,
     next_vel: Vec3s,
     stats: Vec<RowStats>,
+    constraints: Vec<Box<dyn PositionStage>>,
+    collisions: Vec<Box<dyn PositionStage>>,
+}
+
+impl std::fmt::Debug for Stepper {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let names = |v: &[Box<dyn PositionStage>]| v.iter().map(|s| s.name().to_owned()).collect::<Vec<_>>();
+        f.debug_struct("Stepper")
+            .field("particles", &self.next_pos.len())
+            .field("constraints", &names(&self.constraints))
+            .field("collisions", &names(&self.collisions))
+            .finish()
+    }
 }
 
 /// What one row reports after an integration.
@@ -108,6 +198,21 @@ struct RowStats {
     longest_spring: f32,
     largest_move: f32,
     finite: bool,
+}
+
+impl RowStats {
+    /// Before the walls of the unfused order: only the springs are measured.
+    fn longest_only(longest_spring: f32) -> Self {
+        RowStats {
+            bounds: RowBounds {
+                min: Vec3::ZERO,
+                max: Vec3::ZERO,
+            },
+            longest_spring,
+            largest_move: 0.0,
+            finite: true,
+        }
+    }
 }
 
 /// The step produced a non-finite position or velocity; the state is left as it was
@@ -123,21 +228,21 @@ pub struct BlowUp {
 
 /// Per-bit constants of the spring model for one parameter set.
 struct SpringTable {
-    stiffness: [f32; 24],
-    damping: [f32; 24],
-    rest: [f32; 24],
-    index_offset: [isize; 24],
+    stiffness: [f32; BITS],
+    damping: [f32; BITS],
+    rest: [f32; BITS],
+    index_offset: [isize; BITS],
 }
 
 impl SpringTable {
     fn new(lattice: &Lattice, params: &Params) -> Self {
         let mut t = SpringTable {
-            stiffness: [0.0; 24],
-            damping: [0.0; 24],
-            rest: [0.0; 24],
-            index_offset: [0; 24],
+            stiffness: [0.0; BITS],
+            damping: [0.0; BITS],
+            rest: [0.0; BITS],
+            index_offset: [0; BITS],
         };
-        for b in 0..24 {
+        for b in 0..BITS {
             let sp = params.material.of_kind(kind_of_bit(b));
             t.stiffness[b] = sp.stiffness;
             t.damping[b] = sp.damping;
@@ -192,6 +297,19 @@ impl Stepper {
         Stepper::default()
     }
 
+    /// Run `stage` in `slot` at every integration from now on (after those already there).
+    pub fn add_stage(&mut self, slot: Slot, stage: Box<dyn PositionStage>) {
+        match slot {
+            Slot::Constraints => self.constraints.push(stage),
+            Slot::Collisions => self.collisions.push(stage),
+        }
+    }
+
+    /// Whether the stages run fused in one pass per row (no position stage registered).
+    pub fn is_fused(&self) -> bool {
+        self.constraints.is_empty() && self.collisions.is_empty()
+    }
+
     /// Advance `state` by one step of `params.solver.dt` (its substeps included).
     ///
     /// On a blow-up the state is left as it was before the failing integration and the
@@ -212,7 +330,11 @@ impl Stepper {
         let motion = Motion::new(params);
         let specials = specials(state, external);
         for _ in 0..params.solver.substeps {
-            self.integrate_once(lattice, &table, &motion, state, &specials);
+            if self.is_fused() {
+                self.integrate_once::<true>(lattice, &table, &motion, state, &specials);
+            } else {
+                self.integrate_in_stages(lattice, params, &table, &motion, state, &specials);
+            }
             if self.stats.iter().any(|s| !s.finite) {
                 return Err(BlowUp {
                     time: state.time,
@@ -237,11 +359,54 @@ impl Stepper {
             .map(|s| s.largest_move)
             .fold(0.0, f32::max);
         // Springs were measured before the last move; each end moved at most `largest_move`.
-        state.reach = longest + 2.0 * largest_move;
+        state.reach = reach_bound(longest, largest_move);
         Ok(())
     }
 
-    fn integrate_once(
+    /// The unfused order: stages 1-2 over every row, then the constraint stages, the walls,
+    /// the collision stages, and the row statistics.
+    fn integrate_in_stages(
+        &mut self,
+        lattice: &Lattice,
+        params: &Params,
+        table: &SpringTable,
+        motion: &Motion,
+        state: &State,
+        specials: &[Special],
+    ) {
+        self.integrate_once::<false>(lattice, table, motion, state, specials);
+        let longest: Vec<f32> = self.stats.iter().map(|s| s.longest_spring).collect();
+        let run = |stages: &[Box<dyn PositionStage>], np: &mut Vec3s, nv: &mut Vec3s| {
+            for stage in stages {
+                let k = Kinematics {
+                    prev_pos: &state.pos,
+                    prev_vel: &state.vel,
+                    pos: np,
+                    vel: nv,
+                };
+                stage.apply(lattice, params, state, k);
+            }
+        };
+        run(&self.constraints, &mut self.next_pos, &mut self.next_vel);
+        let nz = lattice.row_len();
+        rows_of(&mut self.next_pos, &mut self.next_vel, nz)
+            .for_each(|mut out| collide_walls(motion, &mut out, &mut row_impulse(nz)));
+        run(&self.collisions, &mut self.next_pos, &mut self.next_vel);
+        let pos = &state.pos;
+        let stats: Vec<RowStats> = rows_of(&mut self.next_pos, &mut self.next_vel, nz)
+            .enumerate()
+            .map(|(row, out)| {
+                let r = row * nz..(row + 1) * nz;
+                let old = [&pos.x[r.clone()], &pos.y[r.clone()], &pos.z[r]];
+                row_stats(&out, old, longest[row])
+            })
+            .collect();
+        self.stats = stats;
+    }
+
+    /// Stages 1, 2 and, when `FUSED`, the walls, over every slab in parallel. A constant
+    /// parameter, so that the fused fast path compiles to exactly the loop it was.
+    fn integrate_once<const FUSED: bool>(
         &mut self,
         lattice: &Lattice,
         table: &SpringTable,
@@ -281,7 +446,7 @@ impl Stepper {
                 };
                 let first = c * chunk_slabs;
                 let last = (first + chunk_slabs).min(nx);
-                integrate_slabs(
+                integrate_slabs::<FUSED>(
                     lattice.dims,
                     first..last,
                     table,
@@ -370,9 +535,10 @@ impl SlabForces {
 /// The springs with an even bit: each spring once, every one pointing to a later row.
 const EVEN_BITS: [usize; 12] = [0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22];
 
-/// Stages 1-3 for the slabs `slabs` (ix range), writing the back buffer `out` which covers
-/// exactly those slabs. Returns the stats of their rows, in order.
-fn integrate_slabs(
+/// Stages 1, 2 and (`FUSED`) the walls for the slabs `slabs` (ix range), writing the back
+/// buffer `out` which covers exactly those slabs. Returns the stats of their rows, in
+/// order (unfused: only the longest spring is known yet).
+fn integrate_slabs<const FUSED: bool>(
     dims: [usize; 3],
     slabs: std::ops::Range<usize>,
     table: &SpringTable,
@@ -401,7 +567,7 @@ fn integrate_slabs(
                 let base = row * nz;
                 let lo = specials.partition_point(|p| p.particle < base);
                 let hi = specials.partition_point(|p| p.particle < base + nz);
-                stats.push(finish_row(
+                stats.push(finish_row::<FUSED>(
                     row,
                     iy,
                     nz,
@@ -488,9 +654,10 @@ fn subtract(into: &mut [f32], v: &[f32]) {
     }
 }
 
-/// Stages 2 and 3 for one row whose spring forces are complete.
+/// The rest of stage 1 (external forces), stage 2 and (`FUSED`) the walls for one row
+/// whose spring forces are complete.
 #[allow(clippy::too_many_arguments)]
-fn finish_row(
+fn finish_row<const FUSED: bool>(
     row: usize,
     iy: usize,
     nz: usize,
@@ -544,6 +711,9 @@ fn finish_row(
         out.vy[k] = 0.0;
         out.vz[k] = 0.0;
     }
+    if !FUSED {
+        return RowStats::longest_only(w.slab_longest);
+    }
     collide_walls(motion, &mut out, &mut w.impulse);
     row_stats(
         &out,
@@ -551,6 +721,37 @@ fn finish_row(
         w.slab_longest,
     )
 }
+
+/// Scratch for the walls' normal impulses of one row.
+fn row_impulse(nz: usize) -> [Vec<f32>; 3] {
+    std::array::from_fn(|_| vec![0.0; nz])
+}
+
+/// The back buffer's rows, in order, as parallel [`RowOut`]s.
+fn rows_of<'a>(
+    pos: &'a mut Vec3s,
+    vel: &'a mut Vec3s,
+    nz: usize,
+) -> impl IndexedParallelIterator<Item = RowOut<'a>> {
+    (
+        pos.x.par_chunks_mut(nz),
+        pos.y.par_chunks_mut(nz),
+        pos.z.par_chunks_mut(nz),
+        vel.x.par_chunks_mut(nz),
+        vel.y.par_chunks_mut(nz),
+        vel.z.par_chunks_mut(nz),
+    )
+        .into_par_iter()
+        .map(|(x, y, z, vx, vy, vz)| RowOut {
+            x,
+            y,
+            z,
+            vx,
+            vy,
+            vz,
+        })
+}
+
 
 /// Two runs of particles of equal length: `i` and its neighbours `j` through one bit.
 struct SpringRun<'a> {

@@ -53,21 +53,21 @@ fn forward_cuts_backward_and_repositioning_do_not() {
     assert_eq!(sim.spring_counts().total(), before - report.springs_cut);
     assert_eq!(sim.pieces().len(), 2);
     // Steps of at most Δs: 0.6 m at Δs = 0.01 m.
-    assert_eq!(sim.totals.blade_steps, 10 + 60);
+    assert_eq!(sim.totals.blade_moves, 10 + 60);
 }
 
 #[test]
 fn the_step_is_checked_and_aim_turns_the_blade() {
     let mut sim = scene("").simulation(Some(1)).expect("pool");
     assert!(
-        matches!(sim.set_blade_step(0, 0.05), Err(SimError::Blade(_))),
+        matches!(sim.set_blade_ds(0, 0.05), Err(SimError::Blade(_))),
         "Δs = w is refused"
     );
     assert!(matches!(
-        sim.set_blade_step(0, -0.01),
+        sim.set_blade_ds(0, -0.01),
         Err(SimError::Blade(_))
     ));
-    assert!(sim.set_blade_step(0, 0.02).is_ok());
+    assert!(sim.set_blade_ds(0, 0.02).is_ok());
     assert!(matches!(
         sim.move_blade(3, 0.1),
         Err(SimError::NoBlade(3, 1))
@@ -88,8 +88,8 @@ fn scripted_strokes_take_one_blade_step_every_k_steps() {
     for _ in 0..30 {
         sim.step().expect("finite");
     }
-    // 30 steps, one blade step every 3 starting with the first: 10 blade steps of 0.01 m.
-    assert_eq!(sim.totals.blade_steps, 10);
+    // 30 steps, one blade move every 3 starting with the first: 10 blade moves of 0.01 m.
+    assert_eq!(sim.totals.blade_moves, 10);
     assert!((sim.blades[0].blade.travel() - 0.1).abs() < 1e-6);
     assert!(sim.stroke_in_progress());
     for _ in 0..60 {

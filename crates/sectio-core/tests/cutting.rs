@@ -6,7 +6,7 @@ use glam::{DVec3, Vec3};
 use proptest::prelude::*;
 use sectio_core::bench::SplitMix64;
 use sectio_core::blade::Blade;
-use sectio_core::cut::{BladeStep, CutAlgorithm, advance_and_cut, cut};
+use sectio_core::cut::{BladeMove, CutAlgorithm, advance_and_cut, cut};
 use sectio_core::{Lattice, State};
 
 fn bits_agree(lattice: &Lattice, s: &State) {
@@ -31,7 +31,7 @@ fn deformed(seed: u64, amount: f32, stretch: f32) -> (Lattice, State) {
     let lattice = Lattice::new([6, 5, 7], 0.1, Vec3::new(-0.25, 0.0, -0.3));
     let mut s = State::at_rest(&lattice);
     let mut rng = SplitMix64(seed);
-    let a = amount * lattice.step;
+    let a = amount * lattice.spacing;
     for i in 0..lattice.len() {
         let r = lattice.rest_position(i);
         let j = Vec3::new(rng.uniform(-a, a), rng.uniform(-a, a), rng.uniform(-a, a));
@@ -73,8 +73,8 @@ proptest! {
         let (lattice, s0) = deformed(seed, amount, stretch);
         let (mut brute, mut bounded) = (s0.clone(), s0);
         for _ in 0..steps {
-            let (from, to) = blade.advance(blade.step());
-            let step = BladeStep { blade: &blade, from, to };
+            let (from, to) = blade.advance(blade.ds());
+            let step = BladeMove { blade: &blade, from, to };
             let rb = cut(&lattice, &mut brute, step, CutAlgorithm::Brute);
             let rv = cut(&lattice, &mut bounded, step, CutAlgorithm::BoundingVolume);
             prop_assert_eq!(rb.springs_cut, rv.springs_cut);
@@ -107,7 +107,7 @@ proptest! {
         let mut one = State::at_rest(&lattice);
         let mut blade = template;
         blade.set_travel(travelled);
-        cut(&lattice, &mut one, BladeStep { blade: &blade, from: 0.0, to: travelled }, CutAlgorithm::Swept);
+        cut(&lattice, &mut one, BladeMove { blade: &blade, from: 0.0, to: travelled }, CutAlgorithm::Swept);
         prop_assert_eq!(&many.alive, &one.alive);
         bits_agree(&lattice, &one);
     }
@@ -127,7 +127,7 @@ fn retracting_never_cuts() {
         )
         .expect("valid");
         for _ in 0..10 {
-            let back = -blade.step();
+            let back = -blade.ds();
             let r = advance_and_cut(&lattice, &mut s, &mut blade, back, alg);
             assert_eq!(r.springs_cut, 0, "{alg:?}");
         }
@@ -187,7 +187,7 @@ fn a_stroke_through_a_resting_box_cuts_exactly_the_springs_crossing_it() {
         let mut blade = Blade::new(a, b, dp, 0.06, 0.02).expect("valid");
         let travel = 0.2f32;
         while blade.travel() < travel {
-            let d = blade.step().min(travel - blade.travel());
+            let d = blade.ds().min(travel - blade.travel());
             advance_and_cut(&lattice, &mut s, &mut blade, d, alg);
         }
         bits_agree(&lattice, &s);

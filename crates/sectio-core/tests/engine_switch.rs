@@ -1,8 +1,8 @@
 //! Switching engines never loses the simulation: an engine that refuses the state leaves
 //! the old one running with everything as it was.
 
-use sectio_core::cut::{BladeStep, CutAlgorithm, CutReport};
-use sectio_core::engine::{CpuEngine, Engine, EngineError};
+use sectio_core::cut::{BladeMove, CutAlgorithm, CutReport};
+use sectio_core::engine::{Backend, CpuEngine, Engine, EngineError, thread_pool};
 use sectio_core::scene::Scene;
 use sectio_core::step::ExternalForce;
 use sectio_core::{Lattice, Params, State};
@@ -14,8 +14,8 @@ impl Engine for Refuses {
     fn describe(&self) -> String {
         "refuses".into()
     }
-    fn as_any(&self) -> &dyn std::any::Any {
-        self
+    fn backend(&self) -> Backend {
+        Backend::Gpu
     }
     fn step(
         &mut self,
@@ -30,7 +30,7 @@ impl Engine for Refuses {
         &mut self,
         _: &Lattice,
         _: &mut State,
-        _: BladeStep<'_>,
+        _: BladeMove<'_>,
         _: CutAlgorithm,
     ) -> Result<CutReport, EngineError> {
         Err(EngineError::Device("full".into()))
@@ -69,7 +69,7 @@ fn a_refused_switch_keeps_the_old_engine_and_the_state() {
     assert_eq!((sim.state.steps, sim.totals.springs_cut), (steps, cut));
     sim.step().expect("the old engine still runs");
     // And a switch that works takes the state as it is.
-    sim.set_engine(Box::new(CpuEngine::new(Some(2)).expect("threads")))
+    sim.set_engine(Box::new(CpuEngine::new(thread_pool(Some(2)).expect("threads"))))
         .expect("switch");
     assert_eq!(sim.state.steps, steps + 1);
     sim.step().expect("runs on the new engine");

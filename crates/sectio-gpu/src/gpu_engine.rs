@@ -16,7 +16,7 @@
 //! `sync` reads the positions back once per change: a second call before the next step
 //! (a frame and a summary at the same step) returns what the first found.
 //!
-//! A blade step is one more submission: the prefilter appends candidates, a one-thread
+//! A blade move is one more submission: the prefilter appends candidates, a one-thread
 //! kernel writes the indirect dispatch, the cut kernel tests the candidates' springs (or
 //! every particle's, for brute force) and appends the broken ones; then the count and the
 //! list come back (one read-back, or two when more than [`FIRST_READ`] springs broke),
@@ -27,20 +27,20 @@
 //! # Decision: pieces on the CPU
 //!
 //! The pieces tracker needs only the broken springs, which have to come back anyway to
-//! tell the user what was cut; its work per blade step is microseconds (see `bench --cut`),
+//! tell the user what was cut; its work per blade move is microseconds (see `bench --cut`),
 //! far less than a device round trip. So the GPU cuts, the CPU follows the pieces.
 
 use std::sync::{Arc, Mutex};
 
-use sectio_core::cut::{BladeStep, CutAlgorithm, CutReport};
-use sectio_core::engine::{Engine, EngineError};
-use sectio_core::lattice::Lattice;
+use sectio_core::cut::{BladeMove, CutAlgorithm, CutReport, moves_cut, reach_bound};
+use sectio_core::engine::{Backend, Engine, EngineError};
+use sectio_core::lattice::{Lattice, break_spring};
 use sectio_core::params::Params;
 use sectio_core::state::{State, flags};
 use sectio_core::step::{BlowUp, ExternalForce};
 
 use crate::GpuError;
-use crate::uniforms::{CUT_WORDS, STEP_WORDS, bytes, cut_words, step_words};
+use crate::uniforms::{CutParams, FLAG_PINNED, MAX_GROUPS, StepParams, WORKGROUP};
 
 /// Steps recorded before a submission.
 pub const BATCH: u32 = 32;
@@ -48,10 +48,31 @@ pub const BATCH: u32 = 32;
 pub const CHECK_EVERY: u64 = 256;
 /// Broken springs read back with the count; more need a second read-back.
 pub const FIRST_READ: u32 = 16_384;
-const WORKGROUP: u32 = 256;
 /// Two vec4 per forced particle (step.wgsl).
 const FORCE_SLOT_BYTES: usize = 32;
-const MAX_GROUPS: u32 = 65_535;
+
+/// Where the viewer finds the current positions buffer of a GPU engine it handed to a
+/// simulation: the engine updates it whenever the front pair changes.
+#[derive(Clone, Debug, Default)]
+pub struct PositionFeed(Arc<Mutex<Option<wgpu::Buffer>>>);
+
+impl PositionFeed {
+    /// The buffer holding the positions as of the last step (x, then y, then z).
+    pub fn current(&self) -> Option<wgpu::Buffer> {
+        self.0.lock().ok().and_then(|b| b.clone())
+    }
+
+    fn publish(&self, buffer: Option<wgpu::Buffer>) {
+        if let Ok(mut b) = self.0.lock() {
+            *b = buffer;
+        }
+    }
+}
+
+/// Little-endian bytes of words, for `write_buffer`.
+fn bytes(words: &[u32]) -> &[u8] {
+    bytemuck::cast_slice(words)
+}
 
 /// Device buffers for one lattice size.
 struct Buffers {
@@ -77,7 +98,11 @@ struct Pipelines {
     step_layout: wgpu::BindGroupLayout,
     cut_layout: wgpu::BindGroupLayout,
     indirect_layout: wgpu::BindGroupLayout,
+    /// Stages 1, 2 and 4 fused (step.wgsl).
     integrate: wgpu::ComputePipeline,
+    /// Stages 1 and 2, then stage 4: the split order.
+    integrate_free: wgpu::ComputePipeline,
+    collide: wgpu::ComputePipeline,
     prefilter: wgpu::ComputePipeline,
     prepare: wgpu::ComputePipeline,
     cut: wgpu::ComputePipeline,
@@ -96,7 +121,10 @@ pub struct GpuEngine {
     front: usize,
     pending: Option<wgpu::CommandEncoder>,
     pending_steps: u32,
-    last_step_words: Vec<u32>,
+    last_step_params: Option<StepParams>,
+    feed: PositionFeed,
+    /// Run the step's stages as separate dispatches (see [`GpuEngine::split_stages`]).
+    split: bool,
     /// The flag words as on the device: pinned bit, force slot.
     device_flags: Vec<u32>,
     /// Particles that have a force slot, in slot order, and their forces.
@@ -105,7 +133,7 @@ pub struct GpuEngine {
     /// What the last `sync` found, while the device state has not changed since: a
     /// second sync (a frame and a summary at the same step) reads nothing back.
     synced: Option<Result<(), EngineError>>,
-    /// Staging buffer of the blade step's read-back.
+    /// Staging buffer of the blade move's read-back.
     cut_staging: Option<wgpu::Buffer>,
     errors: Arc<Mutex<Vec<String>>>,
 }
@@ -184,9 +212,8 @@ impl Pipelines {
                 source: wgpu::ShaderSource::Wgsl(src.into()),
             })
         };
-        let [(_, step_src), (_, cut_src)] = crate::SHADERS;
-        let step_module = module("step.wgsl", step_src);
-        let cut_module = module("cut.wgsl", cut_src);
+        let step_module = module("step.wgsl", &crate::shader_source("step.wgsl"));
+        let cut_module = module("cut.wgsl", &crate::shader_source("cut.wgsl"));
         let pipeline =
             |layouts: &[Option<&wgpu::BindGroupLayout>], m: &wgpu::ShaderModule, entry: &str| {
                 let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
@@ -205,6 +232,8 @@ impl Pipelines {
             };
         Pipelines {
             integrate: pipeline(&[Some(&step_layout)], &step_module, "integrate"),
+            integrate_free: pipeline(&[Some(&step_layout)], &step_module, "integrate_free"),
+            collide: pipeline(&[Some(&step_layout)], &step_module, "collide"),
             prefilter: pipeline(&[Some(&cut_layout)], &cut_module, "prefilter"),
             prepare: pipeline(
                 &[Some(&cut_layout), Some(&indirect_layout)],
@@ -250,16 +279,16 @@ impl GpuEngine {
     ) -> Result<Self, GpuError> {
         let errors = crate::error_log(&device, "");
         let pipelines = Pipelines::new(&device);
-        let uniform_buffer = |label, words: usize| {
+        let uniform_buffer = |label, size: usize| {
             device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some(label),
-                size: (words * 4) as u64,
+                size: size as u64,
                 usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
                 mapped_at_creation: false,
             })
         };
-        let step_params = uniform_buffer("step params", STEP_WORDS);
-        let cut_params = uniform_buffer("cut params", CUT_WORDS);
+        let step_params = uniform_buffer("step params", std::mem::size_of::<StepParams>());
+        let cut_params = uniform_buffer("cut params", std::mem::size_of::<CutParams>());
         let engine = GpuEngine {
             device,
             queue,
@@ -271,7 +300,9 @@ impl GpuEngine {
             front: 0,
             pending: None,
             pending_steps: 0,
-            last_step_words: Vec::new(),
+            last_step_params: None,
+            feed: PositionFeed::default(),
+            split: false,
             device_flags: Vec::new(),
             forced: Vec::new(),
             steps_since_check: 0,
@@ -291,6 +322,24 @@ impl GpuEngine {
     /// draw may see them one batch of steps late.
     pub fn positions_now(&self) -> Option<wgpu::Buffer> {
         self.buffers.as_ref().map(|b| b.pos[self.front].clone())
+    }
+
+    /// A handle that always names [`GpuEngine::positions_now`], for a drawer that hands
+    /// the engine to a simulation and cannot ask it any more.
+    pub fn position_feed(&self) -> PositionFeed {
+        self.feed.clone()
+    }
+
+    /// Run each integration as two dispatches, stages 1-2 (`integrate_free`) and then stage
+    /// 4 (`collide`), instead of the fused kernel: the order a constraint or contact kernel
+    /// is recorded into, between the two. The results are the same (tested).
+    pub fn split_stages(&mut self, split: bool) {
+        self.split = split;
+    }
+
+    fn set_front(&mut self, front: usize) {
+        self.front = front;
+        self.feed.publish(self.positions_now());
     }
 
     fn check_errors(&self) -> Result<(), GpuError> {
@@ -497,7 +546,8 @@ impl GpuEngine {
 
     /// The flag word of particle `i`: its pinned bit, and 1 + its force slot.
     fn flag_word(pinned: bool, slot: Option<usize>) -> u32 {
-        u32::from(pinned) | slot.map_or(0, |s| (s as u32 + 1) << 8)
+        let pin = if pinned { FLAG_PINNED } else { 0 };
+        pin | slot.map_or(0, |s| (s as u32 + 1) << 8)
     }
 
     /// Give the particles of `external` their force slots (forces on one particle add up).
@@ -549,7 +599,7 @@ impl GpuEngine {
             forces.extend(f.map(f32::to_bits));
         }
         if !forces.is_empty() {
-            self.queue.write_buffer(&forces_buf, 0, &bytes(&forces));
+            self.queue.write_buffer(&forces_buf, 0, bytes(&forces));
         }
         for i in changed {
             let slot = wanted.iter().position(|w| w.0 == i);
@@ -648,7 +698,7 @@ fn floats(b: &[u8]) -> Vec<f32> {
 pub fn vec3s_bytes(v: &sectio_core::Vec3s) -> Vec<u8> {
     let mut out = Vec::with_capacity(12 * v.len());
     for a in [&v.x, &v.y, &v.z] {
-        out.extend(a.iter().flat_map(|f| f.to_le_bytes()));
+        out.extend_from_slice(bytemuck::cast_slice(a));
     }
     out
 }
@@ -671,8 +721,8 @@ impl Engine for GpuEngine {
         )
     }
 
-    fn as_any(&self) -> &dyn std::any::Any {
-        self
+    fn backend(&self) -> Backend {
+        Backend::Gpu
     }
 
     fn step(
@@ -692,12 +742,12 @@ impl Engine for GpuEngine {
         self.synced = None;
         self.set_external(state, external)?;
         let groups = groups_for(n);
-        let words = step_words(lattice, params, groups * WORKGROUP);
-        if words != self.last_step_words {
+        let uniform = StepParams::new(lattice, params, groups * WORKGROUP);
+        if self.last_step_params != Some(uniform) {
             self.flush()?;
             self.queue
-                .write_buffer(&self.step_params, 0, &bytes(&words));
-            self.last_step_words = words;
+                .write_buffer(&self.step_params, 0, bytemuck::bytes_of(&uniform));
+            self.last_step_params = Some(uniform);
         }
         let substeps = params.solver.substeps;
         let mut front = self.front;
@@ -708,21 +758,36 @@ impl Engine for GpuEngine {
                 .ok_or_else(|| EngineError::Device("no buffers".into()))?;
             let stats = b.stats.clone();
             let step_groups = b.step_groups.clone();
-            let pipeline = self.pipelines.integrate.clone();
+            let p = &self.pipelines;
+            let (fused, free, collide) =
+                (p.integrate.clone(), p.integrate_free.clone(), p.collide.clone());
+            let split = self.split;
             let enc = self.encoder();
             enc.clear_buffer(&stats, 0, Some(8));
             let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                label: Some("step"),
+                label: Some(if split {
+                    "step: forces, integrate | constraints | collisions"
+                } else {
+                    "step: forces, integrate, collisions (fused)"
+                }),
                 timestamp_writes: None,
             });
-            pass.set_pipeline(&pipeline);
             for _ in 0..substeps {
                 pass.set_bind_group(0, &step_groups[front], &[]);
-                pass.dispatch_workgroups(groups, 1, 1);
+                if split {
+                    pass.set_pipeline(&free);
+                    pass.dispatch_workgroups(groups, 1, 1);
+                    // Stage 3 (constraints, contacts) records its dispatches here.
+                    pass.set_pipeline(&collide);
+                    pass.dispatch_workgroups(groups, 1, 1);
+                } else {
+                    pass.set_pipeline(&fused);
+                    pass.dispatch_workgroups(groups, 1, 1);
+                }
                 front = 1 - front;
             }
         }
-        self.front = front;
+        self.set_front(front);
         state.time += f64::from(params.solver.h()) * f64::from(substeps);
         state.steps += 1;
         self.pending_steps += 1;
@@ -740,23 +805,23 @@ impl Engine for GpuEngine {
         &mut self,
         lattice: &Lattice,
         state: &mut State,
-        step: BladeStep<'_>,
+        blade_move: BladeMove<'_>,
         algorithm: CutAlgorithm,
     ) -> Result<CutReport, EngineError> {
-        if step.to.partial_cmp(&step.from) != Some(std::cmp::Ordering::Greater) {
+        if !moves_cut(blade_move.from, blade_move.to) {
             return Ok(CutReport::default());
         }
         let b = self.buffers()?;
         let n = b.n;
         let groups = groups_for(n);
         let capacity = b.broken_capacity;
-        let uniform = cut_words(lattice, &step, algorithm, groups * WORKGROUP, capacity);
+        let uniform = CutParams::new(lattice, &blade_move, algorithm, groups * WORKGROUP, capacity);
         let (candidates, broken, indirect) =
             (b.candidates.clone(), b.broken.clone(), b.indirect.clone());
         let group = b.cut_groups[self.front].clone();
         let indirect_group = b.indirect_group.clone();
         self.queue
-            .write_buffer(&self.cut_params, 0, &bytes(&uniform));
+            .write_buffer(&self.cut_params, 0, bytemuck::bytes_of(&uniform));
         let p = &self.pipelines;
         let (prefilter, prepare, cut) = (p.prefilter.clone(), p.prepare.clone(), p.cut.clone());
         {
@@ -790,7 +855,7 @@ impl Engine for GpuEngine {
             }
         }
         let first = 8 + 8 * u64::from(FIRST_READ.min(capacity));
-        // The staging buffer of every blade step is kept: one allocation per lattice.
+        // The staging buffer of every blade move is kept: one allocation per lattice.
         let staging = match self.cut_staging.take() {
             Some(s) => s,
             None => self.staging(first + 4),
@@ -827,8 +892,7 @@ impl Engine for GpuEngine {
         for (i, bit) in pairs {
             let j = (i as isize + lattice.index_offset(bit as usize)) as usize;
             let i = i as usize;
-            state.alive[i] &= !(1 << bit);
-            state.alive[j] &= !(1 << (bit ^ 1));
+            break_spring(&mut state.alive, i, j, bit);
             report.springs_cut += 1;
             report.broken.push((i as u32, j as u32));
         }
@@ -851,7 +915,7 @@ impl Engine for GpuEngine {
         fill_vec3s(&mut state.pos, &out[0]);
         fill_vec3s(&mut state.vel, &out[1]);
         let s = words(&out[2]);
-        state.reach = f32::from_bits(s[0]) + 2.0 * f32::from_bits(s[1]).sqrt();
+        state.reach = reach_bound(f32::from_bits(s[0]), f32::from_bits(s[1]).sqrt());
         let result = self.verdict(&s, state);
         self.synced = Some(result.clone());
         result
@@ -868,7 +932,7 @@ impl Engine for GpuEngine {
             .min(limits.max_buffer_size);
         if needed > allowed {
             return Err(EngineError::Device(format!(
-                "{n} particles need {} MB position buffers; the adapter {} allows {} MB: use a coarser step or --backend cpu",
+                "{n} particles need {} MB position buffers; the adapter {} allows {} MB: use a coarser spacing (object.step) or --backend cpu",
                 needed >> 20,
                 self.adapter.name,
                 allowed >> 20
@@ -878,7 +942,7 @@ impl Engine for GpuEngine {
             self.buffers = Some(self.allocate(n, 16));
             self.cut_staging = None;
         }
-        self.front = 0;
+        self.set_front(0);
         self.forced.clear();
         self.device_flags = state
             .flags
@@ -890,12 +954,12 @@ impl Engine for GpuEngine {
             .write_buffer(&b.pos[0], 0, &vec3s_bytes(&state.pos));
         self.queue
             .write_buffer(&b.vel[0], 0, &vec3s_bytes(&state.vel));
-        self.queue.write_buffer(&b.alive, 0, &bytes(&state.alive));
+        self.queue.write_buffer(&b.alive, 0, bytes(&state.alive));
         self.queue
-            .write_buffer(&b.flags, 0, &bytes(&self.device_flags));
+            .write_buffer(&b.flags, 0, bytes(&self.device_flags));
         // The reach of the uploaded state, as if its last step had not moved it.
         self.queue
-            .write_buffer(&b.stats, 0, &bytes(&[state.reach.to_bits(), 0, 0, 0]));
+            .write_buffer(&b.stats, 0, bytes(&[state.reach.to_bits(), 0, 0, 0]));
         self.flush()
     }
 
@@ -907,7 +971,7 @@ impl Engine for GpuEngine {
         }
         let b = self.buffers()?;
         self.queue
-            .write_buffer(&b.flags, 0, &bytes(&self.device_flags));
+            .write_buffer(&b.flags, 0, bytes(&self.device_flags));
         self.flush()
     }
 

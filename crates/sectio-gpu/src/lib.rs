@@ -8,20 +8,31 @@
 //!   never silently a software rasterizer).
 //! - The kernels are in `src/shaders/`: `step.wgsl` (one integration) and `cut.wgsl`
 //!   (prefilter, indirect dispatch set-up, the cut). [`SHADERS`] lists them so that the
-//!   tests validate each with naga.
+//!   tests validate each with naga; [`shader_source`] is what the device compiles: the
+//!   module behind the prelude of constants that `uniforms.rs` writes from the core's
+//!   definitions.
 
 mod gpu_engine;
-mod uniforms;
+pub mod uniforms;
 
-use sectio_core::engine::{Backend, CpuEngine, Engine};
+use sectio_core::engine::{Backend, Engine};
 
-pub use gpu_engine::{GpuEngine, vec3s_bytes};
+pub use gpu_engine::{GpuEngine, PositionFeed, vec3s_bytes};
 
-/// The WGSL modules, by file name, for validation and for people reading along.
+/// The WGSL modules, by file name, as written (without the prelude).
 pub const SHADERS: [(&str, &str); 2] = [
     ("step.wgsl", include_str!("shaders/step.wgsl")),
     ("cut.wgsl", include_str!("shaders/cut.wgsl")),
 ];
+
+/// The source the device compiles for `file`: [`uniforms::prelude`], then the module.
+pub fn shader_source(file: &str) -> String {
+    let body = SHADERS
+        .iter()
+        .find(|(name, _)| *name == file)
+        .map_or("", |(_, src)| src);
+    uniforms::prelude() + body
+}
 
 /// Why no GPU engine could be made.
 #[derive(Debug, thiserror::Error)]
@@ -32,8 +43,6 @@ pub enum GpuError {
     NoAdapter { seen: String },
     #[error("the adapter {adapter} refused a device: {message}")]
     Device { adapter: String, message: String },
-    #[error("cannot start the CPU engine: {0}")]
-    Threads(#[from] sectio_core::engine::ThreadPoolBuildError),
 }
 
 /// One adapter as `sectio info --adapters` shows it.
@@ -171,13 +180,13 @@ fn describe_all(found: &[wgpu::Adapter]) -> String {
         .join("; ")
 }
 
-/// The engine for a `--backend` choice: the GPU engine on the selected adapter, or the CPU
-/// engine on `threads` threads when the choice is `cpu` or `auto` finds no hardware GPU.
-pub fn engine_for(backend: Backend, threads: Option<usize>) -> Result<Box<dyn Engine>, GpuError> {
-    match select(backend)? {
-        Some(adapter) => Ok(Box::new(GpuEngine::new(&adapter)?)),
-        None => Ok(Box::new(CpuEngine::new(threads)?)),
-    }
+/// The GPU engine a `--backend` choice asks for, on the selected adapter; None when the
+/// choice is `cpu` or `auto` finds no hardware GPU: then the simulation keeps its own CPU
+/// engine, on its own threads.
+pub fn engine_for(backend: Backend) -> Result<Option<GpuEngine>, GpuError> {
+    select(backend)?
+        .map(|adapter| GpuEngine::new(&adapter))
+        .transpose()
 }
 
 /// Keep `device`'s uncaptured errors (wgpu's default handler panics) in a log, and print
@@ -225,29 +234,34 @@ pub fn with_mapped<R>(
     Ok(out)
 }
 
-/// The engine for a backend choice on a device that already exists (the viewer's, the
-/// offscreen renderer's), so that drawing can read the engine's buffers: `gpu`, or
-/// `auto` on a hardware adapter, gives the GPU engine on it; otherwise the CPU engine.
+/// The GPU engine a backend choice asks for on a device that already exists (the
+/// viewer's, the offscreen renderer's), so that drawing can read the engine's buffers:
+/// `gpu`, or `auto` on a hardware adapter, gives the GPU engine on it; otherwise None
+/// (the simulation's own CPU engine).
 pub fn engine_on_device(
     backend: Backend,
     device: &wgpu::Device,
     queue: &wgpu::Queue,
     info: wgpu::AdapterInfo,
-    threads: Option<usize>,
-) -> Result<Box<dyn Engine>, GpuError> {
+) -> Result<Option<GpuEngine>, GpuError> {
     let hardware = info.device_type != wgpu::DeviceType::Cpu;
     match backend {
-        Backend::Gpu => Ok(Box::new(GpuEngine::on_device(
-            device.clone(),
-            queue.clone(),
-            info,
-        )?)),
-        Backend::Auto if hardware => Ok(Box::new(GpuEngine::on_device(
-            device.clone(),
-            queue.clone(),
-            info,
-        )?)),
-        _ => Ok(Box::new(CpuEngine::new(threads)?)),
+        Backend::Gpu => GpuEngine::on_device(device.clone(), queue.clone(), info).map(Some),
+        Backend::Auto if hardware => {
+            GpuEngine::on_device(device.clone(), queue.clone(), info).map(Some)
+        }
+        _ => Ok(None),
+    }
+}
+
+/// Put `engine` (when there is one) under `sim` in place of its CPU engine.
+pub fn install_engine(
+    sim: &mut sectio_core::sim::Simulation,
+    engine: Option<GpuEngine>,
+) -> Result<(), sectio_core::engine::EngineError> {
+    match engine {
+        Some(e) => sim.set_engine(Box::new(e) as Box<dyn Engine>),
+        None => Ok(()),
     }
 }
 
@@ -274,7 +288,8 @@ mod tests {
     /// guarantees, so no adapter can refuse it for using more.
     #[test]
     fn every_wgsl_module_validates_with_naga() {
-        for (name, src) in SHADERS {
+        for (name, _) in SHADERS {
+            let src = &shader_source(name);
             let module = naga::front::wgsl::parse_str(src)
                 .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(src)));
             let mut validator = naga::valid::Validator::new(
@@ -290,23 +305,6 @@ mod tests {
                 .map(|e| e.name.as_str())
                 .collect();
             assert!(!entries.is_empty(), "{name} has no entry point");
-        }
-    }
-
-    #[test]
-    fn the_uniform_blocks_have_the_size_the_shaders_declare() {
-        for (name, src, words) in [
-            ("step.wgsl", SHADERS[0].1, uniforms::STEP_WORDS),
-            ("cut.wgsl", SHADERS[1].1, uniforms::CUT_WORDS),
-        ] {
-            let module = naga::front::wgsl::parse_str(src).expect("parses");
-            let (_, var) = module
-                .global_variables
-                .iter()
-                .find(|(_, v)| v.space == naga::AddressSpace::Uniform)
-                .expect("a uniform block");
-            let size = module.types[var.ty].inner.size(module.to_ctx());
-            assert_eq!(size as usize, 4 * words, "{name}");
         }
     }
 }

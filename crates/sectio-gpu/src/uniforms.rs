@@ -1,96 +1,315 @@
-//! The uniform blocks of the kernels, as 32-bit words in the order of the WGSL structs
-//! (`StepParams` in step.wgsl, `CutParams` in cut.wgsl). Every member is a vec4 or an
-//! array of vec4, so there is no padding to get wrong.
+//! The kernels' uniform blocks as `#[repr(C)]` Pod structs with named fields, one per
+//! WGSL struct (`StepParams` in step.wgsl, `CutParams` in cut.wgsl), and the WGSL prelude
+//! of constants every kernel starts with.
+//!
+//! # Decision: layout checked against naga, constants generated
+//!
+//! A field added on one side only, or moved, would shift every member after it without
+//! an error from anyone. So the tests parse each WGSL module with naga and compare the
+//! struct's members (names, offsets, size) with the Rust struct's (`offset_of!`). The
+//! codes and rules the kernels share with `sectio-core` (the integrator and algorithm
+//! codes, the number of spring bits, the reach's constants, the flag bits) are not
+//! written in WGSL at all: [`prelude`] writes them as WGSL `const`s from the Rust values
+//! in front of each module, so there is one definition.
 
+use bytemuck::{Pod, Zeroable};
 use glam::Vec3;
-use sectio_core::cut::{BladeStep, CutAlgorithm};
-use sectio_core::lattice::{Lattice, OFFSETS, kind_of_bit};
+use sectio_core::cut::{
+    BladeMove, CutAlgorithm, REACH_GROWTH, REACH_MOVE_FACTOR,
+};
+use sectio_core::lattice::{BITS, Lattice, OFFSETS, kind_of_bit};
 use sectio_core::params::{Integrator, Params};
 
-/// Words of `StepParams`: 7 vec4, then 2 × 24 vec4.
-pub const STEP_WORDS: usize = 4 * (7 + 48);
-/// Words of `CutParams`: 9 vec4, then 24 vec4.
-pub const CUT_WORDS: usize = 4 * (9 + 24);
+/// Invocations per workgroup of every kernel.
+pub const WORKGROUP: u32 = 256;
+/// The most workgroups one dispatch dimension may have (WebGPU's guaranteed limit).
+pub const MAX_GROUPS: u32 = 65_535;
+/// Flag word bit of a pinned particle (bits 8..31 hold the force slot).
+pub const FLAG_PINNED: u32 = 1;
 
-fn f(v: f32) -> u32 {
-    v.to_bits()
+/// `StepParams` of step.wgsl: one integration.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+pub struct StepParams {
+    pub nx: u32,
+    pub ny: u32,
+    pub nz: u32,
+    pub n: u32,
+    /// Invocations a dispatch launches (the grid stride).
+    pub stride: u32,
+    /// [`Integrator::code`].
+    pub integrator: u32,
+    /// 1 when the walls have friction.
+    pub friction_on: u32,
+    pub _pad0: u32,
+    pub gravity: [f32; 3],
+    /// One integration [s].
+    pub h: f32,
+    pub wind: [f32; 3],
+    pub drag_over_mass: f32,
+    pub room_min: [f32; 3],
+    pub restitution: f32,
+    pub room_max: [f32; 3],
+    pub friction: f32,
+    pub inv_mass: f32,
+    pub _pad1: u32,
+    pub _pad2: u32,
+    pub _pad3: u32,
+    /// Per bit: offset dx, dy, dz and the index offset.
+    pub bit_offset: [[i32; 4]; BITS],
+    /// Per bit: stiffness, damping, rest length, unused.
+    pub bit_spring: [[f32; 4]; BITS],
 }
 
-fn vec4f(words: &mut Vec<u32>, v: Vec3, w: f32) {
-    words.extend([f(v.x), f(v.y), f(v.z), f(w)]);
+/// `CutParams` of cut.wgsl: one blade move.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+pub struct CutParams {
+    pub nx: u32,
+    pub ny: u32,
+    pub nz: u32,
+    pub n: u32,
+    /// Invocations a dispatch launches (the grid stride).
+    pub stride: u32,
+    /// [`CutAlgorithm::code`].
+    pub algorithm: u32,
+    /// How many broken springs the list holds.
+    pub capacity: u32,
+    pub _pad0: u32,
+    pub anchor: [f32; 3],
+    /// Edge length.
+    pub length: f32,
+    /// Unit vector along the edge.
+    pub u: [f32; 3],
+    pub width: f32,
+    /// Unit blade direction d.
+    pub d: [f32; 3],
+    /// Travel at the move's start.
+    pub travel_from: f32,
+    pub normal: [f32; 3],
+    /// Travel at the move's end.
+    pub travel_to: f32,
+    /// Query box before growing by the reach.
+    pub box_lo: [f32; 3],
+    /// Start of the swept test's travel range.
+    pub swept_start: f32,
+    pub box_hi: [f32; 3],
+    /// Rounding margin added to the reach ([`BladeMove::rounding_margin`]).
+    pub margin: f32,
+    /// Paper: start of the blade rectangle (travel_to − width).
+    pub paper_start: f32,
+    pub _pad1: u32,
+    pub _pad2: u32,
+    pub _pad3: u32,
+    pub bit_offset: [[i32; 4]; BITS],
 }
 
-fn dims(words: &mut Vec<u32>, lattice: &Lattice) {
+fn bit_offsets(lattice: &Lattice) -> [[i32; 4]; BITS] {
+    std::array::from_fn(|b| {
+        let o = OFFSETS[b];
+        [o[0], o[1], o[2], lattice.index_offset(b) as i32]
+    })
+}
+
+fn dims(lattice: &Lattice) -> [u32; 4] {
     let [nx, ny, nz] = lattice.dims.map(|d| d as u32);
-    words.extend([nx, ny, nz, lattice.len() as u32]);
+    [nx, ny, nz, lattice.len() as u32]
 }
 
-fn bit_offsets(words: &mut Vec<u32>, lattice: &Lattice) {
-    for (b, o) in OFFSETS.iter().enumerate() {
-        let off = lattice.index_offset(b) as i32;
-        words.extend([o[0], o[1], o[2], off].map(|v| v as u32));
+fn xyz(v: Vec3) -> [f32; 3] {
+    v.to_array()
+}
+
+impl StepParams {
+    /// One integration of `params` on `lattice`; `stride` is the number of invocations a
+    /// dispatch launches.
+    pub fn new(lattice: &Lattice, params: &Params, stride: u32) -> Self {
+        let [nx, ny, nz, n] = dims(lattice);
+        let world = &params.world;
+        let inv_mass = 1.0 / params.particle_mass;
+        StepParams {
+            nx,
+            ny,
+            nz,
+            n,
+            stride,
+            integrator: params.solver.integrator.code(),
+            friction_on: u32::from(world.friction > 0.0),
+            _pad0: 0,
+            gravity: xyz(world.gravity),
+            h: params.solver.h(),
+            wind: xyz(world.wind),
+            drag_over_mass: world.drag * inv_mass,
+            room_min: xyz(world.room.min),
+            restitution: world.restitution,
+            room_max: xyz(world.room.max),
+            friction: world.friction,
+            inv_mass,
+            _pad1: 0,
+            _pad2: 0,
+            _pad3: 0,
+            bit_offset: bit_offsets(lattice),
+            bit_spring: std::array::from_fn(|b| {
+                let s = params.material.of_kind(kind_of_bit(b));
+                [s.stiffness, s.damping, lattice.rest_length(b), 0.0]
+            }),
+        }
     }
 }
 
-/// `StepParams` for one integration of `params` on `lattice`; `stride` is the number of
-/// invocations a dispatch launches.
-pub fn step_words(lattice: &Lattice, params: &Params, stride: u32) -> Vec<u32> {
-    let mut w = Vec::with_capacity(STEP_WORDS);
-    dims(&mut w, lattice);
-    let integrator = match params.solver.integrator {
-        Integrator::SymplecticEuler => 0,
-        Integrator::Paper => 1,
-    };
-    let world = &params.world;
-    w.extend([stride, integrator, u32::from(world.friction > 0.0), 0]);
-    let inv_mass = 1.0 / params.particle_mass;
-    vec4f(&mut w, world.gravity, params.solver.h());
-    vec4f(&mut w, world.wind, world.drag * inv_mass);
-    vec4f(&mut w, world.room.min, world.restitution);
-    vec4f(&mut w, world.room.max, world.friction);
-    w.extend([f(inv_mass), 0, 0, 0]);
-    bit_offsets(&mut w, lattice);
-    for b in 0..24 {
-        let s = params.material.of_kind(kind_of_bit(b));
-        w.extend([f(s.stiffness), f(s.damping), f(lattice.rest_length(b)), 0]);
+impl CutParams {
+    /// One blade move; `capacity` is how many broken springs the list holds.
+    pub fn new(
+        lattice: &Lattice,
+        mv: &BladeMove<'_>,
+        algorithm: CutAlgorithm,
+        stride: u32,
+        capacity: u32,
+    ) -> Self {
+        let [nx, ny, nz, n] = dims(lattice);
+        let blade = mv.blade;
+        // The same box and rounding margin as the CPU's bounded cut (cut.rs).
+        let (lo, hi) = mv.query_box(algorithm, 0.0);
+        CutParams {
+            nx,
+            ny,
+            nz,
+            n,
+            stride,
+            algorithm: algorithm.code(),
+            capacity,
+            _pad0: 0,
+            anchor: xyz(blade.anchor()),
+            length: blade.length(),
+            u: xyz(blade.edge_dir()),
+            width: blade.width(),
+            d: xyz(blade.direction()),
+            travel_from: mv.from,
+            normal: xyz(blade.normal()),
+            travel_to: mv.to,
+            box_lo: xyz(lo),
+            swept_start: mv.swept_start(),
+            box_hi: xyz(hi),
+            margin: mv.rounding_margin(),
+            paper_start: mv.to - blade.width(),
+            _pad1: 0,
+            _pad2: 0,
+            _pad3: 0,
+            bit_offset: bit_offsets(lattice),
+        }
     }
-    debug_assert_eq!(w.len(), STEP_WORDS);
-    w
 }
 
-/// `CutParams` for one blade step. `capacity` is how many broken springs the list holds.
-pub fn cut_words(
-    lattice: &Lattice,
-    step: &BladeStep<'_>,
-    algorithm: CutAlgorithm,
-    stride: u32,
-    capacity: u32,
-) -> Vec<u32> {
-    let mut w = Vec::with_capacity(CUT_WORDS);
-    dims(&mut w, lattice);
-    let (alg, brute) = match algorithm {
-        CutAlgorithm::Brute => (0, 1),
-        CutAlgorithm::BoundingVolume => (1, 0),
-        CutAlgorithm::Swept => (2, 0),
-    };
-    w.extend([stride, alg, capacity, brute]);
-    let blade = step.blade;
-    vec4f(&mut w, blade.anchor(), blade.length());
-    vec4f(&mut w, blade.edge_dir(), blade.width());
-    vec4f(&mut w, blade.direction(), step.from);
-    vec4f(&mut w, blade.normal(), step.to);
-    // The same box and rounding margin as the CPU's bounded cut (cut.rs).
-    let (lo, hi) = step.query_box(algorithm, 0.0);
-    let scale = blade.anchor().abs().max_element() + blade.length() + step.to.abs() + 1.0;
-    vec4f(&mut w, lo, step.swept_start());
-    vec4f(&mut w, hi, 1e-6 * scale);
-    w.extend([f(step.to - blade.width()), 0, 0, 0]);
-    bit_offsets(&mut w, lattice);
-    debug_assert_eq!(w.len(), CUT_WORDS);
-    w
+/// A float as a WGSL literal that converts back to exactly this f32 (Rust prints the
+/// shortest decimal that round-trips).
+fn wgsl_f32(v: f32) -> String {
+    format!("{v:e}")
 }
 
-/// Little-endian bytes of words, for `write_buffer`.
-pub fn bytes(words: &[u32]) -> Vec<u8> {
-    words.iter().flat_map(|w| w.to_le_bytes()).collect()
+/// The WGSL constants every kernel module starts with, from their Rust definitions.
+pub fn prelude() -> String {
+    let u = |name: &str, v: u32| format!("const {name}: u32 = {v}u;\n");
+    let f = |name: &str, v: f32| format!("const {name}: f32 = {};\n", wgsl_f32(v));
+    let mut s = String::from("// Generated by uniforms.rs from sectio-core's definitions.\n");
+    s += &u("BITS", BITS as u32);
+    s += &u("WORKGROUP", WORKGROUP);
+    s += &u("MAX_GROUPS", MAX_GROUPS);
+    s += &u("FLAG_PINNED", FLAG_PINNED);
+    for i in Integrator::ALL {
+        let name = i.name().to_uppercase().replace('-', "_");
+        s += &u(&format!("INTEGRATOR_{name}"), i.code());
+    }
+    for a in CutAlgorithm::ALL {
+        let name = a.name().to_uppercase().replace('-', "_");
+        s += &u(&format!("CUT_{name}"), a.code());
+    }
+    s += &f("REACH_GROWTH", REACH_GROWTH);
+    s += &f("REACH_MOVE_FACTOR", REACH_MOVE_FACTOR);
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// (member name, byte offset) of a Rust struct, in declaration order.
+    macro_rules! rust_layout {
+        ($t:ty; $($field:ident),* $(,)?) => {
+            vec![$((stringify!($field).to_string(), std::mem::offset_of!($t, $field))),*]
+        };
+    }
+
+    /// Members (name, offset) and size of the WGSL struct `name` as naga reflects it.
+    fn wgsl_layout(module: &naga::Module, name: &str) -> (Vec<(String, usize)>, usize) {
+        let ty = module
+            .types
+            .iter()
+            .find(|(_, t)| t.name.as_deref() == Some(name))
+            .unwrap_or_else(|| panic!("no struct {name}"))
+            .1;
+        match &ty.inner {
+            naga::TypeInner::Struct { members, span } => (
+                members
+                    .iter()
+                    .map(|m| (m.name.clone().unwrap_or_default(), m.offset as usize))
+                    .collect(),
+                *span as usize,
+            ),
+            other => panic!("{name} is not a struct: {other:?}"),
+        }
+    }
+
+    fn module(file: &str) -> naga::Module {
+        let src = crate::shader_source(file);
+        naga::front::wgsl::parse_str(&src).unwrap_or_else(|e| panic!("{}", e.emit_to_string(&src)))
+    }
+
+    #[test]
+    fn step_params_match_the_wgsl_struct_member_for_member() {
+        let rust = rust_layout!(StepParams; nx, ny, nz, n, stride, integrator, friction_on,
+            _pad0, gravity, h, wind, drag_over_mass, room_min, restitution, room_max, friction,
+            inv_mass, _pad1, _pad2, _pad3, bit_offset, bit_spring);
+        let (wgsl, size) = wgsl_layout(&module("step.wgsl"), "StepParams");
+        assert_eq!(wgsl, rust);
+        assert_eq!(size, std::mem::size_of::<StepParams>());
+    }
+
+    #[test]
+    fn cut_params_match_the_wgsl_struct_member_for_member() {
+        let rust = rust_layout!(CutParams; nx, ny, nz, n, stride, algorithm, capacity, _pad0,
+            anchor, length, u, width, d, travel_from, normal, travel_to, box_lo, swept_start,
+            box_hi, margin, paper_start, _pad1, _pad2, _pad3, bit_offset);
+        let (wgsl, size) = wgsl_layout(&module("cut.wgsl"), "CutParams");
+        assert_eq!(wgsl, rust);
+        assert_eq!(size, std::mem::size_of::<CutParams>());
+    }
+
+    /// The prelude's constants, as naga evaluates them, equal the Rust values.
+    #[test]
+    fn the_wgsl_constants_are_the_cores_values() {
+        let m = module("cut.wgsl");
+        let value = |name: &str| -> naga::Literal {
+            let (_, c) = m
+                .constants
+                .iter()
+                .find(|(_, c)| c.name.as_deref() == Some(name))
+                .unwrap_or_else(|| panic!("no constant {name}"));
+            match m.global_expressions[c.init] {
+                naga::Expression::Literal(l) => l,
+                ref e => panic!("{name} is not a literal: {e:?}"),
+            }
+        };
+        assert_eq!(value("BITS"), naga::Literal::U32(BITS as u32));
+        assert_eq!(value("INTEGRATOR_PAPER"), naga::Literal::U32(Integrator::Paper.code()));
+        assert_eq!(
+            value("INTEGRATOR_SYMPLECTIC_EULER"),
+            naga::Literal::U32(Integrator::SymplecticEuler.code())
+        );
+        for a in CutAlgorithm::ALL {
+            let name = format!("CUT_{}", a.name().to_uppercase().replace('-', "_"));
+            assert_eq!(value(&name), naga::Literal::U32(a.code()), "{name}");
+        }
+        assert_eq!(value("REACH_GROWTH"), naga::Literal::F32(REACH_GROWTH));
+        assert_eq!(value("REACH_MOVE_FACTOR"), naga::Literal::F32(REACH_MOVE_FACTOR));
+    }
 }

@@ -9,7 +9,7 @@ use std::path::PathBuf;
 use glam::Vec3;
 use sectio_core::bench::peer_setup;
 use sectio_core::blade::Blade;
-use sectio_core::cut::{BladeStep, CutAlgorithm};
+use sectio_core::cut::{BladeMove, CutAlgorithm};
 use sectio_core::engine::{CpuEngine, Engine};
 use sectio_core::scene::Scene;
 use sectio_core::sim::Simulation;
@@ -172,7 +172,7 @@ fn cut_masks_and_pieces_are_identical_on_the_paper_experiments() {
                 .with_engine(Box::new(gpu().expect("adapter")))
                 .expect("upload");
             g.cut_algorithm = algorithm;
-            // The stroke starts at t = 0.02 s and takes 90 blade steps of 5 steps each.
+            // The stroke starts at t = 0.02 s and takes 90 blade moves of 5 steps each.
             let mut steps = 0;
             while cpu.stroke_in_progress() || steps < 120 {
                 cpu.step().expect("cpu step");
@@ -195,23 +195,23 @@ fn cut_masks_and_pieces_are_identical_on_the_paper_experiments() {
             assert_eq!(cpu.state.piece, g.state.piece, "{label}: pieces differ");
             assert_eq!(cpu.pieces().len(), 2, "{label}: two pieces");
             eprintln!(
-                "{label}: {} springs cut in {} blade steps, {} pieces, identical",
+                "{label}: {} springs cut in {} blade moves, {} pieces, identical",
                 cpu.totals.springs_cut,
-                cpu.totals.blade_steps,
+                cpu.totals.blade_moves,
                 cpu.pieces().len()
             );
         }
     }
 }
 
-/// One blade step on the same deformed, partly cut state, for each algorithm and several
+/// One blade move on the same deformed, partly cut state, for each algorithm and several
 /// blades: the GPU breaks exactly the springs the CPU breaks, and reports them the same way.
 #[test]
 fn one_blade_step_breaks_the_same_springs() {
     let Some(mut engine) = gpu() else { return };
     let (lattice, params, state) = peer_setup(14, 3);
     // Deform it a little with the physics so the lattice is not regular.
-    let mut cpu = CpuEngine::new(None).expect("threads");
+    let mut cpu = CpuEngine::new(None);
     let mut state = state;
     for _ in 0..20 {
         cpu.step(&lattice, &params, &mut state, &[]).expect("step");
@@ -224,7 +224,7 @@ fn one_blade_step_breaks_the_same_springs() {
             engine.upload(&b).expect("upload");
             let mut bl = *blade;
             let (from, to) = bl.advance(lattice.size().y);
-            let step = BladeStep {
+            let step = BladeMove {
                 blade: &bl,
                 from,
                 to,

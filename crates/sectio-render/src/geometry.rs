@@ -135,18 +135,16 @@ pub fn spring_lines(lattice: &Lattice, masks: &[u32], kinds: [bool; 3]) -> Vec<u
 /// selected, bit 25 under the cursor, bit 26 being dragged.
 pub fn colour_codes(
     pieces: &[u32],
-    flags: &[u8],
+    selected: &[u32],
     hovered: Option<usize>,
     dragged: Option<usize>,
 ) -> Vec<u32> {
-    let mut out: Vec<u32> = pieces
-        .iter()
-        .zip(flags)
-        .map(|(&p, &f)| {
-            let selected = u32::from(f & sectio_core::state::flags::SELECTED != 0);
-            (p & 0x00ff_ffff) | (selected << 24)
-        })
-        .collect();
+    let mut out: Vec<u32> = pieces.iter().map(|&p| p & 0x00ff_ffff).collect();
+    for &i in selected {
+        if let Some(c) = out.get_mut(i as usize) {
+            *c |= 1 << 24;
+        }
+    }
     if let Some(h) = hovered.filter(|&h| h < out.len()) {
         out[h] |= 1 << 25;
     }
@@ -178,7 +176,7 @@ mod tests {
         let before = surface_triangles(&l, &s.alive).len();
         // Cut every spring crossing the plane between ix = 2 and ix = 3.
         for i in 0..l.len() {
-            for b in 0..24 {
+            for b in 0..sectio_core::lattice::BITS {
                 let j = i as isize + l.index_offset(b);
                 if s.alive[i] & (1 << b) == 0 {
                     continue;
@@ -203,12 +201,7 @@ mod tests {
 
     #[test]
     fn colour_codes_carry_piece_selection_and_hover() {
-        let c = colour_codes(
-            &[3, 4],
-            &[0, sectio_core::state::flags::SELECTED],
-            Some(0),
-            None,
-        );
+        let c = colour_codes(&[3, 4], &[1], Some(0), None);
         assert_eq!(c[0], 3 | 1 << 25);
         assert_eq!(c[1], 4 | 1 << 24);
     }

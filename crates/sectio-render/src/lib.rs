@@ -15,15 +15,20 @@
 //! - **The surface and the springs are index lists** ([`geometry`]), rebuilt only when
 //!   springs break; particles need no vertex buffer at all (six vertices per particle
 //!   from the vertex index).
+//! - **One way to draw a simulation**: [`Painter`] (`painter.rs`) builds the frame from
+//!   what a simulation shows; the viewer, the PNG frames and the render benchmark all
+//!   use it.
 
 pub mod camera;
 pub mod geometry;
+pub mod painter;
 pub mod shapes;
 
 use glam::Vec3;
 use sectio_core::Vec3s;
 
 pub use camera::{Camera, Ray};
+pub use painter::{BACKGROUND, Painter, decorations, particle_radius};
 pub use shapes::PlainVertex;
 
 /// The renderer's colour format: sRGB, so PNG bytes and egui's textures agree.

@@ -1,13 +1,13 @@
 //! `sectio bench`: particle-steps per second of the step on n³ lattices with the peers'
-//! model (`../shared/peers`), and with `--cut` the cost of one blade step for each cut
+//! model (`../shared/peers`), and with `--cut` the cost of one blade move for each cut
 //! algorithm, on the CPU or the GPU backend. Timings are medians over repetitions;
 //! compare them only with figures measured in the same run on the same machine (see
 //! `scripts/bench-vs-peers.sh` and `scripts/gpu-check.sh`).
 //!
 //! Both backends are timed through the same [`Engine`] calls. A GPU repetition ends with
 //! [`Engine::finish`] (wait for the device, nothing read back), so it measures the
-//! device's work, as the peers' figures do; a GPU blade step includes reading back the
-//! broken springs, which every blade step does.
+//! device's work, as the peers' figures do; a GPU blade move includes reading back the
+//! broken springs, which every blade move does.
 
 use std::process::ExitCode;
 use std::time::Instant;
@@ -16,7 +16,7 @@ use clap::Args;
 use glam::Vec3;
 use sectio_core::bench::{PEER_STEP, peer_setup};
 use sectio_core::blade::Blade;
-use sectio_core::cut::{BladeStep, CutAlgorithm};
+use sectio_core::cut::{BladeMove, CutAlgorithm};
 use sectio_core::engine::{Backend, Engine};
 use sectio_core::pieces::PieceTracker;
 use sectio_core::{Lattice, State};
@@ -44,7 +44,7 @@ pub struct BenchArgs {
     /// Print one JSON line per measurement instead of text.
     #[arg(long)]
     pub json: bool,
-    /// Measure the blade step of each cut algorithm instead of the physics step.
+    /// Measure the blade move of each cut algorithm instead of the physics step.
     #[arg(long)]
     pub cut: bool,
     /// Measure frames/s of the viewer's renderer drawing offscreen while simulating (one
@@ -78,13 +78,13 @@ struct StepBench {
 #[derive(Serialize)]
 struct CutBench {
     algorithm: &'static str,
-    blade_steps: usize,
+    blade_moves: usize,
     median_ms: f64,
     mean_ms: f64,
     max_ms: f64,
     springs_cut: u64,
     mean_particles_analysed: f64,
-    /// Following the pieces after each blade step (`PieceTracker::after_cut`).
+    /// Following the pieces after each blade move (`PieceTracker::after_cut`).
     pieces_median_ms: f64,
     pieces_max_ms: f64,
     pieces: usize,
@@ -121,8 +121,14 @@ pub fn bench(args: &BenchArgs) -> CliResult {
         }
         return Ok(ExitCode::SUCCESS);
     }
-    let mut engine = sectio_gpu::engine_for(backend, args.threads)?;
-    let on_gpu = engine.describe().starts_with("gpu");
+    // The bench owns its thread pool, as a simulation does, and hands it to the engine.
+    let mut engine: Box<dyn sectio_core::Engine> = match sectio_gpu::engine_for(backend)? {
+        Some(gpu) => Box::new(gpu),
+        None => Box::new(sectio_core::CpuEngine::new(
+            sectio_core::engine::thread_pool(args.threads)?,
+        )),
+    };
+    let on_gpu = engine.backend() == Backend::Gpu;
     let steps = args.steps.unwrap_or(if on_gpu { 200 } else { 15 });
     for &n in &args.size {
         if args.cut {
@@ -221,10 +227,10 @@ fn bench_cut(args: &BenchArgs, n: usize, engine: &mut dyn Engine) -> CliResult {
         let (mut times, mut piece_times) = (Vec::new(), Vec::new());
         let (mut cut_total, mut analysed) = (0u64, 0u64);
         while blade.travel() < total {
-            let ds = blade.step();
+            let ds = blade.ds();
             let t = Instant::now();
             let (from, to) = blade.advance(ds);
-            let step = BladeStep {
+            let step = BladeMove {
                 blade: &blade,
                 from,
                 to,
@@ -239,7 +245,7 @@ fn bench_cut(args: &BenchArgs, n: usize, engine: &mut dyn Engine) -> CliResult {
         }
         results.push(CutBench {
             algorithm: alg.name(),
-            blade_steps: times.len(),
+            blade_moves: times.len(),
             median_ms: median(&times),
             mean_ms: times.iter().sum::<f64>() / times.len() as f64,
             max_ms: times.iter().copied().fold(0.0, f64::max),
@@ -272,7 +278,7 @@ fn bench_cut(args: &BenchArgs, n: usize, engine: &mut dyn Engine) -> CliResult {
         println!("{}", serde_json::to_string(&r)?);
     } else {
         println!(
-            "cut   {}³ = {} particles on {}, one blade step (median / mean / max):",
+            "cut   {}³ = {} particles on {}, one blade move (median / mean / max):",
             r.n, r.particles, r.engine
         );
         for a in &r.algorithms {
@@ -283,7 +289,7 @@ fn bench_cut(args: &BenchArgs, n: usize, engine: &mut dyn Engine) -> CliResult {
                 a.mean_ms,
                 a.max_ms,
                 a.springs_cut,
-                a.blade_steps,
+                a.blade_moves,
                 a.mean_particles_analysed,
                 100.0 * a.mean_particles_analysed / r.particles as f64
             );
@@ -318,10 +324,10 @@ struct RenderBench {
 /// GPU backend the engine and the renderer share the device and the frame is drawn from
 /// the engine's buffer; with the CPU backend the positions are uploaded every frame.
 fn bench_render(args: &BenchArgs, n: usize, size: [u32; 2], backend: Backend) -> CliResult {
-    use sectio_render::geometry::{Cached, colour_codes};
-    use sectio_render::{Camera, Frame, Layers, Positions, Renderer, shapes};
+    use sectio_render::{Camera, Layers, Painter, Positions};
     let (device, queue, info) = sectio_render::offscreen_device_and_adapter()?;
-    let engine = sectio_gpu::engine_on_device(backend, &device, &queue, info, args.threads)?;
+    let engine = sectio_gpu::engine_on_device(backend, &device, &queue, info)?;
+    let feed = engine.as_ref().map(sectio_gpu::GpuEngine::position_feed);
     let (lattice, params, state) = peer_setup(n, 0);
     let mut sim = sectio_core::sim::Simulation::new(
         lattice.clone(),
@@ -330,43 +336,20 @@ fn bench_render(args: &BenchArgs, n: usize, size: [u32; 2], backend: Backend) ->
         Vec::new(),
         Vec::new(),
         CutAlgorithm::Swept,
-        None,
-    )?
-    .with_engine(engine)?;
-    let mut renderer = Renderer::new(&device, &queue);
-    let mut geometry = Cached::default();
-    let layers = Layers::default();
-    geometry.update(&lattice, &sim.state.alive, 0, layers.springs);
+        args.threads,
+    )?;
+    sectio_gpu::install_engine(&mut sim, engine)?;
+    let mut painter = Painter::new(&device, &queue);
     let camera = Camera::framing_lattice(&lattice);
-    let (opaque, lines) = shapes::room(&params.world.room);
-    let codes = colour_codes(&sim.state.piece, &sim.state.flags, None, None);
     let mut frame = |sim: &mut sectio_core::sim::Simulation| -> CliResult {
         sim.step()?;
-        let gpu = sim
-            .engine()
-            .as_any()
-            .downcast_ref::<sectio_gpu::GpuEngine>()
-            .and_then(sectio_gpu::GpuEngine::positions_now);
+        let gpu = feed.as_ref().and_then(sectio_gpu::PositionFeed::current);
         let positions = match &gpu {
             Some(b) => Positions::Device(b),
             None => Positions::Cpu(&sim.state.pos),
         };
-        renderer.render(&Frame {
-            camera: &camera,
-            size,
-            positions,
-            particles: lattice.len(),
-            codes: &codes,
-            surface: &geometry.surface,
-            springs: &geometry.springs,
-            geometry_version: geometry.version,
-            layers,
-            particle_radius: crate::pictures::particle_radius(&lattice),
-            opaque: &opaque,
-            translucent: &[],
-            lines: &lines,
-            background: crate::pictures::BACKGROUND,
-        });
+        let scene = crate::pictures::scene_of(sim, positions);
+        painter.draw(scene, &camera, size, Layers::default());
         sim.engine_finish()?;
         device
             .poll(wgpu::PollType::wait_indefinitely())

@@ -123,9 +123,7 @@ fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
         Some(name) => parse_backend(name)?,
     };
     let mut sim = scene.simulation(args.threads)?;
-    if let Some(adapter) = sectio_gpu::select(backend)? {
-        sim = sim.with_engine(Box::new(sectio_gpu::GpuEngine::new(&adapter)?))?;
-    }
+    sectio_gpu::install_engine(&mut sim, sectio_gpu::engine_for(backend)?)?;
     eprintln!("sectio: {} on {}", scene.name, sim.engine_description());
     if let Some(name) = &args.cut {
         sim.cut_algorithm = CutAlgorithm::from_name(name).ok_or_else(|| {
@@ -279,7 +277,7 @@ pub fn info(path: &Path) -> CliResult {
     println!("scene        {}", scene.name);
     println!(
         "box          L = {} m, h = {} m, l = {} m, step p = {} m",
-        size.x, size.y, size.z, l.step
+        size.x, size.y, size.z, l.spacing
     );
     println!(
         "particles    N = {} × {} × {} = {}",
@@ -297,9 +295,9 @@ pub fn info(path: &Path) -> CliResult {
     );
     println!(
         "rest length  structural {:.6} m, shear {:.6} m, bend {:.6} m",
-        l.step,
-        l.step * 2f32.sqrt(),
-        2.0 * l.step
+        l.spacing,
+        l.spacing * 2f32.sqrt(),
+        2.0 * l.spacing
     );
     println!(
         "mass         {:.6} kg per particle, {:.4} kg in all",
@@ -355,7 +353,7 @@ pub fn info(path: &Path) -> CliResult {
             bl.b().to_array(),
             bl.direction().to_array(),
             bl.width(),
-            bl.step()
+            bl.ds()
         );
     }
     Ok(ExitCode::SUCCESS)

@@ -1,4 +1,4 @@
-// One blade step on the GPU: the same three algorithms and predicates as cut.rs.
+// One blade move on the GPU: the same three algorithms and predicates as cut.rs.
 //
 // - `prefilter` (bounding volume and swept): every particle inside the query box grown by
 //   the reach, and no farther from the plane than the reach, is appended to `candidates`.
@@ -12,27 +12,46 @@
 //   (particle, bit) to `broken`. Brute force runs it over every particle, the others over
 //   the candidates.
 
+// The constants in capitals (BITS, WORKGROUP, MAX_GROUPS, CUT_*, REACH_*) come from the
+// prelude that uniforms.rs writes from sectio-core's definitions.
+
+// The same members, in the same order, as `CutParams` in uniforms.rs (a test compares
+// the two layouts through naga).
 struct CutParams {
-    // nx, ny, nz, n
-    dims: vec4<u32>,
-    // invocations per dispatch (grid stride), algorithm (0 brute, 1 bounding volume,
-    // 2 swept), capacity of `broken` in springs, brute force (1) or candidates (0)
-    mode: vec4<u32>,
-    // anchor.xyz, edge length
-    anchor_len: vec4<f32>,
-    // u.xyz (along the edge), width
-    u_width: vec4<f32>,
-    // d.xyz (blade direction), travel at the step's start
-    d_from: vec4<f32>,
-    // n.xyz (plane normal), travel at the step's end
-    n_to: vec4<f32>,
-    // query box before growing by the reach; lo.w: start of the swept range,
-    // hi.w: rounding margin added to the reach
-    box_lo: vec4<f32>,
-    box_hi: vec4<f32>,
-    // paper: start of the blade rectangle (to − width), unused ×3
-    paper: vec4<f32>,
-    bit_offset: array<vec4<i32>, 24>,
+    nx: u32,
+    ny: u32,
+    nz: u32,
+    n: u32,
+    // invocations per dispatch (grid stride)
+    stride: u32,
+    algorithm: u32,
+    // capacity of `broken` in springs
+    capacity: u32,
+    _pad0: u32,
+    anchor: vec3<f32>,
+    // edge length
+    length: f32,
+    // along the edge
+    u: vec3<f32>,
+    width: f32,
+    // blade direction
+    d: vec3<f32>,
+    travel_from: f32,
+    // plane normal
+    normal: vec3<f32>,
+    travel_to: f32,
+    // query box before growing by the reach; start of the swept range
+    box_lo: vec3<f32>,
+    swept_start: f32,
+    box_hi: vec3<f32>,
+    // rounding margin added to the reach
+    margin: f32,
+    // paper: start of the blade rectangle (travel_to − width)
+    paper_start: f32,
+    _pad1: u32,
+    _pad2: u32,
+    _pad3: u32,
+    bit_offset: array<vec4<i32>, BITS>,
 }
 
 @group(0) @binding(0) var<uniform> C: CutParams;
@@ -58,10 +77,10 @@ fn load_pos(i: u32, n: u32) -> vec3<f32> {
 // Coordinates in the blade's frame, measured from the anchor: along the edge, along −d
 // (the travel axis) and along n (signed distance to the plane).
 fn frame(p: vec3<f32>) -> vec3<f32> {
-    let r = p - C.anchor_len.xyz;
-    let u = C.u_width.xyz;
-    let d = C.d_from.xyz;
-    let nn = C.n_to.xyz;
+    let r = p - C.anchor;
+    let u = C.u;
+    let d = C.d;
+    let nn = C.normal;
     return vec3<f32>(
         r.x * u.x + r.y * u.y + r.z * u.z,
         -(r.x * d.x + r.y * d.y + r.z * d.z),
@@ -74,7 +93,7 @@ fn opposite(si: f32, sj: f32) -> bool {
 }
 
 fn analysed(f: vec3<f32>) -> bool {
-    return f.x >= 0.0 && f.x <= C.anchor_len.w && f.y <= C.n_to.w && f.y >= C.paper.x;
+    return f.x >= 0.0 && f.x <= C.length && f.y <= C.travel_to && f.y >= C.paper_start;
 }
 
 fn paper_cuts(fi: vec3<f32>, fj: vec3<f32>) -> bool {
@@ -88,32 +107,33 @@ fn swept_cuts(lo: vec3<f32>, hi: vec3<f32>) -> bool {
     }
     let t = lo.z / (lo.z - hi.z);
     let x = lo + (hi - lo) * t;
-    return x.x >= 0.0 && x.x <= C.anchor_len.w && x.y >= C.box_lo.w && x.y < C.n_to.w;
+    return x.x >= 0.0 && x.x <= C.length && x.y >= C.swept_start && x.y < C.travel_to;
 }
 
 fn reach() -> f32 {
-    let r = bitcast<f32>(stats[0]) + 2.0 * sqrt(bitcast<f32>(stats[1]));
-    return r * (1.0 + 1e-4) + C.box_hi.w;
+    // reach_bound and padded_reach of cut.rs
+    let r = bitcast<f32>(stats[0]) + REACH_MOVE_FACTOR * sqrt(bitcast<f32>(stats[1]));
+    return r * (1.0 + REACH_GROWTH) + C.margin;
 }
 
-@compute @workgroup_size(256)
+@compute @workgroup_size(WORKGROUP)
 fn prefilter(
     @builtin(global_invocation_id) gid: vec3<u32>,
     @builtin(local_invocation_index) local: u32,
 ) {
-    let n = C.dims.w;
+    let n = C.n;
     let r = reach();
-    let lo = C.box_lo.xyz - vec3<f32>(r);
-    let hi = C.box_hi.xyz + vec3<f32>(r);
+    let lo = C.box_lo - vec3<f32>(r);
+    let hi = C.box_hi + vec3<f32>(r);
     // The grid-stride loop runs the same number of rounds in every invocation of a
     // workgroup, so the barriers stay in uniform control flow.
-    let rounds = (n + C.mode.x - 1u) / C.mode.x;
+    let rounds = (n + C.stride - 1u) / C.stride;
     for (var round = 0u; round < rounds; round++) {
         if local == 0u {
             atomicStore(&wg_count, 0u);
         }
         workgroupBarrier();
-        let i = gid.x + round * C.mode.x;
+        let i = gid.x + round * C.stride;
         var slot = 0xffffffffu;
         if i < n {
             let p = load_pos(i, n);
@@ -137,20 +157,20 @@ fn prefilter(
 @compute @workgroup_size(1)
 fn prepare() {
     let count = atomicLoad(&candidates[0]);
-    indirect[0] = min((count + 255u) / 256u, 65535u);
+    indirect[0] = min((count + WORKGROUP - 1u) / WORKGROUP, MAX_GROUPS);
     indirect[1] = 1u;
     indirect[2] = 1u;
 }
 
-@compute @workgroup_size(256)
+@compute @workgroup_size(WORKGROUP)
 fn cut_springs(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let n = C.dims.w;
-    let brute = C.mode.w != 0u;
+    let n = C.n;
+    let brute = C.algorithm == CUT_BRUTE;
     var count = n;
     if !brute {
         count = atomicLoad(&candidates[0]);
     }
-    let stride = select(256u * min((count + 255u) / 256u, 65535u), C.mode.x, brute);
+    let stride = select(WORKGROUP * min((count + WORKGROUP - 1u) / WORKGROUP, MAX_GROUPS), C.stride, brute);
     for (var k = gid.x; k < count; k += stride) {
         var i = k;
         if !brute {
@@ -166,7 +186,7 @@ fn cut_springs(@builtin(global_invocation_id) gid: vec3<u32>) {
             let j = u32(i32(i) + C.bit_offset[b].w);
             let fj = frame(load_pos(j, n));
             var cuts: bool;
-            if C.mode.y == 2u {
+            if C.algorithm == CUT_SWEPT {
                 if i < j {
                     cuts = swept_cuts(fi, fj);
                 } else {
@@ -179,7 +199,7 @@ fn cut_springs(@builtin(global_invocation_id) gid: vec3<u32>) {
                 keep = keep & ~(1u << b);
                 if i < j {
                     let s = atomicAdd(&broken[0], 1u);
-                    if s < C.mode.z {
+                    if s < C.capacity {
                         atomicStore(&broken[2u + 2u * s], i);
                         atomicStore(&broken[3u + 2u * s], b);
                     }

@@ -1,45 +1,65 @@
 // One integration of the lattice, one invocation per particle (the paper's OpenCL work
-// item): gather the particle's alive springs, add gravity, air drag and its external
-// force, integrate (symplectic Euler or the paper's scheme), keep pinned particles in
-// place, then put it back inside the room with restitution and Coulomb friction.
+// item), in the stages of step.rs (`Stage::ORDER`):
+// 1. forces: gather the particle's alive springs, add gravity, air drag and its external
+//    force (`forces`);
+// 2. integrate: symplectic Euler or the paper's scheme; pinned particles keep their place
+//    (`integrate_particle`);
+// 3. constraints and contacts: kernels of their own, recorded between `integrate_free`
+//    and `collide` (none yet);
+// 4. collisions: back inside the room with restitution and Coulomb friction
+//    (`collide_walls`).
+// `integrate` runs 1, 2 and 4 fused in one dispatch (the fast path); `integrate_free`
+// then `collide` run them split, with the same result, so that a stage fits between.
 // The same formulas, in the same order per particle, as the CPU stepper (step.rs); only
-// the order the 24 spring terms are summed in differs.
+// the order the spring terms are summed in differs.
 //
 // Positions and velocities are struct-of-arrays in one buffer each: x at [i], y at
 // [n + i], z at [2n + i]. They are read from the front buffers and written to the back
 // ones (Jacobi style); the host swaps them after each integration.
 
+// The constants in capitals (BITS, WORKGROUP, INTEGRATOR_*, FLAG_PINNED) come from the
+// prelude that uniforms.rs writes from sectio-core's definitions.
+
+// The same members, in the same order, as `StepParams` in uniforms.rs (a test compares
+// the two layouts through naga).
 struct StepParams {
-    // nx, ny, nz, n
-    dims: vec4<u32>,
-    // invocations per dispatch row (grid stride), integrator (0 symplectic Euler,
-    // 1 paper), friction on (1) or off (0), unused
-    mode: vec4<u32>,
-    // gravity.xyz, h (one integration [s])
-    gravity_h: vec4<f32>,
-    // wind.xyz, drag / mass
-    wind_drag: vec4<f32>,
-    // room min.xyz, restitution
-    room_min: vec4<f32>,
-    // room max.xyz, friction coefficient
-    room_max: vec4<f32>,
-    // 1 / mass, unused ×3
-    inv_mass: vec4<f32>,
+    nx: u32,
+    ny: u32,
+    nz: u32,
+    n: u32,
+    // invocations per dispatch (grid stride)
+    stride: u32,
+    integrator: u32,
+    friction_on: u32,
+    _pad0: u32,
+    gravity: vec3<f32>,
+    // one integration [s]
+    h: f32,
+    wind: vec3<f32>,
+    drag_over_mass: f32,
+    room_min: vec3<f32>,
+    restitution: f32,
+    room_max: vec3<f32>,
+    friction: f32,
+    inv_mass: f32,
+    _pad1: u32,
+    _pad2: u32,
+    _pad3: u32,
     // per bit: offset dx, dy, dz and the index offset
-    bit_offset: array<vec4<i32>, 24>,
+    bit_offset: array<vec4<i32>, BITS>,
     // per bit: stiffness, damping, rest length, unused
-    bit_spring: array<vec4<f32>, 24>,
+    bit_spring: array<vec4<f32>, BITS>,
 }
 
 @group(0) @binding(0) var<uniform> P: StepParams;
 @group(0) @binding(1) var<storage, read> pos_in: array<f32>;
 @group(0) @binding(2) var<storage, read> vel_in: array<f32>;
 @group(0) @binding(3) var<storage, read> alive: array<u32>;
-// bit 0: pinned; bits 8..31: 1 + the particle's slot in `forces`, or 0 for none
+// bit 0 (FLAG_PINNED): pinned; bits 8..31: 1 + the particle's slot in `forces`, or 0 for none
 @group(0) @binding(4) var<storage, read> flags: array<u32>;
 // Two vec4 per slot: (constant force.xyz, Σ stiffness), (Σ stiffness·target.xyz,
 // Σ damping); the force is F + Σk·t − Σk·x − Σc·v, evaluated every integration.
-@group(0) @binding(5) var<storage, read> forces: array<vec4<f32>>;
+@group(0) @binding(5) var<storage, read> forces_in: array<vec4<f32>>;
 @group(0) @binding(6) var<storage, read_write> pos_out: array<f32>;
 @group(0) @binding(7) var<storage, read_write> vel_out: array<f32>;
 // [0] bits of the longest alive spring, [1] bits of the largest squared move (both since
@@ -50,7 +70,6 @@ var<workgroup> wg_longest: atomic<u32>;
 var<workgroup> wg_moved: atomic<u32>;
 var<workgroup> wg_bad: atomic<u32>;
 
-const WORKGROUP: u32 = 256u;
 const EXPONENT: u32 = 0x7f800000u;
 
 fn load_pos(i: u32, n: u32) -> vec3<f32> {
@@ -104,91 +123,113 @@ fn spring_force(i: u32, n: u32, x: vec3<f32>, v: vec3<f32>) -> vec4<f32> {
     return vec4<f32>(f, longest);
 }
 
-@compute @workgroup_size(256)
-fn integrate(
-    @builtin(global_invocation_id) gid: vec3<u32>,
-    @builtin(local_invocation_index) local: u32,
-) {
+struct Moved {
+    x: vec3<f32>,
+    v: vec3<f32>,
+}
+
+// Stage 1 for particle i at (x, v): the force on it and its longest alive spring.
+fn forces(i: u32, n: u32, x: vec3<f32>, v: vec3<f32>) -> vec4<f32> {
+    let sf = spring_force(i, n, x, v);
+    var f = sf.xyz;
+    let slot = flags[i] >> 8u;
+    if slot != 0u {
+        let a = forces_in[2u * (slot - 1u)];
+        let b = forces_in[2u * (slot - 1u) + 1u];
+        f += a.xyz + (b.xyz - a.w * x) - b.w * v;
+    }
+    return vec4<f32>(f, sf.w);
+}
+
+// Stage 2: the integrator; a pinned particle stays where it is, at rest.
+fn integrate_particle(i: u32, x: vec3<f32>, v: vec3<f32>, f: vec3<f32>) -> Moved {
+    let h = P.h;
+    let a = f * P.inv_mass + P.gravity - P.drag_over_mass * (v - P.wind);
+    var out: Moved;
+    if P.integrator == INTEGRATOR_SYMPLECTIC_EULER {
+        out.v = v + a * h;
+        out.x = x + out.v * h;
+    } else {
+        out.x = x + v * h + a * (0.5 * h * h);
+        out.v = v + a * h;
+    }
+    if (flags[i] & FLAG_PINNED) != 0u {
+        out.x = x;
+        out.v = vec3<f32>(0.0);
+    }
+    return out;
+}
+
+// Stage 4: clamp into the room, reflect the normal velocity, then friction from the
+// bounce's normal impulse.
+fn collide_walls(m: Moved) -> Moved {
+    let lo = P.room_min;
+    let hi = P.room_max;
+    let e = P.restitution;
+    let mu = P.friction;
+    var x1 = m.x;
+    var v1 = m.v;
+    var impulse = vec3<f32>(0.0);
+    for (var k = 0u; k < 3u; k++) {
+        let p = x1[k];
+        let hit = (p < lo[k] && v1[k] < 0.0) || (p > hi[k] && v1[k] > 0.0);
+        x1[k] = min(max(p, lo[k]), hi[k]);
+        if hit {
+            impulse[k] = (1.0 + e) * abs(v1[k]);
+            v1[k] = -e * v1[k];
+        }
+    }
+    if P.friction_on != 0u {
+        let kx = friction_keep(mu, impulse.x, v1.y, v1.z);
+        v1.y *= kx;
+        v1.z *= kx;
+        let ky = friction_keep(mu, impulse.y, v1.x, v1.z);
+        v1.x *= ky;
+        v1.z *= ky;
+        let kz = friction_keep(mu, impulse.z, v1.x, v1.y);
+        v1.x *= kz;
+        v1.y *= kz;
+    }
+    return Moved(x1, v1);
+}
+
+fn store(i: u32, n: u32, m: Moved) {
+    pos_out[i] = m.x.x;
+    pos_out[n + i] = m.x.y;
+    pos_out[2u * n + i] = m.x.z;
+    vel_out[i] = m.v.x;
+    vel_out[n + i] = m.v.y;
+    vel_out[2u * n + i] = m.v.z;
+}
+
+fn load_out(i: u32, n: u32) -> Moved {
+    return Moved(
+        vec3<f32>(pos_out[i], pos_out[n + i], pos_out[2u * n + i]),
+        vec3<f32>(vel_out[i], vel_out[n + i], vel_out[2u * n + i]),
+    );
+}
+
+// Bits of the squared move from x to the new position, and whether anything is non-finite.
+fn moved_bits(x: vec3<f32>, m: Moved) -> vec2<u32> {
+    let dx = m.x - x;
+    let moved2 = dx.x * dx.x + dx.y * dx.y + dx.z * dx.z;
+    let bad = non_finite(moved2) || non_finite(m.v.x) || non_finite(m.v.y) || non_finite(m.v.z);
+    return vec2<u32>(bitcast<u32>(moved2), select(0u, 1u, bad));
+}
+
+fn begin_stats(local: u32) {
     if local == 0u {
         atomicStore(&wg_longest, 0u);
         atomicStore(&wg_moved, 0u);
         atomicStore(&wg_bad, 0u);
     }
     workgroupBarrier();
-    let n = P.dims.w;
-    let h = P.gravity_h.w;
-    let lo = P.room_min.xyz;
-    let hi = P.room_max.xyz;
-    let e = P.room_min.w;
-    let mu = P.room_max.w;
-    var longest_bits = 0u;
-    var moved_bits = 0u;
-    var bad = 0u;
-    for (var i = gid.x; i < n; i += P.mode.x) {
-        let x = load_pos(i, n);
-        let v = load_vel(i, n);
-        let sf = spring_force(i, n, x, v);
-        var f = sf.xyz;
-        let fl = flags[i];
-        let slot = fl >> 8u;
-        if slot != 0u {
-            let a = forces[2u * (slot - 1u)];
-            let b = forces[2u * (slot - 1u) + 1u];
-            f += a.xyz + (b.xyz - a.w * x) - b.w * v;
-        }
-        let a = f * P.inv_mass.x + P.gravity_h.xyz - P.wind_drag.w * (v - P.wind_drag.xyz);
-        var x1: vec3<f32>;
-        var v1: vec3<f32>;
-        if P.mode.y == 0u {
-            v1 = v + a * h;
-            x1 = x + v1 * h;
-        } else {
-            x1 = x + v * h + a * (0.5 * h * h);
-            v1 = v + a * h;
-        }
-        if (fl & 1u) != 0u {
-            x1 = x;
-            v1 = vec3<f32>(0.0);
-        }
-        // Walls: clamp, reflect the normal velocity, remember the impulse for friction.
-        var impulse = vec3<f32>(0.0);
-        for (var k = 0u; k < 3u; k++) {
-            let p = x1[k];
-            let hit = (p < lo[k] && v1[k] < 0.0) || (p > hi[k] && v1[k] > 0.0);
-            x1[k] = min(max(p, lo[k]), hi[k]);
-            if hit {
-                impulse[k] = (1.0 + e) * abs(v1[k]);
-                v1[k] = -e * v1[k];
-            }
-        }
-        if P.mode.z != 0u {
-            let kx = friction_keep(mu, impulse.x, v1.y, v1.z);
-            v1.y *= kx;
-            v1.z *= kx;
-            let ky = friction_keep(mu, impulse.y, v1.x, v1.z);
-            v1.x *= ky;
-            v1.z *= ky;
-            let kz = friction_keep(mu, impulse.z, v1.x, v1.y);
-            v1.x *= kz;
-            v1.y *= kz;
-        }
-        pos_out[i] = x1.x;
-        pos_out[n + i] = x1.y;
-        pos_out[2u * n + i] = x1.z;
-        vel_out[i] = v1.x;
-        vel_out[n + i] = v1.y;
-        vel_out[2u * n + i] = v1.z;
-        let dx = x1 - x;
-        let moved2 = dx.x * dx.x + dx.y * dx.y + dx.z * dx.z;
-        longest_bits = max(longest_bits, bitcast<u32>(sf.w));
-        moved_bits = max(moved_bits, bitcast<u32>(moved2));
-        if non_finite(moved2) || non_finite(v1.x) || non_finite(v1.y) || non_finite(v1.z) {
-            bad = 1u;
-        }
-    }
-    // One global atomic per workgroup, not per particle.
+}
+
+// One global atomic per workgroup, not per particle.
+fn end_stats(local: u32, longest_bits: u32, moved: u32, bad: u32) {
     atomicMax(&wg_longest, longest_bits);
-    atomicMax(&wg_moved, moved_bits);
+    atomicMax(&wg_moved, moved);
     atomicOr(&wg_bad, bad);
     workgroupBarrier();
     if local == 0u {
@@ -199,4 +240,68 @@ fn integrate(
             atomicOr(&stats[2], b);
         }
     }
+}
+
+// Stages 1, 2 and 4 fused: the fast path.
+@compute @workgroup_size(WORKGROUP)
+fn integrate(
+    @builtin(global_invocation_id) gid: vec3<u32>,
+    @builtin(local_invocation_index) local: u32,
+) {
+    begin_stats(local);
+    let n = P.n;
+    var longest_bits = 0u;
+    var moved = 0u;
+    var bad = 0u;
+    for (var i = gid.x; i < n; i += P.stride) {
+        let x = load_pos(i, n);
+        let v = load_vel(i, n);
+        let f = forces(i, n, x, v);
+        let m = collide_walls(integrate_particle(i, x, v, f.xyz));
+        store(i, n, m);
+        let mb = moved_bits(x, m);
+        longest_bits = max(longest_bits, bitcast<u32>(f.w));
+        moved = max(moved, mb.x);
+        bad |= mb.y;
+    }
+    end_stats(local, longest_bits, moved, bad);
+}
+
+// Stages 1 and 2 only; `collide` finishes the integration.
+@compute @workgroup_size(WORKGROUP)
+fn integrate_free(
+    @builtin(global_invocation_id) gid: vec3<u32>,
+    @builtin(local_invocation_index) local: u32,
+) {
+    begin_stats(local);
+    let n = P.n;
+    var longest_bits = 0u;
+    for (var i = gid.x; i < n; i += P.stride) {
+        let x = load_pos(i, n);
+        let v = load_vel(i, n);
+        let f = forces(i, n, x, v);
+        store(i, n, integrate_particle(i, x, v, f.xyz));
+        longest_bits = max(longest_bits, bitcast<u32>(f.w));
+    }
+    end_stats(local, longest_bits, 0u, 0u);
+}
+
+// Stage 4 on the back buffers in place, and the move and finiteness statistics.
+@compute @workgroup_size(WORKGROUP)
+fn collide(
+    @builtin(global_invocation_id) gid: vec3<u32>,
+    @builtin(local_invocation_index) local: u32,
+) {
+    begin_stats(local);
+    let n = P.n;
+    var moved = 0u;
+    var bad = 0u;
+    for (var i = gid.x; i < n; i += P.stride) {
+        let m = collide_walls(load_out(i, n));
+        store(i, n, m);
+        let mb = moved_bits(load_pos(i, n), m);
+        moved = max(moved, mb.x);
+        bad |= mb.y;
+    }
+    end_stats(local, 0u, moved, bad);
 }

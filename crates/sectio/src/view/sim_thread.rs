@@ -1,7 +1,8 @@
 //! The simulation on a thread of its own, so that it runs at its own rate whatever the
 //! frame rate: it keeps simulated time in step with the wall clock (times a speed factor)
 //! while it can, and runs flat out when it cannot. The viewer locks it briefly each frame
-//! to read what it draws and to hand over what the user did.
+//! to read what it draws and to hand over what the user did. Continuous cuts are strokes
+//! of the simulation (`Simulation::start_stroke`), as scripted ones are.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -9,27 +10,6 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use sectio_core::sim::Simulation;
-
-/// A blade moving by itself, one Δs every `every` steps.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Continuous {
-    pub blade: usize,
-    /// True: cutting (along −d); false: backing off (along +d).
-    pub forward: bool,
-    pub every: u32,
-    wait: u32,
-}
-
-impl Continuous {
-    pub fn new(blade: usize, forward: bool, every: u32) -> Self {
-        Continuous {
-            blade,
-            forward,
-            every: every.max(1),
-            wait: 0,
-        }
-    }
-}
 
 /// What the viewer and the thread share.
 pub struct Shared {
@@ -39,7 +19,6 @@ pub struct Shared {
     pub step_once: u32,
     /// Simulated seconds per wall-clock second.
     pub speed: f64,
-    pub continuous: Option<Continuous>,
     /// Measured over the last second.
     pub steps_per_s: f64,
     /// Simulated time per wall time over the last second.
@@ -67,7 +46,6 @@ impl SimThread {
             running: true,
             step_once: 0,
             speed: 1.0,
-            continuous: None,
             steps_per_s: 0.0,
             realtime: 0.0,
             error: None,
@@ -108,61 +86,9 @@ impl Drop for SimThread {
     }
 }
 
-/// One simulation step, with the continuous blade.
+/// One simulation step; the viewer's strokes (continuous cuts) are the simulation's own.
 fn step(s: &mut Shared) -> Result<(), String> {
-    s.sim.step().map_err(|e| e.to_string())?;
-    if let Some(c) = s.continuous.as_mut() {
-        if c.wait > 0 {
-            c.wait -= 1;
-        } else {
-            c.wait = c.every - 1;
-            let (blade, forward) = (c.blade, c.forward);
-            let ds = match s.sim.blades.get(blade) {
-                Some(b) => b.blade.step(),
-                None => {
-                    s.continuous = None;
-                    return Ok(());
-                }
-            };
-            let d = if forward { ds } else { -ds };
-            s.sim.move_blade(blade, d).map_err(|e| e.to_string())?;
-            if forward && passed_through(&s.sim, blade) {
-                s.continuous = None;
-            }
-        }
-    }
-    Ok(())
-}
-
-/// Whether the blade's back edge is past every particle (a cut is over): the corners of
-/// the particles' bounds all lie behind it along the cutting direction.
-fn passed_through(sim: &Simulation, blade: usize) -> bool {
-    let Some(b) = sim.blades.get(blade).map(|b| b.blade) else {
-        return true;
-    };
-    // The CPU step keeps row bounds; with the GPU engine the mirror's positions are the
-    // last ones read back (the viewer reads them every few frames).
-    let on_cpu = sim.engine().as_any().is::<sectio_core::CpuEngine>();
-    let rows = &sim.state.row_bounds;
-    let bounds = if on_cpu && !rows.is_empty() {
-        rows.iter()
-            .map(|r| (r.min, r.max))
-            .reduce(|(lo, hi), (a, b)| (lo.min(a), hi.max(b)))
-    } else {
-        sim.state.pos.bounds()
-    };
-    let Some((lo, hi)) = bounds else {
-        return true;
-    };
-    let back = b.travel() - b.width();
-    (0..8).all(|k| {
-        let c = glam::Vec3::new(
-            if k & 1 == 0 { lo.x } else { hi.x },
-            if k & 2 == 0 { lo.y } else { hi.y },
-            if k & 4 == 0 { lo.z } else { hi.z },
-        );
-        b.frame(c).y < back
-    })
+    s.sim.step().map_err(|e| e.to_string())
 }
 
 fn run(shared: &Mutex<Shared>, stop: &AtomicBool) {

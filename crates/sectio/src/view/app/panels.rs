@@ -8,7 +8,7 @@ use sectio_core::lattice::SpringKind;
 use sectio_core::{Integrator, MaterialPreset, Params, Vec3s};
 use sectio_render::Camera;
 
-use super::{Tool, View3, ViewerApp, engine_for};
+use super::{Tool, View3, ViewerApp, gpu_engine_for};
 use crate::view::tools::{self, BladeDraft};
 
 impl ViewerApp {
@@ -179,7 +179,7 @@ impl ViewerApp {
                         }
                     });
                 let b = self.snap.blades[self.active_blade].blade;
-                let mut ds = b.step();
+                let mut ds = b.ds();
                 let range = tools::step_range(b.width());
                 if ui
                     .add(
@@ -191,7 +191,7 @@ impl ViewerApp {
                 {
                     let blade = self.active_blade;
                     let ds = tools::clamp_step(ds, b.width());
-                    if let Err(e) = self.with_sim(|s| s.sim.set_blade_step(blade, ds)) {
+                    if let Err(e) = self.with_sim(|s| s.sim.set_blade_ds(blade, ds)) {
                         self.say(e.to_string());
                     }
                 }
@@ -209,9 +209,9 @@ impl ViewerApp {
                     }
                 });
                 ui.horizontal(|ui| {
-                    let c = self.snap.continuous;
-                    let cutting = c.is_some_and(|c| c.forward);
-                    let backing = c.is_some_and(|c| !c.forward);
+                    let c = self.snap.stroke_of(self.active_blade);
+                    let cutting = c.is_some_and(|c| c.cutting);
+                    let backing = c.is_some_and(|c| !c.cutting);
                     if ui
                         .selectable_label(cutting, "Cut continuously (C)")
                         .clicked()
@@ -273,14 +273,14 @@ impl ViewerApp {
                 );
             }
             ui.add(
-                egui::Slider::new(&mut self.edit_step, 0.002..=0.1)
+                egui::Slider::new(&mut self.edit_spacing, 0.002..=0.1)
                     .logarithmic(true)
                     .text("step p [m]"),
             );
             let n: f64 = self
                 .edit_size
                 .iter()
-                .map(|s| f64::from((s / self.edit_step).round() + 1.0))
+                .map(|s| f64::from((s / self.edit_spacing).round() + 1.0))
                 .product();
             ui.label(format!("≈ {n:.0} particles"));
             if n > 4e6 {
@@ -315,7 +315,7 @@ impl ViewerApp {
                     if ui.button(name).clicked()
                         && let Some(preset) = MaterialPreset::from_name(name)
                     {
-                        p.material = preset.material(self.scene.lattice.step, p.particle_mass);
+                        p.material = preset.material(self.scene.lattice.spacing, p.particle_mass);
                         changed = true;
                     }
                 }
@@ -429,13 +429,18 @@ impl ViewerApp {
     }
 
     fn switch_backend(&mut self, backend: Backend) {
-        let engine = match engine_for(backend, &self.render_state, self.opts.threads) {
+        let engine = match gpu_engine_for(backend, &self.render_state) {
             Ok(e) => e,
             Err(e) => return self.say(format!("backend {}: {e}", backend.name())),
         };
+        let feed = engine.as_ref().map(sectio_gpu::GpuEngine::position_feed);
         let result = {
             let mut s = self.thread.lock();
-            let result = s.sim.set_engine(engine).map_err(|e| e.to_string());
+            let result = match engine {
+                Some(e) => s.sim.set_engine(Box::new(e)),
+                None => s.sim.use_cpu(),
+            }
+            .map_err(|e| e.to_string());
             if result.is_ok() {
                 s.error = None;
                 s.generation += 1;
@@ -444,6 +449,7 @@ impl ViewerApp {
         };
         match result {
             Ok(()) => {
+                self.feed = feed;
                 self.engine_changed();
                 self.backend = backend;
                 self.snap.pos = Vec3s::default();

@@ -1,0 +1,268 @@
+//! What the user does in the 3D view and with the keys: select, grab and pull, draw a
+//! blade with three clicks, re-aim it, move it one Δs or continuously.
+
+use egui::{Key, Pos2};
+use glam::{Vec2, Vec3};
+use sectio_core::sim::{NamedBlade, Stroke};
+use sectio_render::particle_radius;
+
+use super::records::PickRecord;
+use super::{Tool, View3, ViewerApp};
+use crate::view::tools::{self, BladeDraft, DraftStep};
+
+/// Particles being pulled: the one under the cursor and its neighbours within the grab
+/// radius, each toward the cursor point plus its offset from the first, so a drag moves
+/// a patch of the body rather than tearing one particle out of it.
+#[derive(Clone, Debug)]
+pub struct Drag {
+    pub particle: usize,
+    pub members: Vec<(usize, Vec3)>,
+    /// Where the pull points to now.
+    pub target: Vec3,
+    pub started_at: Vec3,
+}
+
+impl ViewerApp {
+    // ----- the 3D view --------------------------------------------------------------
+
+    pub(super) fn keys(&mut self, ctx: &egui::Context) {
+        if ctx.egui_wants_keyboard_input() {
+            return;
+        }
+        let pressed = |k: Key| ctx.input(|i| i.key_pressed(k));
+        if pressed(Key::Space) {
+            self.with_sim(|s| s.running = !s.running);
+        }
+        if pressed(Key::N) {
+            self.with_sim(|s| s.step_once += 1);
+        }
+        if pressed(Key::R) {
+            let scene = self.scene.clone();
+            self.replace_sim(scene, true);
+            self.say("reset");
+        }
+        if pressed(Key::B) {
+            self.start_blade_tool();
+        }
+        if pressed(Key::D) {
+            self.tool = Tool::Aim;
+            self.say("re-aim: click the new D");
+        }
+        if pressed(Key::Escape) {
+            self.tool = Tool::Select;
+            self.draft = BladeDraft::default();
+            let blade = self.active_blade;
+            self.with_sim(|s| s.sim.stop_stroke(blade));
+        }
+        if pressed(Key::Enter) {
+            self.move_active_blade(true);
+        }
+        if pressed(Key::Backspace) {
+            self.move_active_blade(false);
+        }
+        if pressed(Key::C) {
+            self.set_continuous(true);
+        }
+        if pressed(Key::V) {
+            self.set_continuous(false);
+        }
+        if pressed(Key::H) {
+            self.settings.hints = !self.settings.hints;
+        }
+        let layers = &mut self.settings.layers;
+        if pressed(Key::P) {
+            layers.particles = !layers.particles;
+        }
+        if pressed(Key::F) {
+            layers.surface = !layers.surface;
+        }
+        if pressed(Key::S) {
+            let on = !layers.springs.iter().any(|&k| k);
+            layers.springs = [on; 3];
+        }
+        if pressed(Key::Home) {
+            self.frame_object();
+        }
+        for (key, view) in [
+            (Key::Num1, View3::Front),
+            (Key::Num2, View3::Side),
+            (Key::Num3, View3::Top),
+            (Key::Num0, View3::Corner),
+        ] {
+            if pressed(key) {
+                self.set_view(view);
+            }
+        }
+        if pressed(Key::Tab) && !self.snap.blades.is_empty() {
+            self.active_blade = (self.active_blade + 1) % self.snap.blades.len();
+        }
+    }
+
+    pub(super) fn click(&mut self, p: Pos2) {
+        let ray = self.ray_at(p);
+        let radius = self.radius();
+        match self.tool {
+            Tool::Select => {
+                if let Some((i, _)) = tools::pick(&ray, &self.snap.pos, radius) {
+                    let selected = self.toggle_selection(i);
+                    let px = tools::view_pixel(
+                        Vec2::new(p.x, p.y),
+                        Vec2::new(self.view_rect.min.x, self.view_rect.min.y),
+                    );
+                    self.picks.push(PickRecord {
+                        pixel: px.to_array(),
+                        view_size: [self.view_rect.width(), self.view_rect.height()],
+                        particle: i,
+                        position: self.snap.pos.get(i).to_array(),
+                        selected,
+                        camera: self.camera,
+                    });
+                    self.say(format!(
+                        "particle {i} {}",
+                        if selected { "selected" } else { "deselected" }
+                    ));
+                }
+            }
+            Tool::Blade => {
+                let Some(point) = self.point_at(&ray) else {
+                    return;
+                };
+                let (w, ds) = (self.blade_width(), self.blade_ds());
+                match self.draft.click(point, w, ds) {
+                    Ok(DraftStep::Point(which)) => {
+                        let next = self.draft.next();
+                        self.say(format!("{which} set; now click {next}"));
+                    }
+                    Ok(DraftStep::Done(blade)) => {
+                        self.tool = Tool::Select;
+                        self.add_blade(blade);
+                    }
+                    Err(e) => self.say(e.to_string()),
+                }
+            }
+            Tool::Aim => {
+                let Some(point) = self.point_at(&ray) else {
+                    return;
+                };
+                let blade = self.active_blade;
+                match self.with_sim(|s| s.sim.aim_blade(blade, point)) {
+                    Ok(()) => {
+                        self.tool = Tool::Select;
+                        self.say("re-aimed");
+                    }
+                    Err(e) => self.say(e.to_string()),
+                }
+            }
+        }
+    }
+
+    /// Select or deselect particle `i`; returns whether it is selected now. The selection
+    /// is the viewer's: the simulation (and the GPU) never hear of it.
+    fn toggle_selection(&mut self, i: usize) -> bool {
+        if i >= self.snap.pos.len() {
+            return false;
+        }
+        if self.selection.remove(&i) {
+            return false;
+        }
+        self.selection.insert(i);
+        true
+    }
+
+    pub(super) fn ray_at(&self, window: Pos2) -> sectio_render::Ray {
+        let size = Vec2::new(self.view_rect.width(), self.view_rect.height());
+        let px = tools::view_pixel(
+            Vec2::new(window.x, window.y),
+            Vec2::new(self.view_rect.min.x, self.view_rect.min.y),
+        );
+        self.camera.ray(px, size)
+    }
+
+    /// Where a click of the blade tools points: the hit on the object, else the working
+    /// plane a quarter step past its centre (see `tools::point_under_cursor`).
+    pub(super) fn point_at(&self, ray: &sectio_render::Ray) -> Option<Vec3> {
+        let step = self.scene.lattice.spacing;
+        tools::point_under_cursor(&self.camera, ray, &self.snap.pos, self.radius(), step / 4.0)
+    }
+
+    pub(super) fn radius(&self) -> f32 {
+        particle_radius(&self.scene.lattice)
+    }
+
+    pub(super) fn blade_width(&self) -> f32 {
+        self.snap
+            .blades
+            .get(self.active_blade)
+            .map_or(2.0 * self.scene.lattice.spacing, |b| b.blade.width())
+    }
+
+    pub(super) fn blade_ds(&self) -> f32 {
+        self.snap
+            .blades
+            .get(self.active_blade)
+            .map_or(self.scene.lattice.spacing / 2.0, |b| b.blade.ds())
+    }
+
+    pub(super) fn add_blade(&mut self, blade: sectio_core::blade::Blade) {
+        let index = self.with_sim(|s| {
+            let n = s.sim.blades.len();
+            s.sim.blades.push(NamedBlade {
+                name: format!("blade {}", n + 1),
+                blade,
+            });
+            n
+        });
+        self.active_blade = index;
+        self.say(format!(
+            "blade {} ready: Enter cuts one step, C cuts continuously",
+            index + 1
+        ));
+    }
+
+    pub(super) fn move_active_blade(&mut self, forward: bool) {
+        let blade = self.active_blade;
+        let result = self.with_sim(|s| {
+            let ds = s.sim.blades.get(blade).map(|b| b.blade.ds());
+            match ds {
+                Some(ds) => s
+                    .sim
+                    .move_blade(blade, if forward { ds } else { -ds })
+                    .map(|r| r.springs_cut),
+                None => Ok(0),
+            }
+        });
+        match result {
+            Ok(n) if forward => self.say(format!("cut {n} springs")),
+            Ok(_) => {}
+            Err(e) => self.say(e.to_string()),
+        }
+    }
+
+    /// Start the active blade cutting until it is through (`forward`) or backing off until
+    /// stopped; the same key again stops it.
+    pub(super) fn set_continuous(&mut self, forward: bool) {
+        let (blade, every) = (self.active_blade, self.settings.continuous_every);
+        let on = self.with_sim(|s| {
+            if blade >= s.sim.blades.len() {
+                return None;
+            }
+            let same = s.sim.stroke(blade).is_some_and(|c| c.cutting == forward);
+            if same {
+                s.sim.stop_stroke(blade);
+                return Some(false);
+            }
+            let stroke = if forward {
+                Stroke::cut_through(blade)
+            } else {
+                Stroke::retract_until_stopped(blade)
+            };
+            Some(s.sim.start_stroke(stroke.every(every)).is_ok())
+        });
+        match on {
+            None => self.say("no blade yet: press B and click A, B, D"),
+            Some(true) if forward => self.say("cutting continuously (C stops)"),
+            Some(true) => self.say("backing off continuously (V stops)"),
+            Some(false) => self.say("stopped"),
+        }
+    }
+}

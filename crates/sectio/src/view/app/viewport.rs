@@ -1,0 +1,252 @@
+//! The 3D view: the camera under the mouse, drawing the simulation through
+//! `sectio_render::Painter` into a texture egui shows, and the status and hints over it.
+
+use egui::{Color32, PointerButton, Pos2, Rect, Sense};
+use glam::Vec2;
+use sectio_render::painter::{self, Marks};
+use sectio_render::{PlainVertex, Positions, shapes};
+
+use super::interaction::Drag;
+use super::records::DragRecord;
+use super::{Tool, ViewerApp};
+use crate::view::tools;
+
+impl ViewerApp {
+    pub(super) fn view(&mut self, ui: &mut egui::Ui) {
+        let (rect, response) = ui.allocate_exact_size(ui.available_size(), Sense::click_and_drag());
+        self.view_rect = rect;
+        let size = Vec2::new(rect.width(), rect.height());
+        let radius = self.radius();
+        // The point under the cursor: hover marker, blade preview.
+        self.hovered = None;
+        self.cursor_point = None;
+        if let Some(p) = response.hover_pos() {
+            let ray = self.ray_at(p);
+            if let Some((i, hit)) = tools::pick(&ray, &self.snap.pos, radius) {
+                self.hovered = Some(i);
+                self.cursor_point = Some(hit);
+            } else {
+                self.cursor_point = self.point_at(&ray);
+            }
+        }
+        if response.clicked()
+            && let Some(p) = response.interact_pointer_pos()
+        {
+            self.click(p);
+        }
+        if response.drag_started_by(PointerButton::Primary) && self.tool == Tool::Select {
+            let origin = ui.input(|i| i.pointer.press_origin()).unwrap_or(Pos2::ZERO);
+            let ray = self.ray_at(origin);
+            if let Some((i, hit)) = tools::pick(&ray, &self.snap.pos, radius) {
+                let reach = 1.5 * self.scene.lattice.spacing;
+                let members = tools::grab_patch(&self.snap.pos, i, reach)
+                    .into_iter()
+                    .map(|j| (j, self.snap.pos.get(j) - self.snap.pos.get(i)))
+                    .collect();
+                self.drag = Some(Drag {
+                    particle: i,
+                    members,
+                    target: hit,
+                    started_at: self.snap.pos.get(i),
+                });
+            }
+        }
+        let shift = ui.input(|i| i.modifiers.shift);
+        if response.dragged() {
+            let d = response.drag_delta();
+            let delta = Vec2::new(d.x, d.y);
+            if let Some(drag) = self.drag.clone() {
+                if let Some(p) = response.interact_pointer_pos() {
+                    let ray = self.ray_at(p);
+                    if let Some(t) = tools::drag_target(&self.camera, &ray, drag.target)
+                        && let Some(d) = self.drag.as_mut()
+                    {
+                        d.target = t;
+                    }
+                }
+            } else if response.dragged_by(PointerButton::Secondary)
+                || response.dragged_by(PointerButton::Middle)
+                || shift
+            {
+                self.camera.pan(delta, size);
+            } else {
+                self.camera.orbit(delta, size);
+            }
+        }
+        if response.drag_stopped()
+            && let Some(d) = self.drag.take()
+        {
+            let end = self.snap.pos.get(d.particle);
+            self.drags.push(DragRecord {
+                particle: d.particle,
+                start: d.started_at.to_array(),
+                end: end.to_array(),
+                camera: self.camera,
+            });
+        }
+        if response.hovered() {
+            let scroll = ui.input(|i| i.smooth_scroll_delta.y);
+            let zoom = ui.input(|i| i.zoom_delta());
+            if scroll != 0.0 {
+                self.camera.zoom((scroll / 200.0).exp());
+            }
+            if zoom != 1.0 {
+                self.camera.zoom(zoom);
+            }
+        }
+        self.paint(ui, rect);
+        self.overlay(ui, rect);
+    }
+
+    /// What the tools add to this frame: the blade draft and the markers, as translucent
+    /// triangles and lines.
+    fn tool_preview(&self) -> (Vec<PlainVertex>, Vec<PlainVertex>) {
+        let (mut translucent, mut lines) = (Vec::new(), Vec::new());
+        let spacing = self.scene.lattice.spacing;
+        if self.tool == Tool::Blade {
+            let cursor = self.cursor_point;
+            let preview = [0.4, 1.0, 0.6, 1.0];
+            match (self.draft.a, self.draft.b, cursor) {
+                (Some(a), None, Some(c)) => lines.extend(shapes::segment(a, c, preview)),
+                (Some(_), Some(_), Some(c)) => {
+                    if let Some(b) = self.draft.preview(c, self.blade_width(), self.blade_ds()) {
+                        let (t, l) = shapes::blade(&b, [0.4, 1.0, 0.6], true);
+                        translucent.extend(t);
+                        lines.extend(l);
+                    }
+                }
+                _ => {}
+            }
+            for p in [self.draft.a, self.draft.b].into_iter().flatten() {
+                lines.extend(shapes::marker(p, spacing, preview));
+            }
+        }
+        if let Some(c) = self.cursor_point.filter(|_| self.tool != Tool::Select) {
+            lines.extend(shapes::marker(c, spacing * 0.7, [1.0, 1.0, 1.0, 0.9]));
+        }
+        if let Some(d) = &self.drag {
+            let p = self.snap.pos.get(d.particle);
+            lines.extend(shapes::segment(p, d.target, [1.0, 0.5, 0.2, 1.0]));
+            lines.extend(shapes::marker(d.target, spacing * 0.5, [1.0, 0.5, 0.2, 1.0]));
+        }
+        (translucent, lines)
+    }
+
+    fn paint(&mut self, ui: &mut egui::Ui, rect: Rect) {
+        let ppp = ui.ctx().pixels_per_point();
+        let size = [
+            (rect.width() * ppp).round().max(1.0) as u32,
+            (rect.height() * ppp).round().max(1.0) as u32,
+        ];
+        let n = self.scene.lattice.len();
+        if self.snap.alive.len() != n || self.snap.pos.len() != n {
+            return;
+        }
+        let room = self
+            .snap
+            .params
+            .map_or(self.scene.params.world.room, |p| p.world.room);
+        let (translucent, lines) = self.tool_preview();
+        let selected: Vec<u32> = self.selection.iter().map(|&i| i as u32).collect();
+        let positions = match &self.snap.device_positions {
+            Some(b) => Positions::Device(b),
+            None => Positions::Cpu(&self.snap.pos),
+        };
+        let scene = painter::Scene {
+            lattice: &self.scene.lattice,
+            alive: &self.snap.alive,
+            topology: self.snap.topology.wrapping_add(self.snap.generation << 40),
+            pieces: &self.snap.piece,
+            positions,
+            room: &room,
+            blades: &self.snap.blades,
+            highlight: Some(self.active_blade),
+            marks: Marks {
+                selected: &selected,
+                hovered: self.hovered,
+                dragged: self.drag.as_ref().map(|d| d.particle),
+            },
+            translucent,
+            lines,
+        };
+        self.painter
+            .draw(scene, &self.camera, size, self.settings.layers);
+        let Some(view) = self.painter.renderer.colour_view() else {
+            return;
+        };
+        let rs = &self.render_state;
+        let mut r = rs.renderer.write();
+        let id = match self.texture {
+            Some(id) => {
+                r.update_egui_texture_from_wgpu_texture(
+                    &rs.device,
+                    view,
+                    wgpu::FilterMode::Linear,
+                    id,
+                );
+                id
+            }
+            None => {
+                let id = r.register_native_texture(&rs.device, view, wgpu::FilterMode::Linear);
+                self.texture = Some(id);
+                id
+            }
+        };
+        drop(r);
+        ui.painter().image(
+            id,
+            rect,
+            Rect::from_min_max(Pos2::ZERO, Pos2::new(1.0, 1.0)),
+            Color32::WHITE,
+        );
+    }
+
+    fn overlay(&self, ui: &egui::Ui, rect: Rect) {
+        let painter = ui.painter_at(rect);
+        let font = egui::FontId::proportional(14.0);
+        let status = match self.tool {
+            Tool::Select => match &self.drag {
+                Some(d) => format!(
+                    "pulling particle {} and {} around it",
+                    d.particle,
+                    d.members.len() - 1
+                ),
+                None => "select / drag".to_string(),
+            },
+            Tool::Blade => format!("new blade: click {}", self.draft.next()),
+            Tool::Aim => "re-aim: click the new D".to_string(),
+        };
+        painter.text(
+            rect.left_top() + egui::vec2(10.0, 8.0),
+            egui::Align2::LEFT_TOP,
+            status,
+            font.clone(),
+            Color32::from_rgb(230, 235, 245),
+        );
+        if let Some((m, at)) = &self.message
+            && at.elapsed().as_secs_f32() < 4.0
+        {
+            painter.text(
+                rect.center_top() + egui::vec2(0.0, 8.0),
+                egui::Align2::CENTER_TOP,
+                m,
+                font.clone(),
+                Color32::from_rgb(255, 220, 120),
+            );
+        }
+        if self.settings.hints {
+            let hints = "left drag: orbit · on a particle: pull it · click: select\n\
+                         right drag / shift drag: pan · wheel: zoom · Home: frame · 1 2 3 0: front, side, top, corner\n\
+                         B: new blade (A, B, D) · D: re-aim · Enter / Backspace: cut / back one Δs\n\
+                         C / V: cut / back off continuously · Tab: next blade · Esc: cancel\n\
+                         P / F / S: particles / surface / springs · Space: pause · N: one step · R: reset · H: hide these hints";
+            painter.text(
+                rect.left_bottom() + egui::vec2(10.0, -10.0),
+                egui::Align2::LEFT_BOTTOM,
+                hints,
+                egui::FontId::proportional(13.0),
+                Color32::from_rgb(170, 180, 195),
+            );
+        }
+    }
+}
