@@ -67,7 +67,7 @@ pub fn peer_params(n: usize) -> Params {
         solver: Solver {
             integrator: Integrator::SymplecticEuler,
             dt: PEER_DT,
-            substeps: 1,
+            integrations: 1,
         },
     }
 }

@@ -72,13 +72,7 @@ fn finite(field: &'static str, v: Vec3) -> Result<Vec3, BladeError> {
 
 impl Blade {
     /// Build a blade from A, B, D, width w and advance Δs (SPEC §3).
-    pub fn new(
-        a: Vec3,
-        b: Vec3,
-        d_point: Vec3,
-        width: f32,
-        ds: f32,
-    ) -> Result<Blade, BladeError> {
+    pub fn new(a: Vec3, b: Vec3, d_point: Vec3, width: f32, ds: f32) -> Result<Blade, BladeError> {
         let (a, b, dp) = (finite("A", a)?, finite("B", b)?, finite("D", d_point)?);
         if !(width.is_finite() && width > 0.0) {
             return Err(BladeError::Width(width));

@@ -108,7 +108,7 @@ pub trait Engine: Send {
         state.pos.bounds()
     }
 
-    /// Advance by one step of `params.solver.dt` (all substeps). `state.time` and
+    /// Advance by one step of `params.solver.dt` (all its integrations). `state.time` and
     /// `state.steps` advance; on the CPU everything else does too.
     fn step(
         &mut self,

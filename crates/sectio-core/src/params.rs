@@ -205,8 +205,10 @@ pub struct Solver {
     /// One simulation step [s], in (0, 0.1]. Default 2e-4. Blade moves and scripted
     /// actions happen once per step.
     pub dt: f32,
-    /// Integrations per step, each of dt/substeps, in [1, 1000]. Default 1.
-    pub substeps: u32,
+    /// Integrations per simulation step, each of dt/integrations, in [1, 1000]. Default 1.
+    /// Scenes call them `substeps`; the code says *integration* so that "step" means only
+    /// a simulation step.
+    pub integrations: u32,
 }
 
 impl Default for Solver {
@@ -214,7 +216,7 @@ impl Default for Solver {
         Solver {
             integrator: Integrator::SymplecticEuler,
             dt: 2e-4,
-            substeps: 1,
+            integrations: 1,
         }
     }
 }
@@ -222,7 +224,7 @@ impl Default for Solver {
 impl Solver {
     /// Length of one integration [s].
     pub fn h(&self) -> f32 {
-        self.dt / self.substeps as f32
+        self.dt / self.integrations as f32
     }
 }
 
@@ -242,7 +244,7 @@ pub struct StabilityEstimate {
     /// Upper bound of the highest angular frequency of the lattice [rad/s]
     /// (Gershgorin: ω²_max ≤ 2·Σk/m over one particle's 24 springs).
     pub omega_max: f32,
-    /// Largest integration step h = dt/substeps that the estimate calls stable [s].
+    /// Largest integration length h = dt/integrations that the estimate calls stable [s].
     pub max_h: f32,
 }
 

@@ -25,7 +25,7 @@ use glam::{DMat3, DVec3};
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::lattice::Lattice;
+use crate::lattice::{BITS, Lattice};
 use crate::state::State;
 
 /// Component roots (lowest particle index of each component) for every particle.
@@ -41,7 +41,7 @@ pub fn component_roots(lattice: &Lattice, alive: &[u32]) -> Vec<u32> {
     const EVEN_BITS: u32 = 0x0055_5555;
     let n = lattice.len();
     let nz = lattice.row_len();
-    let offsets: [isize; 24] = std::array::from_fn(|b| lattice.index_offset(b));
+    let offsets: [isize; BITS] = std::array::from_fn(|b| lattice.index_offset(b));
     let mut head: Vec<u32> = Vec::with_capacity(n);
     for i in 0..n {
         let h = if i % nz != 0 && alive[i] & MINUS_Z != 0 {
@@ -61,7 +61,7 @@ pub fn component_roots(lattice: &Lattice, alive: &[u32]) -> Vec<u32> {
         x
     }
     for row in 0..lattice.rows() {
-        let mut last = [(u32::MAX, u32::MAX); 24];
+        let mut last = [(u32::MAX, u32::MAX); BITS];
         for i in row * nz..(row + 1) * nz {
             let mut bits = alive[i] & EVEN_BITS & !PLUS_Z;
             while bits != 0 {
@@ -585,7 +585,7 @@ mod tests {
         assert_eq!(tracker.count(), 1);
         // Cut every spring crossing between ix = 1 and ix = 2 (structural, shear and bend).
         for i in 0..lattice.len() {
-            for b in 0..24 {
+            for b in 0..BITS {
                 if let Some(j) = lattice.neighbour(i, b) {
                     let (a, c) = (lattice.coords(i)[0], lattice.coords(j)[0]);
                     if a.min(c) <= 1 && a.max(c) >= 2 {
@@ -632,7 +632,7 @@ mod component_tests {
         loop {
             let mut changed = false;
             for i in 0..n {
-                for b in 0..24 {
+                for b in 0..BITS {
                     if alive[i] & (1 << b) != 0 {
                         let j = (i as isize + lattice.index_offset(b)) as usize;
                         let m = label[i].min(label[j]);
@@ -659,7 +659,7 @@ mod component_tests {
             let cuts = (rng.next_u64() % 900) as usize;
             for _ in 0..cuts {
                 let i = (rng.next_u64() % lattice.len() as u64) as usize;
-                let b = (rng.next_u64() % 24) as usize;
+                let b = (rng.next_u64() % BITS as u64) as usize;
                 if let Some(j) = lattice.neighbour(i, b) {
                     state.alive[i] &= !(1 << b);
                     state.alive[j] &= !(1 << (b ^ 1));
@@ -701,7 +701,7 @@ mod incremental_tests {
                 let mut broken = Vec::new();
                 for _ in 0..(rng.next_u64() % 60) {
                     let i = (rng.next_u64() % lattice.len() as u64) as usize;
-                    let b = (rng.next_u64() % 24) as usize;
+                    let b = (rng.next_u64() % BITS as u64) as usize;
                     if let Some(j) = lattice.neighbour(i, b)
                         && state.alive[i] & (1 << b) != 0
                     {

@@ -125,7 +125,11 @@ impl FieldRange {
         } else {
             self.min
         };
-        let v = if v.is_nan() { lo } else { v.clamp(lo, self.max) };
+        let v = if v.is_nan() {
+            lo
+        } else {
+            v.clamp(lo, self.max)
+        };
         if self.integer { v.round() } else { v }
     }
 }
@@ -141,10 +145,9 @@ pub const OBJECT_SIZE: FieldRange = FieldRange::real("object.size", 0.0, false, 
 pub const OBJECT_MASS: FieldRange = FieldRange::real("object.mass", 0.0, true, f64::INFINITY)
     .unit("kg")
     .doc("total mass (or give object.density)");
-pub const OBJECT_DENSITY: FieldRange =
-    FieldRange::real("object.density", 0.0, true, f64::INFINITY)
-        .unit("kg/m³")
-        .doc("default 1000");
+pub const OBJECT_DENSITY: FieldRange = FieldRange::real("object.density", 0.0, true, f64::INFINITY)
+    .unit("kg/m³")
+    .doc("default 1000");
 pub const MATERIAL_YOUNGS_MODULUS: FieldRange =
     FieldRange::real("material.youngs_modulus", 0.0, false, 1e12)
         .unit("Pa")
@@ -157,10 +160,9 @@ pub const SPRING_STIFFNESS: FieldRange =
         .unit("N/m")
         .typical(0.0, 1e5)
         .doc("kind: structural, shear or bend");
-pub const SPRING_DAMPING: FieldRange =
-    FieldRange::real("material.[kind].damping", 0.0, false, 1e9)
-        .unit("N·s/m")
-        .typical(0.0, 100.0);
+pub const SPRING_DAMPING: FieldRange = FieldRange::real("material.[kind].damping", 0.0, false, 1e9)
+    .unit("N·s/m")
+    .typical(0.0, 100.0);
 pub const WORLD_DRAG: FieldRange = FieldRange::real("world.drag", 0.0, false, 1e6)
     .unit("N·s/m")
     .typical(0.0, 1.0)
@@ -182,15 +184,14 @@ pub const SOLVER_THREADS: FieldRange = FieldRange::int("solver.threads", 1.0, 10
 pub const OUTPUT_DURATION: FieldRange = FieldRange::real("output.duration", 0.0, true, 1e6)
     .unit("s")
     .doc("simulated time of `sectio run` (`--duration`)");
-pub const OUTPUT_STEPS: FieldRange = FieldRange::int("output.steps", 1.0, 1e15)
-    .doc("steps of `sectio run` (`--steps`)");
+pub const OUTPUT_STEPS: FieldRange =
+    FieldRange::int("output.steps", 1.0, 1e15).doc("steps of `sectio run` (`--steps`)");
 pub const OUTPUT_FRAMES_EVERY: FieldRange = FieldRange::int("output.frames_every", 1.0, 1e15)
     .doc("steps between written frames (`--frames-every`)");
 pub const BLADE_WIDTH: FieldRange = FieldRange::real("blades[i].width", 0.0, true, f64::INFINITY)
     .unit("m")
     .doc("default 2p; Δs (`step`) must lie in (0, width)");
-pub const ACTION_AT: FieldRange =
-    FieldRange::real("actions[i].at", 0.0, false, 1e9).unit("s");
+pub const ACTION_AT: FieldRange = FieldRange::real("actions[i].at", 0.0, false, 1e9).unit("s");
 pub const ACTION_DISTANCE: FieldRange =
     FieldRange::real("actions[i].cut / retract", 0.0, true, 1e6).unit("m");
 pub const ACTION_EVERY: FieldRange = FieldRange::int("actions[i].every", 1.0, 1e6)

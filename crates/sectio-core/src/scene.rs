@@ -256,7 +256,6 @@ impl Ctx<'_> {
     fn vec3_or(&self, field: &str, v: Option<[f64; 3]>, default: Vec3) -> Result<Vec3, SceneError> {
         v.map_or(Ok(default), |v| self.vec3(field, v))
     }
-
 }
 
 /// Line and column (1-based) of a dotted field path like `blades[1].width` or
@@ -499,7 +498,11 @@ impl Scene {
                 .int_within_opt("output.steps", out.steps, &ranges::OUTPUT_STEPS)?
                 .map(|v| v as u64),
             frames_every: ctx
-                .int_within_opt("output.frames_every", out.frames_every, &ranges::OUTPUT_FRAMES_EVERY)?
+                .int_within_opt(
+                    "output.frames_every",
+                    out.frames_every,
+                    &ranges::OUTPUT_FRAMES_EVERY,
+                )?
                 .map(|v| v as u64),
         };
         Ok(Scene {
@@ -612,7 +615,11 @@ fn material(
             ));
         }
         (None, Some(e)) => {
-            let e = ctx.within("material.youngs_modulus", e, &ranges::MATERIAL_YOUNGS_MODULUS)?;
+            let e = ctx.within(
+                "material.youngs_modulus",
+                e,
+                &ranges::MATERIAL_YOUNGS_MODULUS,
+            )?;
             let z = ctx.within(
                 "material.damping_ratio",
                 m.damping_ratio.unwrap_or(0.05),
@@ -653,12 +660,18 @@ fn material(
             _ => &mut mat.bend,
         };
         if let Some(k) = raw.stiffness {
-            target.stiffness =
-                ctx.within(&format!("material.{kind}.stiffness"), k, &ranges::SPRING_STIFFNESS)? as f32;
+            target.stiffness = ctx.within(
+                &format!("material.{kind}.stiffness"),
+                k,
+                &ranges::SPRING_STIFFNESS,
+            )? as f32;
         }
         if let Some(c) = raw.damping {
-            target.damping =
-                ctx.within(&format!("material.{kind}.damping"), c, &ranges::SPRING_DAMPING)? as f32;
+            target.damping = ctx.within(
+                &format!("material.{kind}.damping"),
+                c,
+                &ranges::SPRING_DAMPING,
+            )? as f32;
         }
     }
     Ok((mat, preset))
@@ -681,9 +694,9 @@ fn solver(s: &RawSolver, ctx: &Ctx<'_>) -> Result<Solver, SceneError> {
     Ok(Solver {
         integrator,
         dt: ctx.within_or("solver.dt", s.dt, d.dt, &ranges::SOLVER_DT)?,
-        substeps: ctx
+        integrations: ctx
             .int_within_opt("solver.substeps", s.substeps, &ranges::SOLVER_SUBSTEPS)?
-            .map_or(d.substeps, |v| v as u32),
+            .map_or(d.integrations, |v| v as u32),
     })
 }
 
@@ -798,7 +811,11 @@ fn blades(
             }
         };
         let p = f64::from(lattice.spacing);
-        let width = ctx.within(&f("width"), rb.width.unwrap_or(2.0 * p), &ranges::BLADE_WIDTH)?;
+        let width = ctx.within(
+            &f("width"),
+            rb.width.unwrap_or(2.0 * p),
+            &ranges::BLADE_WIDTH,
+        )?;
         let step = ctx.finite(&f("step"), rb.step.unwrap_or(0.25 * p))?;
         let blade = Blade::new(a, b, d, width as f32, step as f32).map_err(|e| {
             let field = match e {

@@ -4,7 +4,7 @@
 //! # One step, in order
 //!
 //! 1. physics on the engine (`Stepper::step` on the CPU: the stages of
-//!    [`crate::step::Stage::ORDER`], `substeps` times);
+//!    [`crate::step::Stage::ORDER`], `solver.integrations` times);
 //! 2. scripted actions whose time has come (start a stroke, reposition, re-aim, change Δs);
 //! 3. strokes in progress advance their blade by one Δs every `every` steps and cut;
 //! 4. pieces are recomputed if a spring broke.

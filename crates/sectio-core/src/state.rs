@@ -8,7 +8,7 @@
 
 use glam::Vec3;
 
-use crate::lattice::Lattice;
+use crate::lattice::{BITS, Lattice};
 
 /// Three component arrays of the same length.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -151,7 +151,7 @@ impl State {
         let mut reach = 0.0f32;
         for i in 0..self.len() {
             let m = self.alive[i];
-            for b in 0..24 {
+            for b in 0..BITS {
                 if m & (1 << b) != 0 {
                     let j = (i as isize + lattice.index_offset(b)) as usize;
                     reach = reach.max(self.pos.get(i).distance(self.pos.get(j)));

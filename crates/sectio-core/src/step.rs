@@ -1,6 +1,6 @@
 //! The physics step on the CPU, parallel over rows of particles with rayon.
 //!
-//! # Stages, in order (one *integration*; a step is `substeps` of them)
+//! # Stages, in order (one *integration*; a step is `solver.integrations` of them (the scene key `substeps`))
 //!
 //! [`Stage::ORDER`] is the one list both engines follow; the same names label the GPU's
 //! passes.
@@ -182,7 +182,9 @@ pub struct Stepper {
 
 impl std::fmt::Debug for Stepper {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let names = |v: &[Box<dyn PositionStage>]| v.iter().map(|s| s.name().to_owned()).collect::<Vec<_>>();
+        let names = |v: &[Box<dyn PositionStage>]| {
+            v.iter().map(|s| s.name().to_owned()).collect::<Vec<_>>()
+        };
         f.debug_struct("Stepper")
             .field("particles", &self.next_pos.len())
             .field("constraints", &names(&self.constraints))
@@ -310,7 +312,7 @@ impl Stepper {
         self.constraints.is_empty() && self.collisions.is_empty()
     }
 
-    /// Advance `state` by one step of `params.solver.dt` (its substeps included).
+    /// Advance `state` by one step of `params.solver.dt` (all its integrations).
     ///
     /// On a blow-up the state is left as it was before the failing integration and the
     /// error says when it happened.
@@ -329,7 +331,7 @@ impl Stepper {
         let table = SpringTable::new(lattice, params);
         let motion = Motion::new(params);
         let specials = specials(state, external);
-        for _ in 0..params.solver.substeps {
+        for _ in 0..params.solver.integrations {
             if self.is_fused() {
                 self.integrate_once::<true>(lattice, &table, &motion, state, &specials);
             } else {
@@ -751,7 +753,6 @@ fn rows_of<'a>(
             vz,
         })
 }
-
 
 /// Two runs of particles of equal length: `i` and its neighbours `j` through one bit.
 struct SpringRun<'a> {

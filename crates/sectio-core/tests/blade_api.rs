@@ -4,7 +4,7 @@
 
 use glam::Vec3;
 use sectio_core::scene::Scene;
-use sectio_core::sim::SimError;
+use sectio_core::sim::{SimError, Stroke};
 
 const SCENE: &str = r#"
 [object]
@@ -57,7 +57,7 @@ fn forward_cuts_backward_and_repositioning_do_not() {
 }
 
 #[test]
-fn the_step_is_checked_and_aim_turns_the_blade() {
+fn ds_is_checked_and_aim_turns_the_blade() {
     let mut sim = scene("").simulation(Some(1)).expect("pool");
     assert!(
         matches!(sim.set_blade_ds(0, 0.05), Err(SimError::Blade(_))),
@@ -81,7 +81,7 @@ fn the_step_is_checked_and_aim_turns_the_blade() {
 }
 
 #[test]
-fn scripted_strokes_take_one_blade_step_every_k_steps() {
+fn scripted_strokes_take_one_blade_move_every_k_steps() {
     let mut sim = scene("\n[[actions]]\nat = 0.0\nblade = \"knife\"\ncut = 0.3\nevery = 3\n")
         .simulation(Some(1))
         .expect("pool");
@@ -99,4 +99,39 @@ fn scripted_strokes_take_one_blade_step_every_k_steps() {
     assert!((sim.blades[0].blade.travel() - 0.3).abs() < 1e-5);
     assert_eq!(sim.pieces().len(), 2);
     assert!(sim.action_errors.is_empty());
+}
+
+/// The stroke API the viewer's C and V keys use: a cut that stops by itself once the
+/// blade is through, a back-off that runs until stopped.
+#[test]
+fn a_stroke_until_through_stops_once_the_blade_has_passed_every_particle() {
+    let mut sim = scene("").simulation(Some(1)).expect("pool");
+    sim.start_stroke(Stroke::cut_through(0).every(2))
+        .expect("blade 0");
+    assert!(sim.start_stroke(Stroke::cut_through(5)).is_err());
+    let mut steps = 0;
+    while sim.stroke(0).is_some() {
+        sim.step().expect("finite");
+        steps += 1;
+        assert!(steps < 1000, "the stroke never ended");
+    }
+    assert!(sim.blade_through(0));
+    assert_eq!(sim.pieces().len(), 2);
+    // The edge starts 0.15 m above the floor the box stands on and the blade is 0.05 m
+    // wide: its back passes the bottom after 0.2 m, at one Δs = 0.01 m every two steps.
+    let travel = sim.blades[0].blade.travel();
+    assert!((0.2..0.21).contains(&travel), "travel {travel}");
+    assert!((39..=42).contains(&steps), "{steps} steps");
+    // Backing off runs until stopped, and a stopped blade stays where it is.
+    sim.start_stroke(Stroke::retract_until_stopped(0))
+        .expect("blade 0");
+    for _ in 0..5 {
+        sim.step().expect("finite");
+    }
+    sim.stop_stroke(0);
+    let stopped = sim.blades[0].blade.travel();
+    assert!((stopped - (travel - 0.05)).abs() < 1e-5, "{stopped}");
+    sim.step().expect("finite");
+    assert_eq!(sim.blades[0].blade.travel(), stopped);
+    assert!(sim.strokes().is_empty());
 }

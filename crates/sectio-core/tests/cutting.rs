@@ -7,11 +7,12 @@ use proptest::prelude::*;
 use sectio_core::bench::SplitMix64;
 use sectio_core::blade::Blade;
 use sectio_core::cut::{BladeMove, CutAlgorithm, advance_and_cut, cut};
+use sectio_core::lattice::BITS;
 use sectio_core::{Lattice, State};
 
 fn bits_agree(lattice: &Lattice, s: &State) {
     for i in 0..lattice.len() {
-        for b in 0..24 {
+        for b in 0..BITS {
             if let Some(j) = lattice.neighbour(i, b) {
                 assert_eq!(
                     s.alive[i] >> b & 1,
@@ -39,7 +40,7 @@ fn deformed(seed: u64, amount: f32, stretch: f32) -> (Lattice, State) {
     }
     for _ in 0..20 {
         let i = (rng.next_u64() % lattice.len() as u64) as usize;
-        let b = (rng.next_u64() % 24) as usize;
+        let b = (rng.next_u64() % BITS as u64) as usize;
         if let Some(j) = lattice.neighbour(i, b) {
             s.alive[i] &= !(1 << b);
             s.alive[j] &= !(1 << (b ^ 1));
@@ -150,7 +151,7 @@ fn crossing_the_rectangle(
     let len = (b - a).length();
     let mut out = Vec::new();
     for i in 0..lattice.len() {
-        for bit in 0..24 {
+        for bit in 0..BITS {
             let Some(j) = lattice.neighbour(i, bit) else {
                 continue;
             };
@@ -205,7 +206,7 @@ fn a_stroke_through_a_resting_box_cuts_exactly_the_springs_crossing_it() {
         assert!(!expected.is_empty());
         let mut got = Vec::new();
         for i in 0..lattice.len() {
-            for bit in 0..24 {
+            for bit in 0..BITS {
                 if let Some(j) = lattice.neighbour(i, bit)
                     && i < j
                     && s.alive[i] & (1 << bit) == 0

@@ -69,8 +69,10 @@ fn a_refused_switch_keeps_the_old_engine_and_the_state() {
     assert_eq!((sim.state.steps, sim.totals.springs_cut), (steps, cut));
     sim.step().expect("the old engine still runs");
     // And a switch that works takes the state as it is.
-    sim.set_engine(Box::new(CpuEngine::new(thread_pool(Some(2)).expect("threads"))))
-        .expect("switch");
+    sim.set_engine(Box::new(CpuEngine::new(
+        thread_pool(Some(2)).expect("threads"),
+    )))
+    .expect("switch");
     assert_eq!(sim.state.steps, steps + 1);
     sim.step().expect("runs on the new engine");
 }

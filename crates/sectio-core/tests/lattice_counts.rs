@@ -2,6 +2,7 @@
 //! every pair of grid points is classified by its integer offset.
 
 use glam::Vec3;
+use sectio_core::lattice::BITS;
 use sectio_core::{Lattice, SpringCounts, State};
 
 /// (structural, shear, bend) by brute force over all pairs of grid points.
@@ -69,7 +70,7 @@ fn rest_lengths_by_kind() {
     let lattice = Lattice::new([3, 3, 3], 0.05, Vec3::ZERO);
     let state = State::at_rest(&lattice);
     for i in 0..lattice.len() {
-        for b in 0..24 {
+        for b in 0..BITS {
             if let Some(j) = lattice.neighbour(i, b) {
                 let d = state.pos.get(i).distance(state.pos.get(j));
                 assert!((d - lattice.rest_length(b)).abs() < 1e-6, "bit {b}: {d}");
@@ -85,7 +86,7 @@ fn masks_are_symmetric_at_rest() {
     let lattice = Lattice::new([4, 2, 5], 0.1, Vec3::ZERO);
     let state = State::at_rest(&lattice);
     for i in 0..lattice.len() {
-        for b in 0..24 {
+        for b in 0..BITS {
             match lattice.neighbour(i, b) {
                 Some(j) => {
                     assert_ne!(state.alive[i] & (1 << b), 0);

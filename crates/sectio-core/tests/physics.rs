@@ -4,6 +4,7 @@
 
 use glam::Vec3;
 use sectio_core::bench::SplitMix64;
+use sectio_core::lattice::BITS;
 use sectio_core::params::{Integrator, Material, Params, Room, Solver, SpringParams, World};
 use sectio_core::{Lattice, MaterialPreset, State, Stepper};
 
@@ -33,7 +34,7 @@ fn params(material: Material, world: World, integrator: Integrator, dt: f32) -> 
         solver: Solver {
             integrator,
             dt,
-            substeps: 1,
+            integrations: 1,
         },
     }
 }
@@ -139,7 +140,7 @@ fn two_particles_oscillate_at_the_analytic_frequency() {
 fn energy(lattice: &Lattice, p: &Params, s: &State) -> f64 {
     let mut e = s.kinetic_energy(p.particle_mass);
     for i in 0..s.len() {
-        for b in (0..24).step_by(2) {
+        for b in (0..BITS).step_by(2) {
             if s.alive[i] & (1 << b) != 0 {
                 let j = (i as isize + lattice.index_offset(b)) as usize;
                 let k = p
@@ -247,7 +248,7 @@ fn springs_conserve_momentum() {
     jitter(&lattice, &mut state, 0.02, 0.5, 11);
     // Cut a few springs (both bits) so that the mask is not trivial.
     for i in (0..lattice.len()).step_by(7) {
-        let b = i % 24;
+        let b = i % BITS;
         if let Some(j) = lattice.neighbour(i, b) {
             state.alive[i] &= !(1 << b);
             state.alive[j] &= !(1 << (b ^ 1));
@@ -290,7 +291,7 @@ fn a_dropped_box_settles_on_the_floor() {
         solver: Solver {
             integrator: Integrator::SymplecticEuler,
             dt: 1e-4,
-            substeps: 2,
+            integrations: 2,
         },
     };
     let mut state = State::at_rest(&lattice);

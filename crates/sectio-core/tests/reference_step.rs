@@ -3,7 +3,7 @@
 //! the walls. They must agree to float32 rounding.
 
 use glam::DVec3;
-use sectio_core::lattice::kind_of_bit;
+use sectio_core::lattice::{BITS, kind_of_bit};
 use sectio_core::{Lattice, Params, State, Stepper};
 
 fn reference_step(lattice: &Lattice, p: &Params, s: &State) -> (Vec<DVec3>, Vec<DVec3>) {
@@ -16,7 +16,7 @@ fn reference_step(lattice: &Lattice, p: &Params, s: &State) -> (Vec<DVec3>, Vec<
     for i in 0..lattice.len() {
         let (xi, vi) = (s.pos.get(i).as_dvec3(), s.vel.get(i).as_dvec3());
         let mut f = DVec3::ZERO;
-        for b in 0..24 {
+        for b in 0..BITS {
             if s.alive[i] & (1 << b) == 0 {
                 continue;
             }

@@ -5,8 +5,9 @@
 //! Positions and velocities live in two pairs of device buffers (front and back); an
 //! integration reads the front pair and writes the back one, and the two swap. Each pair
 //! has its own bind group, so a swap is a different bind group, not a copy. A step is one
-//! compute pass with `substeps` dispatches, preceded by clearing the two per-step stats
-//! words (longest spring, largest move) that bound the cut's reach.
+//! compute pass with one dispatch per integration (`solver.integrations`; two when the
+//! stages run split, see [`GpuEngine::split_stages`]), preceded by clearing the two
+//! per-step stats words (longest spring, largest move) that bound the cut's reach.
 //!
 //! Steps are recorded into one command encoder and submitted together, every
 //! [`BATCH`] steps or as soon as something needs the results (a cut, a read-back) or
@@ -749,7 +750,7 @@ impl Engine for GpuEngine {
                 .write_buffer(&self.step_params, 0, bytemuck::bytes_of(&uniform));
             self.last_step_params = Some(uniform);
         }
-        let substeps = params.solver.substeps;
+        let integrations = params.solver.integrations;
         let mut front = self.front;
         {
             let b = self
@@ -759,8 +760,11 @@ impl Engine for GpuEngine {
             let stats = b.stats.clone();
             let step_groups = b.step_groups.clone();
             let p = &self.pipelines;
-            let (fused, free, collide) =
-                (p.integrate.clone(), p.integrate_free.clone(), p.collide.clone());
+            let (fused, free, collide) = (
+                p.integrate.clone(),
+                p.integrate_free.clone(),
+                p.collide.clone(),
+            );
             let split = self.split;
             let enc = self.encoder();
             enc.clear_buffer(&stats, 0, Some(8));
@@ -772,7 +776,7 @@ impl Engine for GpuEngine {
                 }),
                 timestamp_writes: None,
             });
-            for _ in 0..substeps {
+            for _ in 0..integrations {
                 pass.set_bind_group(0, &step_groups[front], &[]);
                 if split {
                     pass.set_pipeline(&free);
@@ -788,7 +792,7 @@ impl Engine for GpuEngine {
             }
         }
         self.set_front(front);
-        state.time += f64::from(params.solver.h()) * f64::from(substeps);
+        state.time += f64::from(params.solver.h()) * f64::from(integrations);
         state.steps += 1;
         self.pending_steps += 1;
         self.steps_since_check += 1;
@@ -815,7 +819,13 @@ impl Engine for GpuEngine {
         let n = b.n;
         let groups = groups_for(n);
         let capacity = b.broken_capacity;
-        let uniform = CutParams::new(lattice, &blade_move, algorithm, groups * WORKGROUP, capacity);
+        let uniform = CutParams::new(
+            lattice,
+            &blade_move,
+            algorithm,
+            groups * WORKGROUP,
+            capacity,
+        );
         let (candidates, broken, indirect) =
             (b.candidates.clone(), b.broken.clone(), b.indirect.clone());
         let group = b.cut_groups[self.front].clone();

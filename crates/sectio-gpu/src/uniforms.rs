@@ -14,9 +14,7 @@
 
 use bytemuck::{Pod, Zeroable};
 use glam::Vec3;
-use sectio_core::cut::{
-    BladeMove, CutAlgorithm, REACH_GROWTH, REACH_MOVE_FACTOR,
-};
+use sectio_core::cut::{BladeMove, CutAlgorithm, REACH_GROWTH, REACH_MOVE_FACTOR};
 use sectio_core::lattice::{BITS, Lattice, OFFSETS, kind_of_bit};
 use sectio_core::params::{Integrator, Params};
 
@@ -300,7 +298,10 @@ mod tests {
             }
         };
         assert_eq!(value("BITS"), naga::Literal::U32(BITS as u32));
-        assert_eq!(value("INTEGRATOR_PAPER"), naga::Literal::U32(Integrator::Paper.code()));
+        assert_eq!(
+            value("INTEGRATOR_PAPER"),
+            naga::Literal::U32(Integrator::Paper.code())
+        );
         assert_eq!(
             value("INTEGRATOR_SYMPLECTIC_EULER"),
             naga::Literal::U32(Integrator::SymplecticEuler.code())
@@ -310,6 +311,9 @@ mod tests {
             assert_eq!(value(&name), naga::Literal::U32(a.code()), "{name}");
         }
         assert_eq!(value("REACH_GROWTH"), naga::Literal::F32(REACH_GROWTH));
-        assert_eq!(value("REACH_MOVE_FACTOR"), naga::Literal::F32(REACH_MOVE_FACTOR));
+        assert_eq!(
+            value("REACH_MOVE_FACTOR"),
+            naga::Literal::F32(REACH_MOVE_FACTOR)
+        );
     }
 }

@@ -207,7 +207,7 @@ fn cut_masks_and_pieces_are_identical_on_the_paper_experiments() {
 /// One blade move on the same deformed, partly cut state, for each algorithm and several
 /// blades: the GPU breaks exactly the springs the CPU breaks, and reports them the same way.
 #[test]
-fn one_blade_step_breaks_the_same_springs() {
+fn one_blade_move_breaks_the_same_springs() {
     let Some(mut engine) = gpu() else { return };
     let (lattice, params, state) = peer_setup(14, 3);
     // Deform it a little with the physics so the lattice is not regular.
@@ -325,4 +325,73 @@ fn a_blow_up_is_reported_at_the_next_read_back() {
         .or_else(|| sim.sync().err())
         .expect("the GPU engine must report it");
     assert!(err.to_string().contains("blew up"), "{err}");
+}
+
+/// The split order of the GPU step (`integrate_free`, then `collide`: where constraint and
+/// contact kernels go) gives exactly the fused kernel's result.
+#[test]
+fn the_split_stages_give_the_fused_kernels_result() {
+    let Some(_) = gpu() else { return };
+    let (lattice, params, state) = peer_setup(12, 7);
+    let sim = |split: bool| {
+        let mut engine = gpu().expect("adapter");
+        engine.split_stages(split);
+        let mut sim = Simulation::new(
+            lattice.clone(),
+            params,
+            state.clone(),
+            vec![],
+            vec![],
+            CutAlgorithm::Swept,
+            None,
+        )
+        .expect("sim")
+        .with_engine(Box::new(engine))
+        .expect("upload");
+        for _ in 0..200 {
+            sim.step().expect("step");
+        }
+        sim.sync().expect("read-back");
+        sim.state
+    };
+    let (fused, split) = (sim(false), sim(true));
+    assert_ne!(fused.pos, state.pos, "the body moved");
+    assert_eq!(fused.pos, split.pos);
+    assert_eq!(fused.vel, split.vel);
+    assert_eq!(fused.reach.to_bits(), split.reach.to_bits());
+}
+
+/// The viewer's continuous cut on the GPU engine: "the blade is through" comes from the
+/// engine's bounds (the last read-back), with no downcast, and the stroke ends.
+#[test]
+fn a_stroke_until_through_ends_on_the_gpu_too() {
+    let Some(engine) = gpu() else { return };
+    let s = scene("paper-soft.toml");
+    // The scene's blade without its scripted stroke.
+    let mut g = Simulation::new(
+        s.lattice.clone(),
+        s.params,
+        s.initial_state(),
+        s.blades.clone(),
+        vec![],
+        CutAlgorithm::Swept,
+        None,
+    )
+    .expect("sim")
+    .with_engine(Box::new(engine))
+    .expect("upload");
+    g.sync().expect("read-back");
+    g.start_stroke(sectio_core::sim::Stroke::cut_through(0).every(1))
+        .expect("blade 0");
+    let mut steps = 0;
+    while g.stroke(0).is_some() {
+        g.step().expect("step");
+        if steps % 10 == 0 {
+            g.sync().expect("read-back");
+        }
+        steps += 1;
+        assert!(steps < 2000, "the stroke never ended");
+    }
+    assert!(g.blade_through(0));
+    assert_eq!(g.pieces().len(), 2);
 }

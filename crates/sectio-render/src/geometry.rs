@@ -131,25 +131,32 @@ pub fn spring_lines(lattice: &Lattice, masks: &[u32], kinds: [bool; 3]) -> Vec<u
     out
 }
 
-/// Colour code of each particle for the shaders: piece id in the low 24 bits, bit 24
-/// selected, bit 25 under the cursor, bit 26 being dragged.
+/// Colour code bits above the piece id (scene.wgsl reads the same bits).
+pub const CODE_SELECTED: u32 = 1 << 24;
+pub const CODE_HOVERED: u32 = 1 << 25;
+pub const CODE_DRAGGED: u32 = 1 << 26;
+/// The piece id's bits.
+pub const CODE_PIECE: u32 = CODE_SELECTED - 1;
+
+/// Colour code of each particle for the shaders: piece id in the low 24 bits, then
+/// [`CODE_SELECTED`], [`CODE_HOVERED`] (under the cursor) and [`CODE_DRAGGED`].
 pub fn colour_codes(
     pieces: &[u32],
     selected: &[u32],
     hovered: Option<usize>,
     dragged: Option<usize>,
 ) -> Vec<u32> {
-    let mut out: Vec<u32> = pieces.iter().map(|&p| p & 0x00ff_ffff).collect();
+    let mut out: Vec<u32> = pieces.iter().map(|&p| p & CODE_PIECE).collect();
     for &i in selected {
         if let Some(c) = out.get_mut(i as usize) {
-            *c |= 1 << 24;
+            *c |= CODE_SELECTED;
         }
     }
     if let Some(h) = hovered.filter(|&h| h < out.len()) {
-        out[h] |= 1 << 25;
+        out[h] |= CODE_HOVERED;
     }
     if let Some(d) = dragged.filter(|&d| d < out.len()) {
-        out[d] |= 1 << 26;
+        out[d] |= CODE_DRAGGED;
     }
     out
 }

@@ -110,9 +110,7 @@ pub fn bench(args: &BenchArgs) -> CliResult {
     if args.steps == Some(0) || args.reps == 0 {
         return Err("--steps and --reps must be at least 1".into());
     }
-    if args.threads == Some(0) {
-        return Err("--threads 0: must be at least 1".into());
-    }
+    crate::run::check_threads(args.threads)?;
     let backend = crate::run::parse_backend(&args.backend)?;
     if let Some(size) = &args.render {
         let size = crate::run::parse_size(size, "--render")?;

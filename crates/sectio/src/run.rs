@@ -9,6 +9,7 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use sectio_core::cut::CutAlgorithm;
 use sectio_core::engine::Backend;
 use sectio_core::lattice::SpringKind;
+use sectio_core::ranges::{self, FieldRange};
 use sectio_core::scene::Scene;
 use sectio_core::sim::Simulation;
 
@@ -83,6 +84,31 @@ pub fn parse_backend(name: &str) -> Result<Backend, String> {
     })
 }
 
+/// A flag's value checked against the range of the scene field it stands for (defined
+/// once in `sectio_core::ranges`).
+pub fn check_flag<T: Copy + Into<f64> + std::fmt::Display>(
+    flag: &str,
+    value: Option<T>,
+    range: &FieldRange,
+) -> Result<(), String> {
+    match value {
+        Some(v) => range
+            .check(v.into())
+            .map(|_| ())
+            .map_err(|m| format!("{flag} {v}: {m} (as the scene's {})", range.key)),
+        None => Ok(()),
+    }
+}
+
+/// `--threads`: the scene's `solver.threads` range.
+pub fn check_threads(threads: Option<usize>) -> Result<(), String> {
+    check_flag(
+        "--threads",
+        threads.map(|t| t as f64),
+        &ranges::SOLVER_THREADS,
+    )
+}
+
 /// "1280x720" → [1280, 720].
 pub fn parse_size(s: &str, option: &str) -> Result<[u32; 2], String> {
     let bad = || format!("{option} {s}: expected WIDTHxHEIGHT, each 16 to 8192, e.g. 1280x720");
@@ -103,17 +129,18 @@ pub fn run(args: &RunArgs) -> CliResult {
 }
 
 fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
-    if let Some(d) = args.duration
-        && !(d.is_finite() && d > 0.0)
-    {
-        return Err(format!("--duration {d}: must be a finite number of seconds > 0").into());
-    }
-    if args.threads == Some(0) {
-        return Err("--threads 0: must be at least 1".into());
-    }
-    if args.frames_every == Some(0) {
-        return Err("--frames-every 0: must be at least 1".into());
-    }
+    check_flag("--duration", args.duration, &ranges::OUTPUT_DURATION)?;
+    check_threads(args.threads)?;
+    check_flag(
+        "--steps",
+        args.steps.map(|v| v as f64),
+        &ranges::OUTPUT_STEPS,
+    )?;
+    check_flag(
+        "--frames-every",
+        args.frames_every.map(|v| v as f64),
+        &ranges::OUTPUT_FRAMES_EVERY,
+    )?;
     if args.png_every == Some(0) {
         return Err("--png-every 0: must be at least 1".into());
     }
@@ -323,7 +350,7 @@ pub fn info(path: &Path) -> CliResult {
         "solver       {}, dt = {} s, {} substep(s): h = {:.3e} s",
         p.solver.integrator.name(),
         p.solver.dt,
-        p.solver.substeps,
+        p.solver.integrations,
         h
     );
     println!(

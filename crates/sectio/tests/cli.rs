@@ -365,3 +365,64 @@ fn png_every_renders_pictures_of_the_run() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("WIDTHxHEIGHT"));
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// Regression (issue 9): with `--threads 1` or `3` the summary said "2 thread(s)" (the
+/// engine's own pool, nested inside the simulation's, reported the global count).
+#[test]
+fn issue_9_the_summary_names_the_threads_the_run_used() {
+    for threads in ["1", "3"] {
+        let out = temp_dir(&format!("threads-{threads}"));
+        let o = sectio()
+            .arg("run")
+            .arg(scene("default.toml"))
+            .args([
+                "--steps",
+                "10",
+                "--backend",
+                "cpu",
+                "--threads",
+                threads,
+                "--out",
+            ])
+            .arg(&out)
+            .output()
+            .expect("runs");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let v: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out.join("summary.json")).expect("summary"),
+        )
+        .expect("json");
+        assert_eq!(v["engine"], format!("cpu, {threads} thread(s)"));
+        let _ = std::fs::remove_dir_all(&out);
+    }
+}
+
+/// Regression (issue 9): `--threads 1025` was taken although scenes stop at 1024; the
+/// flags now check the scene fields' ranges.
+#[test]
+fn issue_9_flags_have_the_ranges_of_their_scene_fields() {
+    for (flag, value, field) in [
+        ("--threads", "1025", "solver.threads"),
+        ("--threads", "0", "solver.threads"),
+        ("--duration", "1e300", "output.duration"),
+        ("--steps", "0", "output.steps"),
+        ("--frames-every", "0", "output.frames_every"),
+    ] {
+        let o = sectio()
+            .arg("run")
+            .arg(scene("default.toml"))
+            .args([flag, value, "--out"])
+            .arg(temp_dir("flags"))
+            .output()
+            .expect("runs");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{flag} {value}: {err}");
+        assert!(
+            err.contains(flag)
+                && err.contains(value)
+                && err.contains(field)
+                && err.contains("allowed"),
+            "{flag} {value}: {err}"
+        );
+    }
+}

@@ -319,14 +319,11 @@ impl ViewerApp {
     }
 
     fn rebuild(&mut self) {
-        let text = match tools::resized_scene(
-            &self.opts.scene_text,
-            self.edit_size,
-            self.edit_spacing,
-        ) {
-            Ok(t) => t,
-            Err(e) => return self.say(e),
-        };
+        let text =
+            match tools::resized_scene(&self.opts.scene_text, self.edit_size, self.edit_spacing) {
+                Ok(t) => t,
+                Err(e) => return self.say(e),
+            };
         match Scene::parse(&text, &self.opts.scene_path, &self.scene.name) {
             Ok(scene) => {
                 self.opts.scene_text = text;

@@ -65,9 +65,7 @@ pub fn view(args: &ViewArgs) -> CliResult {
         None => scene.backend,
         Some(b) => crate::run::parse_backend(b)?,
     };
-    if args.threads == Some(0) {
-        return Err("--threads 0: must be at least 1".into());
-    }
+    crate::run::check_threads(args.threads)?;
     let script = match &args.script {
         Some(p) => {
             let t = std::fs::read_to_string(p)

@@ -214,7 +214,7 @@ impl ViewerApp {
         });
         self.active_blade = index;
         self.say(format!(
-            "blade {} ready: Enter cuts one step, C cuts continuously",
+            "blade {} ready: Enter cuts one Δs, C cuts continuously",
             index + 1
         ));
     }

@@ -5,11 +5,36 @@
 use egui::Color32;
 use sectio_core::engine::Backend;
 use sectio_core::lattice::SpringKind;
+use sectio_core::ranges::{self, FieldRange};
 use sectio_core::{Integrator, MaterialPreset, Params, Vec3s};
 use sectio_render::Camera;
 
 use super::{Tool, View3, ViewerApp, gpu_engine_for};
 use crate::view::tools::{self, BladeDraft};
+
+/// A slider over `range`'s typical span that also takes any typed value the range allows,
+/// and nothing else: the widget reads the same range as the scene checks. True if changed.
+fn ranged<T: egui::emath::Numeric>(
+    ui: &mut egui::Ui,
+    value: &mut T,
+    range: &FieldRange,
+    text: impl Into<egui::WidgetText>,
+    logarithmic: bool,
+) -> bool {
+    let (lo, hi) = range.typical;
+    let changed = ui
+        .add(
+            egui::Slider::new(value, T::from_f64(lo)..=T::from_f64(hi))
+                .clamping(egui::SliderClamping::Never)
+                .logarithmic(logarithmic)
+                .text(text),
+        )
+        .changed();
+    if changed {
+        *value = T::from_f64(range.clamp(value.to_f64()));
+    }
+    changed
+}
 
 impl ViewerApp {
     pub(super) fn side_panel(&mut self, ui: &mut egui::Ui) {
@@ -222,9 +247,12 @@ impl ViewerApp {
                         self.set_continuous(false);
                     }
                 });
-                ui.add(
-                    egui::Slider::new(&mut self.settings.continuous_every, 1..=50)
-                        .text("steps per Δs"),
+                ranged(
+                    ui,
+                    &mut self.settings.continuous_every,
+                    &ranges::ACTION_EVERY,
+                    "steps per Δs",
+                    false,
                 );
             });
     }
@@ -267,15 +295,20 @@ impl ViewerApp {
     fn object_panel(&mut self, ui: &mut egui::Ui) {
         egui::CollapsingHeader::new("Object").show(ui, |ui| {
             for (k, axis) in ["L (x)", "h (y)", "l (z)"].iter().enumerate() {
-                ui.add(
-                    egui::Slider::new(&mut self.edit_size[k], 0.01..=1.0)
-                        .text(format!("{axis} [m]")),
+                ranged(
+                    ui,
+                    &mut self.edit_size[k],
+                    &ranges::OBJECT_SIZE,
+                    format!("{axis} [m]"),
+                    false,
                 );
             }
-            ui.add(
-                egui::Slider::new(&mut self.edit_spacing, 0.002..=0.1)
-                    .logarithmic(true)
-                    .text("step p [m]"),
+            ranged(
+                ui,
+                &mut self.edit_spacing,
+                &ranges::OBJECT_STEP,
+                "spacing p [m]",
+                true,
             );
             let n: f64 = self
                 .edit_size
@@ -323,20 +356,20 @@ impl ViewerApp {
             for kind in SpringKind::ALL {
                 let s = p.material.of_kind_mut(kind);
                 ui.label(kind.name());
-                changed |= ui
-                    .add(
-                        egui::Slider::new(&mut s.stiffness, 0.0..=1e5)
-                            .logarithmic(true)
-                            .text("k [N/m]"),
-                    )
-                    .changed();
-                changed |= ui
-                    .add(
-                        egui::Slider::new(&mut s.damping, 0.0..=100.0)
-                            .logarithmic(true)
-                            .text("c [N·s/m]"),
-                    )
-                    .changed();
+                changed |= ranged(
+                    ui,
+                    &mut s.stiffness,
+                    &ranges::SPRING_STIFFNESS,
+                    "k [N/m]",
+                    true,
+                );
+                changed |= ranged(
+                    ui,
+                    &mut s.damping,
+                    &ranges::SPRING_DAMPING,
+                    "c [N·s/m]",
+                    true,
+                );
             }
             let est = p.stability();
             if p.solver.h() > est.max_h {
@@ -368,15 +401,27 @@ impl ViewerApp {
                     )
                     .changed();
             }
-            changed |= ui
-                .add(egui::Slider::new(&mut w.drag, 0.0..=1.0).text("air drag [N·s/m]"))
-                .changed();
-            changed |= ui
-                .add(egui::Slider::new(&mut w.restitution, 0.0..=1.0).text("restitution"))
-                .changed();
-            changed |= ui
-                .add(egui::Slider::new(&mut w.friction, 0.0..=2.0).text("friction μ"))
-                .changed();
+            changed |= ranged(
+                ui,
+                &mut w.drag,
+                &ranges::WORLD_DRAG,
+                "air drag [N·s/m]",
+                false,
+            );
+            changed |= ranged(
+                ui,
+                &mut w.restitution,
+                &ranges::WORLD_RESTITUTION,
+                "restitution",
+                false,
+            );
+            changed |= ranged(
+                ui,
+                &mut w.friction,
+                &ranges::WORLD_FRICTION,
+                "friction μ",
+                false,
+            );
             if changed {
                 let world = p.world;
                 self.edit_params(|q| q.world = world);
@@ -399,16 +444,14 @@ impl ViewerApp {
                             .changed();
                     }
                 });
-            changed |= ui
-                .add(
-                    egui::Slider::new(&mut p.solver.dt, 1e-6..=1e-2)
-                        .logarithmic(true)
-                        .text("dt [s]"),
-                )
-                .changed();
-            changed |= ui
-                .add(egui::Slider::new(&mut p.solver.substeps, 1..=64).text("substeps"))
-                .changed();
+            changed |= ranged(ui, &mut p.solver.dt, &ranges::SOLVER_DT, "dt [s]", true);
+            changed |= ranged(
+                ui,
+                &mut p.solver.integrations,
+                &ranges::SOLVER_SUBSTEPS,
+                "integrations per step (substeps)",
+                false,
+            );
             if changed {
                 let solver = p.solver;
                 self.edit_params(|q| q.solver = solver);

@@ -127,7 +127,11 @@ impl ViewerApp {
         if let Some(d) = &self.drag {
             let p = self.snap.pos.get(d.particle);
             lines.extend(shapes::segment(p, d.target, [1.0, 0.5, 0.2, 1.0]));
-            lines.extend(shapes::marker(d.target, spacing * 0.5, [1.0, 0.5, 0.2, 1.0]));
+            lines.extend(shapes::marker(
+                d.target,
+                spacing * 0.5,
+                [1.0, 0.5, 0.2, 1.0],
+            ));
         }
         (translucent, lines)
     }
