@@ -6,6 +6,17 @@
 //! A range also names the span a slider covers by default ([`FieldRange::typical`]): the
 //! viewer's sliders show that span and accept any typed value inside the allowed range.
 
+/// A number as people read it: plain (`0.1`, `1024`), or in exponent form when very
+/// large or small (`1e12`, `1e300`, `2e-7`).
+pub fn show(v: f64) -> String {
+    let a = v.abs();
+    if a != 0.0 && a.is_finite() && !(1e-4..1e7).contains(&a) {
+        format!("{v:e}")
+    } else {
+        format!("{v}")
+    }
+}
+
 /// The allowed values of one parameter.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FieldRange {
@@ -73,18 +84,18 @@ impl FieldRange {
     pub fn allowed(&self) -> String {
         if self.integer {
             return if self.max.is_finite() {
-                format!("{} to {}", self.min, self.max)
+                format!("{} to {}", show(self.min), show(self.max))
             } else {
-                format!(">= {}", self.min)
+                format!(">= {}", show(self.min))
             };
         }
         let lo = if self.min_open {
-            format!("> {}", self.min)
+            format!("> {}", show(self.min))
         } else {
-            format!(">= {}", self.min)
+            format!(">= {}", show(self.min))
         };
         if self.max.is_finite() {
-            format!("{lo} and <= {}", self.max)
+            format!("{lo} and <= {}", show(self.max))
         } else {
             lo
         }
@@ -99,7 +110,8 @@ impl FieldRange {
             Ok(v)
         } else {
             Err(format!(
-                "value {v} is out of range: allowed {}",
+                "value {} is out of range: allowed {}",
+                show(v),
                 self.allowed()
             ))
         }
@@ -246,6 +258,9 @@ mod tests {
     fn ranges_say_what_they_allow() {
         assert_eq!(SOLVER_DT.allowed(), "> 0 and <= 0.1");
         assert_eq!(SOLVER_SUBSTEPS.allowed(), "1 to 1000");
+        assert_eq!(SPRING_STIFFNESS.allowed(), ">= 0 and <= 1e12");
+        assert_eq!(show(1e300), "1e300");
+        assert_eq!(show(0.025), "0.025");
         assert!(SOLVER_DT.check(0.0).is_err());
         assert!(SOLVER_DT.check(0.1).is_ok());
         assert!(SOLVER_THREADS.check_int(1025).is_err());

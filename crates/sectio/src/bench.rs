@@ -281,7 +281,7 @@ fn bench_cut(args: &BenchArgs, n: usize, engine: &mut dyn Engine) -> CliResult {
         );
         for a in &r.algorithms {
             println!(
-                "  {:<16} {:>8.3} / {:>8.3} / {:>8.3} ms   {} springs cut in {} steps, {:.0} particles analysed per step ({:.2} %)",
+                "  {:<16} {:>8.3} / {:>8.3} / {:>8.3} ms   {} springs cut in {} blade moves, {:.0} particles analysed per move ({:.2} %)",
                 a.algorithm,
                 a.median_ms,
                 a.mean_ms,
@@ -292,7 +292,7 @@ fn bench_cut(args: &BenchArgs, n: usize, engine: &mut dyn Engine) -> CliResult {
                 100.0 * a.mean_particles_analysed / r.particles as f64
             );
             println!(
-                "  {:<16} pieces followed after each step: median {:.3} ms, max {:.1} ms; {} pieces",
+                "  {:<16} pieces followed after each move: median {:.3} ms, max {:.1} ms; {} pieces",
                 "", a.pieces_median_ms, a.pieces_max_ms, a.pieces
             );
         }

@@ -86,16 +86,16 @@ pub fn parse_backend(name: &str) -> Result<Backend, String> {
 
 /// A flag's value checked against the range of the scene field it stands for (defined
 /// once in `sectio_core::ranges`).
-pub fn check_flag<T: Copy + Into<f64> + std::fmt::Display>(
+pub fn check_flag<T: Copy + Into<f64>>(
     flag: &str,
     value: Option<T>,
     range: &FieldRange,
 ) -> Result<(), String> {
     match value {
-        Some(v) => range
-            .check(v.into())
-            .map(|_| ())
-            .map_err(|m| format!("{flag} {v}: {m} (as the scene's {})", range.key)),
+        Some(v) => range.check(v.into()).map(|_| ()).map_err(|m| {
+            let shown = ranges::show(v.into());
+            format!("{flag} {shown}: {m} (as the scene's {})", range.key)
+        }),
         None => Ok(()),
     }
 }

@@ -1,6 +1,7 @@
 //! `sectio view SCENE`: the interactive viewer (eframe with the wgpu renderer).
 //!
-//! - `app.rs`: the window, its panels and the 3D view;
+//! - `app.rs` and `app/`: the window, split by concern (snapshot, interaction, viewport,
+//!   records of scripted runs, panels);
 //! - `tools.rs`: picking, the drag force, the three-click blade, Δs bounds (unit-tested);
 //! - `sim_thread.rs`: the simulation at its own rate on a thread of its own;
 //! - `script.rs`: timed input for end-to-end tests (`--script`).

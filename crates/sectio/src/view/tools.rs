@@ -79,13 +79,13 @@ pub fn drag_target(camera: &Camera, ray: &Ray, grab_point: Vec3) -> Option<Vec3>
 }
 
 /// The largest allowed Δs slider range for a blade of width `w`: strictly inside (0, w).
-pub fn step_range(width: f32) -> std::ops::RangeInclusive<f32> {
+pub fn ds_range(width: f32) -> std::ops::RangeInclusive<f32> {
     (width * 0.01)..=(width * 0.99)
 }
 
 /// Δs brought into the allowed range.
-pub fn clamp_step(ds: f32, width: f32) -> f32 {
-    let r = step_range(width);
+pub fn clamp_ds(ds: f32, width: f32) -> f32 {
+    let r = ds_range(width);
     if ds.is_finite() {
         ds.clamp(*r.start(), *r.end())
     } else {
@@ -136,7 +136,7 @@ impl BladeDraft {
                 Ok(DraftStep::Point("B"))
             }
             (Some(a), Some(b)) => {
-                let blade = Blade::new(a, b, p, width, clamp_step(ds, width))?;
+                let blade = Blade::new(a, b, p, width, clamp_ds(ds, width))?;
                 *self = BladeDraft::default();
                 Ok(DraftStep::Done(blade))
             }
@@ -146,22 +146,22 @@ impl BladeDraft {
     /// The blade as it would be with the cursor at `p` (the live preview).
     pub fn preview(&self, p: Vec3, width: f32, ds: f32) -> Option<Blade> {
         let (a, b) = (self.a?, self.b?);
-        Blade::new(a, b, p, width, clamp_step(ds, width)).ok()
+        Blade::new(a, b, p, width, clamp_ds(ds, width)).ok()
     }
 }
 
-/// The scene text with a new object size and grid step: each side snapped to a whole
-/// number of steps (at least one), in decimals without f32 noise, so the scene's own
-/// validation accepts it. Everything else in the text is kept.
-pub fn resized_scene(text: &str, size: [f32; 3], step: f32) -> Result<String, String> {
-    if !(step.is_finite() && step > 0.0) {
-        return Err(format!("step p = {step}: must be a number > 0"));
+/// The scene text with a new object size and spacing (`object.step`): each side snapped
+/// to a whole number of spacings (at least one), in decimals without f32 noise, so the
+/// scene's own validation accepts it. Everything else in the text is kept.
+pub fn resized_scene(text: &str, size: [f32; 3], spacing: f32) -> Result<String, String> {
+    if !(spacing.is_finite() && spacing > 0.0) {
+        return Err(format!("spacing p = {spacing}: must be a number > 0"));
     }
     let mut table: toml::Table = text
         .parse()
         .map_err(|e| format!("the scene text does not parse: {e}"))?;
     let decimal = |v: f64| (v * 1e6).round() / 1e6;
-    let p = decimal(f64::from(step));
+    let p = decimal(f64::from(spacing));
     let sides: Vec<toml::Value> = size
         .iter()
         .map(|&s| {
@@ -301,15 +301,15 @@ mod tests {
     }
 
     #[test]
-    fn step_bounds_stay_strictly_inside_zero_and_the_width() {
+    fn ds_bounds_stay_strictly_inside_zero_and_the_width() {
         for w in [0.01, 0.05, 1.0] {
-            let r = step_range(w);
+            let r = ds_range(w);
             assert!(*r.start() > 0.0 && *r.end() < w);
-            assert!(clamp_step(0.0, w) > 0.0);
-            assert!(clamp_step(w, w) < w);
-            assert!(clamp_step(f32::NAN, w) > 0.0);
-            assert_eq!(clamp_step(w / 2.0, w), w / 2.0);
-            assert!(Blade::new(Vec3::ZERO, Vec3::X, Vec3::Y, w, clamp_step(5.0, w)).is_ok());
+            assert!(clamp_ds(0.0, w) > 0.0);
+            assert!(clamp_ds(w, w) < w);
+            assert!(clamp_ds(f32::NAN, w) > 0.0);
+            assert_eq!(clamp_ds(w / 2.0, w), w / 2.0);
+            assert!(Blade::new(Vec3::ZERO, Vec3::X, Vec3::Y, w, clamp_ds(5.0, w)).is_ok());
         }
     }
 

@@ -205,7 +205,7 @@ impl ViewerApp {
                     });
                 let b = self.snap.blades[self.active_blade].blade;
                 let mut ds = b.ds();
-                let range = tools::step_range(b.width());
+                let range = tools::ds_range(b.width());
                 if ui
                     .add(
                         egui::Slider::new(&mut ds, range)
@@ -215,7 +215,7 @@ impl ViewerApp {
                     .changed()
                 {
                     let blade = self.active_blade;
-                    let ds = tools::clamp_step(ds, b.width());
+                    let ds = tools::clamp_ds(ds, b.width());
                     if let Err(e) = self.with_sim(|s| s.sim.set_blade_ds(blade, ds)) {
                         self.say(e.to_string());
                     }
