@@ -391,11 +391,11 @@ impl Stepper {
         };
         run(&self.constraints, &mut self.next_pos, &mut self.next_vel);
         let nz = lattice.row_len();
-        rows_of(&mut self.next_pos, &mut self.next_vel, nz)
+        chunks_of(&mut self.next_pos, &mut self.next_vel, nz)
             .for_each(|mut out| collide_walls(motion, &mut out, &mut row_impulse(nz)));
         run(&self.collisions, &mut self.next_pos, &mut self.next_vel);
         let pos = &state.pos;
-        let stats: Vec<RowStats> = rows_of(&mut self.next_pos, &mut self.next_vel, nz)
+        let stats: Vec<RowStats> = chunks_of(&mut self.next_pos, &mut self.next_vel, nz)
             .enumerate()
             .map(|(row, out)| {
                 let r = row * nz..(row + 1) * nz;
@@ -424,28 +424,9 @@ impl Stepper {
         let chunks = (2 * rayon::current_num_threads()).clamp(1, nx);
         let chunk_slabs = nx.div_ceil(chunks);
         let len = chunk_slabs * slab;
-        let np = &mut self.next_pos;
-        let nv = &mut self.next_vel;
-        let parts = (
-            np.x.par_chunks_mut(len),
-            np.y.par_chunks_mut(len),
-            np.z.par_chunks_mut(len),
-            nv.x.par_chunks_mut(len),
-            nv.y.par_chunks_mut(len),
-            nv.z.par_chunks_mut(len),
-        );
-        let stats: Vec<Vec<RowStats>> = parts
-            .into_par_iter()
+        let stats: Vec<Vec<RowStats>> = chunks_of(&mut self.next_pos, &mut self.next_vel, len)
             .enumerate()
-            .map(|(c, (x, y, z, vx, vy, vz))| {
-                let out = RowOut {
-                    x,
-                    y,
-                    z,
-                    vx,
-                    vy,
-                    vz,
-                };
+            .map(|(c, out)| {
                 let first = c * chunk_slabs;
                 let last = (first + chunk_slabs).min(nx);
                 integrate_slabs::<FUSED>(
@@ -729,19 +710,20 @@ fn row_impulse(nz: usize) -> [Vec<f32>; 3] {
     std::array::from_fn(|_| vec![0.0; nz])
 }
 
-/// The back buffer's rows, in order, as parallel [`RowOut`]s.
-fn rows_of<'a>(
+/// The back buffer in runs of `len` particles (rows, or chunks of slabs), in order, as
+/// parallel [`RowOut`]s.
+fn chunks_of<'a>(
     pos: &'a mut Vec3s,
     vel: &'a mut Vec3s,
-    nz: usize,
+    len: usize,
 ) -> impl IndexedParallelIterator<Item = RowOut<'a>> {
     (
-        pos.x.par_chunks_mut(nz),
-        pos.y.par_chunks_mut(nz),
-        pos.z.par_chunks_mut(nz),
-        vel.x.par_chunks_mut(nz),
-        vel.y.par_chunks_mut(nz),
-        vel.z.par_chunks_mut(nz),
+        pos.x.par_chunks_mut(len),
+        pos.y.par_chunks_mut(len),
+        pos.z.par_chunks_mut(len),
+        vel.x.par_chunks_mut(len),
+        vel.y.par_chunks_mut(len),
+        vel.z.par_chunks_mut(len),
     )
         .into_par_iter()
         .map(|(x, y, z, vx, vy, vz)| RowOut {

@@ -12,9 +12,9 @@ use sectio_core::blade::Blade;
 use sectio_core::cut::{BladeMove, CutAlgorithm};
 use sectio_core::engine::{CpuEngine, Engine};
 use sectio_core::scene::Scene;
-use sectio_core::sim::Simulation;
+use sectio_core::sim::{NamedBlade, Simulation};
 use sectio_core::step::ExternalForce;
-use sectio_core::{Lattice, State};
+use sectio_core::{Lattice, Params, State};
 use sectio_gpu::GpuEngine;
 
 /// The GPU engine, or `None` (test passes) when there is no adapter and none is required.
@@ -42,18 +42,35 @@ fn relative_gap(a: &State, b: &State, size: f32) -> f32 {
 /// lavapipe: at most 1.5e-7; the sums of the spring terms go in another order).
 const POSITION_TOLERANCE: f32 = 1e-5;
 
-/// A second simulation of the same scene state (the scenes build them fresh).
-fn cpu_clone(sim: &Simulation) -> Simulation {
+/// A simulation of a state with these blades and no scripted actions, on the CPU.
+fn plain_sim(
+    lattice: &Lattice,
+    params: Params,
+    state: State,
+    blades: Vec<NamedBlade>,
+) -> Simulation {
     Simulation::new(
-        sim.lattice.clone(),
-        sim.params,
-        sim.state.clone(),
-        sim.blades.clone(),
+        lattice.clone(),
+        params,
+        state,
+        blades,
         Vec::new(),
-        sim.cut_algorithm,
+        CutAlgorithm::Swept,
         None,
     )
     .expect("threads")
+}
+
+/// A second simulation of the same scene state (the scenes build them fresh).
+fn cpu_clone(sim: &Simulation) -> Simulation {
+    let mut c = plain_sim(
+        &sim.lattice,
+        sim.params,
+        sim.state.clone(),
+        sim.blades.clone(),
+    );
+    c.cut_algorithm = sim.cut_algorithm;
+    c
 }
 
 #[test]
@@ -93,16 +110,7 @@ fn positions_agree_with_the_cpu_after_k_steps() {
         cases.push((name.into(), sim, 60));
     }
     let (lattice, params, state) = peer_setup(12, 7);
-    let peers = Simulation::new(
-        lattice,
-        params,
-        state,
-        vec![],
-        vec![],
-        CutAlgorithm::Swept,
-        None,
-    )
-    .expect("sim");
+    let peers = plain_sim(&lattice, params, state, vec![]);
     cases.push(("peers n = 12".into(), peers, 200));
     let mut sim = pushed.simulation(None).expect("sim");
     let last = sim.lattice.len() as u32 - 1;
@@ -303,18 +311,7 @@ fn a_blow_up_is_reported_at_the_next_read_back() {
         max: Vec3::splat(1e30),
     };
     params.solver.dt = 0.05;
-    let build = || {
-        Simulation::new(
-            lattice.clone(),
-            params,
-            state.clone(),
-            vec![],
-            vec![],
-            CutAlgorithm::Swept,
-            None,
-        )
-        .expect("sim")
-    };
+    let build = || plain_sim(&lattice, params, state.clone(), vec![]);
     let mut cpu = build();
     let cpu_err = (0..1000).find_map(|_| cpu.step().err());
     assert!(cpu_err.is_some(), "the CPU engine must blow up");
@@ -336,18 +333,9 @@ fn the_split_stages_give_the_fused_kernels_result() {
     let sim = |split: bool| {
         let mut engine = gpu().expect("adapter");
         engine.split_stages(split);
-        let mut sim = Simulation::new(
-            lattice.clone(),
-            params,
-            state.clone(),
-            vec![],
-            vec![],
-            CutAlgorithm::Swept,
-            None,
-        )
-        .expect("sim")
-        .with_engine(Box::new(engine))
-        .expect("upload");
+        let mut sim = plain_sim(&lattice, params, state.clone(), vec![])
+            .with_engine(Box::new(engine))
+            .expect("upload");
         for _ in 0..200 {
             sim.step().expect("step");
         }
@@ -368,18 +356,9 @@ fn a_stroke_until_through_ends_on_the_gpu_too() {
     let Some(engine) = gpu() else { return };
     let s = scene("paper-soft.toml");
     // The scene's blade without its scripted stroke.
-    let mut g = Simulation::new(
-        s.lattice.clone(),
-        s.params,
-        s.initial_state(),
-        s.blades.clone(),
-        vec![],
-        CutAlgorithm::Swept,
-        None,
-    )
-    .expect("sim")
-    .with_engine(Box::new(engine))
-    .expect("upload");
+    let mut g = plain_sim(&s.lattice, s.params, s.initial_state(), s.blades.clone())
+        .with_engine(Box::new(engine))
+        .expect("upload");
     g.sync().expect("read-back");
     g.start_stroke(sectio_core::sim::Stroke::cut_through(0).every(1))
         .expect("blade 0");
