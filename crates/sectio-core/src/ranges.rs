@@ -17,6 +17,25 @@ pub fn show(v: f64) -> String {
     }
 }
 
+/// Whether `v` survives as a 32-bit float, the model's precision: not beyond f32's range
+/// (it would become infinite) and not so small that it becomes 0.
+pub fn fits_f32(v: f64) -> Result<(), String> {
+    let f = v as f32;
+    if f.is_infinite() {
+        Err(format!(
+            "value {} is beyond what 32-bit floats hold (|v| ≤ 3.4e38)",
+            show(v)
+        ))
+    } else if v != 0.0 && f == 0.0 {
+        Err(format!(
+            "value {} is below what 32-bit floats hold (|v| ≥ 1.2e-38)",
+            show(v)
+        ))
+    } else {
+        Ok(())
+    }
+}
+
 /// The allowed values of one parameter.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FieldRange {
@@ -107,6 +126,9 @@ impl FieldRange {
             return Err(format!("value {v} is not a finite number"));
         }
         if self.contains(v) {
+            if !self.integer {
+                fits_f32(v)?;
+            }
             Ok(v)
         } else {
             Err(format!(

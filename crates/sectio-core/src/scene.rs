@@ -7,10 +7,12 @@
 //! what is allowed, and points at the line and column where the field is written.
 //! Nothing here panics on any input.
 
+use std::io::Read;
 use std::path::{Path, PathBuf};
 
 use glam::Vec3;
 use serde::Deserialize;
+use toml::de::DeValue;
 
 use crate::blade::{Blade, BladeError};
 use crate::cut::CutAlgorithm;
@@ -22,6 +24,12 @@ use crate::params::{
 use crate::ranges::{self, FieldRange};
 use crate::sim::{Action, ActionKind, NamedBlade, Simulation};
 use crate::state::{State, flags};
+
+mod spans;
+use spans::Doc;
+
+/// The longest scene file read [bytes].
+pub const MAX_SCENE_BYTES: u64 = 4 << 20;
 
 /// The most particles a scene may ask for (about 4 GB of state).
 pub const MAX_PARTICLES: usize = 64 << 20;
@@ -187,12 +195,12 @@ pub struct Scene {
 /// Builds errors that point into the text.
 struct Ctx<'a> {
     file: &'a Path,
-    text: &'a str,
+    doc: &'a Doc<'a>,
 }
 
 impl Ctx<'_> {
     fn err(&self, field: &str, message: impl Into<String>) -> SceneError {
-        let (line, column) = locate(self.text, field);
+        let (line, column) = self.doc.position_of(field);
         SceneError {
             file: self.file.to_path_buf(),
             line,
@@ -214,6 +222,9 @@ impl Ctx<'_> {
         for c in v {
             if !c.is_finite() {
                 return Err(self.err(field, format!("value {v:?} has a non-finite component")));
+            }
+            if let Err(m) = ranges::fits_f32(c) {
+                return Err(self.err(field, format!("component {m}")));
             }
         }
         Ok(Vec3::new(v[0] as f32, v[1] as f32, v[2] as f32))
@@ -258,92 +269,42 @@ impl Ctx<'_> {
     }
 }
 
-/// Line and column (1-based) of a dotted field path like `blades[1].width` or
-/// `material.structural.stiffness`; falls back to the table header, then to 1:1.
-fn locate(text: &str, field: &str) -> (usize, usize) {
-    let parts: Vec<&str> = field.split('.').collect();
-    let (table, index) = match parts[0].split_once('[') {
-        Some((t, rest)) => (t, rest.trim_end_matches(']').parse::<usize>().ok()),
-        None => (parts[0], None),
-    };
-    let keys = &parts[1..];
-    let mut in_table = false;
-    let mut seen = 0usize;
-    let mut header = None;
-    for (ln, line) in text.lines().enumerate() {
-        let t = line.trim_start();
-        if t.starts_with('[') {
-            let name = t
-                .trim_start_matches('[')
-                .split(']')
-                .next()
-                .unwrap_or("")
-                .trim();
-            let is_array = t.starts_with("[[");
-            in_table = name == table
-                && match index {
-                    Some(k) => {
-                        is_array && {
-                            seen += 1;
-                            seen == k + 1
-                        }
-                    }
-                    None => !is_array,
-                };
-            if in_table {
-                header = Some((ln + 1, line.len() - t.len() + 1));
-                if keys.is_empty() {
-                    return (ln + 1, line.len() - t.len() + 1);
-                }
-            }
-            continue;
-        }
-        if !in_table || keys.is_empty() {
-            continue;
-        }
-        if let Some(col) = find_key(line, keys) {
-            return (ln + 1, col);
-        }
-    }
-    // A top-level table written inline or dotted (`object.step = …`) is not handled; the
-    // header is the next best place.
-    header.unwrap_or((1, 1))
-}
-
-/// Column of the last of `keys` in a line like `a = { b = 1 }` or `a.b = 1`.
-fn find_key(line: &str, keys: &[&str]) -> Option<usize> {
-    let t = line.trim_start();
-    let indent = line.len() - t.len();
-    let dotted = keys.join(".");
-    let is_key_at =
-        |s: &str, k: &str| s.starts_with(k) && s[k.len()..].trim_start().starts_with(['=', '.']);
-    if is_key_at(t, &dotted) {
-        return Some(indent + dotted.len() - keys[keys.len() - 1].len() + 1);
-    }
-    if !is_key_at(t, keys[0]) {
-        return None;
-    }
-    let mut pos = indent;
-    for k in &keys[1..] {
-        let rest = &line[pos..];
-        let found = rest.match_indices(k).find(|(i, _)| {
-            let before = rest[..*i].chars().last();
-            matches!(before, Some(' ' | '{' | ',')) && is_key_at(&rest[*i..], k)
-        })?;
-        pos += found.0;
-    }
-    Some(pos + 1)
-}
-
 impl Scene {
-    /// Load and validate a scene file.
+    /// Load and validate a scene file (at most [`MAX_SCENE_BYTES`], UTF-8).
     pub fn load(path: &Path) -> Result<Scene, SceneError> {
-        let text = std::fs::read_to_string(path).map_err(|e| SceneError {
+        let file_error = |line, column, message: String| SceneError {
             file: path.to_path_buf(),
-            line: 0,
-            column: 0,
+            line,
+            column,
             field: "file".into(),
-            message: format!("cannot read the scene file: {e}"),
+            message,
+        };
+        let mut bytes = Vec::new();
+        std::fs::File::open(path)
+            .and_then(|f| f.take(MAX_SCENE_BYTES + 1).read_to_end(&mut bytes))
+            .map_err(|e| file_error(0, 0, format!("cannot read the scene file: {e}")))?;
+        if bytes.len() as u64 > MAX_SCENE_BYTES {
+            return Err(file_error(
+                1,
+                1,
+                format!(
+                    "the file is larger than {} KiB: a scene is a short text file",
+                    MAX_SCENE_BYTES >> 10
+                ),
+            ));
+        }
+        let text = String::from_utf8(bytes).map_err(|e| {
+            let valid = e.utf8_error().valid_up_to();
+            let ok = std::str::from_utf8(&e.as_bytes()[..valid]).unwrap_or_default();
+            let (line, column) = Doc::parse(ok).line_col(valid);
+            file_error(
+                line,
+                column,
+                format!(
+                    "byte 0x{:02x} at offset {valid} is not UTF-8: a scene is UTF-8 text",
+                    e.as_bytes()[valid]
+                ),
+            )
         })?;
         let name = path
             .file_stem()
@@ -354,24 +315,54 @@ impl Scene {
 
     /// Parse and validate scene text; `file` only labels errors.
     pub fn parse(text: &str, file: &Path, name: &str) -> Result<Scene, SceneError> {
-        let raw: RawScene = toml::from_str(text).map_err(|e| {
-            let (line, column) = e.span().map(|s| line_col(text, s.start)).unwrap_or((1, 1));
-            let msg = e.message().to_string();
-            let field = msg
-                .split('`')
-                .nth(1)
-                .filter(|_| msg.starts_with("unknown field") || msg.starts_with("missing field"))
-                .unwrap_or("syntax")
-                .to_string();
+        let doc = Doc::parse(text);
+        let error = |span: Option<std::ops::Range<usize>>, field: String, message: String| {
+            let (line, column) = span.map_or((1, 1), |s| doc.line_col(s.start));
             SceneError {
                 file: file.to_path_buf(),
                 line,
                 column,
                 field,
-                message: msg.trim().to_string(),
+                message,
             }
+        };
+        if let Some(e) = &doc.error {
+            let span = e.span();
+            let at = span.clone().map_or(0, |s| s.start);
+            let path = doc.path_at(at);
+            let message = e.message().trim().to_string();
+            // toml says "duplicate key" without the key: it is the text at the span.
+            let written = span
+                .clone()
+                .and_then(|s| text.get(s))
+                .unwrap_or_default()
+                .trim();
+            let (field, message) = if message == "duplicate key" && !written.is_empty() {
+                let table = doc.table_before(at);
+                let key = written.trim_matches('"');
+                let field = if table.is_empty() {
+                    key.to_string()
+                } else {
+                    format!("{table}.{key}")
+                };
+                (
+                    field,
+                    format!("duplicate key `{key}`: each key may be set once in a table"),
+                )
+            } else if path.is_empty() {
+                ("syntax".to_string(), format!("not valid TOML: {message}"))
+            } else {
+                (path, format!("not valid TOML: {message}"))
+            };
+            return Err(error(span, field, message));
+        }
+        let raw: RawScene = toml::from_str(text).map_err(|e| {
+            let span = e.span();
+            let path = doc.path_at(span.clone().map_or(0, |s| s.start));
+            let (field, message) = serde_error(&doc, path, e.message());
+            error(span, field, message)
         })?;
-        let ctx = Ctx { file, text };
+        let ctx = Ctx { file, doc: &doc };
         Scene::from_raw(raw, &ctx, name)
     }
 
@@ -382,6 +373,17 @@ impl Scene {
         for (axis, (&len, label)) in o.size.iter().zip(["L (x)", "h (y)", "l (z)"]).enumerate() {
             let len = ctx.within("object.size", len, &ranges::OBJECT_SIZE)?;
             let cells = len / step;
+            if cells > MAX_PARTICLES as f64 {
+                return Err(ctx.err(
+                    "object.size",
+                    format!(
+                        "{label} = {} m at a spacing of object.step = {} m is {} spacings: the lattice would have more than the {MAX_PARTICLES} particles allowed",
+                        ranges::show(len),
+                        ranges::show(step),
+                        ranges::show(cells)
+                    ),
+                ));
+            }
             let whole = cells.round();
             if (cells - whole).abs() > 1e-6 * cells.max(1.0) {
                 let (below, above) = (cells.floor() * step, cells.ceil() * step);
@@ -394,15 +396,19 @@ impl Scene {
             }
             dims[axis] = whole as usize + 1;
         }
-        let n = dims.iter().product::<usize>();
-        if n > MAX_PARTICLES {
-            return Err(ctx.err(
-                "object.size",
-                format!(
-                    "the lattice would have {n} particles; at most {MAX_PARTICLES} are allowed"
-                ),
-            ));
-        }
+        let n = dims
+            .iter()
+            .try_fold(1usize, |n, &d| n.checked_mul(d))
+            .filter(|&n| n <= MAX_PARTICLES)
+            .ok_or_else(|| {
+                ctx.err(
+                    "object.size",
+                    format!(
+                        "the lattice would have {} × {} × {} particles (object.size / object.step + 1 per axis); at most {MAX_PARTICLES} are allowed",
+                        dims[0], dims[1], dims[2]
+                    ),
+                )
+            })?;
         let world = world(&raw.world, ctx)?;
         let size = Vec3::new(
             (dims[0] - 1) as f32,
@@ -419,7 +425,14 @@ impl Scene {
         let lattice = Lattice::new(dims, step as f32, origin);
         let lo = origin;
         let hi = origin + size;
-        if !(world.room.contains(lo) && world.room.contains(hi)) {
+        // Within f32 rounding of the room counts as inside (the walls hold it there).
+        let slack = Vec3::splat(
+            1e-6 * (world.room.min.abs().max(world.room.max.abs()).max_element() + 1.0),
+        );
+        let inside = |p: Vec3| {
+            p.cmpge(world.room.min - slack).all() && p.cmple(world.room.max + slack).all()
+        };
+        if !(inside(lo) && inside(hi)) {
             return Err(ctx.err(
                 "object.origin",
                 format!(
@@ -447,8 +460,34 @@ impl Scene {
                 )?;
                 d * step.powi(3)
             }
-        } as f32;
+        };
+        let mass_field = if o.mass.is_some() {
+            "object.mass"
+        } else {
+            "object.density"
+        };
+        ranges::fits_f32(particle_mass).map_err(|m| {
+            ctx.err(
+                mass_field,
+                format!("gives each particle a mass whose {m}; choose a value that does not"),
+            )
+        })?;
+        let particle_mass = particle_mass as f32;
         let (material, preset) = material(&raw.material, ctx, step as f32, particle_mass)?;
+        for kind in crate::lattice::SpringKind::ALL {
+            let sp = material.of_kind(kind);
+            if !(sp.stiffness.is_finite() && sp.damping.is_finite()) {
+                return Err(ctx.err(
+                    "material",
+                    format!(
+                        "the {} springs come out as k = {} N/m, c = {} N·s/m, beyond 32-bit floats: lower the modulus, the damping or the mass",
+                        kind.name(),
+                        sp.stiffness,
+                        sp.damping
+                    ),
+                ));
+            }
+        }
         let solver = solver(&raw.solver, ctx)?;
         let cut_algorithm = match &raw.solver.cut {
             None => CutAlgorithm::default(),
@@ -546,16 +585,64 @@ impl Scene {
     }
 }
 
-fn line_col(text: &str, byte: usize) -> (usize, usize) {
-    let before = &text[..byte.min(text.len())];
-    let line = before.matches('\n').count() + 1;
-    let col = before
-        .rsplit('\n')
-        .next()
-        .map(|l| l.chars().count())
-        .unwrap_or(0)
-        + 1;
-    (line, col)
+/// The field and message of a type or shape error serde reports at the field `path`.
+fn serde_error(doc: &Doc<'_>, path: String, message: &str) -> (String, String) {
+    let message = message.trim();
+    let expected = message
+        .split_once("expected ")
+        .map_or("another type", |(_, e)| e);
+    let expected = match expected {
+        "f64" => "a number",
+        "i64" => "a whole number",
+        "a sequence" => "an array",
+        e if e.starts_with("struct Raw") => "a table",
+        e => e,
+    }
+    .to_string();
+    let quoted = message.split('`').nth(1);
+    if let Some(name) = quoted.filter(|_| message.starts_with("missing field")) {
+        let field = if path.is_empty() {
+            name.to_string()
+        } else {
+            format!("{path}.{name}")
+        };
+        return (
+            field,
+            format!("missing field `{name}`: this table needs it"),
+        );
+    }
+    if message.starts_with("unknown field") {
+        let key = quoted.unwrap_or_default();
+        let shown = if key.is_empty() {
+            "`\"\"` (an empty key)".to_string()
+        } else {
+            format!("`{key}`")
+        };
+        let field = if path.is_empty() {
+            "scene".to_string()
+        } else {
+            path
+        };
+        return (field, format!("unknown field {shown}: expected {expected}"));
+    }
+    let field = if path.is_empty() {
+        "scene".to_string()
+    } else {
+        path
+    };
+    let written = doc.value_of(&field);
+    if let Some(DeValue::Datetime(dt)) = written {
+        return (
+            field,
+            format!("value {dt} is a date-time, which no scene field takes: expected {expected}"),
+        );
+    }
+    // serde's names for the types, in the scene's words.
+    let found = message
+        .split_once(", expected")
+        .map_or(message, |(found, _)| found)
+        .replace("$__toml_private_datetime", "a date-time");
+    (field, format!("{found}, expected {expected}"))
 }
 
 fn world(w: &RawWorld, ctx: &Ctx<'_>) -> Result<World, SceneError> {
@@ -772,6 +859,21 @@ pub fn above_diagonal(lattice: &Lattice) -> (Vec3, Vec3, Vec3) {
     (a, b, a + Vec3::Y)
 }
 
+/// The key of a blade or action that a blade error is about.
+fn blade_error_field(e: &BladeError) -> &'static str {
+    match e {
+        BladeError::Ds { .. } => "step",
+        BladeError::Width(_) => "width",
+        BladeError::EdgeDegenerate { .. } => "b",
+        BladeError::DirectionDegenerate { .. } => "d",
+        BladeError::NotFinite { field, .. } => match *field {
+            "A" => "a",
+            "B" => "b",
+            _ => "d",
+        },
+    }
+}
+
 fn gcd(a: usize, b: usize) -> usize {
     if b == 0 { a } else { gcd(b, a % b) }
 }
@@ -818,14 +920,16 @@ fn blades(
         )?;
         let step = ctx.finite(&f("step"), rb.step.unwrap_or(0.25 * p))?;
         let blade = Blade::new(a, b, d, width as f32, step as f32).map_err(|e| {
-            let field = match e {
-                BladeError::Ds { .. } => f("step"),
-                BladeError::Width(_) => f("width"),
-                BladeError::EdgeDegenerate { .. } => f("b"),
-                BladeError::DirectionDegenerate { .. } => f("d"),
-                BladeError::NotFinite { field, .. } => f(&field.to_lowercase()),
-            };
-            ctx.err(&field, e.to_string())
+            if rb.preset.is_some() && !matches!(e, BladeError::Ds { .. } | BladeError::Width(_)) {
+                // The user wrote no points: the preset could not place them.
+                return ctx.err(
+                    &f("preset"),
+                    format!(
+                        "the above-diagonal blade runs along the diagonal of the object's top face, and this object has none ({e}); give a, b and d instead"
+                    ),
+                );
+            }
+            ctx.err(&f(blade_error_field(&e)), e.to_string())
         })?;
         out.push(NamedBlade {
             name: rb.name.clone(),
@@ -902,7 +1006,7 @@ fn actions(
                 let mut probe = blades[blade].blade;
                 probe
                     .reposition(a, b, d)
-                    .map_err(|e| ctx.err(&f("a"), e.to_string()))?;
+                    .map_err(|e| ctx.err(&f(blade_error_field(&e)), e.to_string()))?;
                 ActionKind::Reposition { a, b, d }
             }
             (None, None, None, None, None, Some(d)) => ActionKind::Aim(ctx.vec3(&f("aim"), d)?),

@@ -144,13 +144,13 @@ fn bad_values_name_the_field_the_value_and_the_range() {
 fn unknown_keys_and_wrong_types_are_errors_with_a_position() {
     let e = parse(&GOOD.replace("step = 0.05\n", "step = 0.05\ncolour = \"red\"\n"))
         .expect_err("unknown key");
-    assert_eq!(e.field, "colour");
+    assert_eq!(e.field, "object.colour");
     assert_eq!(e.line, 5);
     assert!(e.to_string().contains("unknown field"), "{e}");
     let e = parse(&GOOD.replace("step = 0.05\n", "step = \"small\"\n")).expect_err("wrong type");
     assert_eq!(e.line, 4, "{e}");
     let e = parse("[object]\nstep = 0.1\n").expect_err("missing size");
-    assert_eq!(e.field, "size", "{e}");
+    assert_eq!(e.field, "object.size", "{e}");
 }
 
 #[test]
