@@ -1006,7 +1006,14 @@ fn actions(
                 let mut probe = blades[blade].blade;
                 probe
                     .reposition(a, b, d)
-                    .map_err(|e| ctx.err(&f(blade_error_field(&e)), e.to_string()))?;
+                    .map_err(|e| {
+                        // Coincident points are the pair's fault; the action names the first.
+                        let key = match e {
+                            BladeError::EdgeDegenerate { .. } => "a",
+                            _ => blade_error_field(&e),
+                        };
+                        ctx.err(&f(key), e.to_string())
+                    })?;
                 ActionKind::Reposition { a, b, d }
             }
             (None, None, None, None, None, Some(d)) => ActionKind::Aim(ctx.vec3(&f("aim"), d)?),
