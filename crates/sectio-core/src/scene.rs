@@ -1004,16 +1004,14 @@ fn actions(
                     ctx.vec3(&f("d"), d)?,
                 );
                 let mut probe = blades[blade].blade;
-                probe
-                    .reposition(a, b, d)
-                    .map_err(|e| {
-                        // Coincident points are the pair's fault; the action names the first.
-                        let key = match e {
-                            BladeError::EdgeDegenerate { .. } => "a",
-                            _ => blade_error_field(&e),
-                        };
-                        ctx.err(&f(key), e.to_string())
-                    })?;
+                probe.reposition(a, b, d).map_err(|e| {
+                    // Coincident points are the pair's fault; the action names the first.
+                    let key = match e {
+                        BladeError::EdgeDegenerate { .. } => "a",
+                        _ => blade_error_field(&e),
+                    };
+                    ctx.err(&f(key), e.to_string())
+                })?;
                 ActionKind::Reposition { a, b, d }
             }
             (None, None, None, None, None, Some(d)) => ActionKind::Aim(ctx.vec3(&f("aim"), d)?),

@@ -179,17 +179,21 @@ impl State {
         .all(|a| a.iter().all(|v| v.is_finite()))
     }
 
+    /// ½·m·Σv² [J], summed in f64 so that it stays finite for any finite state.
     pub fn kinetic_energy(&self, particle_mass: f32) -> f64 {
-        let mut e = 0.0f64;
-        for i in 0..self.len() {
-            e += f64::from(self.vel.get(i).length_squared());
-        }
-        0.5 * f64::from(particle_mass) * e
+        0.5 * f64::from(particle_mass) * (0..self.len()).map(|i| self.speed2(i)).sum::<f64>()
     }
 
-    pub fn max_speed(&self) -> f32 {
+    /// The largest speed [m/s], in f64 for the same reason.
+    pub fn max_speed(&self) -> f64 {
         (0..self.len())
-            .map(|i| self.vel.get(i).length())
-            .fold(0.0, f32::max)
+            .map(|i| self.speed2(i))
+            .fold(0.0, f64::max)
+            .sqrt()
+    }
+
+    fn speed2(&self, i: usize) -> f64 {
+        let v = self.vel.get(i).as_dvec3();
+        v.length_squared()
     }
 }

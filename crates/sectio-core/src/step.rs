@@ -217,15 +217,97 @@ impl RowStats {
     }
 }
 
-/// The step produced a non-finite position or velocity; the state is left as it was
-/// before the failing integration.
+/// A particle may move at most this many spacings in one integration.
+///
+/// Each integration couples a particle only to its neighbours (at most 2p away), so a
+/// particle that moves a large part of a spacing in one integration has outrun the springs
+/// that should have held it: the explicit scheme no longer follows the physics. Half a
+/// spacing is far above anything a stable run reaches (a body dropped from 1 m hits the
+/// floor at 4.4 m/s, 9·10⁻⁴ m per integration of 2·10⁻⁴ s against p/2 = 0.0125 m at
+/// p = 0.025 m) and far below what the measured blow-ups reach within a few steps.
+pub const MAX_MOVE_PER_INTEGRATION: f32 = 0.5;
+/// No alive spring may grow longer than this many times the longest rest length (2p, a
+/// bend spring): a lattice stretched tenfold is torn apart, not deformed.
+pub const MAX_STRETCH: f32 = 10.0;
+
+/// The bounds of [`Instability`] on a lattice of spacing `spacing`: the largest move per
+/// integration and the longest alive spring [m].
+pub fn instability_bounds(spacing: f32) -> (f32, f32) {
+    (
+        MAX_MOVE_PER_INTEGRATION * spacing,
+        MAX_STRETCH * 2.0 * spacing,
+    )
+}
+
+/// What made the state unphysical.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Instability {
+    /// A position or velocity became NaN or infinite (beyond f32's range).
+    NonFinite,
+    /// A particle moved `moved` [m] in one integration, more than `bound`
+    /// ([`MAX_MOVE_PER_INTEGRATION`] spacings).
+    TooFast { moved: f32, bound: f32 },
+    /// An alive spring grew to `length` [m], more than `bound` ([`MAX_STRETCH`] × 2p).
+    Overstretched { length: f32, bound: f32 },
+}
+
+impl std::fmt::Display for Instability {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match *self {
+            Instability::NonFinite => write!(f, "a position or velocity became non-finite"),
+            Instability::TooFast { moved, bound } if moved > 0.0 => write!(
+                f,
+                "a particle moved {moved:.3e} m in one integration, more than half a spacing ({bound:.3e} m)"
+            ),
+            Instability::TooFast { bound, .. } => write!(
+                f,
+                "a particle moved more than half a spacing ({bound:.3e} m) in one integration"
+            ),
+            Instability::Overstretched { length, bound } if length > 0.0 => write!(
+                f,
+                "a spring stretched to {length:.3e} m, more than {MAX_STRETCH} times its rest length ({bound:.3e} m)"
+            ),
+            Instability::Overstretched { bound, .. } => write!(
+                f,
+                "a spring stretched to more than {MAX_STRETCH} times its rest length ({bound:.3e} m)"
+            ),
+        }
+    }
+}
+
+/// The step became unphysical ([`Instability`]); the state is left as it was before the
+/// failing integration (the GPU engine: as it was at its last check).
 #[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
-#[error(
-    "the simulation blew up at t = {time:.6} s (step {step}): a position or velocity became non-finite; lower dt, raise substeps or soften the material"
-)]
 pub struct BlowUp {
+    /// When it was found (the CPU: the failing integration's start).
     pub time: f64,
     pub step: u64,
+    pub what: Instability,
+    /// The GPU finds it at a check: the last check that found the state physical, as
+    /// (time, step); the state is rolled back there.
+    pub since: Option<(f64, u64)>,
+}
+
+impl std::fmt::Display for BlowUp {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.since {
+            Some((t0, s0)) => write!(
+                f,
+                "the simulation blew up between t = {t0:.6} s (step {s0}) and t = {:.6} s (step {})",
+                self.time, self.step
+            )?,
+            None => write!(
+                f,
+                "the simulation blew up at t = {:.6} s (step {})",
+                self.time, self.step
+            )?,
+        }
+        write!(
+            f,
+            ": {}; lower dt (`sectio info` prints the stable estimate), raise solver.substeps or soften the material",
+            self.what
+        )
+    }
 }
 
 /// Per-bit constants of the spring model for one parameter set.
@@ -307,6 +389,37 @@ impl Stepper {
         }
     }
 
+    /// What, if anything, makes the integration just done unphysical.
+    fn instability(&self, spacing: f32) -> Option<Instability> {
+        if self.stats.iter().any(|s| !s.finite) {
+            return Some(Instability::NonFinite);
+        }
+        let (max_move, max_length) = instability_bounds(spacing);
+        let moved = self
+            .stats
+            .iter()
+            .map(|s| s.largest_move)
+            .fold(0.0, f32::max);
+        if moved > max_move {
+            return Some(Instability::TooFast {
+                moved,
+                bound: max_move,
+            });
+        }
+        let longest = self
+            .stats
+            .iter()
+            .map(|s| s.longest_spring)
+            .fold(0.0, f32::max);
+        if longest > max_length {
+            return Some(Instability::Overstretched {
+                length: longest,
+                bound: max_length,
+            });
+        }
+        None
+    }
+
     /// Whether the stages run fused in one pass per row (no position stage registered).
     pub fn is_fused(&self) -> bool {
         self.constraints.is_empty() && self.collisions.is_empty()
@@ -337,10 +450,12 @@ impl Stepper {
             } else {
                 self.integrate_in_stages(lattice, params, &table, &motion, state, &specials);
             }
-            if self.stats.iter().any(|s| !s.finite) {
+            if let Some(what) = self.instability(lattice.spacing) {
                 return Err(BlowUp {
                     time: state.time,
                     step: state.steps,
+                    what,
+                    since: None,
                 });
             }
             std::mem::swap(&mut state.pos, &mut self.next_pos);

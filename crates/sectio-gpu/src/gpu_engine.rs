@@ -12,8 +12,13 @@
 //! Steps are recorded into one command encoder and submitted together, every
 //! [`BATCH`] steps or as soon as something needs the results (a cut, a read-back) or
 //! changes what the kernels read (parameters, external forces): nothing is read back per
-//! step. A blow-up is noticed from a sticky flag the step sets, read every
-//! [`CHECK_EVERY`] steps and at every read-back (8 bytes).
+//! step. An unphysical state (non-finite, a move or a spring past the bounds of
+//! `sectio_core::step::instability_bounds`) sets sticky bits the engine reads every
+//! [`CHECK_EVERY`] steps and at every read-back (16 bytes). A check that finds none copies
+//! positions and velocities into a checkpoint pair on the device (24 bytes per particle,
+//! a device-side copy); one that finds some copies the checkpoint back, so a failed run
+//! ends on the last state known to be physical, at most [`CHECK_EVERY`] steps old, as
+//! the CPU engine ends on the state before the failing integration.
 //! `sync` reads the positions back once per change: a second call before the next step
 //! (a frame and a summary at the same step) returns what the first found.
 //!
@@ -38,10 +43,13 @@ use sectio_core::engine::{Backend, Engine, EngineError};
 use sectio_core::lattice::{Lattice, break_spring};
 use sectio_core::params::Params;
 use sectio_core::state::{State, flags};
-use sectio_core::step::{BlowUp, ExternalForce};
+use sectio_core::step::{BlowUp, ExternalForce, Instability};
 
 use crate::GpuError;
-use crate::uniforms::{CutParams, FLAG_PINNED, MAX_GROUPS, StepParams, WORKGROUP};
+use crate::uniforms::{
+    CutParams, FLAG_PINNED, MAX_GROUPS, StepParams, UNSTABLE_NON_FINITE, UNSTABLE_TOO_FAST,
+    WORKGROUP,
+};
 
 /// Steps recorded before a submission.
 pub const BATCH: u32 = 32;
@@ -80,6 +88,8 @@ struct Buffers {
     n: usize,
     pos: [wgpu::Buffer; 2],
     vel: [wgpu::Buffer; 2],
+    /// Positions and velocities as of the last check that found the state physical.
+    checkpoint: [wgpu::Buffer; 2],
     alive: wgpu::Buffer,
     flags: wgpu::Buffer,
     forces: wgpu::Buffer,
@@ -131,6 +141,10 @@ pub struct GpuEngine {
     /// Particles that have a force slot, in slot order, and their forces.
     forced: Vec<(u32, [f32; 8])>,
     steps_since_check: u64,
+    /// Time and step count of the checkpoint buffers.
+    checkpoint_at: (f64, u64),
+    /// The lattice's spacing, for the instability bounds in messages.
+    spacing: f32,
     /// What the last `sync` found, while the device state has not changed since: a
     /// second sync (a frame and a summary at the same step) reads nothing back.
     synced: Option<Result<(), EngineError>>,
@@ -307,6 +321,8 @@ impl GpuEngine {
             device_flags: Vec::new(),
             forced: Vec::new(),
             steps_since_check: 0,
+            checkpoint_at: (0.0, 0),
+            spacing: 0.0,
             synced: None,
             cut_staging: None,
             errors,
@@ -394,6 +410,10 @@ impl GpuEngine {
             self.storage_buffer("vel 0", vec3s, none),
             self.storage_buffer("vel 1", vec3s, none),
         ];
+        let checkpoint = [
+            self.storage_buffer("checkpoint pos", vec3s, none),
+            self.storage_buffer("checkpoint vel", vec3s, none),
+        ];
         let alive = self.storage_buffer("alive", words, none);
         let flags = self.storage_buffer("flags", words, none);
         let forces = self.storage_buffer(
@@ -411,6 +431,7 @@ impl GpuEngine {
             n,
             pos,
             vel,
+            checkpoint,
             alive,
             flags,
             forces,
@@ -635,24 +656,64 @@ impl GpuEngine {
     }
 
     /// Read the blow-up flag; an error if it is set.
-    fn check_blow_up(&mut self, state: &State) -> Result<(), EngineError> {
+    fn check_blow_up(&mut self, state: &mut State) -> Result<(), EngineError> {
         let stats = self.buffers()?.stats.clone();
         let out = self.read_back(&[(&stats, 0, 16)])?;
         self.verdict(&words(&out[0]), state)
     }
 
-    /// The stats words just read back: the blow-up check is done for now, and fails if
-    /// the sticky flag is set.
-    fn verdict(&mut self, stats: &[u32], state: &State) -> Result<(), EngineError> {
+    /// After a check: keep a physical state as the new checkpoint; roll an unphysical one
+    /// back to the last checkpoint (positions and velocities; springs cut since stay cut)
+    /// and say what went wrong.
+    fn verdict(&mut self, stats: &[u32], state: &mut State) -> Result<(), EngineError> {
         self.steps_since_check = 0;
-        if stats[2] != 0 {
-            return Err(BlowUp {
-                time: state.time,
-                step: state.steps,
-            }
-            .into());
+        let b = self.buffers()?;
+        let (pos, vel, ck, n) = (
+            b.pos[self.front].clone(),
+            b.vel[self.front].clone(),
+            b.checkpoint.clone(),
+            b.n,
+        );
+        let size = (12 * n) as u64;
+        let bits = stats[2];
+        if bits == 0 {
+            let enc = self.encoder();
+            enc.copy_buffer_to_buffer(&pos, 0, &ck[0], 0, size);
+            enc.copy_buffer_to_buffer(&vel, 0, &ck[1], 0, size);
+            self.checkpoint_at = (state.time, state.steps);
+            return Ok(());
         }
-        Ok(())
+        let (time, step) = (state.time, state.steps);
+        let since = Some(self.checkpoint_at);
+        let stats_buf = self.buffers()?.stats.clone();
+        let enc = self.encoder();
+        enc.copy_buffer_to_buffer(&ck[0], 0, &pos, 0, size);
+        enc.copy_buffer_to_buffer(&ck[1], 0, &vel, 0, size);
+        enc.clear_buffer(&stats_buf, 8, Some(4));
+        self.flush()?;
+        (state.time, state.steps) = self.checkpoint_at;
+        self.synced = None;
+        let (max_move, max_length) = sectio_core::step::instability_bounds(self.spacing);
+        let what = if bits & UNSTABLE_NON_FINITE != 0 {
+            Instability::NonFinite
+        } else if bits & UNSTABLE_TOO_FAST != 0 {
+            Instability::TooFast {
+                moved: 0.0,
+                bound: max_move,
+            }
+        } else {
+            Instability::Overstretched {
+                length: 0.0,
+                bound: max_length,
+            }
+        };
+        Err(BlowUp {
+            time,
+            step,
+            what,
+            since,
+        }
+        .into())
     }
 
     /// Broken springs as (lower particle, bit), from the whole mask buffer: what the
@@ -741,6 +802,7 @@ impl Engine for GpuEngine {
             )));
         }
         self.synced = None;
+        self.spacing = lattice.spacing;
         self.set_external(state, external)?;
         let groups = groups_for(n);
         let uniform = StepParams::new(lattice, params, groups * WORKGROUP);
@@ -868,12 +930,28 @@ impl Engine for GpuEngine {
         // The staging buffer of every blade move is kept: one allocation per lattice.
         let staging = match self.cut_staging.take() {
             Some(s) => s,
-            None => self.staging(first + 4),
+            None => self.staging(first + 4 + 16),
         };
-        let out = self.read_back_via(&staging, &[(&broken, 0, first), (&candidates, 0, 4)]);
+        let stats = self.buffers()?.stats.clone();
+        let out = self.read_back_via(
+            &staging,
+            &[(&broken, 0, first), (&candidates, 0, 4), (&stats, 0, 16)],
+        );
         // After a failed read-back the buffer may still be mapped: start afresh next time.
         self.cut_staging = out.is_ok().then_some(staging);
         let out = out?;
+        let stats = words(&out[2]);
+        if stats[2] != 0 {
+            // The state was unphysical before this cut: it cuts nothing. The mirror's
+            // masks are the ones before it; the device takes them back, and the
+            // positions roll back to the last check.
+            let alive = self.buffers()?.alive.clone();
+            self.queue.write_buffer(&alive, 0, bytes(&state.alive));
+            return Err(self
+                .verdict(&stats, state)
+                .err()
+                .unwrap_or_else(|| EngineError::Device("unstable state lost".into())));
+        }
         let head = words(&out[0]);
         let count = head[0];
         let analysed = if algorithm == CutAlgorithm::Brute {
@@ -927,6 +1005,14 @@ impl Engine for GpuEngine {
         let s = words(&out[2]);
         state.reach = reach_bound(f32::from_bits(s[0]), f32::from_bits(s[1]).sqrt());
         let result = self.verdict(&s, state);
+        if result.is_err() {
+            // The device holds the checkpoint now: that is the state to report.
+            let out = self.read_back(&[(&pos, 0, size), (&vel, 0, size)])?;
+            fill_vec3s(&mut state.pos, &out[0]);
+            fill_vec3s(&mut state.vel, &out[1]);
+            self.synced = Some(Ok(()));
+            return result;
+        }
         self.synced = Some(result.clone());
         result
     }
@@ -959,11 +1045,19 @@ impl Engine for GpuEngine {
             .iter()
             .map(|f| Self::flag_word(f & flags::PINNED != 0, None))
             .collect();
+        // The uploaded state is the first checkpoint.
+        self.checkpoint_at = (state.time, state.steps);
+        self.steps_since_check = 0;
         let b = self.buffers()?;
-        self.queue
-            .write_buffer(&b.pos[0], 0, &vec3s_bytes(&state.pos));
-        self.queue
-            .write_buffer(&b.vel[0], 0, &vec3s_bytes(&state.vel));
+        let (pos, vel) = (vec3s_bytes(&state.pos), vec3s_bytes(&state.vel));
+        for (buffer, bytes) in [
+            (&b.pos[0], &pos),
+            (&b.vel[0], &vel),
+            (&b.checkpoint[0], &pos),
+            (&b.checkpoint[1], &vel),
+        ] {
+            self.queue.write_buffer(buffer, 0, bytes);
+        }
         self.queue.write_buffer(&b.alive, 0, bytes(&state.alive));
         self.queue
             .write_buffer(&b.flags, 0, bytes(&self.device_flags));

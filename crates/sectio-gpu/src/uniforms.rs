@@ -17,6 +17,7 @@ use glam::Vec3;
 use sectio_core::cut::{BladeMove, CutAlgorithm, REACH_GROWTH, REACH_MOVE_FACTOR};
 use sectio_core::lattice::{BITS, Lattice, OFFSETS, kind_of_bit};
 use sectio_core::params::{Integrator, Params};
+use sectio_core::step::instability_bounds;
 
 /// Invocations per workgroup of every kernel.
 pub const WORKGROUP: u32 = 256;
@@ -24,6 +25,10 @@ pub const WORKGROUP: u32 = 256;
 pub const MAX_GROUPS: u32 = 65_535;
 /// Flag word bit of a pinned particle (bits 8..31 hold the force slot).
 pub const FLAG_PINNED: u32 = 1;
+/// Bits of the step's sticky "unstable" word (`stats[2]`).
+pub const UNSTABLE_NON_FINITE: u32 = 1;
+pub const UNSTABLE_TOO_FAST: u32 = 2;
+pub const UNSTABLE_OVERSTRETCHED: u32 = 4;
 
 /// `StepParams` of step.wgsl: one integration.
 #[repr(C)]
@@ -50,9 +55,11 @@ pub struct StepParams {
     pub room_max: [f32; 3],
     pub friction: f32,
     pub inv_mass: f32,
+    /// The squared largest move per integration and the longest alive spring before the
+    /// step counts as unstable (`sectio_core::step::instability_bounds`).
+    pub max_move2: f32,
+    pub max_length: f32,
     pub _pad1: u32,
-    pub _pad2: u32,
-    pub _pad3: u32,
     /// Per bit: offset dx, dy, dz and the index offset.
     pub bit_offset: [[i32; 4]; BITS],
     /// Per bit: stiffness, damping, rest length, unused.
@@ -125,6 +132,7 @@ impl StepParams {
         let [nx, ny, nz, n] = dims(lattice);
         let world = &params.world;
         let inv_mass = 1.0 / params.particle_mass;
+        let (max_move, max_length) = instability_bounds(lattice.spacing);
         StepParams {
             nx,
             ny,
@@ -143,9 +151,9 @@ impl StepParams {
             room_max: xyz(world.room.max),
             friction: world.friction,
             inv_mass,
+            max_move2: max_move * max_move,
+            max_length,
             _pad1: 0,
-            _pad2: 0,
-            _pad3: 0,
             bit_offset: bit_offsets(lattice),
             bit_spring: std::array::from_fn(|b| {
                 let s = params.material.of_kind(kind_of_bit(b));
@@ -213,6 +221,9 @@ pub fn prelude() -> String {
     s += &u("WORKGROUP", WORKGROUP);
     s += &u("MAX_GROUPS", MAX_GROUPS);
     s += &u("FLAG_PINNED", FLAG_PINNED);
+    s += &u("UNSTABLE_NON_FINITE", UNSTABLE_NON_FINITE);
+    s += &u("UNSTABLE_TOO_FAST", UNSTABLE_TOO_FAST);
+    s += &u("UNSTABLE_OVERSTRETCHED", UNSTABLE_OVERSTRETCHED);
     for i in Integrator::ALL {
         let name = i.name().to_uppercase().replace('-', "_");
         s += &u(&format!("INTEGRATOR_{name}"), i.code());
@@ -266,7 +277,7 @@ mod tests {
     fn step_params_match_the_wgsl_struct_member_for_member() {
         let rust = rust_layout!(StepParams; nx, ny, nz, n, stride, integrator, friction_on,
             _pad0, gravity, h, wind, drag_over_mass, room_min, restitution, room_max, friction,
-            inv_mass, _pad1, _pad2, _pad3, bit_offset, bit_spring);
+            inv_mass, max_move2, max_length, _pad1, bit_offset, bit_spring);
         let (wgsl, size) = wgsl_layout(&module("step.wgsl"), "StepParams");
         assert_eq!(wgsl, rust);
         assert_eq!(size, std::mem::size_of::<StepParams>());

@@ -374,3 +374,39 @@ fn a_stroke_until_through_ends_on_the_gpu_too() {
     assert!(g.blade_through(0));
     assert_eq!(g.pieces().len(), 2);
 }
+
+/// Regression (issue 10): on the GPU a blow-up left the blown-up state behind, and the
+/// summary's pieces were computed from it. Now the engine rolls back to its last check,
+/// like the CPU engine, and cuts made while the state was unphysical are not kept.
+#[test]
+fn issue_10_a_gpu_blow_up_rolls_back_to_the_last_physical_state() {
+    let Some(engine) = gpu() else { return };
+    let mut s = scene("paper-soft.toml");
+    s.params.solver.dt = 0.01; // 5× past the stable estimate; the stroke starts at 0.02 s
+    let mut sim = s
+        .simulation(None)
+        .expect("sim")
+        .with_engine(Box::new(engine))
+        .expect("upload");
+    let err = (0..2000)
+        .find_map(|_| sim.step().err())
+        .or_else(|| sim.sync().err())
+        .expect("the GPU engine must report it");
+    let text = err.to_string();
+    assert!(text.contains("blew up between"), "{text}");
+    sim.sync()
+        .expect("the rolled-back state reads back as physical");
+    assert!(sim.state.is_finite());
+    let (max_move, _) = sectio_core::step::instability_bounds(sim.lattice.spacing);
+    let dt = sim.params.solver.dt;
+    assert!(
+        sim.state.max_speed() * f64::from(dt) <= f64::from(max_move),
+        "the state after the roll-back moves {} m per step",
+        sim.state.max_speed() * f64::from(dt)
+    );
+    let device = sim.device_masks().expect("read").expect("gpu masks");
+    assert!(
+        device == sim.state.alive,
+        "the device and the mirror agree on the masks"
+    );
+}

@@ -107,8 +107,14 @@ pub fn bench(args: &BenchArgs) -> CliResult {
     if let Some(&n) = args.size.iter().find(|&&n| !(2..=400).contains(&n)) {
         return Err(format!("--size {n}: allowed 2 to 400").into());
     }
-    if args.steps == Some(0) || args.reps == 0 {
-        return Err("--steps and --reps must be at least 1".into());
+    for (flag, value, max) in [
+        ("--steps", args.steps.unwrap_or(1), 1_000_000),
+        ("--reps", args.reps, 1000),
+        ("--frames", args.frames, 100_000),
+    ] {
+        if !(1..=max).contains(&value) {
+            return Err(format!("{flag} {value}: allowed 1 to {max}").into());
+        }
     }
     crate::run::check_threads(args.threads)?;
     let backend = crate::run::parse_backend(&args.backend)?;

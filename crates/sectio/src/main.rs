@@ -49,10 +49,7 @@ enum Command {
 /// No command: the viewer on the default scene, or, on a machine without a display, the
 /// default scene headless (and a word on how to get a window).
 fn open_default() -> run::CliResult {
-    let display = ["DISPLAY", "WAYLAND_DISPLAY"]
-        .iter()
-        .any(|v| std::env::var_os(v).is_some_and(|s| !s.is_empty()));
-    if display || cfg!(any(target_os = "windows", target_os = "macos")) {
+    if view::has_display() {
         return view::view(&view::ViewArgs {
             window_size: "1280x800".into(),
             ..view::ViewArgs::default()

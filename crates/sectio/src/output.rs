@@ -24,7 +24,7 @@ pub struct Summary {
     pub sim_time_s: f64,
     pub wall_time_s: f64,
     pub pieces: Vec<PieceMetrics>,
-    pub max_speed: f32,
+    pub max_speed: f64,
     pub kinetic_energy: f64,
     pub finite: bool,
     pub inside_room: bool,

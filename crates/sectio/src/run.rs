@@ -51,6 +51,10 @@ pub struct RunArgs {
     /// there is one, else the CPU). Default: the scene's `solver.backend`, else auto.
     #[arg(long)]
     pub backend: Option<String>,
+    /// Refuse a scene whose integration step lies outside the stability estimate
+    /// (without it, a warning).
+    #[arg(long)]
+    pub strict: bool,
 }
 
 pub type CliResult = Result<ExitCode, Box<dyn std::error::Error + Send + Sync>>;
@@ -70,6 +74,7 @@ pub fn run_default() -> CliResult {
             backend: None,
             png_every: None,
             png_size: "1280x720".into(),
+            strict: false,
         },
     )
 }
@@ -109,6 +114,18 @@ pub fn check_threads(threads: Option<usize>) -> Result<(), String> {
     )
 }
 
+/// What to say about a scene whose integration step lies outside the stability estimate.
+pub fn stability_warning(p: &sectio_core::Params) -> Option<String> {
+    let (est, h) = (p.stability(), p.solver.h());
+    (h > est.max_h).then(|| {
+        format!(
+            "the integration step h = dt / substeps = {h:.3e} s is outside the stability estimate h ≲ {:.3e} s for {}: lower solver.dt or raise solver.substeps",
+            est.max_h,
+            p.solver.integrator.name()
+        )
+    })
+}
+
 /// "1280x720" → [1280, 720].
 pub fn parse_size(s: &str, option: &str) -> Result<[u32; 2], String> {
     let bad = || format!("{option} {s}: expected WIDTHxHEIGHT, each 16 to 8192, e.g. 1280x720");
@@ -145,9 +162,37 @@ fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
         return Err("--png-every 0: must be at least 1".into());
     }
     let png_size = parse_size(&args.png_size, "--png-size")?;
+    if let Some(warning) = stability_warning(&scene.params) {
+        if args.strict {
+            return Err(format!("{warning} (--strict)").into());
+        }
+        eprintln!("warning: {warning}; the run stops with an error if it blows up");
+    }
     let backend = match &args.backend {
         None => scene.backend,
         Some(name) => parse_backend(name)?,
+    };
+    let dt = f64::from(scene.params.solver.dt);
+    // The command line over the scene, steps over a duration.
+    let (count, duration) = match (args.steps, args.duration) {
+        (None, None) => (scene.output.steps, scene.output.duration),
+        given => given,
+    };
+    let steps = match (count, duration) {
+        (Some(n), _) => n,
+        (None, Some(d)) => {
+            let n = (d / dt).round();
+            if n < 1.0 {
+                return Err(format!(
+                    "the duration {} s is shorter than one step (solver.dt = {} s): give at least that",
+                    ranges::show(d),
+                    scene.params.solver.dt
+                )
+                .into());
+            }
+            n as u64
+        }
+        (None, None) => (1.0 / dt).round().max(1.0) as u64,
     };
     let mut sim = scene.simulation(args.threads)?;
     sectio_gpu::install_engine(&mut sim, sectio_gpu::engine_for(backend)?)?;
@@ -160,14 +205,7 @@ fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
             )
         })?;
     }
-    let dt = f64::from(sim.params.solver.dt);
-    let steps = args
-        .steps
-        .or(args.duration.map(|d| (d / dt).round() as u64))
-        .or(scene.output.steps)
-        .or(scene.output.duration.map(|d| (d / dt).round() as u64))
-        .unwrap_or((1.0 / dt).round() as u64)
-        .max(1);
+
     let frames_every = args.frames_every.or(scene.output.frames_every);
     let out = args
         .out

@@ -426,3 +426,136 @@ fn issue_9_flags_have_the_ranges_of_their_scene_fields() {
         );
     }
 }
+
+/// A copy of a shipped scene with some lines replaced, for runs that must fail.
+fn variant(tag: &str, base: &str, edits: &[(&str, &str)]) -> PathBuf {
+    let mut text = std::fs::read_to_string(scene(base)).expect("scene");
+    for (from, to) in edits {
+        assert!(text.contains(from), "{from}");
+        text = text.replacen(from, to, 1);
+    }
+    let dir = temp_dir(tag);
+    std::fs::create_dir_all(&dir).expect("dir");
+    let path = dir.join(format!("{tag}.toml"));
+    std::fs::write(&path, text).expect("write");
+    path
+}
+
+/// Regression (issue 10): these runs blew up and were reported as successes (exit 0,
+/// `error: null`), some with `max_speed: null`. They must stop with an error that says
+/// what grew, and the summary must hold the last good state's numbers.
+#[test]
+fn issue_10_unstable_runs_are_errors_with_finite_summaries() {
+    for (tag, edits) in [
+        (
+            "rigid-dt-0.09",
+            vec![
+                ("preset = \"soft\"", "preset = \"rigid\""),
+                ("dt = 2e-4", "dt = 0.09"),
+            ],
+        ),
+        ("soft-dt-0.1", vec![("dt = 2e-4", "dt = 0.1")]),
+        (
+            "rigid-dt-0.01",
+            vec![
+                ("preset = \"soft\"", "preset = \"rigid\""),
+                ("dt = 2e-4", "dt = 0.01"),
+            ],
+        ),
+        (
+            "rigid-paper-dt-1e-3",
+            vec![
+                ("preset = \"soft\"", "preset = \"rigid\""),
+                ("dt = 2e-4", "dt = 1e-3"),
+                (
+                    "integrator = \"symplectic-euler\"",
+                    "integrator = \"paper\"",
+                ),
+            ],
+        ),
+    ] {
+        let path = variant(tag, "paper-soft.toml", &edits);
+        let out = path.with_extension("out");
+        let o = sectio()
+            .arg("run")
+            .arg(&path)
+            .args(["--steps", "3000", "--backend", "cpu", "--out"])
+            .arg(&out)
+            .output()
+            .expect("runs");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{tag}: {err}");
+        assert!(
+            err.contains("blew up") && err.contains("lower dt"),
+            "{tag}: {err}"
+        );
+        assert!(
+            err.contains("outside the stability estimate"),
+            "{tag}: the warning: {err}"
+        );
+        let v: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out.join("summary.json")).expect("summary"),
+        )
+        .expect("json");
+        assert!(
+            v["error"].as_str().is_some_and(|e| e.contains("blew up")),
+            "{tag}"
+        );
+        assert_eq!(v["finite"], true, "{tag}");
+        for key in ["max_speed", "kinetic_energy"] {
+            assert!(
+                v[key].as_f64().is_some_and(f64::is_finite),
+                "{tag}: {key} = {}",
+                v[key]
+            );
+        }
+        // The last good state is physical: nothing near the speeds of the blow-up.
+        assert!(v["max_speed"].as_f64().unwrap_or(f64::MAX) < 200.0, "{tag}");
+        let strict = sectio()
+            .arg("run")
+            .arg(&path)
+            .args(["--strict", "--out"])
+            .arg(&out)
+            .output()
+            .expect("runs");
+        assert_eq!(strict.status.code(), Some(2), "{tag}: --strict refuses it");
+    }
+}
+
+/// Regression (issue 10): `--duration 1e-30` ran one step, `bench --steps 2^64-1` ran
+/// forever, `bench --frames 0` printed 0.0 frames/s, and `view` without a display printed
+/// a path from the build machine's crate cache.
+#[test]
+fn issue_10_command_lines_that_cannot_mean_anything_are_refused() {
+    let refuse = |args: &[&str], needle: &str| {
+        let o = sectio()
+            .args(args)
+            .env_remove("DISPLAY")
+            .env_remove("WAYLAND_DISPLAY")
+            .output()
+            .expect("runs");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+        assert!(!err.contains(".cargo/registry"), "{args:?}: {err}");
+    };
+    let default = scene("default.toml");
+    let default = default.to_str().expect("utf-8 path");
+    refuse(
+        &[
+            "run",
+            default,
+            "--duration",
+            "1e-30",
+            "--out",
+            "/nonexistent/x",
+        ],
+        "shorter than one step",
+    );
+    refuse(&["bench", "--steps", "18446744073709551615"], "--steps");
+    refuse(
+        &["bench", "--frames", "0", "--render", "64x64"],
+        "--frames 0",
+    );
+    refuse(&["view", default], "needs a display");
+}

@@ -42,9 +42,11 @@ struct StepParams {
     room_max: vec3<f32>,
     friction: f32,
     inv_mass: f32,
+    // the squared largest move per integration and the longest alive spring before the
+    // step counts as unstable
+    max_move2: f32,
+    max_length: f32,
     _pad1: u32,
-    _pad2: u32,
-    _pad3: u32,
     // per bit: offset dx, dy, dz and the index offset
     bit_offset: array<vec4<i32>, BITS>,
     // per bit: stiffness, damping, rest length, unused
@@ -63,7 +65,8 @@ struct StepParams {
 @group(0) @binding(6) var<storage, read_write> pos_out: array<f32>;
 @group(0) @binding(7) var<storage, read_write> vel_out: array<f32>;
 // [0] bits of the longest alive spring, [1] bits of the largest squared move (both since
-// the step began), [2] non-zero once anything became non-finite (sticky), [3] unused
+// the step began), [2] UNSTABLE_* bits of what made the state unphysical since the
+// engine's last check (sticky), [3] unused
 @group(0) @binding(8) var<storage, read_write> stats: array<atomic<u32>, 4>;
 
 var<workgroup> wg_longest: atomic<u32>;
@@ -209,12 +212,20 @@ fn load_out(i: u32, n: u32) -> Moved {
     );
 }
 
-// Bits of the squared move from x to the new position, and whether anything is non-finite.
+// Bits of the squared move from x to the new position, and the UNSTABLE_* bits it sets:
+// non-finite, or a move past the bound (step.rs: `instability_bounds`).
 fn moved_bits(x: vec3<f32>, m: Moved) -> vec2<u32> {
     let dx = m.x - x;
     let moved2 = dx.x * dx.x + dx.y * dx.y + dx.z * dx.z;
     let bad = non_finite(moved2) || non_finite(m.v.x) || non_finite(m.v.y) || non_finite(m.v.z);
-    return vec2<u32>(bitcast<u32>(moved2), select(0u, 1u, bad));
+    let unstable = select(0u, UNSTABLE_NON_FINITE, bad)
+        | select(0u, UNSTABLE_TOO_FAST, moved2 > P.max_move2);
+    return vec2<u32>(bitcast<u32>(moved2), unstable);
+}
+
+// UNSTABLE_OVERSTRETCHED if the longest alive spring is past the bound.
+fn stretch_bits(longest: f32) -> u32 {
+    return select(0u, UNSTABLE_OVERSTRETCHED, longest > P.max_length);
 }
 
 fn begin_stats(local: u32) {
@@ -262,7 +273,7 @@ fn integrate(
         let mb = moved_bits(x, m);
         longest_bits = max(longest_bits, bitcast<u32>(f.w));
         moved = max(moved, mb.x);
-        bad |= mb.y;
+        bad |= mb.y | stretch_bits(f.w);
     }
     end_stats(local, longest_bits, moved, bad);
 }
@@ -276,14 +287,16 @@ fn integrate_free(
     begin_stats(local);
     let n = P.n;
     var longest_bits = 0u;
+    var bad = 0u;
     for (var i = gid.x; i < n; i += P.stride) {
         let x = load_pos(i, n);
         let v = load_vel(i, n);
         let f = forces(i, n, x, v);
         store(i, n, integrate_particle(i, x, v, f.xyz));
         longest_bits = max(longest_bits, bitcast<u32>(f.w));
+        bad |= stretch_bits(f.w);
     }
-    end_stats(local, longest_bits, 0u, 0u);
+    end_stats(local, longest_bits, 0u, bad);
 }
 
 // Stage 4 on the back buffers in place, and the move and finiteness statistics.

@@ -19,6 +19,14 @@ use sectio_core::scene::Scene;
 
 use crate::run::CliResult;
 
+/// Whether a window can open: a display to draw on (always on Windows and macOS).
+pub fn has_display() -> bool {
+    cfg!(any(target_os = "windows", target_os = "macos"))
+        || ["DISPLAY", "WAYLAND_DISPLAY"]
+            .iter()
+            .any(|v| std::env::var_os(v).is_some_and(|s| !s.is_empty()))
+}
+
 #[derive(Args, Default)]
 pub struct ViewArgs {
     /// Scene file (TOML); default: the built-in default scene.
@@ -89,6 +97,11 @@ pub fn view(args: &ViewArgs) -> CliResult {
         threads: args.threads,
         persist: !scripted,
     };
+    if !has_display() {
+        return Err(
+            "sectio view needs a display: none is set (DISPLAY or WAYLAND_DISPLAY). On a machine without one, run `xvfb-run -a sectio view …` for a virtual display, or `sectio run` for a headless run".into(),
+        );
+    }
     let mut setup = egui_wgpu::WgpuSetupCreateNew::without_display_handle();
     setup.power_preference = wgpu::PowerPreference::HighPerformance;
     // The GPU engine shares the viewer's device: ask for what the adapter can do.
