@@ -142,7 +142,7 @@ fn inline_tables_quoted_keys_and_pins_point_at_the_value_written() {
         &["-1", "allowed"],
     );
     check(
-        &format!("object = {{ size = [0.3, 0.1, 0.1], step = 0.07 }}\n"),
+        "object = { size = [0.3, 0.1, 0.1], step = 0.07 }\n",
         "object.size",
         1,
         12,
