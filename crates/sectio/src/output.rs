@@ -3,16 +3,27 @@
 //!
 //! A frame holds the particles as points (point data `velocity` and `piece`) and every
 //! alive spring once as a line cell (cell data `kind`: 0 structural, 1 shear, 2 bend).
-//! Arrays go in one raw appended block with 64-bit length headers: compact and fast to
-//! write, and read by ParaView and by `vtk`/`meshio`.
+//!
+//! # Decision: streamed, compressed, appended
+//!
+//! A frame is VTK's binary appended form with zlib compression (`vtkZLibDataCompressor`,
+//! 1 MiB blocks), as ParaView writes it. It is written as it is generated: each array's
+//! bytes are compressed a few blocks at a time (in parallel) and go straight to the file,
+//! and the two things known only at the end (each array's block sizes and its offset in
+//! the appended data) are fixed-width placeholders patched in place. So a frame needs a
+//! few MiB of memory whatever the lattice (the first version built the whole file in
+//! memory: 2.8 GB and 19.5 s at 4M particles). Indices are 32-bit (the particle limit
+//! keeps them so), which halves the largest arrays.
 
-use std::io::{BufWriter, Write};
+use std::fs::File;
+use std::io::{BufWriter, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
 use sectio_core::SpringCounts;
 use sectio_core::lattice::{SpringKind, kind_of_bit};
 use sectio_core::pieces::PieceMetrics;
 use sectio_core::sim::{CutTotals, Simulation};
+use rayon::prelude::*;
 use serde::Serialize;
 
 #[derive(Serialize)]
@@ -70,96 +81,271 @@ pub fn write_json(path: &Path, value: &impl Serialize) -> std::io::Result<()> {
     serde_json::to_writer_pretty(f, value).map_err(std::io::Error::other)
 }
 
-/// Appended binary arrays with their XML descriptions.
-struct Appended {
-    xml: String,
-    data: Vec<u8>,
+/// Uncompressed bytes per zlib block of a frame's arrays.
+const BLOCK: usize = 1 << 20;
+/// Blocks compressed at once, on every core, before they are written in order.
+const BATCH_BLOCKS: usize = 8;
+
+/// The arrays of one frame, in file order: (VTK type, name, components, uncompressed bytes).
+struct ArraySpec {
+    vtk_type: &'static str,
+    name: &'static str,
+    components: usize,
+    bytes: u64,
 }
 
-impl Appended {
-    fn array(&mut self, vtk_type: &str, name: &str, components: usize, bytes: &[u8]) {
-        self.xml.push_str(&format!(
-            "<DataArray type=\"{vtk_type}\" Name=\"{name}\" NumberOfComponents=\"{components}\" format=\"appended\" offset=\"{}\"/>\n",
-            self.data.len()
-        ));
-        self.data
-            .extend_from_slice(&(bytes.len() as u64).to_le_bytes());
-        self.data.extend_from_slice(bytes);
+/// One array being written: raw bytes come in through [`ArrayWriter::push`], leave as zlib
+/// blocks, and the block-size header (written as a placeholder first, since its sizes are
+/// known only after compressing) is patched at the end.
+struct ArrayWriter<'a> {
+    file: &'a mut BufWriter<File>,
+    header_at: u64,
+    sizes: Vec<u64>,
+    raw: Vec<u8>,
+    blocks: u64,
+    level: flate2::Compression,
+}
+
+impl<'a> ArrayWriter<'a> {
+    fn start(file: &'a mut BufWriter<File>, bytes: u64) -> std::io::Result<Self> {
+        let blocks = bytes.div_ceil(BLOCK as u64).max(1);
+        let header_at = file.stream_position()?;
+        file.write_all(&vec![0u8; 8 * (3 + blocks as usize)])?;
+        Ok(ArrayWriter {
+            file,
+            header_at,
+            sizes: Vec::new(),
+            raw: Vec::with_capacity(BLOCK * BATCH_BLOCKS),
+            blocks,
+            level: flate2::Compression::fast(),
+        })
+    }
+
+    fn push(&mut self, bytes: &[u8]) -> std::io::Result<()> {
+        self.raw.extend_from_slice(bytes);
+        if self.raw.len() >= BLOCK * BATCH_BLOCKS {
+            self.compress(false)?;
+        }
+        Ok(())
+    }
+
+    /// Compress whole blocks (all that is left when `last`) in parallel and write them.
+    fn compress(&mut self, last: bool) -> std::io::Result<()> {
+        let whole = if last {
+            self.raw.len()
+        } else {
+            self.raw.len() / BLOCK * BLOCK
+        };
+        let level = self.level;
+        let packed: Vec<std::io::Result<Vec<u8>>> = self.raw[..whole]
+            .par_chunks(BLOCK)
+            .map(|block| {
+                let mut z = flate2::write::ZlibEncoder::new(Vec::new(), level);
+                z.write_all(block)?;
+                z.finish()
+            })
+            .collect();
+        for block in packed {
+            let block = block?;
+            self.sizes.push(block.len() as u64);
+            self.file.write_all(&block)?;
+        }
+        self.raw.drain(..whole);
+        Ok(())
+    }
+
+    fn finish(mut self, bytes: u64) -> std::io::Result<()> {
+        self.compress(true)?;
+        if self.sizes.is_empty() {
+            // An empty array is one empty block.
+            let z = flate2::write::ZlibEncoder::new(Vec::new(), self.level).finish()?;
+            self.sizes.push(z.len() as u64);
+            self.file.write_all(&z)?;
+        }
+        if self.sizes.len() as u64 != self.blocks {
+            return Err(std::io::Error::other(format!(
+                "a frame array came out as {} blocks, {} were planned",
+                self.sizes.len(),
+                self.blocks
+            )));
+        }
+        let last = bytes - (self.blocks - 1) * BLOCK as u64;
+        let mut header = vec![self.blocks, BLOCK as u64, last];
+        header.extend(&self.sizes);
+        let end = self.file.stream_position()?;
+        self.file.seek(SeekFrom::Start(self.header_at))?;
+        for v in header {
+            self.file.write_all(&v.to_le_bytes())?;
+        }
+        self.file.seek(SeekFrom::Start(end))?;
+        Ok(())
     }
 }
 
-fn f32_bytes(v: impl Iterator<Item = f32>) -> Vec<u8> {
-    v.flat_map(f32::to_le_bytes).collect()
-}
-
-/// Write one frame of the simulation as a `.vtu` file.
-pub fn write_vtu(path: &Path, sim: &Simulation) -> std::io::Result<()> {
-    let (lat, s) = (&sim.lattice, &sim.state);
-    let n = s.len();
-    let mut conn: Vec<u8> = Vec::new();
-    let mut kinds: Vec<u8> = Vec::new();
-    for i in 0..n {
-        let mut bits = s.alive[i] & 0x0055_5555; // even bits: each spring once
-        while bits != 0 {
+/// Alive springs of a state, each once (its even bit), as (lower end, higher end, kind).
+fn springs(lat: &sectio_core::Lattice, s: &sectio_core::State) -> impl Iterator<Item = (u32, u32, u8)> {
+    (0..s.len()).flat_map(move |i| {
+        let mut bits = s.alive[i] & EVEN_BITS;
+        std::iter::from_fn(move || {
+            if bits == 0 {
+                return None;
+            }
             let b = bits.trailing_zeros() as usize;
             bits &= bits - 1;
             let j = (i as isize + lat.index_offset(b)) as usize;
-            conn.extend_from_slice(&(i as i64).to_le_bytes());
-            conn.extend_from_slice(&(j as i64).to_le_bytes());
-            kinds.push(match kind_of_bit(b) {
+            let kind = match kind_of_bit(b) {
                 SpringKind::Structural => 0,
                 SpringKind::Shear => 1,
                 SpringKind::Bend => 2,
-            });
-        }
+            };
+            Some((i as u32, j as u32, kind))
+        })
+    })
+}
+
+/// Each spring once: the bits with an even index.
+const EVEN_BITS: u32 = 0x0055_5555;
+
+/// The arrays of a frame with `n` points and `cells` springs; connectivity and offsets are
+/// 32-bit while the indices fit (every lattice the limit allows).
+fn frame_arrays(n: u64, cells: u64) -> [ArraySpec; 7] {
+    let spec = |vtk_type, name, components, bytes| ArraySpec {
+        vtk_type,
+        name,
+        components,
+        bytes,
+    };
+    [
+        spec("Float32", "velocity", 3, 12 * n),
+        spec("Int32", "piece", 1, 4 * n),
+        spec("UInt8", "kind", 1, cells),
+        spec("Float32", "Points", 3, 12 * n),
+        spec("Int32", "connectivity", 1, 8 * cells),
+        spec("Int32", "offsets", 1, 4 * cells),
+        spec("UInt8", "types", 1, cells),
+    ]
+}
+
+/// Write one frame of the simulation as a `.vtu` file: VTK XML, binary appended, zlib
+/// compressed, streamed (memory: a few compression blocks, whatever the lattice).
+pub fn write_vtu(path: &Path, sim: &Simulation) -> std::io::Result<()> {
+    let (lat, s) = (&sim.lattice, &sim.state);
+    let n = s.len() as u64;
+    let cells: u64 = s
+        .alive
+        .iter()
+        .map(|m| u64::from((m & EVEN_BITS).count_ones()))
+        .sum();
+    if n > i32::MAX as u64 || 2 * cells > i32::MAX as u64 {
+        return Err(std::io::Error::other(
+            "the frame's indices do not fit in 32 bits",
+        ));
     }
-    let cells = kinds.len();
-    let mut ap = Appended {
-        xml: String::new(),
-        data: Vec::new(),
+    let arrays = frame_arrays(n, cells);
+    // Offsets are known only as the data is written: the XML gets fixed-width room for
+    // them, patched at the end.
+    const OFFSET_WIDTH: usize = 20;
+    let array_xml = |a: &ArraySpec| {
+        format!(
+            "<DataArray type=\"{}\" Name=\"{}\" NumberOfComponents=\"{}\" format=\"appended\" offset=\"{}\"/>\n",
+            a.vtk_type,
+            a.name,
+            a.components,
+            " ".repeat(OFFSET_WIDTH)
+        )
     };
     let mut xml = format!(
-        "<?xml version=\"1.0\"?>\n<VTKFile type=\"UnstructuredGrid\" version=\"1.0\" byte_order=\"LittleEndian\" header_type=\"UInt64\">\n<UnstructuredGrid>\n<Piece NumberOfPoints=\"{n}\" NumberOfCells=\"{cells}\">\n"
+        "<?xml version=\"1.0\"?>\n<VTKFile type=\"UnstructuredGrid\" version=\"1.0\" byte_order=\"LittleEndian\" header_type=\"UInt64\" compressor=\"vtkZLibDataCompressor\">\n<UnstructuredGrid>\n<Piece NumberOfPoints=\"{n}\" NumberOfCells=\"{cells}\">\n"
     );
-    ap.array(
-        "Float32",
-        "velocity",
-        3,
-        &f32_bytes(s.vel.iter().flat_map(|v| v.to_array())),
-    );
-    let pieces: Vec<u8> = s
-        .piece
-        .iter()
-        .flat_map(|p| (*p as i32).to_le_bytes())
-        .collect();
-    ap.array("Int32", "piece", 1, &pieces);
+    let mut offset_at = Vec::new();
+    let mut add = |xml: &mut String, a: &ArraySpec| {
+        let line = array_xml(a);
+        let at = xml.len() + line.find("offset=\"").unwrap_or(0) + "offset=\"".len();
+        offset_at.push(at);
+        xml.push_str(&line);
+    };
     xml.push_str("<PointData Vectors=\"velocity\" Scalars=\"piece\">\n");
-    xml.push_str(&std::mem::take(&mut ap.xml));
+    add(&mut xml, &arrays[0]);
+    add(&mut xml, &arrays[1]);
     xml.push_str("</PointData>\n<CellData Scalars=\"kind\">\n");
-    ap.array("UInt8", "kind", 1, &kinds);
-    xml.push_str(&std::mem::take(&mut ap.xml));
+    add(&mut xml, &arrays[2]);
     xml.push_str("</CellData>\n<Points>\n");
-    ap.array(
-        "Float32",
-        "Points",
-        3,
-        &f32_bytes(s.pos.iter().flat_map(|v| v.to_array())),
-    );
-    xml.push_str(&std::mem::take(&mut ap.xml));
+    add(&mut xml, &arrays[3]);
     xml.push_str("</Points>\n<Cells>\n");
-    ap.array("Int64", "connectivity", 1, &conn);
-    let offsets: Vec<u8> = (1..=cells)
-        .flat_map(|c| (2 * c as i64).to_le_bytes())
-        .collect();
-    ap.array("Int64", "offsets", 1, &offsets);
-    ap.array("UInt8", "types", 1, &vec![3u8; cells]); // VTK_LINE
-    xml.push_str(&std::mem::take(&mut ap.xml));
+    for a in &arrays[4..] {
+        add(&mut xml, a);
+    }
     xml.push_str("</Cells>\n</Piece>\n</UnstructuredGrid>\n<AppendedData encoding=\"raw\">\n_");
-    let mut f = BufWriter::new(std::fs::File::create(path)?);
+    let mut f = BufWriter::with_capacity(1 << 20, File::create(path)?);
     f.write_all(xml.as_bytes())?;
-    f.write_all(&ap.data)?;
+    let data_start = xml.len() as u64;
+    let mut offsets = Vec::new();
+    for (k, a) in arrays.iter().enumerate() {
+        offsets.push(f.stream_position()? - data_start);
+        let mut w = ArrayWriter::start(&mut f, a.bytes)?;
+        match k {
+            0 => {
+                for i in 0..s.len() {
+                    w.push(bytemuck_vec3(s.vel.get(i).to_array()).as_slice())?;
+                }
+            }
+            1 => {
+                for &p in &s.piece {
+                    w.push(&(p as i32).to_le_bytes())?;
+                }
+            }
+            2 => {
+                for (_, _, kind) in springs(lat, s) {
+                    w.push(&[kind])?;
+                }
+            }
+            3 => {
+                for i in 0..s.len() {
+                    w.push(bytemuck_vec3(s.pos.get(i).to_array()).as_slice())?;
+                }
+            }
+            4 => {
+                for (i, j, _) in springs(lat, s) {
+                    let mut pair = [0u8; 8];
+                    pair[..4].copy_from_slice(&(i as i32).to_le_bytes());
+                    pair[4..].copy_from_slice(&(j as i32).to_le_bytes());
+                    w.push(&pair)?;
+                }
+            }
+            5 => {
+                for c in 1..=cells {
+                    w.push(&((2 * c) as i32).to_le_bytes())?;
+                }
+            }
+            _ => {
+                // VTK_LINE, in pieces of a block.
+                let line = vec![3u8; BLOCK];
+                let mut left = cells as usize;
+                while left > 0 {
+                    let k = left.min(BLOCK);
+                    w.push(&line[..k])?;
+                    left -= k;
+                }
+            }
+        }
+        w.finish(a.bytes)?;
+    }
     f.write_all(b"\n</AppendedData>\n</VTKFile>\n")?;
+    for (at, offset) in offset_at.iter().zip(offsets) {
+        let text = format!("{offset:<OFFSET_WIDTH$}");
+        f.seek(SeekFrom::Start(*at as u64))?;
+        f.write_all(text.as_bytes())?;
+    }
     f.flush()
+}
+
+/// A vector's three components as little-endian bytes.
+fn bytemuck_vec3(v: [f32; 3]) -> [u8; 12] {
+    let mut out = [0u8; 12];
+    for (k, c) in v.iter().enumerate() {
+        out[4 * k..4 * k + 4].copy_from_slice(&c.to_le_bytes());
+    }
+    out
 }
 
 /// Frames written so far, for `frames.pvd`.

@@ -126,6 +126,25 @@ pub fn stability_warning(p: &sectio_core::Params) -> Option<String> {
     })
 }
 
+/// Refuse a run whose `frames` frames of about `frame_bytes` each (with half again as
+/// headroom: later frames of a cut body compress a little worse) would not fit in the free
+/// space where they go.
+fn check_disk(out: &Path, frame_bytes: u64, frames: u64) -> Result<(), String> {
+    let need = frame_bytes.saturating_mul(frames).saturating_mul(3) / 2;
+    let free = fs4::available_space(out).unwrap_or(u64::MAX);
+    if need > free {
+        let gb = |b: u64| b as f64 / 1e9;
+        return Err(format!(
+            "the frames would need about {:.1} GB ({frames} frames of about {:.1} MB, with headroom) and {} has {:.1} GB free: write fewer frames (--frames-every) or free some space",
+            gb(need),
+            frame_bytes as f64 / 1e6,
+            out.display(),
+            gb(free)
+        ));
+    }
+    Ok(())
+}
+
 /// "1280x720" → [1280, 720].
 pub fn parse_size(s: &str, option: &str) -> Result<[u32; 2], String> {
     let bad = || format!("{option} {s}: expected WIDTHxHEIGHT, each 16 to 8192, e.g. 1280x720");
@@ -224,8 +243,13 @@ fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
         frames.entries.push((sim.state.time, rel));
         Ok(ExitCode::SUCCESS)
     };
-    if frames_every.is_some() {
+    if let Some(every) = frames_every {
         frame(&mut sim, &mut frames)?;
+        // The first frame tells what the others will take: refuse now, not when the
+        // disk is full hours later.
+        let first = frames.entries.last().map(|(_, rel)| out.join(rel));
+        let size = first.and_then(|p| std::fs::metadata(p).ok()).map_or(0, |m| m.len());
+        check_disk(&out, size, steps / every.max(1) + 1)?;
     }
     let mut pictures = match args.png_every {
         Some(_) => Some(PngWriter::new(&sim, &out.join("png"), png_size)?),
