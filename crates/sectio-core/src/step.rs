@@ -60,7 +60,7 @@ use glam::Vec3;
 use rayon::prelude::*;
 
 use crate::cut::reach_bound;
-use crate::lattice::{BITS, Lattice, OFFSETS, kind_of_bit};
+use crate::lattice::{BITS, Lattice, OFFSETS, SpringKind, kind_of_bit};
 use crate::params::{Integrator, Params, Room};
 use crate::state::{RowBounds, State, Vec3s, flags};
 
@@ -178,6 +178,8 @@ pub struct Stepper {
     stats: Vec<RowStats>,
     constraints: Vec<Box<dyn PositionStage>>,
     collisions: Vec<Box<dyn PositionStage>>,
+    /// Stop at the bounds of [`Instability`] (always, except in [`Stepper::unchecked`]).
+    unchecked: bool,
 }
 
 impl std::fmt::Debug for Stepper {
@@ -197,41 +199,54 @@ impl std::fmt::Debug for Stepper {
 #[derive(Clone, Copy, Debug)]
 struct RowStats {
     bounds: RowBounds,
-    longest_spring: f32,
+    springs: SpringExtremes,
     largest_move: f32,
     finite: bool,
 }
 
+/// The extremes of the alive springs of a slab, measured in stage 1.
+#[derive(Clone, Copy, Debug, Default)]
+struct SpringExtremes {
+    /// The longest spring [m].
+    longest: f32,
+    /// The fastest rate at which a spring's two ends approach or separate [m/s].
+    fastest: f32,
+}
+
 impl RowStats {
     /// Before the walls of the unfused order: only the springs are measured.
-    fn longest_only(longest_spring: f32) -> Self {
+    fn springs_only(springs: SpringExtremes) -> Self {
         RowStats {
             bounds: RowBounds {
                 min: Vec3::ZERO,
                 max: Vec3::ZERO,
             },
-            longest_spring,
+            springs,
             largest_move: 0.0,
             finite: true,
         }
     }
 }
 
-/// A particle may move at most this many spacings in one integration.
+/// The two ends of a structural spring may approach or separate by at most this many
+/// spacings in one integration.
 ///
-/// Each integration couples a particle only to its neighbours (at most 2p away), so a
-/// particle that moves a large part of a spacing in one integration has outrun the springs
-/// that should have held it: the explicit scheme no longer follows the physics. Half a
-/// spacing is far above anything a stable run reaches (a body dropped from 1 m hits the
-/// floor at 4.4 m/s, 9·10⁻⁴ m per integration of 2·10⁻⁴ s against p/2 = 0.0125 m at
-/// p = 0.025 m) and far below what the measured blow-ups reach within a few steps.
+/// Each integration couples a particle only to its neighbours, so two neighbours that
+/// close in on each other (or fly apart) by a large part of a spacing in one integration
+/// have outrun the spring between them: they can pass through each other before it acts,
+/// and the explicit scheme no longer follows the physics. The bound is on relative
+/// motion, so a body may move as fast as it likes as a whole. Half a spacing is far above
+/// what stable runs reach (a soft box dropped from 1 m onto the floor: the bottom stops
+/// while the layer above still moves at 4.4 m/s, 9·10⁻⁴ m per integration of 2·10⁻⁴ s,
+/// against p/2 = 0.0125 m at p = 0.025 m) and far below what the measured blow-ups reach
+/// within a few steps.
 pub const MAX_MOVE_PER_INTEGRATION: f32 = 0.5;
 /// No alive spring may grow longer than this many times the longest rest length (2p, a
 /// bend spring): a lattice stretched tenfold is torn apart, not deformed.
 pub const MAX_STRETCH: f32 = 10.0;
 
-/// The bounds of [`Instability`] on a lattice of spacing `spacing`: the largest move per
-/// integration and the longest alive spring [m].
+/// The bounds of [`Instability`] on a lattice of spacing `spacing`: the largest change of a
+/// spring's length in one integration and the longest alive spring [m].
 pub fn instability_bounds(spacing: f32) -> (f32, f32) {
     (
         MAX_MOVE_PER_INTEGRATION * spacing,
@@ -244,8 +259,8 @@ pub fn instability_bounds(spacing: f32) -> (f32, f32) {
 pub enum Instability {
     /// A position or velocity became NaN or infinite (beyond f32's range).
     NonFinite,
-    /// A particle moved `moved` [m] in one integration, more than `bound`
-    /// ([`MAX_MOVE_PER_INTEGRATION`] spacings).
+    /// The ends of a spring approached or separated by `moved` [m] in one integration,
+    /// more than `bound` ([`MAX_MOVE_PER_INTEGRATION`] spacings).
     TooFast { moved: f32, bound: f32 },
     /// An alive spring grew to `length` [m], more than `bound` ([`MAX_STRETCH`] × 2p).
     Overstretched { length: f32, bound: f32 },
@@ -257,11 +272,11 @@ impl std::fmt::Display for Instability {
             Instability::NonFinite => write!(f, "a position or velocity became non-finite"),
             Instability::TooFast { moved, bound } if moved > 0.0 => write!(
                 f,
-                "a particle moved {moved:.3e} m in one integration, more than half a spacing ({bound:.3e} m)"
+                "two neighbouring particles closed in or flew apart by {moved:.3e} m in one integration, more than half a spacing ({bound:.3e} m)"
             ),
             Instability::TooFast { bound, .. } => write!(
                 f,
-                "a particle moved more than half a spacing ({bound:.3e} m) in one integration"
+                "two neighbouring particles closed in or flew apart by more than half a spacing ({bound:.3e} m) in one integration"
             ),
             Instability::Overstretched { length, bound } if length > 0.0 => write!(
                 f,
@@ -381,6 +396,17 @@ impl Stepper {
         Stepper::default()
     }
 
+    /// A stepper that stops only at non-finite values, not at the bounds of
+    /// [`Instability`]: for tests of the scheme and the stages themselves, which drive
+    /// states on purpose that no scene should reach (particles thrown at walls at 50 m/s,
+    /// an undamped scheme gaining energy). Simulations never use it.
+    pub fn unchecked() -> Self {
+        Stepper {
+            unchecked: true,
+            ..Stepper::default()
+        }
+    }
+
     /// Run `stage` in `slot` at every integration from now on (after those already there).
     pub fn add_stage(&mut self, slot: Slot, stage: Box<dyn PositionStage>) {
         match slot {
@@ -390,15 +416,18 @@ impl Stepper {
     }
 
     /// What, if anything, makes the integration just done unphysical.
-    fn instability(&self, spacing: f32) -> Option<Instability> {
+    fn instability(&self, spacing: f32, h: f32) -> Option<Instability> {
         if self.stats.iter().any(|s| !s.finite) {
             return Some(Instability::NonFinite);
         }
+        if self.unchecked {
+            return None;
+        }
         let (max_move, max_length) = instability_bounds(spacing);
-        let moved = self
+        let moved = h * self
             .stats
             .iter()
-            .map(|s| s.largest_move)
+            .map(|s| s.springs.fastest)
             .fold(0.0, f32::max);
         if moved > max_move {
             return Some(Instability::TooFast {
@@ -409,7 +438,7 @@ impl Stepper {
         let longest = self
             .stats
             .iter()
-            .map(|s| s.longest_spring)
+            .map(|s| s.springs.longest)
             .fold(0.0, f32::max);
         if longest > max_length {
             return Some(Instability::Overstretched {
@@ -450,7 +479,7 @@ impl Stepper {
             } else {
                 self.integrate_in_stages(lattice, params, &table, &motion, state, &specials);
             }
-            if let Some(what) = self.instability(lattice.spacing) {
+            if let Some(what) = self.instability(lattice.spacing, motion.h) {
                 return Err(BlowUp {
                     time: state.time,
                     step: state.steps,
@@ -468,7 +497,7 @@ impl Stepper {
         let longest = self
             .stats
             .iter()
-            .map(|s| s.longest_spring)
+            .map(|s| s.springs.longest)
             .fold(0.0, f32::max);
         let largest_move = self
             .stats
@@ -492,7 +521,7 @@ impl Stepper {
         specials: &[Special],
     ) {
         self.integrate_once::<false>(lattice, table, motion, state, specials);
-        let longest: Vec<f32> = self.stats.iter().map(|s| s.longest_spring).collect();
+        let springs: Vec<SpringExtremes> = self.stats.iter().map(|s| s.springs).collect();
         let run = |stages: &[Box<dyn PositionStage>], np: &mut Vec3s, nv: &mut Vec3s| {
             for stage in stages {
                 let k = Kinematics {
@@ -515,7 +544,7 @@ impl Stepper {
             .map(|(row, out)| {
                 let r = row * nz..(row + 1) * nz;
                 let old = [&pos.x[r.clone()], &pos.y[r.clone()], &pos.z[r]];
-                row_stats(&out, old, longest[row])
+                row_stats(&out, old, springs[row])
             })
             .collect();
         self.stats = stats;
@@ -606,7 +635,7 @@ struct SlabForces {
     /// One slab-long run's spring forces, before they are added to both ends.
     run: [Vec<f32>; 3],
     /// Longest alive spring starting in the current slab.
-    slab_longest: f32,
+    slab_springs: SpringExtremes,
     /// Normal impulses of the wall stage, per axis, for one row.
     impulse: [Vec<f32>; 3],
 }
@@ -618,7 +647,7 @@ impl SlabForces {
             slab,
             f: std::array::from_fn(|_| vec![0.0; 3 * slab]),
             run: std::array::from_fn(|_| vec![0.0; slab]),
-            slab_longest: 0.0,
+            slab_springs: SpringExtremes::default(),
             impulse: std::array::from_fn(|_| vec![0.0; nz]),
         }
     }
@@ -700,8 +729,9 @@ fn accumulate_springs(
     let slab = w.slab as isize;
     let base = s * w.slab;
     let (pos, vel) = (&state.pos, &state.vel);
-    // Bits of the longest length: non-negative floats order like their bits.
-    let mut longest = 0u32;
+    // Bits of the longest length and the fastest closing: non-negative floats order like
+    // their bits.
+    let (mut longest, mut fastest) = (0u32, 0u32);
     for b in EVEN_BITS {
         let ox = OFFSETS[b][0] as usize;
         if s + ox >= nx {
@@ -730,20 +760,27 @@ fn accumulate_springs(
         let other = w.at(s + ox, (lo as isize + shift) as usize, n);
         let [rx, ry, rz] = &mut w.run;
         let [fx, fy, fz] = &mut w.f;
-        let l = spring_run(
-            &run,
-            b as u32,
-            (table.stiffness[b], table.damping[b], table.rest[b]),
-            [&mut fx[own.clone()], &mut fy[own.clone()], &mut fz[own]],
-            [&mut rx[..n], &mut ry[..n], &mut rz[..n]],
-        );
+        let constants = (table.stiffness[b], table.damping[b], table.rest[b]);
+        let own = [&mut fx[own.clone()], &mut fy[own.clone()], &mut fz[own]];
+        let out = [&mut rx[..n], &mut ry[..n], &mut rz[..n]];
+        // The closing rate is watched on the structural springs, the nearest neighbours
+        // (an unstable mode shows there first); the others skip that work.
+        let (l, v) = if kind_of_bit(b) == SpringKind::Structural {
+            spring_run::<true>(&run, b as u32, constants, own, out)
+        } else {
+            spring_run::<false>(&run, b as u32, constants, own, out)
+        };
         longest = longest.max(l);
+        fastest = fastest.max(v);
         // A pass of its own: along z (and y) both ends can lie in the same stretch.
         for (f, r) in w.f.iter_mut().zip(&w.run) {
             subtract(&mut f[other.clone()], &r[..n]);
         }
     }
-    w.slab_longest = f32::from_bits(longest);
+    w.slab_springs = SpringExtremes {
+        longest: f32::from_bits(longest),
+        fastest: f32::from_bits(fastest),
+    };
 }
 
 fn subtract(into: &mut [f32], v: &[f32]) {
@@ -810,13 +847,13 @@ fn finish_row<const FUSED: bool>(
         out.vz[k] = 0.0;
     }
     if !FUSED {
-        return RowStats::longest_only(w.slab_longest);
+        return RowStats::springs_only(w.slab_springs);
     }
     collide_walls(motion, &mut out, &mut w.impulse);
     row_stats(
         &out,
         [&pos.x[r.clone()], &pos.y[r.clone()], &pos.z[r]],
-        w.slab_longest,
+        w.slab_springs,
     )
 }
 
@@ -862,17 +899,17 @@ struct SpringRun<'a> {
 
 /// The innermost loop: the force on `i` of each spring of one direction over a run, added
 /// to `own` and kept in `run` for the other end (which gets its negation); returns the
-/// bits of the longest alive spring (non-negative floats order like their bits, and an
-/// integer maximum vectorizes). Written branch-free over equal length slices so that it
-/// vectorizes.
+/// bits of the longest alive spring and (`RATE`) of the fastest rate at which one's ends
+/// close in or separate (non-negative floats order like their bits, and an integer maximum
+/// vectorizes). Written branch-free over equal length slices so that it vectorizes.
 #[inline(always)]
-fn spring_run(
+fn spring_run<const RATE: bool>(
     r: &SpringRun<'_>,
     bit: u32,
     (k, c, rest): (f32, f32, f32),
     own: [&mut [f32]; 3],
     run: [&mut [f32]; 3],
-) -> u32 {
+) -> (u32, u32) {
     let n = r.alive.len();
     let [xi, yi, zi] = r.xi.map(|a| &a[..n]);
     let [vxi, vyi, vzi] = r.vi.map(|a| &a[..n]);
@@ -880,7 +917,7 @@ fn spring_run(
     let [vxj, vyj, vzj] = r.vj.map(|a| &a[..n]);
     let [fx, fy, fz] = own.map(|a| &mut a[..n]);
     let [rx, ry, rz] = run.map(|a| &mut a[..n]);
-    let mut longest = 0u32;
+    let (mut longest, mut fastest) = (0u32, 0u32);
     for t in 0..n {
         let dx = xj[t] - xi[t];
         let dy = yj[t] - yi[t];
@@ -889,7 +926,9 @@ fn spring_run(
         let alive = (r.alive[t] >> bit) & 1 != 0;
         let inv = if alive && len > 0.0 { 1.0 / len } else { 0.0 };
         let closing = (vxj[t] - vxi[t]) * dx + (vyj[t] - vyi[t]) * dy + (vzj[t] - vzi[t]) * dz;
-        let along = (k * (len - rest) + c * (closing * inv)) * inv;
+        // The rate the ends close in along the spring (0 for a broken one: inv is 0).
+        let rate = closing * inv;
+        let along = (k * (len - rest) + c * rate) * inv;
         let (gx, gy, gz) = (along * dx, along * dy, along * dz);
         fx[t] += gx;
         fy[t] += gy;
@@ -898,8 +937,11 @@ fn spring_run(
         ry[t] = gy;
         rz[t] = gz;
         longest = longest.max(if alive { len.to_bits() } else { 0 });
+        if RATE {
+            fastest = fastest.max(rate.abs().to_bits());
+        }
     }
-    longest
+    (longest, fastest)
 }
 
 /// Stage 2 for one axis of one row (the axes are independent).
@@ -994,7 +1036,7 @@ fn friction(mu: f32, impulse: &[f32], a: &mut [f32], b: &mut [f32]) {
 /// Bounds, largest move and finiteness of a row, written so that the reductions vectorize:
 /// minima and maxima over eight lanes, integer maxima and ORs on the bits of
 /// non-negative floats.
-fn row_stats(out: &RowOut<'_>, old: [&[f32]; 3], longest: f32) -> RowStats {
+fn row_stats(out: &RowOut<'_>, old: [&[f32]; 3], springs: SpringExtremes) -> RowStats {
     let n = out.x.len();
     let (x, y, z) = (&out.x[..n], &out.y[..n], &out.z[..n]);
     let (vx, vy, vz) = (&out.vx[..n], &out.vy[..n], &out.vz[..n]);
@@ -1016,7 +1058,7 @@ fn row_stats(out: &RowOut<'_>, old: [&[f32]; 3], longest: f32) -> RowStats {
             min: Vec3::new(lo_x, lo_y, lo_z),
             max: Vec3::new(hi_x, hi_y, hi_z),
         },
-        longest_spring: longest,
+        springs,
         largest_move: f32::from_bits(moved2).sqrt(),
         finite: bad == 0,
     }

@@ -213,7 +213,8 @@ fn the_paper_integrator_needs_damping() {
         let mut state = State::at_rest(&lattice);
         jitter(&lattice, &mut state, 0.01, 0.1, 3);
         let e0 = energy(&lattice, &p, &state);
-        let mut stepper = Stepper::new();
+        // The scheme itself is under test: no safety net for the energy it gains.
+        let mut stepper = Stepper::unchecked();
         for _ in 0..20_000 {
             stepper.step(&lattice, &p, &mut state, &[]).expect("finite");
         }
@@ -340,7 +341,9 @@ fn fast_particles_never_end_a_step_outside_the_room() {
         );
         state.vel.set(i, v.normalize_or(Vec3::X) * 50.0);
     }
-    let mut stepper = Stepper::new();
+    // Neighbours flying apart at up to 100 m/s are past the step's bounds of physics on
+    // purpose: the walls must hold them anyway.
+    let mut stepper = Stepper::unchecked();
     for n in 0..3000 {
         stepper.step(&lattice, &p, &mut state, &[]).expect("finite");
         for (i, x) in state.pos.iter().enumerate() {
@@ -371,7 +374,9 @@ fn blow_up_is_reported_not_hidden() {
     let mut stepper = Stepper::new();
     let err = (0..1000).find_map(|_| stepper.step(&lattice, &p, &mut state, &[]).err());
     let err = err.expect("an unstable step must be reported");
-    assert!(err.to_string().contains("non-finite"));
+    // Since issue 10 it is caught before anything becomes non-finite (the ends of a spring
+    // fly apart by more than half a spacing in one integration).
+    assert!(err.to_string().contains("blew up"), "{err}");
     assert!(
         state.is_finite(),
         "the state is left as it was before the failing step"

@@ -55,9 +55,10 @@ pub struct StepParams {
     pub room_max: [f32; 3],
     pub friction: f32,
     pub inv_mass: f32,
-    /// The squared largest move per integration and the longest alive spring before the
-    /// step counts as unstable (`sectio_core::step::instability_bounds`).
-    pub max_move2: f32,
+    /// The fastest rate a spring's ends may close in or separate [m/s] and the longest
+    /// alive spring [m] before the step counts as unstable
+    /// (`sectio_core::step::instability_bounds`).
+    pub max_rate: f32,
     pub max_length: f32,
     pub _pad1: u32,
     /// Per bit: offset dx, dy, dz and the index offset.
@@ -151,7 +152,7 @@ impl StepParams {
             room_max: xyz(world.room.max),
             friction: world.friction,
             inv_mass,
-            max_move2: max_move * max_move,
+            max_rate: max_move / params.solver.h(),
             max_length,
             _pad1: 0,
             bit_offset: bit_offsets(lattice),
@@ -277,7 +278,7 @@ mod tests {
     fn step_params_match_the_wgsl_struct_member_for_member() {
         let rust = rust_layout!(StepParams; nx, ny, nz, n, stride, integrator, friction_on,
             _pad0, gravity, h, wind, drag_over_mass, room_min, restitution, room_max, friction,
-            inv_mass, max_move2, max_length, _pad1, bit_offset, bit_spring);
+            inv_mass, max_rate, max_length, _pad1, bit_offset, bit_spring);
         let (wgsl, size) = wgsl_layout(&module("step.wgsl"), "StepParams");
         assert_eq!(wgsl, rust);
         assert_eq!(size, std::mem::size_of::<StepParams>());

@@ -183,9 +183,9 @@ fn bench_step(args: &BenchArgs, n: usize, steps: usize, engine: &mut dyn Engine)
         state_bytes_per_particle: State::bytes_per_particle(),
     };
     if args.json {
-        println!("{}", serde_json::to_string(&r)?);
+        say!("{}", serde_json::to_string(&r)?);
     } else {
-        println!(
+        say!(
             "step  {}³ = {} particles on {}: {:.1} M particle-steps/s (median of {} × {} steps, {:.3} ms/step; {:.1} GB/s at the GPU model's {} B/particle-step)",
             r.n,
             r.particles,
@@ -279,14 +279,16 @@ fn bench_cut(args: &BenchArgs, n: usize, engine: &mut dyn Engine) -> CliResult {
         recount_ms: median(&recount),
     };
     if args.json {
-        println!("{}", serde_json::to_string(&r)?);
+        say!("{}", serde_json::to_string(&r)?);
     } else {
-        println!(
+        say!(
             "cut   {}³ = {} particles on {}, one blade move (median / mean / max):",
-            r.n, r.particles, r.engine
+            r.n,
+            r.particles,
+            r.engine
         );
         for a in &r.algorithms {
-            println!(
+            say!(
                 "  {:<16} {:>8.3} / {:>8.3} / {:>8.3} ms   {} springs cut in {} blade moves, {:.0} particles analysed per move ({:.2} %)",
                 a.algorithm,
                 a.median_ms,
@@ -297,14 +299,19 @@ fn bench_cut(args: &BenchArgs, n: usize, engine: &mut dyn Engine) -> CliResult {
                 a.mean_particles_analysed,
                 100.0 * a.mean_particles_analysed / r.particles as f64
             );
-            println!(
+            say!(
                 "  {:<16} pieces followed after each move: median {:.3} ms, max {:.1} ms; {} pieces",
-                "", a.pieces_median_ms, a.pieces_max_ms, a.pieces
+                "",
+                a.pieces_median_ms,
+                a.pieces_max_ms,
+                a.pieces
             );
         }
-        println!(
+        say!(
             "  brute / bounding-volume = {:.1}×, brute / swept = {:.1}×; recounting the pieces from scratch: {:.1} ms",
-            r.brute_over_bounding_volume, r.brute_over_swept, r.recount_ms
+            r.brute_over_bounding_volume,
+            r.brute_over_swept,
+            r.recount_ms
         );
     }
     Ok(ExitCode::SUCCESS)
@@ -383,11 +390,18 @@ fn bench_render(args: &BenchArgs, n: usize, size: [u32; 2], backend: Backend) ->
         times_s: times,
     };
     if args.json {
-        println!("{}", serde_json::to_string(&r)?);
+        say!("{}", serde_json::to_string(&r)?);
     } else {
-        println!(
+        say!(
             "render {}³ = {} particles at {}×{} on {}: {:.1} frames/s, one simulation step per frame (median of {} × {} frames)",
-            r.n, r.particles, r.width, r.height, r.engine, r.frames_per_s, args.reps, args.frames
+            r.n,
+            r.particles,
+            r.width,
+            r.height,
+            r.engine,
+            r.frames_per_s,
+            args.reps,
+            args.frames
         );
     }
     Ok(ExitCode::SUCCESS)

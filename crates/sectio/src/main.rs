@@ -4,6 +4,15 @@
 //! `sectio view` opens the interactive viewer; without arguments `sectio` opens it on the
 //! default scene (or, without a display, runs that scene headless).
 
+/// Print a line on standard output. When the reader has gone (`sectio info … | head`),
+/// stop quietly, as command-line tools do, instead of panicking as `println!` does; what a
+/// run writes to files is written before it prints.
+macro_rules! say {
+    ($($arg:tt)*) => {
+        $crate::print_line(format_args!($($arg)*))
+    };
+}
+
 mod bench;
 mod output;
 mod pictures;
@@ -59,6 +68,18 @@ fn open_default() -> run::CliResult {
         "sectio: no display, so running the default scene headless instead of opening the viewer (xvfb-run -a sectio gives a virtual one)."
     );
     run::run_default()
+}
+
+pub fn print_line(args: std::fmt::Arguments<'_>) {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    if let Err(e) = out.write_fmt(args).and_then(|()| out.write_all(b"\n")) {
+        if e.kind() == std::io::ErrorKind::BrokenPipe {
+            std::process::exit(0);
+        }
+        eprintln!("sectio: cannot write to standard output: {e}");
+        std::process::exit(1);
+    }
 }
 
 fn main() -> ExitCode {

@@ -19,11 +19,11 @@ use std::fs::File;
 use std::io::{BufWriter, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
+use rayon::prelude::*;
 use sectio_core::SpringCounts;
 use sectio_core::lattice::{SpringKind, kind_of_bit};
 use sectio_core::pieces::PieceMetrics;
 use sectio_core::sim::{CutTotals, Simulation};
-use rayon::prelude::*;
 use serde::Serialize;
 
 #[derive(Serialize)]
@@ -183,7 +183,10 @@ impl<'a> ArrayWriter<'a> {
 }
 
 /// Alive springs of a state, each once (its even bit), as (lower end, higher end, kind).
-fn springs(lat: &sectio_core::Lattice, s: &sectio_core::State) -> impl Iterator<Item = (u32, u32, u8)> {
+fn springs(
+    lat: &sectio_core::Lattice,
+    s: &sectio_core::State,
+) -> impl Iterator<Item = (u32, u32, u8)> {
     (0..s.len()).flat_map(move |i| {
         let mut bits = s.alive[i] & EVEN_BITS;
         std::iter::from_fn(move || {

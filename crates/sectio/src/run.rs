@@ -248,7 +248,9 @@ fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
         // The first frame tells what the others will take: refuse now, not when the
         // disk is full hours later.
         let first = frames.entries.last().map(|(_, rel)| out.join(rel));
-        let size = first.and_then(|p| std::fs::metadata(p).ok()).map_or(0, |m| m.len());
+        let size = first
+            .and_then(|p| std::fs::metadata(p).ok())
+            .map_or(0, |m| m.len());
         check_disk(&out, size, steps / every.max(1) + 1)?;
     }
     let mut pictures = match args.png_every {
@@ -304,7 +306,7 @@ fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
     let summary = Summary::of(&sim, &scene.name, wall, error.clone());
     let path = out.join("summary.json");
     write_json(&path, &summary)?;
-    println!(
+    say!(
         "{}: {} steps ({:.3} s simulated) in {:.2} s; {} piece(s); summary: {}",
         scene.name,
         sim.state.steps,
@@ -324,10 +326,10 @@ fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
 pub fn adapters() -> CliResult {
     let found = sectio_gpu::adapters();
     if found.is_empty() {
-        println!("no GPU adapters found; the CPU backend will be used");
+        say!("no GPU adapters found; the CPU backend will be used");
     }
     for (k, a) in found.iter().enumerate() {
-        println!(
+        say!(
             "adapter {k}    {} ({}, {}){}\n             driver {}",
             a.name,
             a.backend,
@@ -352,8 +354,8 @@ pub fn adapters() -> CliResult {
         Ok(Some(a)) => format!("gpu: {}", a.get_info().name),
         Ok(None) | Err(_) => "none (no adapter runs compute)".to_string(),
     };
-    println!("--backend auto picks {auto}");
-    println!("--backend gpu  picks {gpu}");
+    say!("--backend auto picks {auto}");
+    say!("--backend gpu  picks {gpu}");
     Ok(ExitCode::SUCCESS)
 }
 
@@ -363,59 +365,62 @@ pub fn info(path: &Path) -> CliResult {
     let p = &scene.params;
     let counts = sectio_core::SpringCounts::of_masks(&scene.initial_state().alive);
     let size = l.size();
-    println!("scene        {}", scene.name);
-    println!(
+    say!("scene        {}", scene.name);
+    say!(
         "box          L = {} m, h = {} m, l = {} m, step p = {} m",
-        size.x, size.y, size.z, l.spacing
+        size.x,
+        size.y,
+        size.z,
+        l.spacing
     );
-    println!(
+    say!(
         "particles    N = {} × {} × {} = {}",
         l.dims[0],
         l.dims[1],
         l.dims[2],
         l.len()
     );
-    println!(
+    say!(
         "springs      {} structural, {} shear, {} bend ({} in all)",
         counts.structural,
         counts.shear,
         counts.bend,
         counts.total()
     );
-    println!(
+    say!(
         "rest length  structural {:.6} m, shear {:.6} m, bend {:.6} m",
         l.spacing,
         l.spacing * 2f32.sqrt(),
         2.0 * l.spacing
     );
-    println!(
+    say!(
         "mass         {:.6} kg per particle, {:.4} kg in all",
         p.particle_mass,
         f64::from(p.particle_mass) * l.len() as f64
     );
     if let Some(preset) = &scene.preset {
-        println!("material     preset \"{preset}\"");
+        say!("material     preset \"{preset}\"");
     }
     for kind in SpringKind::ALL {
         let s = p.material.of_kind(kind);
-        println!(
+        say!(
             "  {:<10} k = {:.4} N/m, c = {:.5} N·s/m",
             kind.name(),
             s.stiffness,
             s.damping
         );
     }
-    println!("pinned       {} particles", scene.pinned.len());
+    say!("pinned       {} particles", scene.pinned.len());
     let est = p.stability();
     let h = p.solver.h();
-    println!(
+    say!(
         "solver       {}, dt = {} s, {} substep(s): h = {:.3e} s",
         p.solver.integrator.name(),
         p.solver.dt,
         p.solver.integrations,
         h
     );
-    println!(
+    say!(
         "stability    ω_max ≈ {:.1} rad/s; stable h ≲ {:.3e} s for {} ({})",
         est.omega_max,
         est.max_h,
@@ -426,7 +431,7 @@ pub fn info(path: &Path) -> CliResult {
             "this scene is OUTSIDE it: lower dt or raise substeps"
         }
     );
-    println!(
+    say!(
         "cut          {}; {} blade(s), {} action(s); backend {}",
         scene.cut_algorithm.name(),
         scene.blades.len(),
@@ -435,7 +440,7 @@ pub fn info(path: &Path) -> CliResult {
     );
     for b in &scene.blades {
         let bl = &b.blade;
-        println!(
+        say!(
             "  blade \"{}\": A {:?} B {:?} d {:?} w = {} Δs = {}",
             b.name,
             bl.a().to_array(),

@@ -559,3 +559,33 @@ fn issue_10_command_lines_that_cannot_mean_anything_are_refused() {
     );
     refuse(&["view", default], "needs a display");
 }
+
+/// Regression (the project's promise): `sectio info … | head` panicked on the broken pipe.
+#[test]
+fn a_reader_that_goes_away_is_not_a_panic() {
+    for args in [
+        vec![
+            "info".to_string(),
+            scene("default.toml").display().to_string(),
+        ],
+        vec![
+            "bench".into(),
+            "--size".into(),
+            "8".into(),
+            "--steps".into(),
+            "2".into(),
+        ],
+    ] {
+        let mut child = sectio()
+            .args(&args)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("starts");
+        drop(child.stdout.take()); // the reader is gone before anything is written
+        let o = child.wait_with_output().expect("ends");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+        assert!(o.status.success(), "{args:?}: {:?} {err}", o.status);
+    }
+}

@@ -42,9 +42,9 @@ struct StepParams {
     room_max: vec3<f32>,
     friction: f32,
     inv_mass: f32,
-    // the squared largest move per integration and the longest alive spring before the
-    // step counts as unstable
-    max_move2: f32,
+    // the fastest rate a spring's ends may close in or separate [m/s] and the longest
+    // alive spring [m] before the step counts as unstable
+    max_rate: f32,
     max_length: f32,
     _pad1: u32,
     // per bit: offset dx, dy, dz and the index offset
@@ -102,9 +102,14 @@ fn friction_keep(mu: f32, impulse: f32, a: f32, b: f32) -> f32 {
 }
 
 // Spring forces on particle i and the length of its longest alive spring.
+// The fastest rate at which the ends of one of this invocation's structural springs close
+// in or separate, set by `spring_force` for `spring_bits`.
+var<private> fastest_rate: f32;
+
 fn spring_force(i: u32, n: u32, x: vec3<f32>, v: vec3<f32>) -> vec4<f32> {
     var f = vec3<f32>(0.0);
     var longest = 0.0;
+    fastest_rate = 0.0;
     var bits = alive[i];
     while bits != 0u {
         let b = firstTrailingBit(bits);
@@ -119,9 +124,14 @@ fn spring_force(i: u32, n: u32, x: vec3<f32>, v: vec3<f32>) -> vec4<f32> {
         let dv = load_vel(j, n) - v;
         let closing = dv.x * d.x + dv.y * d.y + dv.z * d.z;
         let s = P.bit_spring[b];
-        let along = (s.x * (len - s.z) + s.y * (closing * inv)) * inv;
+        let rate = closing * inv;
+        let along = (s.x * (len - s.z) + s.y * rate) * inv;
         f += along * d;
         longest = max(longest, len);
+        if b < 6u {
+            // Structural springs only, as step.rs watches them.
+            fastest_rate = max(fastest_rate, abs(rate));
+        }
     }
     return vec4<f32>(f, longest);
 }
@@ -218,14 +228,14 @@ fn moved_bits(x: vec3<f32>, m: Moved) -> vec2<u32> {
     let dx = m.x - x;
     let moved2 = dx.x * dx.x + dx.y * dx.y + dx.z * dx.z;
     let bad = non_finite(moved2) || non_finite(m.v.x) || non_finite(m.v.y) || non_finite(m.v.z);
-    let unstable = select(0u, UNSTABLE_NON_FINITE, bad)
-        | select(0u, UNSTABLE_TOO_FAST, moved2 > P.max_move2);
-    return vec2<u32>(bitcast<u32>(moved2), unstable);
+    return vec2<u32>(bitcast<u32>(moved2), select(0u, UNSTABLE_NON_FINITE, bad));
 }
 
-// UNSTABLE_OVERSTRETCHED if the longest alive spring is past the bound.
-fn stretch_bits(longest: f32) -> u32 {
-    return select(0u, UNSTABLE_OVERSTRETCHED, longest > P.max_length);
+// The bits of the springs' bounds (step.rs: `instability_bounds`): ends closing in or
+// separating too fast, a spring stretched too far.
+fn spring_bits(longest: f32) -> u32 {
+    return select(0u, UNSTABLE_TOO_FAST, fastest_rate > P.max_rate)
+        | select(0u, UNSTABLE_OVERSTRETCHED, longest > P.max_length);
 }
 
 fn begin_stats(local: u32) {
@@ -273,7 +283,7 @@ fn integrate(
         let mb = moved_bits(x, m);
         longest_bits = max(longest_bits, bitcast<u32>(f.w));
         moved = max(moved, mb.x);
-        bad |= mb.y | stretch_bits(f.w);
+        bad |= mb.y | spring_bits(f.w);
     }
     end_stats(local, longest_bits, moved, bad);
 }
@@ -294,7 +304,7 @@ fn integrate_free(
         let f = forces(i, n, x, v);
         store(i, n, integrate_particle(i, x, v, f.xyz));
         longest_bits = max(longest_bits, bitcast<u32>(f.w));
-        bad |= stretch_bits(f.w);
+        bad |= spring_bits(f.w);
     }
     end_stats(local, longest_bits, 0u, bad);
 }
