@@ -6,6 +6,9 @@
 //! A range also names the span a slider covers by default ([`FieldRange::typical`]): the
 //! viewer's sliders show that span and accept any typed value inside the allowed range.
 
+/// The largest f32, as f64: a range that allows any finite model value.
+const F32_MAX: f64 = f32::MAX as f64;
+
 /// A number as people read it: plain (`0.1`, `1024`), or in exponent form when very
 /// large or small (`1e12`, `1e300`, `2e-7`).
 pub fn show(v: f64) -> String {
@@ -18,7 +21,7 @@ pub fn show(v: f64) -> String {
 }
 
 /// Whether `v` survives as a 32-bit float, the model's precision: not beyond f32's range
-/// (it would become infinite) and not so small that it becomes 0.
+/// (it would become infinite) and not so small that it becomes 0 or subnormal.
 pub fn fits_f32(v: f64) -> Result<(), String> {
     let f = v as f32;
     if f.is_infinite() {
@@ -26,7 +29,8 @@ pub fn fits_f32(v: f64) -> Result<(), String> {
             "value {} is beyond what 32-bit floats hold (|v| ≤ 3.4e38)",
             show(v)
         ))
-    } else if v != 0.0 && f == 0.0 {
+    } else if v != 0.0 && f.abs() < f32::MIN_POSITIVE {
+        // Zero, or subnormal: too few digits left, and a reciprocal would overflow.
         Err(format!(
             "value {} is below what 32-bit floats hold (|v| ≥ 1.2e-38)",
             show(v)
@@ -197,6 +201,14 @@ pub const SPRING_STIFFNESS: FieldRange =
 pub const SPRING_DAMPING: FieldRange = FieldRange::real("material.[kind].damping", 0.0, false, 1e9)
     .unit("N·s/m")
     .typical(0.0, 100.0);
+pub const WORLD_GRAVITY: FieldRange = FieldRange::real("world.gravity", -F32_MAX, false, F32_MAX)
+    .unit("m/s²")
+    .typical(-30.0, 30.0)
+    .doc("each component; default [0, -9.81, 0]");
+pub const WORLD_WIND: FieldRange = FieldRange::real("world.wind", -F32_MAX, false, F32_MAX)
+    .unit("m/s")
+    .typical(-20.0, 20.0)
+    .doc("each component: the air's velocity; default 0");
 pub const WORLD_DRAG: FieldRange = FieldRange::real("world.drag", 0.0, false, 1e6)
     .unit("N·s/m")
     .typical(0.0, 1.0)
@@ -233,7 +245,7 @@ pub const ACTION_EVERY: FieldRange = FieldRange::int("actions[i].every", 1.0, 1e
     .doc("simulation steps per blade move of a stroke");
 
 /// Every range, in the order of the README's table.
-pub const ALL: [FieldRange; 21] = [
+pub const ALL: [FieldRange; 23] = [
     OBJECT_STEP,
     OBJECT_SIZE,
     OBJECT_MASS,
@@ -242,6 +254,8 @@ pub const ALL: [FieldRange; 21] = [
     MATERIAL_DAMPING_RATIO,
     SPRING_STIFFNESS,
     SPRING_DAMPING,
+    WORLD_GRAVITY,
+    WORLD_WIND,
     WORLD_DRAG,
     WORLD_RESTITUTION,
     WORLD_FRICTION,
@@ -283,6 +297,7 @@ mod tests {
         assert_eq!(SPRING_STIFFNESS.allowed(), ">= 0 and <= 1e12");
         assert_eq!(show(1e300), "1e300");
         assert_eq!(show(0.025), "0.025");
+        assert!(fits_f32(1e-40).is_err() && fits_f32(1e-30).is_ok() && fits_f32(0.0).is_ok());
         assert!(SOLVER_DT.check(0.0).is_err());
         assert!(SOLVER_DT.check(0.1).is_ok());
         assert!(SOLVER_THREADS.check_int(1025).is_err());

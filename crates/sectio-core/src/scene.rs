@@ -272,47 +272,56 @@ impl Ctx<'_> {
 impl Scene {
     /// Load and validate a scene file (at most [`MAX_SCENE_BYTES`], UTF-8).
     pub fn load(path: &Path) -> Result<Scene, SceneError> {
-        let file_error = |line, column, message: String| SceneError {
-            file: path.to_path_buf(),
-            line,
-            column,
-            field: "file".into(),
-            message,
-        };
-        let mut bytes = Vec::new();
-        std::fs::File::open(path)
-            .and_then(|f| f.take(MAX_SCENE_BYTES + 1).read_to_end(&mut bytes))
-            .map_err(|e| file_error(0, 0, format!("cannot read the scene file: {e}")))?;
-        if bytes.len() as u64 > MAX_SCENE_BYTES {
-            return Err(file_error(
-                1,
-                1,
-                format!(
-                    "the file is larger than {} KiB: a scene is a short text file",
-                    MAX_SCENE_BYTES >> 10
-                ),
-            ));
-        }
-        let text = String::from_utf8(bytes).map_err(|e| {
-            let valid = e.utf8_error().valid_up_to();
-            let ok = std::str::from_utf8(&e.as_bytes()[..valid]).unwrap_or_default();
-            let (line, column) = Doc::parse(ok).line_col(valid);
-            file_error(
-                line,
-                column,
-                format!(
-                    "byte 0x{:02x} at offset {valid} is not UTF-8: a scene is UTF-8 text",
-                    e.as_bytes()[valid]
-                ),
-            )
-        })?;
+        let text = read_text(path)?;
         let name = path
             .file_stem()
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_default();
         Scene::parse(&text, path, &name)
     }
+}
 
+/// A scene's text: at most [`MAX_SCENE_BYTES`], UTF-8 (an error names the first byte that
+/// is not, by line and column).
+pub fn read_text(path: &Path) -> Result<String, SceneError> {
+    let file_error = |line, column, message: String| SceneError {
+        file: path.to_path_buf(),
+        line,
+        column,
+        field: "file".into(),
+        message,
+    };
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)
+        .and_then(|f| f.take(MAX_SCENE_BYTES + 1).read_to_end(&mut bytes))
+        .map_err(|e| file_error(0, 0, format!("cannot read the scene file: {e}")))?;
+    if bytes.len() as u64 > MAX_SCENE_BYTES {
+        return Err(file_error(
+            1,
+            1,
+            format!(
+                "the file is larger than {} KiB: a scene is a short text file",
+                MAX_SCENE_BYTES >> 10
+            ),
+        ));
+    }
+    let text = String::from_utf8(bytes).map_err(|e| {
+        let valid = e.utf8_error().valid_up_to();
+        let ok = std::str::from_utf8(&e.as_bytes()[..valid]).unwrap_or_default();
+        let (line, column) = Doc::parse(ok).line_col(valid);
+        file_error(
+            line,
+            column,
+            format!(
+                "byte 0x{:02x} at offset {valid} is not UTF-8: a scene is UTF-8 text",
+                e.as_bytes()[valid]
+            ),
+        )
+    })?;
+    Ok(text)
+}
+
+impl Scene {
     /// Parse and validate scene text; `file` only labels errors.
     pub fn parse(text: &str, file: &Path, name: &str) -> Result<Scene, SceneError> {
         let doc = Doc::parse(text);
@@ -1034,6 +1043,24 @@ fn actions(
                 Some(ds)
             }
         };
+        if let ActionKind::Cut(d) | ActionKind::Retract(d) = kind {
+            let step = ds.unwrap_or(blades[blade].blade.ds());
+            if d / step > crate::sim::MAX_BLADE_MOVES {
+                let key = if matches!(kind, ActionKind::Cut(_)) {
+                    "cut"
+                } else {
+                    "retract"
+                };
+                return Err(ctx.err(
+                    &f(key),
+                    format!(
+                        "a stroke of {d} m in moves of Δs = {step} m is {} blade moves; at most {} (raise the blade's step or shorten the stroke)",
+                        ranges::show(f64::from(d / step)),
+                        crate::sim::MAX_BLADE_MOVES
+                    ),
+                ));
+            }
+        }
         let every = ctx
             .int_within_opt(&f("every"), ra.every, &ranges::ACTION_EVERY)?
             .unwrap_or(1) as u32;

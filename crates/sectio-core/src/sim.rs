@@ -152,6 +152,20 @@ fn next_blade_move(remaining: f32, ds: f32) -> f32 {
     remaining.signum() * if left <= ds * (1.0 + 1e-4) { left } else { ds }
 }
 
+/// The most blade moves one stroke or one `move_blade` may take: 2²², so that the
+/// distance left, counted down in f32 by Δs, always shrinks.
+pub const MAX_BLADE_MOVES: f32 = 4_194_304.0;
+
+/// A move of `distance` in moves of `ds` can be carried out.
+fn check_moves(distance: f32, ds: f32) -> Result<(), SimError> {
+    let moves = distance.abs() / ds;
+    if distance.is_finite() && moves <= MAX_BLADE_MOVES {
+        Ok(())
+    } else {
+        Err(SimError::Moves { distance, ds })
+    }
+}
+
 /// Errors of the blade API.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum SimError {
@@ -161,6 +175,10 @@ pub enum SimError {
     Blade(#[from] BladeError),
     #[error(transparent)]
     Engine(#[from] EngineError),
+    #[error(
+        "a blade move of {distance} m in steps of Δs = {ds} m: it must be finite and at most {MAX_BLADE_MOVES} moves of Δs"
+    )]
+    Moves { distance: f32, ds: f32 },
 }
 
 /// Totals since the start, for summaries.
@@ -333,7 +351,10 @@ impl Simulation {
     /// Start a stroke; it replaces the blade's stroke in progress, if any. The blade moves
     /// for the first time in the next step.
     pub fn start_stroke(&mut self, stroke: Stroke) -> Result<(), SimError> {
-        self.blade(stroke.blade)?;
+        let ds = self.blade(stroke.blade)?.ds();
+        if let StrokeEnd::After(d) = stroke.end {
+            check_moves(d, ds)?;
+        }
         self.strokes.retain(|s| s.blade != stroke.blade);
         self.strokes.push(Stroke {
             every: stroke.every.max(1),
@@ -462,6 +483,7 @@ impl Simulation {
     /// backs off when negative. Returns what the moves cut together.
     pub fn move_blade(&mut self, blade: usize, distance: f32) -> Result<CutReport, SimError> {
         let ds = self.blade(blade)?.ds();
+        check_moves(distance, ds)?;
         let mut left = distance;
         let mut total = CutReport::default();
         while left != 0.0 {

@@ -301,6 +301,9 @@ pub struct BlowUp {
     /// The GPU finds it at a check: the last check that found the state physical, as
     /// (time, step); the state is rolled back there.
     pub since: Option<(f64, u64)>,
+    /// Whether the integration step lies inside the stability estimate (then dt is not
+    /// the first suspect).
+    pub inside_estimate: bool,
 }
 
 impl std::fmt::Display for BlowUp {
@@ -317,11 +320,19 @@ impl std::fmt::Display for BlowUp {
                 self.time, self.step
             )?,
         }
-        write!(
-            f,
-            ": {}; lower dt (`sectio info` prints the stable estimate), raise solver.substeps or soften the material",
-            self.what
-        )
+        if self.inside_estimate {
+            write!(
+                f,
+                ": {}; the step is inside the stability estimate, so look for an extreme value (a force or pull, gravity, wind, a mass or a material far from the rest), then lower dt",
+                self.what
+            )
+        } else {
+            write!(
+                f,
+                ": {}; lower dt (`sectio info` prints the stable estimate), raise solver.substeps or soften the material",
+                self.what
+            )
+        }
     }
 }
 
@@ -424,14 +435,15 @@ impl Stepper {
             return None;
         }
         let (max_move, max_length) = instability_bounds(spacing);
-        let moved = h * self
+        // The same comparison as the GPU kernel's: the rate against the bound over h.
+        let fastest = self
             .stats
             .iter()
             .map(|s| s.springs.fastest)
             .fold(0.0, f32::max);
-        if moved > max_move {
+        if fastest > max_move / h {
             return Some(Instability::TooFast {
-                moved,
+                moved: fastest * h,
                 bound: max_move,
             });
         }
@@ -485,6 +497,7 @@ impl Stepper {
                     step: state.steps,
                     what,
                     since: None,
+                    inside_estimate: params.solver.h() <= params.stability().max_h,
                 });
             }
             std::mem::swap(&mut state.pos, &mut self.next_pos);

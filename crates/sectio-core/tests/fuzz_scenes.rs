@@ -21,7 +21,8 @@ const SCENES: [&str; 4] = [
 
 /// The largest lattice a case simulates (bigger ones are only parsed and checked).
 const RUN_PARTICLES: usize = 4_000;
-const RUN_STEPS: usize = 40;
+/// Enough for the shipped strokes (one Δs every 5 steps) to cut into the body.
+const RUN_STEPS: usize = 60;
 
 /// Values to put where another was.
 fn hostile_value() -> impl Strategy<Value = toml::Value> {
@@ -279,6 +280,15 @@ proptest! {
         damage in damage(),
     ) {
         let mut doc: toml::Value = toml::from_str(SCENES[which]).expect("a shipped scene");
+        // The scripted strokes start at once, so that the short run cuts (a mutation may
+        // still move them).
+        if let Some(toml::Value::Array(actions)) = doc.get_mut("actions") {
+            for a in actions {
+                if let Some(t) = a.as_table_mut() {
+                    t.insert("at".into(), toml::Value::Float(0.0));
+                }
+            }
+        }
         for m in &mutations {
             apply(&mut doc, m);
         }

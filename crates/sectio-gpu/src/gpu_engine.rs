@@ -111,9 +111,10 @@ struct Pipelines {
     indirect_layout: wgpu::BindGroupLayout,
     /// Stages 1, 2 and 4 fused (step.wgsl).
     integrate: wgpu::ComputePipeline,
-    /// Stages 1 and 2, then stage 4: the split order.
+    /// Stages 1 and 2, then stage 4, then the statistics: the split order.
     integrate_free: wgpu::ComputePipeline,
     collide: wgpu::ComputePipeline,
+    measure: wgpu::ComputePipeline,
     prefilter: wgpu::ComputePipeline,
     prepare: wgpu::ComputePipeline,
     cut: wgpu::ComputePipeline,
@@ -141,10 +142,13 @@ pub struct GpuEngine {
     /// Particles that have a force slot, in slot order, and their forces.
     forced: Vec<(u32, [f32; 8])>,
     steps_since_check: u64,
-    /// Time and step count of the checkpoint buffers.
+    /// Time and step count of the checkpoint buffers, and their springs' reach.
     checkpoint_at: (f64, u64),
-    /// The lattice's spacing, for the instability bounds in messages.
+    checkpoint_reach: f32,
+    /// The lattice's spacing, for the instability bounds in messages, and whether the
+    /// last step's parameters were inside the stability estimate.
     spacing: f32,
+    inside_estimate: bool,
     /// What the last `sync` found, while the device state has not changed since: a
     /// second sync (a frame and a summary at the same step) reads nothing back.
     synced: Option<Result<(), EngineError>>,
@@ -249,6 +253,7 @@ impl Pipelines {
             integrate: pipeline(&[Some(&step_layout)], &step_module, "integrate"),
             integrate_free: pipeline(&[Some(&step_layout)], &step_module, "integrate_free"),
             collide: pipeline(&[Some(&step_layout)], &step_module, "collide"),
+            measure: pipeline(&[Some(&step_layout)], &step_module, "measure"),
             prefilter: pipeline(&[Some(&cut_layout)], &cut_module, "prefilter"),
             prepare: pipeline(
                 &[Some(&cut_layout), Some(&indirect_layout)],
@@ -322,7 +327,9 @@ impl GpuEngine {
             forced: Vec::new(),
             steps_since_check: 0,
             checkpoint_at: (0.0, 0),
+            checkpoint_reach: 0.0,
             spacing: 0.0,
+            inside_estimate: false,
             synced: None,
             cut_staging: None,
             errors,
@@ -347,9 +354,10 @@ impl GpuEngine {
         self.feed.clone()
     }
 
-    /// Run each integration as two dispatches, stages 1-2 (`integrate_free`) and then stage
-    /// 4 (`collide`), instead of the fused kernel: the order a constraint or contact kernel
-    /// is recorded into, between the two. The results are the same (tested).
+    /// Run each integration as three dispatches, stages 1-2 (`integrate_free`), the walls
+    /// (`collide`) and the statistics (`measure`), instead of the fused kernel: the order
+    /// constraint and contact kernels are recorded into (before the walls) and tools (after
+    /// them). The results are the same (tested).
     pub fn split_stages(&mut self, split: bool) {
         self.split = split;
     }
@@ -681,6 +689,8 @@ impl GpuEngine {
             enc.copy_buffer_to_buffer(&pos, 0, &ck[0], 0, size);
             enc.copy_buffer_to_buffer(&vel, 0, &ck[1], 0, size);
             self.checkpoint_at = (state.time, state.steps);
+            self.checkpoint_reach =
+                reach_bound(f32::from_bits(stats[0]), f32::from_bits(stats[1]).sqrt());
             return Ok(());
         }
         let (time, step) = (state.time, state.steps);
@@ -689,8 +699,14 @@ impl GpuEngine {
         let enc = self.encoder();
         enc.copy_buffer_to_buffer(&ck[0], 0, &pos, 0, size);
         enc.copy_buffer_to_buffer(&ck[1], 0, &vel, 0, size);
-        enc.clear_buffer(&stats_buf, 8, Some(4));
         self.flush()?;
+        // The checkpoint's reach, as if its last step had not moved it (the blown-up
+        // step's longest spring and move must not bound the next cut).
+        let reach = self.checkpoint_reach;
+        self.queue
+            .write_buffer(&stats_buf, 0, bytes(&[reach.to_bits(), 0, 0, 0]));
+        self.flush()?;
+        state.reach = reach;
         (state.time, state.steps) = self.checkpoint_at;
         self.synced = None;
         let (max_move, max_length) = sectio_core::step::instability_bounds(self.spacing);
@@ -712,6 +728,7 @@ impl GpuEngine {
             step,
             what,
             since,
+            inside_estimate: self.inside_estimate,
         }
         .into())
     }
@@ -803,6 +820,7 @@ impl Engine for GpuEngine {
         }
         self.synced = None;
         self.spacing = lattice.spacing;
+        self.inside_estimate = params.solver.h() <= params.stability().max_h;
         self.set_external(state, external)?;
         let groups = groups_for(n);
         let uniform = StepParams::new(lattice, params, groups * WORKGROUP);
@@ -822,17 +840,18 @@ impl Engine for GpuEngine {
             let stats = b.stats.clone();
             let step_groups = b.step_groups.clone();
             let p = &self.pipelines;
-            let (fused, free, collide) = (
+            let (fused, free, collide, measure) = (
                 p.integrate.clone(),
                 p.integrate_free.clone(),
                 p.collide.clone(),
+                p.measure.clone(),
             );
             let split = self.split;
             let enc = self.encoder();
             enc.clear_buffer(&stats, 0, Some(8));
             let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
                 label: Some(if split {
-                    "step: forces, integrate | constraints | collisions"
+                    "step: forces, integrate | constraints | collisions | tools | measure"
                 } else {
                     "step: forces, integrate, collisions (fused)"
                 }),
@@ -845,6 +864,9 @@ impl Engine for GpuEngine {
                     pass.dispatch_workgroups(groups, 1, 1);
                     // Stage 3 (constraints, contacts) records its dispatches here.
                     pass.set_pipeline(&collide);
+                    pass.dispatch_workgroups(groups, 1, 1);
+                    // Tools record theirs here, before the statistics.
+                    pass.set_pipeline(&measure);
                     pass.dispatch_workgroups(groups, 1, 1);
                 } else {
                     pass.set_pipeline(&fused);
@@ -1047,6 +1069,7 @@ impl Engine for GpuEngine {
             .collect();
         // The uploaded state is the first checkpoint.
         self.checkpoint_at = (state.time, state.steps);
+        self.checkpoint_reach = state.reach;
         self.steps_since_check = 0;
         let b = self.buffers()?;
         let (pos, vel) = (vec3s_bytes(&state.pos), vec3s_bytes(&state.vel));

@@ -15,7 +15,7 @@
 use bytemuck::{Pod, Zeroable};
 use glam::Vec3;
 use sectio_core::cut::{BladeMove, CutAlgorithm, REACH_GROWTH, REACH_MOVE_FACTOR};
-use sectio_core::lattice::{BITS, Lattice, OFFSETS, kind_of_bit};
+use sectio_core::lattice::{BITS, Lattice, OFFSETS, SpringKind, kind_bits, kind_of_bit};
 use sectio_core::params::{Integrator, Params};
 use sectio_core::step::instability_bounds;
 
@@ -222,6 +222,7 @@ pub fn prelude() -> String {
     s += &u("WORKGROUP", WORKGROUP);
     s += &u("MAX_GROUPS", MAX_GROUPS);
     s += &u("FLAG_PINNED", FLAG_PINNED);
+    s += &u("STRUCTURAL_BITS", kind_bits(SpringKind::Structural));
     s += &u("UNSTABLE_NON_FINITE", UNSTABLE_NON_FINITE);
     s += &u("UNSTABLE_TOO_FAST", UNSTABLE_TOO_FAST);
     s += &u("UNSTABLE_OVERSTRETCHED", UNSTABLE_OVERSTRETCHED);
@@ -310,6 +311,10 @@ mod tests {
             }
         };
         assert_eq!(value("BITS"), naga::Literal::U32(BITS as u32));
+        assert_eq!(
+            value("STRUCTURAL_BITS"),
+            naga::Literal::U32(kind_bits(SpringKind::Structural))
+        );
         assert_eq!(
             value("INTEGRATOR_PAPER"),
             naga::Literal::U32(Integrator::Paper.code())

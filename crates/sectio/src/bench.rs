@@ -118,6 +118,9 @@ pub fn bench(args: &BenchArgs) -> CliResult {
     }
     crate::run::check_threads(args.threads)?;
     let backend = crate::run::parse_backend(&args.backend)?;
+    if let Some(&n) = args.size.iter().max() {
+        crate::run::check_memory_for(n * n * n, "a smaller --size")?;
+    }
     if let Some(size) = &args.render {
         let size = crate::run::parse_size(size, "--render")?;
         for &n in &args.size {

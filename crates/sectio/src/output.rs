@@ -108,7 +108,8 @@ struct ArrayWriter<'a> {
 
 impl<'a> ArrayWriter<'a> {
     fn start(file: &'a mut BufWriter<File>, bytes: u64) -> std::io::Result<Self> {
-        let blocks = bytes.div_ceil(BLOCK as u64).max(1);
+        // An empty array has no block (header [0, BLOCK, 0]), as VTK writes it.
+        let blocks = bytes.div_ceil(BLOCK as u64);
         let header_at = file.stream_position()?;
         file.write_all(&vec![0u8; 8 * (3 + blocks as usize)])?;
         Ok(ArrayWriter {
@@ -156,12 +157,6 @@ impl<'a> ArrayWriter<'a> {
 
     fn finish(mut self, bytes: u64) -> std::io::Result<()> {
         self.compress(true)?;
-        if self.sizes.is_empty() {
-            // An empty array is one empty block.
-            let z = flate2::write::ZlibEncoder::new(Vec::new(), self.level).finish()?;
-            self.sizes.push(z.len() as u64);
-            self.file.write_all(&z)?;
-        }
         if self.sizes.len() as u64 != self.blocks {
             return Err(std::io::Error::other(format!(
                 "a frame array came out as {} blocks, {} were planned",
@@ -169,7 +164,10 @@ impl<'a> ArrayWriter<'a> {
                 self.blocks
             )));
         }
-        let last = bytes - (self.blocks - 1) * BLOCK as u64;
+        let last = match self.blocks {
+            0 => 0,
+            n => bytes - (n - 1) * BLOCK as u64,
+        };
         let mut header = vec![self.blocks, BLOCK as u64, last];
         header.extend(&self.sizes);
         let end = self.file.stream_position()?;

@@ -126,6 +126,42 @@ pub fn stability_warning(p: &sectio_core::Params) -> Option<String> {
     })
 }
 
+/// Bytes a simulation of `particles` particles needs on the CPU: the state with the
+/// stepper's back buffer, and the piece tracker's scratch.
+pub fn simulation_bytes(particles: usize) -> u64 {
+    particles as u64 * (sectio_core::State::bytes_per_particle() as u64 + 4)
+}
+
+/// Memory the system can still give [bytes] (Linux: `MemAvailable`); None where unknown.
+fn available_memory() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
+/// Refuse a lattice whose state would not fit in the memory left, before allocating it
+/// (an allocation that fails aborts the program).
+pub fn check_memory(scene: &Scene) -> Result<(), String> {
+    check_memory_for(
+        scene.lattice.len(),
+        "a coarser object.step or a smaller object.size",
+    )
+}
+
+/// The same for `n` particles; `remedy` says what to change.
+pub fn check_memory_for(n: usize, remedy: &str) -> Result<(), String> {
+    let need = simulation_bytes(n);
+    match available_memory() {
+        Some(free) if need > free => Err(format!(
+            "{n} particles need about {:.1} GB of memory for the simulation and {:.1} GB is available: use {remedy}",
+            need as f64 / 1e9,
+            free as f64 / 1e9
+        )),
+        _ => Ok(()),
+    }
+}
+
 /// Refuse a run whose `frames` frames of about `frame_bytes` each (with half again as
 /// headroom: later frames of a cut body compress a little worse) would not fit in the free
 /// space where they go.
@@ -177,9 +213,23 @@ fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
         args.frames_every.map(|v| v as f64),
         &ranges::OUTPUT_FRAMES_EVERY,
     )?;
-    if args.png_every == Some(0) {
-        return Err("--png-every 0: must be at least 1".into());
-    }
+    check_flag(
+        "--png-every",
+        args.png_every.map(|v| v as f64),
+        &ranges::OUTPUT_FRAMES_EVERY,
+    )?;
+    let cut = args
+        .cut
+        .as_deref()
+        .map(|name| {
+            CutAlgorithm::from_name(name).ok_or_else(|| {
+                format!(
+                    "--cut {name}: not a cut algorithm; allowed {:?}",
+                    CutAlgorithm::NAMES
+                )
+            })
+        })
+        .transpose()?;
     let png_size = parse_size(&args.png_size, "--png-size")?;
     if let Some(warning) = stability_warning(&scene.params) {
         if args.strict {
@@ -213,16 +263,18 @@ fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
         }
         (None, None) => (1.0 / dt).round().max(1.0) as u64,
     };
+    // A duration, or one second by default, at a tiny dt can mean more steps than any run.
+    check_flag(
+        "the run's step count",
+        Some(steps as f64),
+        &ranges::OUTPUT_STEPS,
+    )?;
+    check_memory(scene)?;
     let mut sim = scene.simulation(args.threads)?;
     sectio_gpu::install_engine(&mut sim, sectio_gpu::engine_for(backend)?)?;
     eprintln!("sectio: {} on {}", scene.name, sim.engine_description());
-    if let Some(name) = &args.cut {
-        sim.cut_algorithm = CutAlgorithm::from_name(name).ok_or_else(|| {
-            format!(
-                "--cut {name}: not a cut algorithm; allowed {:?}",
-                CutAlgorithm::NAMES
-            )
-        })?;
+    if let Some(algorithm) = cut {
+        sim.cut_algorithm = algorithm;
     }
 
     let frames_every = args.frames_every.or(scene.output.frames_every);

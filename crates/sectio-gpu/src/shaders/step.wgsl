@@ -7,9 +7,10 @@
 // 3. constraints and contacts: kernels of their own, recorded between `integrate_free`
 //    and `collide` (none yet);
 // 4. collisions: back inside the room with restitution and Coulomb friction
-//    (`collide_walls`).
-// `integrate` runs 1, 2 and 4 fused in one dispatch (the fast path); `integrate_free`
-// then `collide` run them split, with the same result, so that a stage fits between.
+//    (`collide_walls`), then tools: kernels recorded between `collide` and `measure`.
+// `integrate` runs 1, 2 and 4 fused in one dispatch (the fast path); `integrate_free`,
+// `collide` and `measure` run them split, with the same result, so that stages fit
+// between.
 // The same formulas, in the same order per particle, as the CPU stepper (step.rs); only
 // the order the spring terms are summed in differs.
 //
@@ -17,7 +18,8 @@
 // [n + i], z at [2n + i]. They are read from the front buffers and written to the back
 // ones (Jacobi style); the host swaps them after each integration.
 
-// The constants in capitals (BITS, WORKGROUP, INTEGRATOR_*, FLAG_PINNED) come from the
+// The constants in capitals (BITS, STRUCTURAL_BITS, WORKGROUP, INTEGRATOR_*, FLAG_PINNED,
+// UNSTABLE_*) come from the
 // prelude that uniforms.rs writes from sectio-core's definitions.
 
 // The same members, in the same order, as `StepParams` in uniforms.rs (a test compares
@@ -128,7 +130,7 @@ fn spring_force(i: u32, n: u32, x: vec3<f32>, v: vec3<f32>) -> vec4<f32> {
         let along = (s.x * (len - s.z) + s.y * rate) * inv;
         f += along * d;
         longest = max(longest, len);
-        if b < 6u {
+        if ((STRUCTURAL_BITS >> b) & 1u) != 0u {
             // Structural springs only, as step.rs watches them.
             fastest_rate = max(fastest_rate, abs(rate));
         }
@@ -309,9 +311,18 @@ fn integrate_free(
     end_stats(local, longest_bits, 0u, bad);
 }
 
-// Stage 4 on the back buffers in place, and the move and finiteness statistics.
+// Stage 4, the walls, on the back buffers in place.
 @compute @workgroup_size(WORKGROUP)
-fn collide(
+fn collide(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let n = P.n;
+    for (var i = gid.x; i < n; i += P.stride) {
+        store(i, n, collide_walls(load_out(i, n)));
+    }
+}
+
+// The move and finiteness statistics of the split order, after the tools.
+@compute @workgroup_size(WORKGROUP)
+fn measure(
     @builtin(global_invocation_id) gid: vec3<u32>,
     @builtin(local_invocation_index) local: u32,
 ) {
@@ -320,9 +331,7 @@ fn collide(
     var moved = 0u;
     var bad = 0u;
     for (var i = gid.x; i < n; i += P.stride) {
-        let m = collide_walls(load_out(i, n));
-        store(i, n, m);
-        let mb = moved_bits(load_pos(i, n), m);
+        let mb = moved_bits(load_pos(i, n), load_out(i, n));
         moved = max(moved, mb.x);
         bad |= mb.y;
     }

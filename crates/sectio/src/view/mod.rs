@@ -57,10 +57,7 @@ pub struct ViewArgs {
 
 pub fn view(args: &ViewArgs) -> CliResult {
     let (path, text) = match &args.scene {
-        Some(p) => (
-            p.clone(),
-            std::fs::read_to_string(p).map_err(|e| format!("cannot read {}: {e}", p.display()))?,
-        ),
+        Some(p) => (p.clone(), sectio_core::scene::read_text(p)?),
         None => (
             PathBuf::from("scenes/default.toml"),
             crate::run::DEFAULT_SCENE.to_string(),
@@ -77,8 +74,9 @@ pub fn view(args: &ViewArgs) -> CliResult {
     crate::run::check_threads(args.threads)?;
     let script = match &args.script {
         Some(p) => {
-            let t = std::fs::read_to_string(p)
-                .map_err(|e| format!("cannot read the script {}: {e}", p.display()))?;
+            // A script is as short a text as a scene, and read the same way.
+            let t = sectio_core::scene::read_text(p)
+                .map_err(|e| format!("the script {}: {}", p.display(), e.message))?;
             Some(script::Script::parse(&t).map_err(|e| format!("{}: {e}", p.display()))?)
         }
         None => None,

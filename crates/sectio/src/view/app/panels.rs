@@ -209,6 +209,8 @@ impl ViewerApp {
                 if ui
                     .add(
                         egui::Slider::new(&mut ds, range)
+                            // A scene's Δs outside the slider's span stays as it is.
+                            .clamping(egui::SliderClamping::Never)
                             .text("Δs [m]")
                             .logarithmic(true),
                     )
@@ -390,16 +392,21 @@ impl ViewerApp {
                 return;
             };
             let w = &mut p.world;
-            let mut changed = ui
-                .add(egui::Slider::new(&mut w.gravity.y, -30.0..=30.0).text("gravity y [m/s²]"))
-                .changed();
+            let mut changed = ranged(
+                ui,
+                &mut w.gravity.y,
+                &ranges::WORLD_GRAVITY,
+                "gravity y [m/s²]",
+                false,
+            );
             for (k, axis) in ["x", "y", "z"].iter().enumerate() {
-                changed |= ui
-                    .add(
-                        egui::Slider::new(&mut w.wind[k], -20.0..=20.0)
-                            .text(format!("wind {axis} [m/s]")),
-                    )
-                    .changed();
+                changed |= ranged(
+                    ui,
+                    &mut w.wind[k],
+                    &ranges::WORLD_WIND,
+                    format!("wind {axis} [m/s]"),
+                    false,
+                );
             }
             changed |= ranged(
                 ui,
