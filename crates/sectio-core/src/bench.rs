@@ -15,7 +15,7 @@ use crate::lattice::{Lattice, OFFSETS, break_spring};
 use crate::params::{Integrator, Material, Params, Room, Solver, SpringParams, World};
 use crate::state::State;
 
-pub const PEER_STEP: f32 = 0.05;
+pub const PEER_SPACING: f32 = 0.05;
 pub const PEER_DT: f32 = 1e-4;
 
 /// A small deterministic generator (SplitMix64).
@@ -40,7 +40,7 @@ impl SplitMix64 {
 
 /// The peers' parameters for an n³ grid.
 pub fn peer_params(n: usize) -> Params {
-    let p = PEER_STEP;
+    let p = PEER_SPACING;
     let ext = (n as f32 - 1.0) * p;
     let spring = |k| SpringParams {
         stiffness: k,
@@ -74,10 +74,10 @@ pub fn peer_params(n: usize) -> Params {
 
 /// The peers' lattice and initial state for an n³ grid.
 pub fn peer_setup(n: usize, seed: u64) -> (Lattice, Params, State) {
-    let lattice = Lattice::new([n, n, n], PEER_STEP, Vec3::ZERO);
+    let lattice = Lattice::new([n, n, n], PEER_SPACING, Vec3::ZERO);
     let mut state = State::at_rest(&lattice);
     let mut rng = SplitMix64(seed);
-    let jitter = 0.1 * PEER_STEP;
+    let jitter = 0.1 * PEER_SPACING;
     for i in 0..lattice.len() {
         let x = lattice.rest_position(i)
             + Vec3::new(

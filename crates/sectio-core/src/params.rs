@@ -57,7 +57,7 @@ impl MaterialPreset {
         }
     }
 
-    /// Spring constants for grid step `p` and particle mass `m`; see [`Material::from_modulus`].
+    /// Spring constants for spacing `p` and particle mass `m`; see [`Material::from_modulus`].
     pub fn material(self, step: f32, particle_mass: f32) -> Material {
         let (e, zeta) = self.modulus_and_damping();
         Material::from_modulus(e, zeta, step, particle_mass)

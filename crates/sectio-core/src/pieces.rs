@@ -400,7 +400,7 @@ impl Sums {
         self.rmax = self.rmax.max(o.rmax);
     }
 
-    /// `step` is the grid step: a piece of one particle (or one row) has a degenerate
+    /// `step` is the spacing p: a piece of one particle (or one row) has a degenerate
     /// bounding box, so the size is never taken below one cell.
     fn metrics(&self, id: u32, step: f64) -> PieceMetrics {
         let n = self.n;

@@ -399,7 +399,7 @@ impl Scene {
                 return Err(ctx.err(
                     "object.size",
                     format!(
-                        "{label} = {len} is not a whole multiple of the step p = {step}: nearest valid sizes are {below} and {above}"
+                        "{label} = {len} is not a whole multiple of the spacing p = object.step = {step}: nearest valid sizes are {below} and {above}"
                     ),
                 ));
             }
@@ -431,6 +431,18 @@ impl Scene {
                 Vec3::new(c.x - size.x * 0.5, world.room.min.y, c.z - size.z * 0.5)
             }
         };
+        // f32 must still tell neighbouring particles apart where the object is.
+        let far = (origin.abs() + size.abs()).max_element();
+        let resolution = far * f32::EPSILON;
+        if resolution > 1e-3 * step as f32 {
+            return Err(ctx.err(
+                "object.origin",
+                format!(
+                    "the object reaches {far:.3e} m from the room's origin, where 32-bit floats resolve only {resolution:.2e} m, more than a thousandth of the spacing p = {} m: move it nearer to 0 or use a larger spacing",
+                    ranges::show(step)
+                ),
+            ));
+        }
         let lattice = Lattice::new(dims, step as f32, origin);
         let lo = origin;
         let hi = origin + size;
@@ -927,8 +939,9 @@ fn blades(
             rb.width.unwrap_or(2.0 * p),
             &ranges::BLADE_WIDTH,
         )?;
-        let step = ctx.finite(&f("step"), rb.step.unwrap_or(0.25 * p))?;
-        let blade = Blade::new(a, b, d, width as f32, step as f32).map_err(|e| {
+        // The key is `step`; the value is the blade's Δs.
+        let ds = ctx.finite(&f("step"), rb.step.unwrap_or(0.25 * p))?;
+        let blade = Blade::new(a, b, d, width as f32, ds as f32).map_err(|e| {
             if rb.preset.is_some() && !matches!(e, BladeError::Ds { .. } | BladeError::Width(_)) {
                 // The user wrote no points: the preset could not place them.
                 return ctx.err(
@@ -1044,8 +1057,8 @@ fn actions(
             }
         };
         if let ActionKind::Cut(d) | ActionKind::Retract(d) = kind {
-            let step = ds.unwrap_or(blades[blade].blade.ds());
-            if d / step > crate::sim::MAX_BLADE_MOVES {
+            let step_ds = ds.unwrap_or(blades[blade].blade.ds());
+            if d / step_ds > crate::sim::MAX_BLADE_MOVES {
                 let key = if matches!(kind, ActionKind::Cut(_)) {
                     "cut"
                 } else {
@@ -1054,8 +1067,8 @@ fn actions(
                 return Err(ctx.err(
                     &f(key),
                     format!(
-                        "a stroke of {d} m in moves of Δs = {step} m is {} blade moves; at most {} (raise the blade's step or shorten the stroke)",
-                        ranges::show(f64::from(d / step)),
+                        "a stroke of {d} m in moves of Δs = {step_ds} m is {} blade moves; at most {} (raise the blade's Δs, its `step`, or shorten the stroke)",
+                        ranges::show(f64::from(d / step_ds)),
                         crate::sim::MAX_BLADE_MOVES
                     ),
                 ));

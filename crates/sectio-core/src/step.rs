@@ -241,8 +241,19 @@ impl RowStats {
 /// against p/2 = 0.0125 m at p = 0.025 m) and far below what the measured blow-ups reach
 /// within a few steps.
 pub const MAX_MOVE_PER_INTEGRATION: f32 = 0.5;
+/// No particle may travel more than this many spacings in one integration, measured on
+/// the state the integration produces. Whatever the body does as a whole, 2p per
+/// integration is beyond anything in a room (at p = 0.025 m and h = 2·10⁻⁴ s, 250 m/s),
+/// while a blow-up passes it in its first runaway integration; so the state kept when it
+/// trips is the one before the runaway (the closing-rate bound is measured on the state an
+/// integration starts from, one integration later).
+pub const MAX_TRAVEL_PER_INTEGRATION: f32 = 2.0;
+
 /// No alive spring may grow longer than this many times the longest rest length (2p, a
-/// bend spring): a lattice stretched tenfold is torn apart, not deformed.
+/// bend spring). A Hookean lattice describes a material up to strains of order one (the
+/// very soft preset slumps by 50 % under its own weight, a hard pull of the grab tool
+/// stretches a spring about twofold); a blow-up grows exponentially and passes ten times
+/// within a few integrations, so ten leaves a wide margin on both sides.
 pub const MAX_STRETCH: f32 = 10.0;
 
 /// The bounds of [`Instability`] on a lattice of spacing `spacing`: the largest change of a
@@ -252,6 +263,11 @@ pub fn instability_bounds(spacing: f32) -> (f32, f32) {
         MAX_MOVE_PER_INTEGRATION * spacing,
         MAX_STRETCH * 2.0 * spacing,
     )
+}
+
+/// The farthest a particle may travel in one integration [m] ([`MAX_TRAVEL_PER_INTEGRATION`]).
+pub fn travel_bound(spacing: f32) -> f32 {
+    MAX_TRAVEL_PER_INTEGRATION * spacing
 }
 
 /// What made the state unphysical.
@@ -264,6 +280,9 @@ pub enum Instability {
     TooFast { moved: f32, bound: f32 },
     /// An alive spring grew to `length` [m], more than `bound` ([`MAX_STRETCH`] × 2p).
     Overstretched { length: f32, bound: f32 },
+    /// A particle travelled `moved` [m] in one integration, more than `bound`
+    /// ([`MAX_TRAVEL_PER_INTEGRATION`] spacings).
+    Runaway { moved: f32, bound: f32 },
 }
 
 impl std::fmt::Display for Instability {
@@ -280,11 +299,19 @@ impl std::fmt::Display for Instability {
             ),
             Instability::Overstretched { length, bound } if length > 0.0 => write!(
                 f,
-                "a spring stretched to {length:.3e} m, more than {MAX_STRETCH} times its rest length ({bound:.3e} m)"
+                "a spring stretched to {length:.3e} m, longer than {MAX_STRETCH} times the longest rest length, 2p ({bound:.3e} m)"
+            ),
+            Instability::Runaway { moved, bound } if moved > 0.0 => write!(
+                f,
+                "a particle travelled {moved:.3e} m in one integration, more than two spacings ({bound:.3e} m)"
+            ),
+            Instability::Runaway { bound, .. } => write!(
+                f,
+                "a particle travelled more than two spacings ({bound:.3e} m) in one integration"
             ),
             Instability::Overstretched { bound, .. } => write!(
                 f,
-                "a spring stretched to more than {MAX_STRETCH} times its rest length ({bound:.3e} m)"
+                "a spring stretched to more than {MAX_STRETCH} times the longest rest length, 2p ({bound:.3e} m)"
             ),
         }
     }
@@ -433,6 +460,19 @@ impl Stepper {
         }
         if self.unchecked {
             return None;
+        }
+        // First what the new state shows, so that the state kept is the one before.
+        let travel = travel_bound(spacing);
+        let moved = self
+            .stats
+            .iter()
+            .map(|s| s.largest_move)
+            .fold(0.0, f32::max);
+        if moved > travel {
+            return Some(Instability::Runaway {
+                moved,
+                bound: travel,
+            });
         }
         let (max_move, max_length) = instability_bounds(spacing);
         // The same comparison as the GPU kernel's: the rate against the bound over h.
@@ -996,7 +1036,7 @@ fn integrate_axis(
     }
 }
 
-/// Stage 3 for one row: clamp into the room, reflect the normal velocity, then friction.
+/// Stage 4 (the walls) for one row: clamp into the room, reflect the normal velocity, then friction.
 fn collide_walls(m: &Motion, out: &mut RowOut<'_>, impulse: &mut [Vec<f32>; 3]) {
     let e = m.restitution;
     let [ix, iy, iz] = impulse;

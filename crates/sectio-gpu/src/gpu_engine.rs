@@ -12,7 +12,8 @@
 //! Steps are recorded into one command encoder and submitted together, every
 //! [`BATCH`] steps or as soon as something needs the results (a cut, a read-back) or
 //! changes what the kernels read (parameters, external forces): nothing is read back per
-//! step. An unphysical state (non-finite, a move or a spring past the bounds of
+//! step. An unphysical state (non-finite, a spring's ends closing in too fast or a spring
+//! too long, past the bounds of
 //! `sectio_core::step::instability_bounds`) sets sticky bits the engine reads every
 //! [`CHECK_EVERY`] steps and at every read-back (16 bytes). A check that finds none copies
 //! positions and velocities into a checkpoint pair on the device (24 bytes per particle,
@@ -47,8 +48,8 @@ use sectio_core::step::{BlowUp, ExternalForce, Instability};
 
 use crate::GpuError;
 use crate::uniforms::{
-    CutParams, FLAG_PINNED, MAX_GROUPS, StepParams, UNSTABLE_NON_FINITE, UNSTABLE_TOO_FAST,
-    WORKGROUP,
+    CutParams, FLAG_PINNED, MAX_GROUPS, StepParams, UNSTABLE_NON_FINITE, UNSTABLE_RUNAWAY,
+    UNSTABLE_TOO_FAST, WORKGROUP,
 };
 
 /// Steps recorded before a submission.
@@ -712,6 +713,11 @@ impl GpuEngine {
         let (max_move, max_length) = sectio_core::step::instability_bounds(self.spacing);
         let what = if bits & UNSTABLE_NON_FINITE != 0 {
             Instability::NonFinite
+        } else if bits & UNSTABLE_RUNAWAY != 0 {
+            Instability::Runaway {
+                moved: 0.0,
+                bound: sectio_core::step::travel_bound(self.spacing),
+            }
         } else if bits & UNSTABLE_TOO_FAST != 0 {
             Instability::TooFast {
                 moved: 0.0,

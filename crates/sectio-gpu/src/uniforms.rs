@@ -17,7 +17,7 @@ use glam::Vec3;
 use sectio_core::cut::{BladeMove, CutAlgorithm, REACH_GROWTH, REACH_MOVE_FACTOR};
 use sectio_core::lattice::{BITS, Lattice, OFFSETS, SpringKind, kind_bits, kind_of_bit};
 use sectio_core::params::{Integrator, Params};
-use sectio_core::step::instability_bounds;
+use sectio_core::step::{instability_bounds, travel_bound};
 
 /// Invocations per workgroup of every kernel.
 pub const WORKGROUP: u32 = 256;
@@ -29,6 +29,7 @@ pub const FLAG_PINNED: u32 = 1;
 pub const UNSTABLE_NON_FINITE: u32 = 1;
 pub const UNSTABLE_TOO_FAST: u32 = 2;
 pub const UNSTABLE_OVERSTRETCHED: u32 = 4;
+pub const UNSTABLE_RUNAWAY: u32 = 8;
 
 /// `StepParams` of step.wgsl: one integration.
 #[repr(C)]
@@ -60,7 +61,8 @@ pub struct StepParams {
     /// (`sectio_core::step::instability_bounds`).
     pub max_rate: f32,
     pub max_length: f32,
-    pub _pad1: u32,
+    /// The squared farthest a particle may travel in one integration [m²].
+    pub max_travel2: f32,
     /// Per bit: offset dx, dy, dz and the index offset.
     pub bit_offset: [[i32; 4]; BITS],
     /// Per bit: stiffness, damping, rest length, unused.
@@ -154,7 +156,7 @@ impl StepParams {
             inv_mass,
             max_rate: max_move / params.solver.h(),
             max_length,
-            _pad1: 0,
+            max_travel2: travel_bound(lattice.spacing).powi(2),
             bit_offset: bit_offsets(lattice),
             bit_spring: std::array::from_fn(|b| {
                 let s = params.material.of_kind(kind_of_bit(b));
@@ -226,6 +228,7 @@ pub fn prelude() -> String {
     s += &u("UNSTABLE_NON_FINITE", UNSTABLE_NON_FINITE);
     s += &u("UNSTABLE_TOO_FAST", UNSTABLE_TOO_FAST);
     s += &u("UNSTABLE_OVERSTRETCHED", UNSTABLE_OVERSTRETCHED);
+    s += &u("UNSTABLE_RUNAWAY", UNSTABLE_RUNAWAY);
     for i in Integrator::ALL {
         let name = i.name().to_uppercase().replace('-', "_");
         s += &u(&format!("INTEGRATOR_{name}"), i.code());
@@ -279,7 +282,7 @@ mod tests {
     fn step_params_match_the_wgsl_struct_member_for_member() {
         let rust = rust_layout!(StepParams; nx, ny, nz, n, stride, integrator, friction_on,
             _pad0, gravity, h, wind, drag_over_mass, room_min, restitution, room_max, friction,
-            inv_mass, max_rate, max_length, _pad1, bit_offset, bit_spring);
+            inv_mass, max_rate, max_length, max_travel2, bit_offset, bit_spring);
         let (wgsl, size) = wgsl_layout(&module("step.wgsl"), "StepParams");
         assert_eq!(wgsl, rust);
         assert_eq!(size, std::mem::size_of::<StepParams>());

@@ -14,7 +14,7 @@ use std::time::Instant;
 
 use clap::Args;
 use glam::Vec3;
-use sectio_core::bench::{PEER_STEP, peer_setup};
+use sectio_core::bench::{PEER_SPACING, peer_setup};
 use sectio_core::blade::Blade;
 use sectio_core::cut::{BladeMove, CutAlgorithm};
 use sectio_core::engine::{Backend, Engine};
@@ -208,7 +208,7 @@ fn bench_step(args: &BenchArgs, n: usize, steps: usize, engine: &mut dyn Engine)
 /// across the whole depth, starting above the top and cutting down through everything.
 fn bench_blade(lattice: &Lattice) -> Blade {
     let ext = lattice.size();
-    let p = PEER_STEP;
+    let p = PEER_SPACING;
     let x = 0.5 * ext.x + 0.37 * p;
     let a = Vec3::new(x, ext.y + p, -0.05 * ext.z);
     let b = Vec3::new(x, ext.y + p, 1.05 * ext.z);
@@ -220,10 +220,10 @@ fn bench_blade(lattice: &Lattice) -> Blade {
 }
 
 fn bench_cut(args: &BenchArgs, n: usize, engine: &mut dyn Engine) -> CliResult {
-    let lattice = Lattice::new([n; 3], PEER_STEP, Vec3::ZERO);
+    let lattice = Lattice::new([n; 3], PEER_SPACING, Vec3::ZERO);
     let fresh = State::at_rest(&lattice);
     let template = bench_blade(&lattice);
-    let total = lattice.size().y + 2.0 * PEER_STEP;
+    let total = lattice.size().y + 2.0 * PEER_SPACING;
     let mut results = Vec::new();
     let mut last = fresh.clone();
     for alg in CutAlgorithm::ALL {
@@ -237,12 +237,12 @@ fn bench_cut(args: &BenchArgs, n: usize, engine: &mut dyn Engine) -> CliResult {
             let ds = blade.ds();
             let t = Instant::now();
             let (from, to) = blade.advance(ds);
-            let step = BladeMove {
+            let mv = BladeMove {
                 blade: &blade,
                 from,
                 to,
             };
-            let r = engine.cut(&lattice, &mut state, step, alg)?;
+            let r = engine.cut(&lattice, &mut state, mv, alg)?;
             times.push(t.elapsed().as_secs_f64() * 1e3);
             let t = Instant::now();
             tracker.after_cut(&lattice, &mut state, &r.broken);

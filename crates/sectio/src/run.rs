@@ -119,7 +119,7 @@ pub fn stability_warning(p: &sectio_core::Params) -> Option<String> {
     let (est, h) = (p.stability(), p.solver.h());
     (h > est.max_h).then(|| {
         format!(
-            "the integration step h = dt / substeps = {h:.3e} s is outside the stability estimate h ≲ {:.3e} s for {}: lower solver.dt or raise solver.substeps",
+            "the integration length h = dt / substeps = {h:.3e} s is outside the stability estimate h ≲ {:.3e} s for {}: lower solver.dt or raise solver.substeps",
             est.max_h,
             p.solver.integrator.name()
         )
@@ -303,7 +303,8 @@ fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
         let size = first
             .and_then(|p| std::fs::metadata(p).ok())
             .map_or(0, |m| m.len());
-        check_disk(&out, size, steps / every.max(1) + 1)?;
+        // The first, one every `every` steps, and the last.
+        check_disk(&out, size, steps / every.max(1) + 2)?;
     }
     let mut pictures = match args.png_every {
         Some(_) => Some(PngWriter::new(&sim, &out.join("png"), png_size)?),
@@ -419,7 +420,7 @@ pub fn info(path: &Path) -> CliResult {
     let size = l.size();
     say!("scene        {}", scene.name);
     say!(
-        "box          L = {} m, h = {} m, l = {} m, step p = {} m",
+        "box          L = {} m, h = {} m, l = {} m, spacing p = {} m",
         size.x,
         size.y,
         size.z,

@@ -456,6 +456,10 @@ fn issue_10_unstable_runs_are_errors_with_finite_summaries() {
         ),
         ("soft-dt-0.1", vec![("dt = 2e-4", "dt = 0.1")]),
         (
+            "modulus-1e12",
+            vec![("preset = \"soft\"", "youngs_modulus = 1e12")],
+        ),
+        (
             "rigid-dt-0.01",
             vec![
                 ("preset = \"soft\"", "preset = \"rigid\""),

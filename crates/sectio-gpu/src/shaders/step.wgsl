@@ -48,7 +48,8 @@ struct StepParams {
     // alive spring [m] before the step counts as unstable
     max_rate: f32,
     max_length: f32,
-    _pad1: u32,
+    // the squared farthest a particle may travel in one integration
+    max_travel2: f32,
     // per bit: offset dx, dy, dz and the index offset
     bit_offset: array<vec4<i32>, BITS>,
     // per bit: stiffness, damping, rest length, unused
@@ -225,12 +226,14 @@ fn load_out(i: u32, n: u32) -> Moved {
 }
 
 // Bits of the squared move from x to the new position, and the UNSTABLE_* bits it sets:
-// non-finite, or a move past the bound (step.rs: `instability_bounds`).
+// non-finite (the springs' bounds are `spring_bits`).
 fn moved_bits(x: vec3<f32>, m: Moved) -> vec2<u32> {
     let dx = m.x - x;
     let moved2 = dx.x * dx.x + dx.y * dx.y + dx.z * dx.z;
     let bad = non_finite(moved2) || non_finite(m.v.x) || non_finite(m.v.y) || non_finite(m.v.z);
-    return vec2<u32>(bitcast<u32>(moved2), select(0u, UNSTABLE_NON_FINITE, bad));
+    let unstable = select(0u, UNSTABLE_NON_FINITE, bad)
+        | select(0u, UNSTABLE_RUNAWAY, moved2 > P.max_travel2);
+    return vec2<u32>(bitcast<u32>(moved2), unstable);
 }
 
 // The bits of the springs' bounds (step.rs: `instability_bounds`): ends closing in or

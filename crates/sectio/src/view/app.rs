@@ -98,18 +98,8 @@ enum Tool {
     Aim,
 }
 
-pub struct ViewerApp {
-    opts: ViewOptions,
-    scene: Scene,
-    thread: SimThread,
-    painter: Painter,
-    texture: Option<egui::TextureId>,
-    render_state: egui_wgpu::RenderState,
-    /// The GPU engine's positions, while the simulation runs on it.
-    feed: Option<PositionFeed>,
-    snap: Snapshot,
-    camera: Camera,
-    settings: Settings,
+/// What the user is doing in the 3D view (`interaction.rs`).
+struct UserInput {
     tool: Tool,
     draft: BladeDraft,
     active_blade: usize,
@@ -118,7 +108,37 @@ pub struct ViewerApp {
     selection: BTreeSet<usize>,
     hovered: Option<usize>,
     cursor_point: Option<Vec3>,
+}
+
+/// Where and how the 3D view is drawn (`viewport.rs`).
+struct Viewport {
+    camera: Camera,
     view_rect: Rect,
+    painter: Painter,
+    texture: Option<egui::TextureId>,
+}
+
+/// What a scripted run records and how it ends (`records.rs`).
+#[derive(Default)]
+struct Records {
+    picks: Vec<PickRecord>,
+    drags: Vec<DragRecord>,
+    screenshot_rx: Option<Receiver<std::sync::Arc<egui::ColorImage>>>,
+    screenshot_done: bool,
+    quitting: bool,
+}
+
+pub struct ViewerApp {
+    opts: ViewOptions,
+    scene: Scene,
+    thread: SimThread,
+    render_state: egui_wgpu::RenderState,
+    /// The GPU engine's positions, while the simulation runs on it.
+    feed: Option<PositionFeed>,
+    snap: Snapshot,
+    viewport: Viewport,
+    settings: Settings,
+    input: UserInput,
     message: Option<(String, Instant)>,
     frames: u64,
     started: Instant,
@@ -131,11 +151,7 @@ pub struct ViewerApp {
     edit_spacing: f32,
     backend: Backend,
     gpu_name: Option<String>,
-    picks: Vec<PickRecord>,
-    drags: Vec<DragRecord>,
-    screenshot_rx: Option<Receiver<std::sync::Arc<egui::ColorImage>>>,
-    screenshot_done: bool,
-    quitting: bool,
+    records: Records,
     /// wgpu errors of the window's device while the CPU engine runs (the GPU engine
     /// takes them over while it runs).
     device_errors: std::sync::Arc<std::sync::Mutex<Vec<String>>>,
@@ -213,21 +229,25 @@ impl ViewerApp {
             edit_spacing: lat.spacing,
             scene,
             thread,
-            painter,
             feed,
-            texture: None,
             render_state: rs,
             snap: Snapshot::default(),
-            camera,
+            viewport: Viewport {
+                camera,
+                view_rect: Rect::NOTHING,
+                painter,
+                texture: None,
+            },
             settings,
-            tool: Tool::Select,
-            draft: BladeDraft::default(),
-            active_blade: 0,
-            drag: None,
-            selection: BTreeSet::new(),
-            hovered: None,
-            cursor_point: None,
-            view_rect: Rect::NOTHING,
+            input: UserInput {
+                tool: Tool::Select,
+                draft: BladeDraft::default(),
+                active_blade: 0,
+                drag: None,
+                selection: BTreeSet::new(),
+                hovered: None,
+                cursor_point: None,
+            },
             message: None,
             frames: 0,
             started: Instant::now(),
@@ -237,11 +257,7 @@ impl ViewerApp {
             metrics_at: None,
             backend,
             gpu_name,
-            picks: Vec::new(),
-            drags: Vec::new(),
-            screenshot_rx: None,
-            screenshot_done: false,
-            quitting: false,
+            records: Records::default(),
             device_errors,
             opts,
         })
@@ -267,7 +283,7 @@ impl ViewerApp {
     }
 
     /// Replace the simulation (reset, rebuild), keeping the edited parameters: all of
-    /// them when `keep_material`, else the world and the solver (a new grid step needs
+    /// them when `keep_material`, else the world and the solver (a new spacing needs
     /// its own spring constants).
     fn replace_sim(&mut self, scene: Scene, keep_material: bool) {
         let params = self.snap.params;
@@ -300,10 +316,10 @@ impl ViewerApp {
                 self.feed = feed;
                 self.engine_changed();
                 if scene.lattice != self.scene.lattice {
-                    self.selection.clear();
+                    self.input.selection.clear();
                 }
                 self.scene = scene;
-                self.drag = None;
+                self.input.drag = None;
                 self.snap.pos = Vec3s::default();
                 self.metrics_at = None;
             }
@@ -331,7 +347,7 @@ impl ViewerApp {
                 let lat = scene.lattice.clone();
                 self.edit_size = lat.size().to_array();
                 self.replace_sim(scene, false);
-                self.camera = Camera::framing_lattice(&lat);
+                self.viewport.camera = Camera::framing_lattice(&lat);
                 self.say(format!("rebuilt: {} particles", lat.len()));
             }
             Err(e) => self.say(e.to_string()),
@@ -347,7 +363,7 @@ impl eframe::App for ViewerApp {
         let now = self.started.elapsed().as_secs_f64();
         if let Some(input) = script.due(now) {
             if input == Input::Quit {
-                self.quitting = true;
+                self.records.quitting = true;
             }
             raw.events.extend(events(&input));
             if let Input::Key(key) = input {

@@ -36,7 +36,7 @@ pub fn centre(pos: &Vec3s) -> Vec3 {
 /// Where a click points in space: the hit on the object, else the working plane through
 /// the object's centre facing the camera, moved by `offset` along the view direction.
 ///
-/// The viewer passes a quarter of the grid step, as the above-diagonal preset does: the
+/// The viewer passes a quarter of the spacing, as the above-diagonal preset does: the
 /// centre of a lattice is often a particle, and a blade plane through particles leaves
 /// some of them on it, to be cut loose from both sides.
 pub fn point_under_cursor(

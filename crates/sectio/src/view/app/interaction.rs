@@ -45,13 +45,13 @@ impl ViewerApp {
             self.start_blade_tool();
         }
         if pressed(Key::D) {
-            self.tool = Tool::Aim;
+            self.input.tool = Tool::Aim;
             self.say("re-aim: click the new D");
         }
         if pressed(Key::Escape) {
-            self.tool = Tool::Select;
-            self.draft = BladeDraft::default();
-            let blade = self.active_blade;
+            self.input.tool = Tool::Select;
+            self.input.draft = BladeDraft::default();
+            let blade = self.input.active_blade;
             self.with_sim(|s| s.sim.stop_stroke(blade));
         }
         if pressed(Key::Enter) {
@@ -94,28 +94,31 @@ impl ViewerApp {
             }
         }
         if pressed(Key::Tab) && !self.snap.blades.is_empty() {
-            self.active_blade = (self.active_blade + 1) % self.snap.blades.len();
+            self.input.active_blade = (self.input.active_blade + 1) % self.snap.blades.len();
         }
     }
 
     pub(super) fn click(&mut self, p: Pos2) {
         let ray = self.ray_at(p);
         let radius = self.radius();
-        match self.tool {
+        match self.input.tool {
             Tool::Select => {
                 if let Some((i, _)) = tools::pick(&ray, &self.snap.pos, radius) {
                     let selected = self.toggle_selection(i);
                     let px = tools::view_pixel(
                         Vec2::new(p.x, p.y),
-                        Vec2::new(self.view_rect.min.x, self.view_rect.min.y),
+                        Vec2::new(self.viewport.view_rect.min.x, self.viewport.view_rect.min.y),
                     );
-                    self.picks.push(PickRecord {
+                    self.records.picks.push(PickRecord {
                         pixel: px.to_array(),
-                        view_size: [self.view_rect.width(), self.view_rect.height()],
+                        view_size: [
+                            self.viewport.view_rect.width(),
+                            self.viewport.view_rect.height(),
+                        ],
                         particle: i,
                         position: self.snap.pos.get(i).to_array(),
                         selected,
-                        camera: self.camera,
+                        camera: self.viewport.camera,
                     });
                     self.say(format!(
                         "particle {i} {}",
@@ -128,13 +131,13 @@ impl ViewerApp {
                     return;
                 };
                 let (w, ds) = (self.blade_width(), self.blade_ds());
-                match self.draft.click(point, w, ds) {
+                match self.input.draft.click(point, w, ds) {
                     Ok(DraftStep::Point(which)) => {
-                        let next = self.draft.next();
+                        let next = self.input.draft.next();
                         self.say(format!("{which} set; now click {next}"));
                     }
                     Ok(DraftStep::Done(blade)) => {
-                        self.tool = Tool::Select;
+                        self.input.tool = Tool::Select;
                         self.add_blade(blade);
                     }
                     Err(e) => self.say(e.to_string()),
@@ -144,10 +147,10 @@ impl ViewerApp {
                 let Some(point) = self.point_at(&ray) else {
                     return;
                 };
-                let blade = self.active_blade;
+                let blade = self.input.active_blade;
                 match self.with_sim(|s| s.sim.aim_blade(blade, point)) {
                     Ok(()) => {
-                        self.tool = Tool::Select;
+                        self.input.tool = Tool::Select;
                         self.say("re-aimed");
                     }
                     Err(e) => self.say(e.to_string()),
@@ -162,27 +165,36 @@ impl ViewerApp {
         if i >= self.snap.pos.len() {
             return false;
         }
-        if self.selection.remove(&i) {
+        if self.input.selection.remove(&i) {
             return false;
         }
-        self.selection.insert(i);
+        self.input.selection.insert(i);
         true
     }
 
     pub(super) fn ray_at(&self, window: Pos2) -> sectio_render::Ray {
-        let size = Vec2::new(self.view_rect.width(), self.view_rect.height());
+        let size = Vec2::new(
+            self.viewport.view_rect.width(),
+            self.viewport.view_rect.height(),
+        );
         let px = tools::view_pixel(
             Vec2::new(window.x, window.y),
-            Vec2::new(self.view_rect.min.x, self.view_rect.min.y),
+            Vec2::new(self.viewport.view_rect.min.x, self.viewport.view_rect.min.y),
         );
-        self.camera.ray(px, size)
+        self.viewport.camera.ray(px, size)
     }
 
     /// Where a click of the blade tools points: the hit on the object, else the working
-    /// plane a quarter step past its centre (see `tools::point_under_cursor`).
+    /// plane a quarter spacing past its centre (see `tools::point_under_cursor`).
     pub(super) fn point_at(&self, ray: &sectio_render::Ray) -> Option<Vec3> {
-        let step = self.scene.lattice.spacing;
-        tools::point_under_cursor(&self.camera, ray, &self.snap.pos, self.radius(), step / 4.0)
+        let spacing = self.scene.lattice.spacing;
+        tools::point_under_cursor(
+            &self.viewport.camera,
+            ray,
+            &self.snap.pos,
+            self.radius(),
+            spacing / 4.0,
+        )
     }
 
     pub(super) fn radius(&self) -> f32 {
@@ -192,14 +204,14 @@ impl ViewerApp {
     pub(super) fn blade_width(&self) -> f32 {
         self.snap
             .blades
-            .get(self.active_blade)
+            .get(self.input.active_blade)
             .map_or(2.0 * self.scene.lattice.spacing, |b| b.blade.width())
     }
 
     pub(super) fn blade_ds(&self) -> f32 {
         self.snap
             .blades
-            .get(self.active_blade)
+            .get(self.input.active_blade)
             .map_or(self.scene.lattice.spacing / 2.0, |b| b.blade.ds())
     }
 
@@ -212,7 +224,7 @@ impl ViewerApp {
             });
             n
         });
-        self.active_blade = index;
+        self.input.active_blade = index;
         self.say(format!(
             "blade {} ready: Enter cuts one Δs, C cuts continuously",
             index + 1
@@ -220,7 +232,7 @@ impl ViewerApp {
     }
 
     pub(super) fn move_active_blade(&mut self, forward: bool) {
-        let blade = self.active_blade;
+        let blade = self.input.active_blade;
         let result = self.with_sim(|s| {
             let ds = s.sim.blades.get(blade).map(|b| b.blade.ds());
             match ds {
@@ -241,7 +253,7 @@ impl ViewerApp {
     /// Start the active blade cutting until it is through (`forward`) or backing off until
     /// stopped; the same key again stops it.
     pub(super) fn set_continuous(&mut self, forward: bool) {
-        let (blade, every) = (self.active_blade, self.settings.continuous_every);
+        let (blade, every) = (self.input.active_blade, self.settings.continuous_every);
         let on = self.with_sim(|s| {
             if blade >= s.sim.blades.len() {
                 return None;

@@ -174,16 +174,16 @@ impl ViewerApp {
             .show(ui, |ui| {
                 ui.horizontal(|ui| {
                     if ui
-                        .selectable_label(self.tool == Tool::Blade, "New (B)")
+                        .selectable_label(self.input.tool == Tool::Blade, "New (B)")
                         .clicked()
                     {
                         self.start_blade_tool();
                     }
                     if ui
-                        .selectable_label(self.tool == Tool::Aim, "Re-aim (D)")
+                        .selectable_label(self.input.tool == Tool::Aim, "Re-aim (D)")
                         .clicked()
                     {
-                        self.tool = if self.tool == Tool::Aim {
+                        self.input.tool = if self.input.tool == Tool::Aim {
                             Tool::Select
                         } else {
                             Tool::Aim
@@ -195,15 +195,15 @@ impl ViewerApp {
                     ui.label("No blade: press B and click A, B, then D.");
                     return;
                 }
-                self.active_blade = self.active_blade.min(names.len() - 1);
+                self.input.active_blade = self.input.active_blade.min(names.len() - 1);
                 egui::ComboBox::from_label("active")
-                    .selected_text(names[self.active_blade].clone())
+                    .selected_text(names[self.input.active_blade].clone())
                     .show_ui(ui, |ui| {
                         for (k, n) in names.iter().enumerate() {
-                            ui.selectable_value(&mut self.active_blade, k, n);
+                            ui.selectable_value(&mut self.input.active_blade, k, n);
                         }
                     });
-                let b = self.snap.blades[self.active_blade].blade;
+                let b = self.snap.blades[self.input.active_blade].blade;
                 let mut ds = b.ds();
                 let range = tools::ds_range(b.width());
                 if ui
@@ -216,7 +216,7 @@ impl ViewerApp {
                     )
                     .changed()
                 {
-                    let blade = self.active_blade;
+                    let blade = self.input.active_blade;
                     let ds = tools::clamp_ds(ds, b.width());
                     if let Err(e) = self.with_sim(|s| s.sim.set_blade_ds(blade, ds)) {
                         self.say(e.to_string());
@@ -236,7 +236,7 @@ impl ViewerApp {
                     }
                 });
                 ui.horizontal(|ui| {
-                    let c = self.snap.stroke_of(self.active_blade);
+                    let c = self.snap.stroke_of(self.input.active_blade);
                     let cutting = c.is_some_and(|c| c.cutting);
                     let backing = c.is_some_and(|c| !c.cutting);
                     if ui
@@ -513,8 +513,8 @@ impl ViewerApp {
         let Some((lo, hi)) = self.snap.pos.bounds() else {
             return;
         };
-        let keep = self.camera;
-        self.camera = Camera {
+        let keep = self.viewport.camera;
+        self.viewport.camera = Camera {
             yaw: keep.yaw,
             pitch: keep.pitch,
             ..Camera::framing(lo, hi)
@@ -529,13 +529,13 @@ impl ViewerApp {
             View3::Top => (0.0, 89f32.to_radians()),
             View3::Corner => (Camera::default().yaw, Camera::default().pitch),
         };
-        self.camera.yaw = yaw;
-        self.camera.pitch = pitch;
+        self.viewport.camera.yaw = yaw;
+        self.viewport.camera.pitch = pitch;
     }
 
     pub(super) fn start_blade_tool(&mut self) {
-        self.tool = Tool::Blade;
-        self.draft = BladeDraft::default();
+        self.input.tool = Tool::Blade;
+        self.input.draft = BladeDraft::default();
         self.say("blade: click A, then B, then D");
     }
 }

@@ -40,7 +40,7 @@ impl ViewerApp {
         let mut s = self.thread.lock();
         let _ = s.sim.sync();
         let st = &s.sim.state;
-        let selection: Vec<usize> = self.selection.iter().copied().collect();
+        let selection: Vec<usize> = self.input.selection.iter().copied().collect();
         let blades: Vec<serde_json::Value> = s
             .sim
             .blades
@@ -79,15 +79,15 @@ impl ViewerApp {
             "time": st.time,
             "particles": st.len(),
             "selection": selection,
-            "picks": self.picks,
-            "drags": self.drags,
+            "picks": self.records.picks,
+            "drags": self.records.drags,
             "blades": blades,
             "pieces": pieces,
             "small_pieces": small,
             "springs": s.sim.spring_counts(),
             "centroid": centroid.to_array(),
-            "camera": self.camera,
-            "view_rect": [self.view_rect.min.x, self.view_rect.min.y, self.view_rect.max.x, self.view_rect.max.y],
+            "camera": self.viewport.camera,
+            "view_rect": [self.viewport.view_rect.min.x, self.viewport.view_rect.min.y, self.viewport.view_rect.max.x, self.viewport.view_rect.max.y],
             "engine": s.sim.engine_description(),
             "error": s.error,
             "frames_per_s": fps,
@@ -110,18 +110,18 @@ impl ViewerApp {
             .opts
             .quit_after_frames
             .is_some_and(|n| self.frames >= n);
-        if !(frames_done || self.quitting) {
+        if !(frames_done || self.records.quitting) {
             return;
         }
-        if self.opts.screenshot.is_some() && !self.screenshot_done {
-            if self.screenshot_rx.is_none() {
+        if self.opts.screenshot.is_some() && !self.records.screenshot_done {
+            if self.records.screenshot_rx.is_none() {
                 let (tx, rx) = std::sync::mpsc::channel();
                 ctx.request_screenshot(move |img| {
                     let _ = tx.send(img);
                 });
-                self.screenshot_rx = Some(rx);
+                self.records.screenshot_rx = Some(rx);
             }
-            if let Some(rx) = &self.screenshot_rx
+            if let Some(rx) = &self.records.screenshot_rx
                 && let Ok(img) = rx.try_recv()
             {
                 if let Some(path) = &self.opts.screenshot {
@@ -135,10 +135,10 @@ impl ViewerApp {
                         eprintln!("sectio view: {e}");
                     }
                 }
-                self.screenshot_done = true;
+                self.records.screenshot_done = true;
             }
             ctx.request_repaint();
-            if !self.screenshot_done {
+            if !self.records.screenshot_done {
                 return;
             }
         }

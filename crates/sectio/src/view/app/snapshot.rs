@@ -40,6 +40,7 @@ impl ViewerApp {
     /// Read what this frame draws; hand over the drag force.
     pub(super) fn exchange(&mut self) {
         let pulls: Vec<(usize, Vec3)> = self
+            .input
             .drag
             .as_ref()
             .map(|d| {
@@ -57,7 +58,7 @@ impl ViewerApp {
         // picking every few frames, and every frame while dragging.
         let want_cpu = !on_gpu
             || self.frames.is_multiple_of(6)
-            || self.drag.is_some()
+            || self.input.drag.is_some()
             || self.snap.pos.is_empty();
         if want_cpu {
             if let Err(e) = s.sim.sync() {

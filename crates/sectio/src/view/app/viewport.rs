@@ -14,19 +14,19 @@ use crate::view::tools;
 impl ViewerApp {
     pub(super) fn view(&mut self, ui: &mut egui::Ui) {
         let (rect, response) = ui.allocate_exact_size(ui.available_size(), Sense::click_and_drag());
-        self.view_rect = rect;
+        self.viewport.view_rect = rect;
         let size = Vec2::new(rect.width(), rect.height());
         let radius = self.radius();
         // The point under the cursor: hover marker, blade preview.
-        self.hovered = None;
-        self.cursor_point = None;
+        self.input.hovered = None;
+        self.input.cursor_point = None;
         if let Some(p) = response.hover_pos() {
             let ray = self.ray_at(p);
             if let Some((i, hit)) = tools::pick(&ray, &self.snap.pos, radius) {
-                self.hovered = Some(i);
-                self.cursor_point = Some(hit);
+                self.input.hovered = Some(i);
+                self.input.cursor_point = Some(hit);
             } else {
-                self.cursor_point = self.point_at(&ray);
+                self.input.cursor_point = self.point_at(&ray);
             }
         }
         if response.clicked()
@@ -34,7 +34,7 @@ impl ViewerApp {
         {
             self.click(p);
         }
-        if response.drag_started_by(PointerButton::Primary) && self.tool == Tool::Select {
+        if response.drag_started_by(PointerButton::Primary) && self.input.tool == Tool::Select {
             let origin = ui.input(|i| i.pointer.press_origin()).unwrap_or(Pos2::ZERO);
             let ray = self.ray_at(origin);
             if let Some((i, hit)) = tools::pick(&ray, &self.snap.pos, radius) {
@@ -43,7 +43,7 @@ impl ViewerApp {
                     .into_iter()
                     .map(|j| (j, self.snap.pos.get(j) - self.snap.pos.get(i)))
                     .collect();
-                self.drag = Some(Drag {
+                self.input.drag = Some(Drag {
                     particle: i,
                     members,
                     target: hit,
@@ -55,11 +55,11 @@ impl ViewerApp {
         if response.dragged() {
             let d = response.drag_delta();
             let delta = Vec2::new(d.x, d.y);
-            if let Some(drag) = self.drag.clone() {
+            if let Some(drag) = self.input.drag.clone() {
                 if let Some(p) = response.interact_pointer_pos() {
                     let ray = self.ray_at(p);
-                    if let Some(t) = tools::drag_target(&self.camera, &ray, drag.target)
-                        && let Some(d) = self.drag.as_mut()
+                    if let Some(t) = tools::drag_target(&self.viewport.camera, &ray, drag.target)
+                        && let Some(d) = self.input.drag.as_mut()
                     {
                         d.target = t;
                     }
@@ -68,30 +68,30 @@ impl ViewerApp {
                 || response.dragged_by(PointerButton::Middle)
                 || shift
             {
-                self.camera.pan(delta, size);
+                self.viewport.camera.pan(delta, size);
             } else {
-                self.camera.orbit(delta, size);
+                self.viewport.camera.orbit(delta, size);
             }
         }
         if response.drag_stopped()
-            && let Some(d) = self.drag.take()
+            && let Some(d) = self.input.drag.take()
         {
             let end = self.snap.pos.get(d.particle);
-            self.drags.push(DragRecord {
+            self.records.drags.push(DragRecord {
                 particle: d.particle,
                 start: d.started_at.to_array(),
                 end: end.to_array(),
-                camera: self.camera,
+                camera: self.viewport.camera,
             });
         }
         if response.hovered() {
             let scroll = ui.input(|i| i.smooth_scroll_delta.y);
             let zoom = ui.input(|i| i.zoom_delta());
             if scroll != 0.0 {
-                self.camera.zoom((scroll / 200.0).exp());
+                self.viewport.camera.zoom((scroll / 200.0).exp());
             }
             if zoom != 1.0 {
-                self.camera.zoom(zoom);
+                self.viewport.camera.zoom(zoom);
             }
         }
         self.paint(ui, rect);
@@ -103,13 +103,17 @@ impl ViewerApp {
     fn tool_preview(&self) -> (Vec<PlainVertex>, Vec<PlainVertex>) {
         let (mut translucent, mut lines) = (Vec::new(), Vec::new());
         let spacing = self.scene.lattice.spacing;
-        if self.tool == Tool::Blade {
-            let cursor = self.cursor_point;
+        if self.input.tool == Tool::Blade {
+            let cursor = self.input.cursor_point;
             let preview = [0.4, 1.0, 0.6, 1.0];
-            match (self.draft.a, self.draft.b, cursor) {
+            match (self.input.draft.a, self.input.draft.b, cursor) {
                 (Some(a), None, Some(c)) => lines.extend(shapes::segment(a, c, preview)),
                 (Some(_), Some(_), Some(c)) => {
-                    if let Some(b) = self.draft.preview(c, self.blade_width(), self.blade_ds()) {
+                    if let Some(b) =
+                        self.input
+                            .draft
+                            .preview(c, self.blade_width(), self.blade_ds())
+                    {
                         let (t, l) = shapes::blade(&b, [0.4, 1.0, 0.6], true);
                         translucent.extend(t);
                         lines.extend(l);
@@ -117,14 +121,21 @@ impl ViewerApp {
                 }
                 _ => {}
             }
-            for p in [self.draft.a, self.draft.b].into_iter().flatten() {
+            for p in [self.input.draft.a, self.input.draft.b]
+                .into_iter()
+                .flatten()
+            {
                 lines.extend(shapes::marker(p, spacing, preview));
             }
         }
-        if let Some(c) = self.cursor_point.filter(|_| self.tool != Tool::Select) {
+        if let Some(c) = self
+            .input
+            .cursor_point
+            .filter(|_| self.input.tool != Tool::Select)
+        {
             lines.extend(shapes::marker(c, spacing * 0.7, [1.0, 1.0, 1.0, 0.9]));
         }
-        if let Some(d) = &self.drag {
+        if let Some(d) = &self.input.drag {
             let p = self.snap.pos.get(d.particle);
             lines.extend(shapes::segment(p, d.target, [1.0, 0.5, 0.2, 1.0]));
             lines.extend(shapes::marker(
@@ -151,7 +162,7 @@ impl ViewerApp {
             .params
             .map_or(self.scene.params.world.room, |p| p.world.room);
         let (translucent, lines) = self.tool_preview();
-        let selected: Vec<u32> = self.selection.iter().map(|&i| i as u32).collect();
+        let selected: Vec<u32> = self.input.selection.iter().map(|&i| i as u32).collect();
         let positions = match &self.snap.device_positions {
             Some(b) => Positions::Device(b),
             None => Positions::Cpu(&self.snap.pos),
@@ -164,23 +175,24 @@ impl ViewerApp {
             positions,
             room: &room,
             blades: &self.snap.blades,
-            highlight: Some(self.active_blade),
+            highlight: Some(self.input.active_blade),
             marks: Marks {
                 selected: &selected,
-                hovered: self.hovered,
-                dragged: self.drag.as_ref().map(|d| d.particle),
+                hovered: self.input.hovered,
+                dragged: self.input.drag.as_ref().map(|d| d.particle),
             },
             translucent,
             lines,
         };
-        self.painter
-            .draw(scene, &self.camera, size, self.settings.layers);
-        let Some(view) = self.painter.renderer.colour_view() else {
+        self.viewport
+            .painter
+            .draw(scene, &self.viewport.camera, size, self.settings.layers);
+        let Some(view) = self.viewport.painter.renderer.colour_view() else {
             return;
         };
         let rs = &self.render_state;
         let mut r = rs.renderer.write();
-        let id = match self.texture {
+        let id = match self.viewport.texture {
             Some(id) => {
                 r.update_egui_texture_from_wgpu_texture(
                     &rs.device,
@@ -192,7 +204,7 @@ impl ViewerApp {
             }
             None => {
                 let id = r.register_native_texture(&rs.device, view, wgpu::FilterMode::Linear);
-                self.texture = Some(id);
+                self.viewport.texture = Some(id);
                 id
             }
         };
@@ -208,8 +220,8 @@ impl ViewerApp {
     fn overlay(&self, ui: &egui::Ui, rect: Rect) {
         let painter = ui.painter_at(rect);
         let font = egui::FontId::proportional(14.0);
-        let status = match self.tool {
-            Tool::Select => match &self.drag {
+        let status = match self.input.tool {
+            Tool::Select => match &self.input.drag {
                 Some(d) => format!(
                     "pulling particle {} and {} around it",
                     d.particle,
@@ -217,7 +229,7 @@ impl ViewerApp {
                 ),
                 None => "select / drag".to_string(),
             },
-            Tool::Blade => format!("new blade: click {}", self.draft.next()),
+            Tool::Blade => format!("new blade: click {}", self.input.draft.next()),
             Tool::Aim => "re-aim: click the new D".to_string(),
         };
         painter.text(
