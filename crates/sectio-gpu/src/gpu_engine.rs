@@ -19,7 +19,10 @@
 //! positions and velocities into a checkpoint pair on the device (24 bytes per particle,
 //! a device-side copy); one that finds some copies the checkpoint back, so a failed run
 //! ends on the last state known to be physical, at most [`CHECK_EVERY`] steps old, as
-//! the CPU engine ends on the state before the failing integration.
+//! the CPU engine ends on the state before the failing integration. (A checkpoint has
+//! passed the bounds measured on the state an integration produces: non-finite values and
+//! the runaway bound. The springs' bounds are measured when the next integration starts
+//! from it, as on the CPU.)
 //! `sync` reads the positions back once per change: a second call before the next step
 //! (a frame and a summary at the same step) returns what the first found.
 //!
