@@ -75,6 +75,11 @@ pub fn thread_pool(
         .transpose()
 }
 
+/// How many threads `pool` has (None: the global pool's).
+pub fn threads_of(pool: Option<&rayon::ThreadPool>) -> usize {
+    pool.map_or_else(rayon::current_num_threads, |p| p.current_num_threads())
+}
+
 /// Run `f` on `pool`'s threads (None: the global pool).
 pub fn install<R: Send>(pool: Option<&rayon::ThreadPool>, f: impl FnOnce() -> R + Send) -> R {
     match pool {
@@ -177,9 +182,7 @@ impl CpuEngine {
     }
 
     pub fn threads(&self) -> usize {
-        self.pool
-            .as_ref()
-            .map_or_else(rayon::current_num_threads, |p| p.current_num_threads())
+        threads_of(self.pool.as_deref())
     }
 }
 

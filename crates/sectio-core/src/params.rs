@@ -249,6 +249,11 @@ pub struct StabilityEstimate {
 }
 
 impl Params {
+    /// Whether one integration, h = dt / integrations, lies inside [`Params::stability`].
+    pub fn inside_stability_estimate(&self) -> bool {
+        self.solver.h() <= self.stability().max_h
+    }
+
     /// Stable-step estimate for the chosen integrator.
     ///
     /// Symplectic Euler: ω·h < 2 for the stiffness, and Σc·h/m < 1 for the explicit damping.

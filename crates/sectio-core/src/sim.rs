@@ -31,7 +31,7 @@ use glam::Vec3;
 
 use crate::blade::{Blade, BladeError};
 use crate::cut::{BladeMove, CutAlgorithm, CutReport};
-use crate::engine::{CpuEngine, Engine, EngineError, install, thread_pool};
+use crate::engine::{CpuEngine, Engine, EngineError, install, thread_pool, threads_of};
 use crate::lattice::{Lattice, SpringCounts};
 use crate::params::Params;
 use crate::pieces::{Piece, PieceMetrics, PieceTracker, piece_metrics};
@@ -277,9 +277,7 @@ impl Simulation {
 
     /// How many worker threads the CPU work runs on.
     pub fn threads(&self) -> usize {
-        self.pool
-            .as_ref()
-            .map_or_else(rayon::current_num_threads, |p| p.current_num_threads())
+        threads_of(self.pool.as_deref())
     }
 
     /// Which backend and device run the step and the cut.
@@ -406,13 +404,8 @@ impl Simulation {
                 StrokeEnd::WhenStopped => false,
             };
         }
-        let mut k = 0;
-        strokes.retain(|_| {
-            k += 1;
-            !done[k - 1]
-        });
-        // A stroke started meanwhile (none can be, but keep what is there).
-        strokes.append(&mut self.strokes);
+        let mut done = done.into_iter();
+        strokes.retain(|_| !done.next().unwrap_or(false));
         self.strokes = strokes;
         result
     }

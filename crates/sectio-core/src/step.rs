@@ -195,6 +195,26 @@ impl std::fmt::Debug for Stepper {
     }
 }
 
+/// What all rows report together after an integration.
+#[derive(Clone, Copy, Debug)]
+struct Extremes {
+    finite: bool,
+    largest_move: f32,
+    fastest: f32,
+    longest: f32,
+}
+
+impl Default for Extremes {
+    fn default() -> Self {
+        Extremes {
+            finite: true,
+            largest_move: 0.0,
+            fastest: 0.0,
+            longest: 0.0,
+        }
+    }
+}
+
 /// What one row reports after an integration.
 #[derive(Clone, Copy, Debug)]
 struct RowStats {
@@ -277,41 +297,34 @@ pub enum Instability {
     NonFinite,
     /// The ends of a spring approached or separated by `moved` [m] in one integration,
     /// more than `bound` ([`MAX_MOVE_PER_INTEGRATION`] spacings).
-    TooFast { moved: f32, bound: f32 },
+    TooFast { moved: Option<f32>, bound: f32 },
     /// An alive spring grew to `length` [m], more than `bound` ([`MAX_STRETCH`] × 2p).
-    Overstretched { length: f32, bound: f32 },
+    Overstretched { length: Option<f32>, bound: f32 },
     /// A particle travelled `moved` [m] in one integration, more than `bound`
     /// ([`MAX_TRAVEL_PER_INTEGRATION`] spacings).
-    Runaway { moved: f32, bound: f32 },
+    Runaway { moved: Option<f32>, bound: f32 },
 }
 
 impl std::fmt::Display for Instability {
+    /// A size the engine measured (the GPU knows only which bound was passed).
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let by = |v: Option<f32>| v.map_or(String::new(), |v| format!("{v:.3e} m, "));
         match *self {
             Instability::NonFinite => write!(f, "a position or velocity became non-finite"),
-            Instability::TooFast { moved, bound } if moved > 0.0 => write!(
+            Instability::TooFast { moved, bound } => write!(
                 f,
-                "two neighbouring particles closed in or flew apart by {moved:.3e} m in one integration, more than half a spacing ({bound:.3e} m)"
+                "two neighbouring particles closed in or flew apart by {}more than half a spacing ({bound:.3e} m), in one integration",
+                by(moved)
             ),
-            Instability::TooFast { bound, .. } => write!(
+            Instability::Overstretched { length, bound } => write!(
                 f,
-                "two neighbouring particles closed in or flew apart by more than half a spacing ({bound:.3e} m) in one integration"
+                "a spring stretched {}longer than {MAX_STRETCH} times the longest rest length, 2p ({bound:.3e} m)",
+                by(length)
             ),
-            Instability::Overstretched { length, bound } if length > 0.0 => write!(
+            Instability::Runaway { moved, bound } => write!(
                 f,
-                "a spring stretched to {length:.3e} m, longer than {MAX_STRETCH} times the longest rest length, 2p ({bound:.3e} m)"
-            ),
-            Instability::Runaway { moved, bound } if moved > 0.0 => write!(
-                f,
-                "a particle travelled {moved:.3e} m in one integration, more than two spacings ({bound:.3e} m)"
-            ),
-            Instability::Runaway { bound, .. } => write!(
-                f,
-                "a particle travelled more than two spacings ({bound:.3e} m) in one integration"
-            ),
-            Instability::Overstretched { bound, .. } => write!(
-                f,
-                "a spring stretched to more than {MAX_STRETCH} times the longest rest length, 2p ({bound:.3e} m)"
+                "a particle travelled {}more than two spacings ({bound:.3e} m), in one integration",
+                by(moved)
             ),
         }
     }
@@ -453,9 +466,21 @@ impl Stepper {
         }
     }
 
+    /// The extremes of the integration just done, over all rows.
+    fn extremes(&self) -> Extremes {
+        self.stats
+            .iter()
+            .fold(Extremes::default(), |e, r| Extremes {
+                finite: e.finite && r.finite,
+                largest_move: e.largest_move.max(r.largest_move),
+                fastest: e.fastest.max(r.springs.fastest),
+                longest: e.longest.max(r.springs.longest),
+            })
+    }
+
     /// What, if anything, makes the integration just done unphysical.
-    fn instability(&self, spacing: f32, h: f32) -> Option<Instability> {
-        if self.stats.iter().any(|s| !s.finite) {
+    fn instability(&self, e: &Extremes, spacing: f32, h: f32) -> Option<Instability> {
+        if !e.finite {
             return Some(Instability::NonFinite);
         }
         if self.unchecked {
@@ -463,38 +488,23 @@ impl Stepper {
         }
         // First what the new state shows, so that the state kept is the one before.
         let travel = travel_bound(spacing);
-        let moved = self
-            .stats
-            .iter()
-            .map(|s| s.largest_move)
-            .fold(0.0, f32::max);
-        if moved > travel {
+        if e.largest_move > travel {
             return Some(Instability::Runaway {
-                moved,
+                moved: Some(e.largest_move),
                 bound: travel,
             });
         }
         let (max_move, max_length) = instability_bounds(spacing);
         // The same comparison as the GPU kernel's: the rate against the bound over h.
-        let fastest = self
-            .stats
-            .iter()
-            .map(|s| s.springs.fastest)
-            .fold(0.0, f32::max);
-        if fastest > max_move / h {
+        if e.fastest > max_move / h {
             return Some(Instability::TooFast {
-                moved: fastest * h,
+                moved: Some(e.fastest * h),
                 bound: max_move,
             });
         }
-        let longest = self
-            .stats
-            .iter()
-            .map(|s| s.springs.longest)
-            .fold(0.0, f32::max);
-        if longest > max_length {
+        if e.longest > max_length {
             return Some(Instability::Overstretched {
-                length: longest,
+                length: Some(e.longest),
                 bound: max_length,
             });
         }
@@ -525,19 +535,21 @@ impl Stepper {
         let table = SpringTable::new(lattice, params);
         let motion = Motion::new(params);
         let specials = specials(state, external);
+        let mut last = Extremes::default();
         for _ in 0..params.solver.integrations {
             if self.is_fused() {
                 self.integrate_once::<true>(lattice, &table, &motion, state, &specials);
             } else {
                 self.integrate_in_stages(lattice, params, &table, &motion, state, &specials);
             }
-            if let Some(what) = self.instability(lattice.spacing, motion.h) {
+            last = self.extremes();
+            if let Some(what) = self.instability(&last, lattice.spacing, motion.h) {
                 return Err(BlowUp {
                     time: state.time,
                     step: state.steps,
                     what,
                     since: None,
-                    inside_estimate: params.solver.h() <= params.stability().max_h,
+                    inside_estimate: params.inside_stability_estimate(),
                 });
             }
             std::mem::swap(&mut state.pos, &mut self.next_pos);
@@ -547,18 +559,8 @@ impl Stepper {
         state.steps += 1;
         state.row_bounds.clear();
         state.row_bounds.extend(self.stats.iter().map(|s| s.bounds));
-        let longest = self
-            .stats
-            .iter()
-            .map(|s| s.springs.longest)
-            .fold(0.0, f32::max);
-        let largest_move = self
-            .stats
-            .iter()
-            .map(|s| s.largest_move)
-            .fold(0.0, f32::max);
         // Springs were measured before the last move; each end moved at most `largest_move`.
-        state.reach = reach_bound(longest, largest_move);
+        state.reach = reach_bound(last.longest, last.largest_move);
         Ok(())
     }
 
@@ -588,8 +590,10 @@ impl Stepper {
         };
         run(&self.constraints, &mut self.next_pos, &mut self.next_vel);
         let nz = lattice.row_len();
-        chunks_of(&mut self.next_pos, &mut self.next_vel, nz)
-            .for_each(|mut out| collide_walls(motion, &mut out, &mut row_impulse(nz)));
+        chunks_of(&mut self.next_pos, &mut self.next_vel, nz).for_each_init(
+            || SlabForces::impulse_scratch(nz),
+            |impulse, mut out| collide_walls(motion, &mut out, impulse),
+        );
         run(&self.collisions, &mut self.next_pos, &mut self.next_vel);
         let pos = &state.pos;
         let stats: Vec<RowStats> = chunks_of(&mut self.next_pos, &mut self.next_vel, nz)
@@ -701,8 +705,13 @@ impl SlabForces {
             f: std::array::from_fn(|_| vec![0.0; 3 * slab]),
             run: std::array::from_fn(|_| vec![0.0; slab]),
             slab_springs: SpringExtremes::default(),
-            impulse: std::array::from_fn(|_| vec![0.0; nz]),
+            impulse: Self::impulse_scratch(nz),
         }
+    }
+
+    /// Scratch for the walls' normal impulses of one row.
+    fn impulse_scratch(nz: usize) -> [Vec<f32>; 3] {
+        std::array::from_fn(|_| vec![0.0; nz])
     }
 
     /// Range of slab `s`'s slot holding `count` forces from `offset` within the slab.
@@ -908,11 +917,6 @@ fn finish_row<const FUSED: bool>(
         [&pos.x[r.clone()], &pos.y[r.clone()], &pos.z[r]],
         w.slab_springs,
     )
-}
-
-/// Scratch for the walls' normal impulses of one row.
-fn row_impulse(nz: usize) -> [Vec<f32>; 3] {
-    std::array::from_fn(|_| vec![0.0; nz])
 }
 
 /// The back buffer in runs of `len` particles (rows, or chunks of slabs), in order, as

@@ -82,6 +82,11 @@ impl PositionFeed {
     }
 }
 
+/// The reach the step's statistics words give: longest spring and largest squared move.
+fn stats_reach(stats: &[u32]) -> f32 {
+    reach_bound(f32::from_bits(stats[0]), f32::from_bits(stats[1]).sqrt())
+}
+
 /// Little-endian bytes of words, for `write_buffer`.
 fn bytes(words: &[u32]) -> &[u8] {
     bytemuck::cast_slice(words)
@@ -693,8 +698,7 @@ impl GpuEngine {
             enc.copy_buffer_to_buffer(&pos, 0, &ck[0], 0, size);
             enc.copy_buffer_to_buffer(&vel, 0, &ck[1], 0, size);
             self.checkpoint_at = (state.time, state.steps);
-            self.checkpoint_reach =
-                reach_bound(f32::from_bits(stats[0]), f32::from_bits(stats[1]).sqrt());
+            self.checkpoint_reach = stats_reach(stats);
             return Ok(());
         }
         let (time, step) = (state.time, state.steps);
@@ -703,9 +707,9 @@ impl GpuEngine {
         let enc = self.encoder();
         enc.copy_buffer_to_buffer(&ck[0], 0, &pos, 0, size);
         enc.copy_buffer_to_buffer(&ck[1], 0, &vel, 0, size);
-        self.flush()?;
         // The checkpoint's reach, as if its last step had not moved it (the blown-up
-        // step's longest spring and move must not bound the next cut).
+        // step's longest spring and move must not bound the next cut); the sticky bits
+        // cleared. Written with the copies' submission.
         let reach = self.checkpoint_reach;
         self.queue
             .write_buffer(&stats_buf, 0, bytes(&[reach.to_bits(), 0, 0, 0]));
@@ -718,17 +722,17 @@ impl GpuEngine {
             Instability::NonFinite
         } else if bits & UNSTABLE_RUNAWAY != 0 {
             Instability::Runaway {
-                moved: 0.0,
+                moved: None,
                 bound: sectio_core::step::travel_bound(self.spacing),
             }
         } else if bits & UNSTABLE_TOO_FAST != 0 {
             Instability::TooFast {
-                moved: 0.0,
+                moved: None,
                 bound: max_move,
             }
         } else {
             Instability::Overstretched {
-                length: 0.0,
+                length: None,
                 bound: max_length,
             }
         };
@@ -829,7 +833,7 @@ impl Engine for GpuEngine {
         }
         self.synced = None;
         self.spacing = lattice.spacing;
-        self.inside_estimate = params.solver.h() <= params.stability().max_h;
+        self.inside_estimate = params.inside_stability_estimate();
         self.set_external(state, external)?;
         let groups = groups_for(n);
         let uniform = StepParams::new(lattice, params, groups * WORKGROUP);
@@ -1034,7 +1038,7 @@ impl Engine for GpuEngine {
         fill_vec3s(&mut state.pos, &out[0]);
         fill_vec3s(&mut state.vel, &out[1]);
         let s = words(&out[2]);
-        state.reach = reach_bound(f32::from_bits(s[0]), f32::from_bits(s[1]).sqrt());
+        state.reach = stats_reach(&s);
         let result = self.verdict(&s, state);
         if result.is_err() {
             // The device holds the checkpoint now: that is the state to report.

@@ -122,6 +122,18 @@ impl<'a> ArrayWriter<'a> {
         })
     }
 
+    /// A vector array as VTK interleaves it: x, y, z of each point.
+    fn push_vec3s(&mut self, v: &sectio_core::Vec3s) -> std::io::Result<()> {
+        for i in 0..v.len() {
+            let mut point = [0u8; 12];
+            for (k, c) in v.get(i).to_array().iter().enumerate() {
+                point[4 * k..4 * k + 4].copy_from_slice(&c.to_le_bytes());
+            }
+            self.push(&point)?;
+        }
+        Ok(())
+    }
+
     fn push(&mut self, bytes: &[u8]) -> std::io::Result<()> {
         self.raw.extend_from_slice(bytes);
         if self.raw.len() >= BLOCK * BATCH_BLOCKS {
@@ -281,45 +293,35 @@ pub fn write_vtu(path: &Path, sim: &Simulation) -> std::io::Result<()> {
     f.write_all(xml.as_bytes())?;
     let data_start = xml.len() as u64;
     let mut offsets = Vec::new();
-    for (k, a) in arrays.iter().enumerate() {
+    for a in &arrays {
         offsets.push(f.stream_position()? - data_start);
         let mut w = ArrayWriter::start(&mut f, a.bytes)?;
-        match k {
-            0 => {
-                for i in 0..s.len() {
-                    w.push(bytemuck_vec3(s.vel.get(i).to_array()).as_slice())?;
-                }
-            }
-            1 => {
+        match a.name {
+            "velocity" => w.push_vec3s(&s.vel)?,
+            "Points" => w.push_vec3s(&s.pos)?,
+            "piece" => {
                 for &p in &s.piece {
                     w.push(&(p as i32).to_le_bytes())?;
                 }
             }
-            2 => {
+            "kind" => {
                 for (_, _, kind) in springs(lat, s) {
                     w.push(&[kind])?;
                 }
             }
-            3 => {
-                for i in 0..s.len() {
-                    w.push(bytemuck_vec3(s.pos.get(i).to_array()).as_slice())?;
-                }
-            }
-            4 => {
+            "connectivity" => {
                 for (i, j, _) in springs(lat, s) {
-                    let mut pair = [0u8; 8];
-                    pair[..4].copy_from_slice(&(i as i32).to_le_bytes());
-                    pair[4..].copy_from_slice(&(j as i32).to_le_bytes());
-                    w.push(&pair)?;
+                    w.push(&(i as i32).to_le_bytes())?;
+                    w.push(&(j as i32).to_le_bytes())?;
                 }
             }
-            5 => {
+            "offsets" => {
                 for c in 1..=cells {
                     w.push(&((2 * c) as i32).to_le_bytes())?;
                 }
             }
             _ => {
-                // VTK_LINE, in pieces of a block.
+                // "types": VTK_LINE, in pieces of a block.
                 let line = vec![3u8; BLOCK];
                 let mut left = cells as usize;
                 while left > 0 {
@@ -338,15 +340,6 @@ pub fn write_vtu(path: &Path, sim: &Simulation) -> std::io::Result<()> {
         f.write_all(text.as_bytes())?;
     }
     f.flush()
-}
-
-/// A vector's three components as little-endian bytes.
-fn bytemuck_vec3(v: [f32; 3]) -> [u8; 12] {
-    let mut out = [0u8; 12];
-    for (k, c) in v.iter().enumerate() {
-        out[4 * k..4 * k + 4].copy_from_slice(&c.to_le_bytes());
-    }
-    out
 }
 
 /// Frames written so far, for `frames.pvd`.

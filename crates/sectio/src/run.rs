@@ -117,7 +117,7 @@ pub fn check_threads(threads: Option<usize>) -> Result<(), String> {
 /// What to say about a scene whose integration step lies outside the stability estimate.
 pub fn stability_warning(p: &sectio_core::Params) -> Option<String> {
     let (est, h) = (p.stability(), p.solver.h());
-    (h > est.max_h).then(|| {
+    (!p.inside_stability_estimate()).then(|| {
         format!(
             "the integration length h = dt / substeps = {h:.3e} s is outside the stability estimate h ≲ {:.3e} s for {}: lower solver.dt or raise solver.substeps",
             est.max_h,
@@ -478,7 +478,7 @@ pub fn info(path: &Path) -> CliResult {
         est.omega_max,
         est.max_h,
         p.solver.integrator.name(),
-        if h <= est.max_h {
+        if p.inside_stability_estimate() {
             "this scene is inside it"
         } else {
             "this scene is OUTSIDE it: lower dt or raise substeps"

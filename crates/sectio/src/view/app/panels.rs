@@ -373,11 +373,10 @@ impl ViewerApp {
                     true,
                 );
             }
-            let est = p.stability();
-            if p.solver.h() > est.max_h {
+            if !p.inside_stability_estimate() {
                 ui.colored_label(
                     Color32::from_rgb(255, 170, 60),
-                    format!("unstable: h must be ≲ {:.2e} s", est.max_h),
+                    format!("unstable: h must be ≲ {:.2e} s", p.stability().max_h),
                 );
             }
             if changed {
