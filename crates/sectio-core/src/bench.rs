@@ -52,7 +52,7 @@ pub fn peer_params(n: usize) -> Params {
             shear: spring(2500.0),
             bend: spring(1000.0),
         },
-        particle_mass: 1.0,
+        interior_mass: 1.0,
         world: World {
             gravity: Vec3::new(0.0, -9.81, 0.0),
             wind: Vec3::ZERO,
@@ -67,6 +67,7 @@ pub fn peer_params(n: usize) -> Params {
         solver: Solver {
             integrator: Integrator::SymplecticEuler,
             dt: PEER_DT,
+            auto_dt: false,
             integrations: 1,
         },
     }
@@ -75,7 +76,8 @@ pub fn peer_params(n: usize) -> Params {
 /// The peers' lattice and initial state for an n³ grid.
 pub fn peer_setup(n: usize, seed: u64) -> (Lattice, Params, State) {
     let lattice = Lattice::new([n, n, n], PEER_SPACING, Vec3::ZERO);
-    let mut state = State::at_rest(&lattice);
+    // The peers' model: every particle 1 kg, every spring whole.
+    let mut state = State::uniform(&lattice, 1.0);
     let mut rng = SplitMix64(seed);
     let jitter = 0.1 * PEER_SPACING;
     for i in 0..lattice.len() {

@@ -186,6 +186,42 @@ impl Lattice {
         rest_factor(b) * self.spacing
     }
 
+    /// The particle's share of the body's cells: an eighth of each of the (up to eight)
+    /// lattice cells it is a corner of, so 1 inside, ½ on a face, ¼ on an edge, ⅛ at a
+    /// corner. The shares of all particles add up to the number of cells, so lumped masses
+    /// ρ·p³·share add up to ρ times the box's volume ([`Lattice::volume`]).
+    pub fn cell_share(&self, i: usize) -> f32 {
+        let c = self.coords(i);
+        (0..3).map(|a| axis_cover(c[a], self.dims[a])).product()
+    }
+
+    /// Spring (`i`, `b`)'s share of the cells it borders: the count of existing cells
+    /// around it over the count inside the body (4 around a structural edge, 2 beside a
+    /// shear diagonal, 8 along a bend spring's two edges).
+    ///
+    /// The cells around a spring are those along the axes it does not move along, so the
+    /// share is the product of [`axis_cover`] over those axes, the same at both ends.
+    /// Each cell then holds exactly the springs of a cell inside the body, and a strain
+    /// stores the same energy in every cell: a bar is as stiff as its cross-section,
+    /// however thin (module docs of `params.rs`).
+    pub fn spring_share(&self, i: usize, b: usize) -> f32 {
+        let c = self.coords(i);
+        (0..3)
+            .filter(|&a| OFFSETS[b][a] == 0)
+            .map(|a| axis_cover(c[a], self.dims[a]))
+            .product()
+    }
+
+    /// The box's volume [m³]: its cells times p³, an axis one particle thick counted as
+    /// one spacing (the thickness its particles' shares stand for).
+    pub fn volume(&self) -> f64 {
+        let p = f64::from(self.spacing);
+        self.dims
+            .iter()
+            .map(|&n| if n > 1 { (n - 1) as f64 * p } else { p })
+            .product()
+    }
+
     /// Mask with every spring whose neighbour exists (the uncut lattice).
     pub fn full_mask(&self, i: usize) -> u32 {
         (0..BITS).fold(0u32, |m, b| {
@@ -196,6 +232,19 @@ impl Lattice {
             }
         })
     }
+}
+
+/// The fraction of the cells on both sides of coordinate `c` (of `n` along one axis)
+/// that lie inside the body: ½ for each side with a cell, so 1 inside and ½ on a face.
+/// An axis one particle thick has no cells along it; its particles stand for one whole
+/// spacing, 1.
+pub fn axis_cover(c: usize, n: usize) -> f32 {
+    if n <= 1 {
+        return 1.0;
+    }
+    let below = if c > 0 { 0.5 } else { 0.0 };
+    let above = if c + 1 < n { 0.5 } else { 0.0 };
+    below + above
 }
 
 /// Mask of the bits of one spring kind.
@@ -251,6 +300,57 @@ mod tests {
         assert_eq!(kind_bits(SpringKind::Structural).count_ones(), 6);
         assert_eq!(kind_bits(SpringKind::Shear).count_ones(), 12);
         assert_eq!(kind_bits(SpringKind::Bend).count_ones(), 6);
+    }
+
+    /// The cells (lower corner) a spring borders, counted one by one: those that contain
+    /// both ends of one of its unit edges (a bend spring has two).
+    fn cells_bordering(l: &Lattice, i: usize, b: usize) -> (usize, usize) {
+        let c = IVec3::from_array(l.coords(i).map(|v| v as i32));
+        let o = IVec3::from_array(OFFSETS[b]);
+        let dims = IVec3::from_array(l.dims.map(|v| v as i32));
+        let steps = o.abs().max_element(); // 2 for a bend spring
+        let unit = o / steps;
+        let (mut inside, mut all) = (0, 0);
+        for s in 0..steps {
+            let from = c + unit * s;
+            let to = from + unit;
+            for dx in -1..=0 {
+                for dy in -1..=0 {
+                    for dz in -1..=0 {
+                        let cell = from + IVec3::new(dx, dy, dz);
+                        let holds = |p: IVec3| {
+                            let d = p - cell;
+                            d.cmpge(IVec3::ZERO).all() && d.cmple(IVec3::ONE).all()
+                        };
+                        if holds(from) && holds(to) {
+                            all += 1;
+                            let real = cell.cmpge(IVec3::ZERO).all()
+                                && (cell + IVec3::ONE).cmplt(dims).all();
+                            inside += usize::from(real);
+                        }
+                    }
+                }
+            }
+        }
+        (inside, all)
+    }
+
+    #[test]
+    fn shares_match_a_count_of_the_cells() {
+        let l = Lattice::new([4, 3, 5], 0.1, Vec3::ZERO);
+        for i in 0..l.len() {
+            for b in 0..BITS {
+                if l.neighbour(i, b).is_some() {
+                    let (inside, all) = cells_bordering(&l, i, b);
+                    assert_eq!(all, [4, 2, 8][kind_of_bit(b) as usize]);
+                    let want = inside as f32 / all as f32;
+                    assert_eq!(l.spring_share(i, b), want, "particle {i} bit {b}");
+                }
+            }
+        }
+        let total: f32 = (0..l.len()).map(|i| l.cell_share(i)).sum();
+        assert_eq!(total, (3 * 2 * 4) as f32);
+        assert!((l.volume() / 24e-3 - 1.0).abs() < 1e-6);
     }
 
     #[test]

@@ -1,6 +1,47 @@
 //! The one parameter struct: material, world and solver, every field with its default
 //! and its allowed range. Scene files fill it (`scene.rs`), the CLI and the viewer edit it,
 //! the step reads it.
+//!
+//! # Materials: from Young's modulus and Poisson's ratio to three springs
+//!
+//! The lattice's continuum limit gives its elastic constants. Under a homogeneous strain ε
+//! a spring of rest length L along the unit vector n stores ½·k·L²·(n·ε·n)², so the
+//! stiffness tensor is C_ijkl = (1/p³)·Σ k·L²·n_i·n_j·n_k·n_l over the springs one particle
+//! owns (3 structural, 6 shear, 3 bend). The lattice is cubic, with
+//!
+//! ```text
+//! C11 = (k_s + 4·k_b + 2·k_sh) / p,    C12 = C44 = k_sh / p
+//! ```
+//!
+//! (central forces always give C12 = C44: Cauchy's relation). Write a = (k_s + 4·k_b)/p
+//! and c = k_sh/p. A bar pulled along a lattice axis then has Young's modulus and
+//! Poisson's ratio
+//!
+//! ```text
+//! E = (a + c)(a + 4c) / (a + 3c),    ν = c / (a + 3c),
+//! ```
+//!
+//! so a lattice of central springs represents exactly 0 < ν ≤ 1/3 (ν = 0 would leave no
+//! shear stiffness, ν = 1/3 puts everything in the shear springs). Solving for the springs:
+//!
+//! ```text
+//! k_sh = p·E·ν / ((1 + ν)(1 − 2ν))           (c is Lamé's λ)
+//! k_s + 4·k_b = p·E·(1 − 3ν) / ((1 + ν)(1 − 2ν))
+//! ```
+//!
+//! and the bend springs take a fifth of the structural ones (the peers' ratio 5 : 1; only
+//! k_s + 4·k_b reaches the continuum, the split sets how thin plates resist folding).
+//! At ν = 1/4, a = c and C11 − C12 = 2·C44: the lattice is isotropic, and the shear
+//! modulus is E / (2(1 + ν)). Elsewhere it is cubic: C44 = λ is the shear modulus in
+//! the lattice planes. [`Material::elastic`] inverts the map for springs set by hand.
+//!
+//! Those constants are a particle's inside the body. On a face or an edge a spring
+//! borders fewer cells; its constants are scaled by its share of the cells
+//! ([`crate::Lattice::spring_share`]) and a particle's mass by its share of the cells
+//! around it ([`crate::Lattice::cell_share`]), so every cell holds the same springs and
+//! mass, a body weighs ρ·V, and a bar as thin as one cell has the modulus of a thick
+//! one. The uniaxial-tension, hanging-bar and cantilever tests (`tests/materials.rs`)
+//! measure E and ν back from the simulated lattice.
 
 use glam::Vec3;
 use serde::{Deserialize, Serialize};
@@ -24,7 +65,8 @@ pub struct Material {
     pub bend: SpringParams,
 }
 
-/// Named materials of the paper's Figure 12.
+/// Named materials of the paper's Figure 12, by their Young's modulus and Poisson's ratio
+/// ([`MaterialPreset::elastic_and_damping`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum MaterialPreset {
     Rigid,
@@ -32,8 +74,19 @@ pub enum MaterialPreset {
     VerySoft,
 }
 
+/// Poisson's ratio of the presets and the default of `material.poisson_ratio`: the
+/// isotropic point of the lattice (module docs).
+pub const DEFAULT_POISSON_RATIO: f32 = 0.25;
+
+/// The largest Poisson's ratio a lattice of central springs represents (module docs).
+pub const MAX_POISSON_RATIO: f64 = 1.0 / 3.0;
+
+/// Bend over structural stiffness in [`Material::from_elastic`] (the peers' 1000 : 5000).
+pub const BEND_PER_STRUCTURAL: f32 = 0.2;
+
 impl MaterialPreset {
     pub const NAMES: [&'static str; 3] = ["rigid", "soft", "very-soft"];
+    pub const ALL: [MaterialPreset; 3] = [Self::Rigid, Self::Soft, Self::VerySoft];
 
     pub fn from_name(s: &str) -> Option<Self> {
         match s {
@@ -44,43 +97,110 @@ impl MaterialPreset {
         }
     }
 
-    /// Young's modulus E [Pa] and damping ratio ζ of the preset.
+    pub fn name(self) -> &'static str {
+        Self::NAMES[self as usize]
+    }
+
+    /// Young's modulus E [Pa], Poisson's ratio ν and damping ratio ζ of the preset.
     ///
     /// Chosen for a body of water's density (1000 kg/m³) some decimetres tall: gravity
-    /// strains a column of height h by about ρgh/E, i.e. ≈0.5 % (rigid), ≈5 % (soft) and
-    /// ≈50 % (very soft, it slumps) for h = 0.15 m.
-    pub fn modulus_and_damping(self) -> (f32, f32) {
+    /// compresses a column of height h by about ρgh/(2E) on average, for h = 0.4 m
+    /// 0.25 % (rigid, like a firm rubber), 2.5 % (soft, like a soft silicone) and
+    /// 200 %, that is, it slumps (very soft, like soft tissue or a jelly).
+    pub fn elastic_and_damping(self) -> (f32, f32, f32) {
         match self {
-            Self::Rigid => (3.0e5, 0.08),
-            Self::Soft => (3.0e4, 0.05),
-            Self::VerySoft => (4.0e2, 0.05),
+            Self::Rigid => (8.0e5, DEFAULT_POISSON_RATIO, 0.08),
+            Self::Soft => (8.0e4, DEFAULT_POISSON_RATIO, 0.05),
+            Self::VerySoft => (1.0e3, DEFAULT_POISSON_RATIO, 0.05),
         }
     }
 
-    /// Spring constants for spacing `p` and particle mass `m`; see [`Material::from_modulus`].
-    pub fn material(self, step: f32, particle_mass: f32) -> Material {
-        let (e, zeta) = self.modulus_and_damping();
-        Material::from_modulus(e, zeta, step, particle_mass)
+    /// `rigid (E = 800 kPa, ν = 0.25)`: the name with what it means.
+    pub fn label(self) -> String {
+        let (e, nu, _) = self.elastic_and_damping();
+        format!("{} (E = {}, ν = {nu})", self.name(), show_pascals(e))
+    }
+
+    /// Spring constants for spacing `p` and interior particle mass `m`; see
+    /// [`Material::from_elastic`].
+    pub fn material(self, spacing: f32, interior_mass: f32) -> Material {
+        let (e, nu, zeta) = self.elastic_and_damping();
+        Material::from_elastic(e, nu, zeta, spacing, interior_mass)
     }
 }
 
+/// A modulus in Pa, kPa or MPa, as people write it.
+pub fn show_pascals(e: f32) -> String {
+    let e = f64::from(e);
+    if e >= 1e9 {
+        format!("{} GPa", e / 1e9)
+    } else if e >= 1e6 {
+        format!("{} MPa", e / 1e6)
+    } else if e >= 1e3 {
+        format!("{} kPa", e / 1e3)
+    } else {
+        format!("{e} Pa")
+    }
+}
+
+/// The elastic constants of a lattice's material along its axes (module docs).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Elastic {
+    /// Young's modulus E of a bar pulled along a lattice axis [Pa].
+    pub youngs_modulus: f64,
+    /// Poisson's ratio ν of that bar.
+    pub poisson_ratio: f64,
+    /// Shear modulus in the lattice planes, C44 [Pa].
+    pub shear_modulus: f64,
+}
+
 impl Material {
-    /// Spring constants from Young's modulus `e` [Pa] and damping ratio `zeta`.
+    /// Spring constants from Young's modulus `e` [Pa], Poisson's ratio `nu` (0 < ν ≤ 1/3)
+    /// and damping ratio `zeta` for spacing `spacing` (module docs).
     ///
-    /// A cubic lattice of structural springs k at spacing p has modulus ≈ k/p along an axis,
-    /// so k_structural = E·p; shear and bend take 1/2 and 1/5 of it (the peers' ratios
-    /// 5000 : 2500 : 1000). Damping of each kind is ζ times the critical damping
-    /// 2·√(k·m) of one spring between two particles, so behaviour changes little with p.
-    pub fn from_modulus(e: f32, zeta: f32, step: f32, particle_mass: f32) -> Material {
+    /// Damping of each kind is ζ times the critical damping 2·√(k·m) of one spring
+    /// between two interior particles of mass `interior_mass`, so behaviour changes
+    /// little with p.
+    pub fn from_elastic(
+        e: f32,
+        nu: f32,
+        zeta: f32,
+        spacing: f32,
+        interior_mass: f32,
+    ) -> Material {
         let spring = |k: f32| SpringParams {
             stiffness: k,
-            damping: zeta * 2.0 * (k * particle_mass).sqrt(),
+            damping: zeta * 2.0 * (k * interior_mass).sqrt(),
         };
-        let k = e * step;
+        let (e, nu, p) = (f64::from(e), f64::from(nu), f64::from(spacing));
+        let scale = p * e / ((1.0 + nu) * (1.0 - 2.0 * nu));
+        let shear = scale * nu;
+        let axial = (scale * (1.0 - 3.0 * nu)).max(0.0);
+        let structural = axial / (1.0 + 4.0 * f64::from(BEND_PER_STRUCTURAL));
         Material {
-            structural: spring(k),
-            shear: spring(k / 2.0),
-            bend: spring(k / 5.0),
+            structural: spring(structural as f32),
+            shear: spring(shear as f32),
+            bend: spring((structural * f64::from(BEND_PER_STRUCTURAL)) as f32),
+        }
+    }
+
+    /// The effective E, ν and shear modulus of these springs at spacing `spacing`: the
+    /// inverse of [`Material::from_elastic`], for any springs (module docs). A lattice
+    /// without shear springs has ν = 0 and no shear stiffness.
+    pub fn elastic(&self, spacing: f32) -> Elastic {
+        let p = f64::from(spacing);
+        let k = |s: SpringParams| f64::from(s.stiffness);
+        let a = (k(self.structural) + 4.0 * k(self.bend)) / p;
+        let c = k(self.shear) / p;
+        let (youngs_modulus, poisson_ratio) = if a + 3.0 * c > 0.0 {
+            ((a + c) * (a + 4.0 * c) / (a + 3.0 * c), c / (a + 3.0 * c))
+        } else {
+            (0.0, 0.0)
+        };
+        Elastic {
+            youngs_modulus,
+            poisson_ratio,
+            shear_modulus: c,
         }
     }
 
@@ -100,7 +220,9 @@ impl Material {
         }
     }
 
-    /// Sum over the 24 springs of one interior particle of (stiffness, damping).
+    /// Sum over the 24 springs of one interior particle of (stiffness, damping). With the
+    /// shares of masses and springs, no particle's sums over its mass exceed these over
+    /// the interior mass (each share scales a spring by at most the particle's own share).
     pub fn per_particle_sums(&self) -> (f32, f32) {
         let k = 6.0 * self.structural.stiffness
             + 12.0 * self.shear.stiffness
@@ -205,6 +327,10 @@ pub struct Solver {
     /// One simulation step [s], in (0, 0.1]. Default 2e-4. Blade moves and scripted
     /// actions happen once per step.
     pub dt: f32,
+    /// Whether `dt` follows the stability estimate (`dt = "auto"` in scenes): then it is
+    /// [`Params::auto_dt`], recomputed whenever the material, the mass or the spacing
+    /// changes ([`Params::follow_auto_dt`]).
+    pub auto_dt: bool,
     /// Integrations per simulation step, each of dt/integrations, in [1, 1000]. Default 1.
     /// Scenes call them `substeps`; the code says *integration* so that "step" means only
     /// a simulation step.
@@ -216,6 +342,7 @@ impl Default for Solver {
         Solver {
             integrator: Integrator::SymplecticEuler,
             dt: 2e-4,
+            auto_dt: false,
             integrations: 1,
         }
     }
@@ -231,9 +358,13 @@ impl Solver {
 /// The whole parameter set of a simulation.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Params {
+    /// The spring constants of a spring inside the body; the state scales each by its
+    /// share of the cells ([`crate::state::SpringShares`]).
     pub material: Material,
-    /// Mass of every particle [kg], > 0.
-    pub particle_mass: f32,
+    /// Mass of a particle inside the body, ρ·p³ [kg], > 0: the scale of the springs'
+    /// damping and of the stability estimate. Each particle's own mass (its share of the
+    /// cells times this) is in the state.
+    pub interior_mass: f32,
     pub world: World,
     pub solver: Solver,
 }
@@ -248,7 +379,36 @@ pub struct StabilityEstimate {
     pub max_h: f32,
 }
 
+/// The part of the stability estimate's largest step that `dt = "auto"` takes.
+///
+/// The estimate bounds the highest frequency from above (Gershgorin), so the true limit
+/// lies beyond it; 0.8 leaves room for what the estimate does not see (a grab pull's
+/// spring, a hard impact). Measured: every preset dropped, cut and pulled at this step
+/// stays stable (`tests/materials.rs`).
+pub const AUTO_DT_SAFETY: f32 = 0.8;
+
 impl Params {
+    /// The step `dt = "auto"` gives: [`AUTO_DT_SAFETY`] of the stability estimate's
+    /// largest integration, times the integrations per step, within `solver.dt`'s range
+    /// (at most 0.1 s).
+    pub fn auto_dt(&self) -> f32 {
+        let h = AUTO_DT_SAFETY * self.stability().max_h;
+        let dt = h * self.solver.integrations as f32;
+        if dt.is_finite() {
+            dt.min(crate::ranges::SOLVER_DT.max as f32)
+        } else {
+            crate::ranges::SOLVER_DT.max as f32
+        }
+    }
+
+    /// With `solver.auto_dt`, set dt to [`Params::auto_dt`]; call after changing the
+    /// material, the mass or the integrations.
+    pub fn follow_auto_dt(&mut self) {
+        if self.solver.auto_dt {
+            self.solver.dt = self.auto_dt();
+        }
+    }
+
     /// Whether one integration, h = dt / integrations, lies inside [`Params::stability`].
     pub fn inside_stability_estimate(&self) -> bool {
         self.solver.h() <= self.stability().max_h
@@ -262,7 +422,7 @@ impl Params {
     /// stays bounded only for h < 2γ/ω² = 2Σc/(m·ω²).
     pub fn stability(&self) -> StabilityEstimate {
         let (k, c) = self.material.per_particle_sums();
-        let m = self.particle_mass;
+        let m = self.interior_mass;
         let omega = (2.0 * k / m).sqrt();
         let by_stiffness = if omega > 0.0 {
             2.0 / omega

@@ -541,7 +541,7 @@ mod tests {
     #[test]
     fn rigid_motion_has_no_shape_error() {
         let lattice = Lattice::new([5, 4, 3], 0.1, Vec3::new(1.0, 0.0, 2.0));
-        let mut state = State::at_rest(&lattice);
+        let mut state = State::at_rest(&lattice, 1.0);
         let rot = Quat::from_axis_angle(Vec3::new(1.0, 2.0, 0.5).normalize(), 0.7);
         let shift = Vec3::new(0.3, -0.2, 0.1);
         for i in 0..lattice.len() {
@@ -566,7 +566,7 @@ mod tests {
     #[test]
     fn a_stretch_is_a_shape_error() {
         let lattice = Lattice::new([4, 4, 4], 0.1, Vec3::ZERO);
-        let mut state = State::at_rest(&lattice);
+        let mut state = State::at_rest(&lattice, 1.0);
         for i in 0..lattice.len() {
             let r = lattice.rest_position(i);
             state.pos.set(i, Vec3::new(r.x * 1.5, r.y, r.z));
@@ -580,7 +580,7 @@ mod tests {
     #[test]
     fn splitting_keeps_the_larger_part_s_id() {
         let lattice = Lattice::new([6, 2, 2], 0.1, Vec3::ZERO);
-        let mut state = State::at_rest(&lattice);
+        let mut state = State::at_rest(&lattice, 1.0);
         let mut tracker = PieceTracker::new(&lattice, &mut state);
         assert_eq!(tracker.count(), 1);
         // Cut every spring crossing between ix = 1 and ix = 2 (structural, shear and bend).
@@ -654,7 +654,7 @@ mod component_tests {
     fn runs_give_the_same_components_as_plain_relaxation() {
         let lattice = Lattice::new([5, 4, 7], 0.1, Vec3::ZERO);
         for seed in 0..50 {
-            let mut state = State::at_rest(&lattice);
+            let mut state = State::at_rest(&lattice, 1.0);
             let mut rng = SplitMix64(seed);
             let cuts = (rng.next_u64() % 900) as usize;
             for _ in 0..cuts {
@@ -693,7 +693,7 @@ mod incremental_tests {
     fn following_cuts_gives_the_same_pieces_as_a_recount() {
         let lattice = Lattice::new([6, 5, 7], 0.1, Vec3::ZERO);
         for seed in 0..40 {
-            let mut state = State::at_rest(&lattice);
+            let mut state = State::at_rest(&lattice, 1.0);
             let mut tracker = PieceTracker::new(&lattice, &mut state);
             let mut rng = SplitMix64(seed);
             // Cut in batches, like blade moves, then compare with a fresh labelling.

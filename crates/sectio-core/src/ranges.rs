@@ -189,7 +189,11 @@ pub const OBJECT_DENSITY: FieldRange = FieldRange::real("object.density", 0.0, t
 pub const MATERIAL_YOUNGS_MODULUS: FieldRange =
     FieldRange::real("material.youngs_modulus", 0.0, false, 1e12)
         .unit("Pa")
-        .doc("instead of a preset");
+        .typical(1e2, 1e7)
+        .doc("instead of a preset, with poisson_ratio");
+pub const MATERIAL_POISSON_RATIO: FieldRange =
+    FieldRange::real("material.poisson_ratio", 0.0, true, crate::params::MAX_POISSON_RATIO)
+        .doc("with youngs_modulus; default 0.25 (isotropic); springs between particle centres cannot represent more than 1/3");
 pub const MATERIAL_DAMPING_RATIO: FieldRange =
     FieldRange::real("material.damping_ratio", 0.0, false, 10.0)
         .doc("fraction of one spring's critical damping; default 0.05");
@@ -221,7 +225,7 @@ pub const WORLD_FRICTION: FieldRange = FieldRange::real("world.friction", 0.0, f
 pub const SOLVER_DT: FieldRange = FieldRange::real("solver.dt", 0.0, true, 0.1)
     .unit("s")
     .typical(1e-6, 1e-2)
-    .doc("one simulation step; default 2e-4");
+    .doc("one simulation step, or \"auto\" (the stability estimate's, `sectio info` prints it); default 2e-4");
 pub const SOLVER_SUBSTEPS: FieldRange = FieldRange::int("solver.substeps", 1.0, 1000.0)
     .typical(1.0, 64.0)
     .doc("integrations per step; default 1");
@@ -245,12 +249,13 @@ pub const ACTION_EVERY: FieldRange = FieldRange::int("actions[i].every", 1.0, 1e
     .doc("simulation steps per blade move of a stroke");
 
 /// Every range, in the order of the README's table.
-pub const ALL: [FieldRange; 23] = [
+pub const ALL: [FieldRange; 24] = [
     OBJECT_STEP,
     OBJECT_SIZE,
     OBJECT_MASS,
     OBJECT_DENSITY,
     MATERIAL_YOUNGS_MODULUS,
+    MATERIAL_POISSON_RATIO,
     MATERIAL_DAMPING_RATIO,
     SPRING_STIFFNESS,
     SPRING_DAMPING,

@@ -19,7 +19,8 @@ use crate::cut::CutAlgorithm;
 use crate::engine::Backend;
 use crate::lattice::Lattice;
 use crate::params::{
-    Integrator, Material, MaterialPreset, Params, Room, Solver, SpringParams, World,
+    DEFAULT_POISSON_RATIO, Integrator, Material, MaterialPreset, Params, Room, Solver,
+    SpringParams, World,
 };
 use crate::ranges::{self, FieldRange};
 use crate::sim::{Action, ActionKind, NamedBlade, Simulation};
@@ -89,6 +90,7 @@ struct RawPin {
 struct RawMaterial {
     preset: Option<String>,
     youngs_modulus: Option<f64>,
+    poisson_ratio: Option<f64>,
     damping_ratio: Option<f64>,
     structural: Option<RawSpring>,
     shear: Option<RawSpring>,
@@ -124,11 +126,43 @@ struct RawRoom {
 #[serde(deny_unknown_fields)]
 struct RawSolver {
     integrator: Option<String>,
-    dt: Option<f64>,
+    dt: Option<RawDt>,
     substeps: Option<i64>,
     cut: Option<String>,
     threads: Option<i64>,
     backend: Option<String>,
+}
+
+/// `solver.dt`: seconds, or a word (only "auto" is one).
+#[derive(Debug)]
+enum RawDt {
+    Seconds(f64),
+    Word(String),
+}
+
+impl<'de> Deserialize<'de> for RawDt {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Visitor;
+        impl serde::de::Visitor<'_> for Visitor {
+            type Value = RawDt;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("a number of seconds or \"auto\"")
+            }
+            fn visit_f64<E>(self, v: f64) -> Result<RawDt, E> {
+                Ok(RawDt::Seconds(v))
+            }
+            fn visit_i64<E>(self, v: i64) -> Result<RawDt, E> {
+                Ok(RawDt::Seconds(v as f64))
+            }
+            fn visit_u64<E>(self, v: u64) -> Result<RawDt, E> {
+                Ok(RawDt::Seconds(v as f64))
+            }
+            fn visit_str<E>(self, v: &str) -> Result<RawDt, E> {
+                Ok(RawDt::Word(v.to_string()))
+            }
+        }
+        d.deserialize_any(Visitor)
+    }
 }
 
 #[derive(Debug, Deserialize)]
@@ -405,7 +439,7 @@ impl Scene {
             }
             dims[axis] = whole as usize + 1;
         }
-        let n = dims
+        dims
             .iter()
             .try_fold(1usize, |n, &d| n.checked_mul(d))
             .filter(|&n| n <= MAX_PARTICLES)
@@ -465,34 +499,42 @@ impl Scene {
                 ),
             ));
         }
-        let particle_mass = match (o.density, o.mass) {
+        // Each particle weighs its share of the cells (`state.rs`), so the body weighs
+        // ρ·V: the interior mass ρ·p³ follows from the density or from mass / V.
+        let density = match (o.density, o.mass) {
             (Some(_), Some(_)) => {
                 return Err(ctx.err(
                     "object.mass",
                     "give either object.mass (total) or object.density, not both",
                 ));
             }
-            (None, Some(m)) => ctx.within("object.mass", m, &ranges::OBJECT_MASS)? / n as f64,
-            (d, None) => {
-                let d = ctx.within(
-                    "object.density",
-                    d.unwrap_or(1000.0),
-                    &ranges::OBJECT_DENSITY,
-                )?;
-                d * step.powi(3)
+            (None, Some(m)) => {
+                ctx.within("object.mass", m, &ranges::OBJECT_MASS)? / lattice.volume()
             }
+            (d, None) => ctx.within(
+                "object.density",
+                d.unwrap_or(1000.0),
+                &ranges::OBJECT_DENSITY,
+            )?,
         };
+        let particle_mass = density * step.powi(3);
+        // The smallest particle (a corner) weighs an eighth of an interior one.
+        let smallest = particle_mass / 8.0;
         let mass_field = if o.mass.is_some() {
             "object.mass"
         } else {
             "object.density"
         };
-        ranges::fits_f32(particle_mass).map_err(|m| {
-            ctx.err(
-                mass_field,
-                format!("gives each particle a mass whose {m}; choose a value that does not"),
-            )
-        })?;
+        ranges::fits_f32(particle_mass)
+            .and_then(|()| ranges::fits_f32(smallest))
+            .map_err(|m| {
+                ctx.err(
+                    mass_field,
+                    format!(
+                        "gives the particles masses whose {m}; choose a value that does not"
+                    ),
+                )
+            })?;
         let particle_mass = particle_mass as f32;
         let (material, preset) = material(&raw.material, ctx, step as f32, particle_mass)?;
         for kind in crate::lattice::SpringKind::ALL {
@@ -538,12 +580,13 @@ impl Scene {
             None | Some(0) => None,
             Some(t) => Some(ctx.int_within("solver.threads", t, &ranges::SOLVER_THREADS)? as usize),
         };
-        let params = Params {
+        let mut params = Params {
             material,
-            particle_mass,
+            interior_mass: particle_mass,
             world,
             solver,
         };
+        params.follow_auto_dt();
         let pinned = pins(&o.pin, ctx, &lattice)?;
         let mut blades = blades(&raw.blades, ctx, &lattice)?;
         implicit_preset_blades(&raw.actions, ctx, &lattice, &mut blades)?;
@@ -582,7 +625,7 @@ impl Scene {
 
     /// The initial state: the lattice at rest with the scene's pins.
     pub fn initial_state(&self) -> State {
-        let mut s = State::at_rest(&self.lattice);
+        let mut s = State::at_rest(&self.lattice, self.params.interior_mass);
         for &i in &self.pinned {
             s.flags[i] |= flags::PINNED;
         }
@@ -728,12 +771,26 @@ fn material(
                 e,
                 &ranges::MATERIAL_YOUNGS_MODULUS,
             )?;
+            let nu = match m.poisson_ratio {
+                None => f64::from(DEFAULT_POISSON_RATIO),
+                Some(nu) => ctx
+                    .within("material.poisson_ratio", nu, &ranges::MATERIAL_POISSON_RATIO)
+                    .map_err(|_| {
+                        ctx.err(
+                            "material.poisson_ratio",
+                            format!(
+                                "value {} is out of range: allowed > 0 and <= 1/3. Springs that pull along the line between particles obey Cauchy's relation (C12 = C44), which caps a lattice's Poisson's ratio at 1/3; 0.25 is the isotropic one. A nearly incompressible material (ν ≈ 0.5) needs a volume term this model does not have",
+                                ranges::show(nu)
+                            ),
+                        )
+                    })?,
+            };
             let z = ctx.within(
                 "material.damping_ratio",
                 m.damping_ratio.unwrap_or(0.05),
                 &ranges::MATERIAL_DAMPING_RATIO,
             )?;
-            Material::from_modulus(e as f32, z as f32, step, mass)
+            Material::from_elastic(e as f32, nu as f32, z as f32, step, mass)
         }
         (p, None) => {
             let name = p.as_deref().unwrap_or("soft");
@@ -750,6 +807,12 @@ fn material(
                 return Err(ctx.err(
                     "material.damping_ratio",
                     "damping_ratio goes with youngs_modulus, not with a preset",
+                ));
+            }
+            if m.poisson_ratio.is_some() {
+                return Err(ctx.err(
+                    "material.poisson_ratio",
+                    "poisson_ratio goes with youngs_modulus, not with a preset (the presets have ν = 0.25)",
                 ));
             }
             preset = Some(name.to_string());
@@ -799,9 +862,24 @@ fn solver(s: &RawSolver, ctx: &Ctx<'_>) -> Result<Solver, SceneError> {
             )
         })?,
     };
+    let (dt, auto_dt) = match &s.dt {
+        None => (d.dt, false),
+        Some(RawDt::Seconds(v)) => (ctx.within("solver.dt", *v, &ranges::SOLVER_DT)? as f32, false),
+        Some(RawDt::Word(w)) if w == "auto" => (d.dt, true),
+        Some(RawDt::Word(w)) => {
+            return Err(ctx.err(
+                "solver.dt",
+                format!(
+                    "value \"{w}\" is not a step: give seconds ({}) or \"auto\"",
+                    ranges::SOLVER_DT.allowed()
+                ),
+            ));
+        }
+    };
     Ok(Solver {
         integrator,
-        dt: ctx.within_or("solver.dt", s.dt, d.dt, &ranges::SOLVER_DT)?,
+        dt,
+        auto_dt,
         integrations: ctx
             .int_within_opt("solver.substeps", s.substeps, &ranges::SOLVER_SUBSTEPS)?
             .map_or(d.integrations, |v| v as u32),

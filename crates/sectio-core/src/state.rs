@@ -1,14 +1,93 @@
 //! Simulation state as struct-of-arrays.
 //!
 //! Per particle the state holds position and velocity (6 × f32, one array per component so
-//! that a row of particles is contiguous for SIMD), the alive mask (u32), flags (u8) and the
-//! piece id (u32): 33 bytes. The stepper's back buffer adds 24 more, 57 bytes in all (see
-//! [`State::bytes_per_particle`]). Mass is uniform and rest positions are the grid, so
-//! neither is stored.
+//! that a row of particles is contiguous for SIMD), the alive mask (u32), flags (u8), the
+//! piece id (u32), its mass and the mass's reciprocal (2 × f32) and the cell shares of its
+//! 12 springs (12 × u8, [`SpringShares`]): 53 bytes. The stepper's back buffer adds 24
+//! more, 77 bytes in all (see [`State::bytes_per_particle`]). Rest positions are the
+//! grid, so they are not stored.
+//!
+//! # Decision: lumped masses and spring shares in the state
+//!
+//! A particle's mass is its share of the cells around it ([`Lattice::cell_share`]) times
+//! ρ·p³, and a spring's constants are scaled by its share of the cells it borders
+//! ([`Lattice::spring_share`]), so that a body weighs ρ·V and a thin bar is as stiff as
+//! its cross-section. Both live here, per particle, rather than being recomputed from the
+//! grid in the kernels: a shape that is not a box (or a cell cut in part) gives other
+//! shares, and the kernels stay the same. The shares are bytes in units of 1/128 (box
+//! shares, 1, ½ and ¼, are exact), one array per even bit so that the spring loop reads
+//! them as a contiguous run.
 
 use glam::Vec3;
 
 use crate::lattice::{BITS, Lattice};
+
+/// Each spring's share of the cells it borders, stored once per spring: per particle for
+/// its 12 springs with an even bit (those that point to a later row; the odd bit `b` of
+/// particle i is the even bit `b ^ 1` of its neighbour), in units of 1/[`SpringShares::ONE`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct SpringShares {
+    n: usize,
+    /// `units[(b / 2) * n + i]`: the share of spring (i, b), b even.
+    units: Vec<u8>,
+}
+
+impl SpringShares {
+    /// The unit count of a whole share (a spring inside the body).
+    pub const ONE: u8 = 128;
+
+    /// A share as a factor: units / 128, exact in f32.
+    #[inline]
+    pub fn factor(units: u8) -> f32 {
+        f32::from(units) * (1.0 / Self::ONE as f32)
+    }
+
+    /// Every spring whole: the plain lattice, as the peers' model has it.
+    pub fn whole(n: usize) -> Self {
+        SpringShares {
+            n,
+            units: vec![Self::ONE; 12 * n],
+        }
+    }
+
+    /// The shares of a box lattice ([`Lattice::spring_share`]).
+    pub fn of_lattice(lattice: &Lattice) -> Self {
+        let n = lattice.len();
+        let mut units = vec![0u8; 12 * n];
+        for e in 0..12 {
+            for i in 0..n {
+                let share = lattice.spring_share(i, 2 * e);
+                units[e * n + i] = (share * f32::from(Self::ONE)).round() as u8;
+            }
+        }
+        SpringShares { n, units }
+    }
+
+    /// The shares of the springs of even bit `b` of every particle, in particle order.
+    #[inline]
+    pub fn of_bit(&self, b: usize) -> &[u8] {
+        debug_assert!(b % 2 == 0, "shares are stored per even bit");
+        let e = b / 2;
+        &self.units[e * self.n..(e + 1) * self.n]
+    }
+
+    /// The share of spring (i, b) for an even bit `b`, as a factor.
+    pub fn get(&self, i: usize, b: usize) -> f32 {
+        Self::factor(self.of_bit(b)[i])
+    }
+
+    /// Per particle three words of four shares each (even bits 0, 2, 4, 6 in the first,
+    /// low byte first): the layout the GPU kernels read.
+    pub fn packed_words(&self) -> Vec<u32> {
+        let mut words = vec![0u32; 3 * self.n];
+        for e in 0..12 {
+            for (i, &u) in self.of_bit(2 * e).iter().enumerate() {
+                words[3 * i + e / 4] |= u32::from(u) << (8 * (e % 4));
+            }
+        }
+        words
+    }
+}
 
 /// Three component arrays of the same length.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -96,11 +175,32 @@ pub struct State {
     pub row_bounds: Vec<RowBounds>,
     /// An upper bound of the length of every alive spring [m]; the cut's reach.
     pub reach: f32,
+    /// Each particle's mass [kg] and its reciprocal, kept together ([`State::set_masses`]).
+    mass: Vec<f32>,
+    inv_mass: Vec<f32>,
+    /// Each spring's share of the cells it borders: its constants are the material's
+    /// times this share.
+    pub shares: SpringShares,
 }
 
 impl State {
-    /// The lattice at rest: particles on the grid, still, every spring alive.
-    pub fn at_rest(lattice: &Lattice) -> Self {
+    /// The body at rest: particles on the grid, still, every spring alive; each particle
+    /// weighs `interior_mass` (ρ·p³) times its share of the cells, and each spring has
+    /// its share of the cells it borders (module docs).
+    pub fn at_rest(lattice: &Lattice, interior_mass: f32) -> Self {
+        let mut s = Self::uniform(lattice, interior_mass);
+        s.set_masses(
+            (0..lattice.len())
+                .map(|i| interior_mass * lattice.cell_share(i))
+                .collect(),
+        );
+        s.shares = SpringShares::of_lattice(lattice);
+        s
+    }
+
+    /// The plain lattice at rest, as the peers model it: every particle of mass `mass`,
+    /// every spring with the material's whole constants, on the faces too.
+    pub fn uniform(lattice: &Lattice, mass: f32) -> Self {
         let n = lattice.len();
         let mut s = State {
             pos: Vec3s::from_fn(n, |i| lattice.rest_position(i)),
@@ -112,9 +212,38 @@ impl State {
             steps: 0,
             row_bounds: Vec::new(),
             reach: 0.0,
+            mass: vec![mass; n],
+            inv_mass: vec![1.0 / mass; n],
+            shares: SpringShares::whole(n),
         };
         s.refresh_bounds(lattice);
         s
+    }
+
+    /// Each particle's mass [kg].
+    pub fn mass(&self) -> &[f32] {
+        &self.mass
+    }
+
+    /// Each particle's 1 / mass [1/kg], as the step uses it.
+    pub fn inv_mass(&self) -> &[f32] {
+        &self.inv_mass
+    }
+
+    /// Give the particles these masses (one per particle, each positive and finite).
+    pub fn set_masses(&mut self, mass: Vec<f32>) {
+        assert_eq!(mass.len(), self.len(), "one mass per particle");
+        assert!(
+            mass.iter().all(|m| m.is_finite() && *m > 0.0),
+            "masses must be positive and finite"
+        );
+        self.inv_mass = mass.iter().map(|m| 1.0 / m).collect();
+        self.mass = mass;
+    }
+
+    /// The sum of the masses [kg], in f64.
+    pub fn total_mass(&self) -> f64 {
+        self.mass.iter().map(|&m| f64::from(m)).sum()
     }
 
     pub fn len(&self) -> usize {
@@ -127,7 +256,7 @@ impl State {
 
     /// Bytes of state per particle, the stepper's back buffer included.
     pub const fn bytes_per_particle() -> usize {
-        2 * 6 * 4 + 4 + 1 + 4
+        2 * 6 * 4 + 4 + 1 + 4 + 2 * 4 + 12
     }
 
     /// Recompute the row bounds and the spring reach from scratch. The step keeps them up
@@ -179,9 +308,18 @@ impl State {
         .all(|a| a.iter().all(|v| v.is_finite()))
     }
 
-    /// ½·m·Σv² [J], summed in f64 so that it stays finite for any finite state.
-    pub fn kinetic_energy(&self, particle_mass: f32) -> f64 {
-        0.5 * f64::from(particle_mass) * (0..self.len()).map(|i| self.speed2(i)).sum::<f64>()
+    /// ½·Σ m·v² [J], summed in f64 so that it stays finite for any finite state.
+    pub fn kinetic_energy(&self) -> f64 {
+        0.5 * (0..self.len())
+            .map(|i| f64::from(self.mass[i]) * self.speed2(i))
+            .sum::<f64>()
+    }
+
+    /// Σ m·v [kg·m/s], in f64.
+    pub fn momentum(&self) -> glam::DVec3 {
+        (0..self.len())
+            .map(|i| f64::from(self.mass[i]) * self.vel.get(i).as_dvec3())
+            .sum()
     }
 
     /// The largest speed [m/s], in f64 for the same reason.

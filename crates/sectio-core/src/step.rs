@@ -7,10 +7,11 @@
 //!
 //! 1. [`Stage::Forces`] (`accumulate_springs`, then body and external forces in
 //!    `finish_row`): Hooke force k·(L − L₀) plus damping c·((v_j − v_i)·dir) along each
-//!    alive spring, evaluated once per spring and added to both ends (Newton's third law);
+//!    alive spring, times the spring's share of its cells (`params.rs`), evaluated once
+//!    per spring and added to both ends (Newton's third law);
 //!    gravity, air drag −drag·(v − wind) and [`ExternalForce`]s. **A new force goes here.**
 //! 2. [`Stage::Integrate`] (`integrate_axis`): the paper's scheme or symplectic Euler
-//!    ([`Integrator`]); pinned particles keep their place.
+//!    ([`Integrator`]) with each particle's own mass; pinned particles keep their place.
 //! 3. [`Stage::Constraints`]: position-level constraints and particle contacts, as
 //!    [`PositionStage`]s in [`Slot::Constraints`] (none are built in yet).
 //! 4. [`Stage::Collisions`] (`collide_walls`, then the [`PositionStage`]s in
@@ -62,7 +63,7 @@ use rayon::prelude::*;
 use crate::cut::reach_bound;
 use crate::lattice::{BITS, Lattice, OFFSETS, SpringKind, kind_of_bit};
 use crate::params::{Integrator, Params, Room};
-use crate::state::{RowBounds, State, Vec3s, flags};
+use crate::state::{RowBounds, SpringShares, State, Vec3s, flags};
 
 /// A force on one particle during the next step: a constant part plus, for the grab tool,
 /// a damped spring to a target, evaluated at every integration from the particle's own
@@ -408,10 +409,9 @@ impl SpringTable {
 struct Motion {
     integrator: Integrator,
     h: f32,
-    inv_mass: f32,
     gravity: Vec3,
     wind: Vec3,
-    drag_over_mass: f32,
+    drag: f32,
     room: Room,
     restitution: f32,
     friction: f32,
@@ -419,14 +419,12 @@ struct Motion {
 
 impl Motion {
     fn new(params: &Params) -> Self {
-        let inv_mass = 1.0 / params.particle_mass;
         Motion {
             integrator: params.solver.integrator,
             h: params.solver.h(),
-            inv_mass,
             gravity: params.world.gravity,
             wind: params.world.wind,
-            drag_over_mass: params.world.drag * inv_mass,
+            drag: params.world.drag,
             room: params.world.room,
             restitution: params.world.restitution,
             friction: params.world.friction,
@@ -816,7 +814,8 @@ fn accumulate_springs(
             vi: [&vel.x[i.clone()], &vel.y[i.clone()], &vel.z[i.clone()]],
             xj: [&pos.x[j.clone()], &pos.y[j.clone()], &pos.z[j.clone()]],
             vj: [&vel.x[j.clone()], &vel.y[j.clone()], &vel.z[j]],
-            alive: &state.alive[i],
+            alive: &state.alive[i.clone()],
+            share: &state.shares.of_bit(b)[i],
         };
         let own = w.at(s, lo, n);
         let other = w.at(s + ox, (lo as isize + shift) as usize, n);
@@ -878,6 +877,7 @@ fn finish_row<const FUSED: bool>(
     }
     let r = base..base + nz;
     let (pos, vel) = (&state.pos, &state.vel);
+    let inv_mass = &state.inv_mass()[r.clone()];
     let [fx, fy, fz] = &w.f;
     let axes = [
         (
@@ -897,7 +897,7 @@ fn finish_row<const FUSED: bool>(
         (&pos.z, &vel.z, &fz[forces], &mut *out.z, &mut *out.vz),
     ];
     for (axis, (x, v, f, x1, v1)) in axes.into_iter().enumerate() {
-        integrate_axis(motion, axis, &x[r.clone()], &v[r.clone()], f, x1, v1);
+        integrate_axis(motion, axis, &x[r.clone()], &v[r.clone()], f, inv_mass, x1, v1);
     }
     for p in specials.iter().filter(|p| p.pinned) {
         let (k, i) = (p.particle - base, p.particle);
@@ -952,9 +952,12 @@ struct SpringRun<'a> {
     xj: [&'a [f32]; 3],
     vj: [&'a [f32]; 3],
     alive: &'a [u32],
+    /// The springs' shares of their cells ([`crate::state::SpringShares`]).
+    share: &'a [u8],
 }
 
-/// The innermost loop: the force on `i` of each spring of one direction over a run, added
+/// The innermost loop: the force on `i` of each spring of one direction over a run (the
+/// material's constants times the spring's share of its cells), added
 /// to `own` and kept in `run` for the other end (which gets its negation); returns the
 /// bits of the longest alive spring and (`RATE`) of the fastest rate at which one's ends
 /// close in or separate (non-negative floats order like their bits, and an integer maximum
@@ -974,6 +977,7 @@ fn spring_run<const RATE: bool>(
     let [vxj, vyj, vzj] = r.vj.map(|a| &a[..n]);
     let [fx, fy, fz] = own.map(|a| &mut a[..n]);
     let [rx, ry, rz] = run.map(|a| &mut a[..n]);
+    let share = &r.share[..n];
     let (mut longest, mut fastest) = (0u32, 0u32);
     for t in 0..n {
         let dx = xj[t] - xi[t];
@@ -982,10 +986,11 @@ fn spring_run<const RATE: bool>(
         let len = (dx * dx + dy * dy + dz * dz).sqrt();
         let alive = (r.alive[t] >> bit) & 1 != 0;
         let inv = if alive && len > 0.0 { 1.0 / len } else { 0.0 };
+        let weighted = inv * SpringShares::factor(share[t]);
         let closing = (vxj[t] - vxi[t]) * dx + (vyj[t] - vyi[t]) * dy + (vzj[t] - vzi[t]) * dz;
         // The rate the ends close in along the spring (0 for a broken one: inv is 0).
         let rate = closing * inv;
-        let along = (k * (len - rest) + c * rate) * inv;
+        let along = (k * (len - rest) + c * rate) * weighted;
         let (gx, gy, gz) = (along * dx, along * dy, along * dz);
         fx[t] += gx;
         fy[t] += gy;
@@ -1002,28 +1007,26 @@ fn spring_run<const RATE: bool>(
 }
 
 /// Stage 2 for one axis of one row (the axes are independent).
+#[allow(clippy::too_many_arguments)]
 fn integrate_axis(
     m: &Motion,
     axis: usize,
     x: &[f32],
     v: &[f32],
     f: &[f32],
+    inv_mass: &[f32],
     x1: &mut [f32],
     v1: &mut [f32],
 ) {
     let n = x.len();
     let (v, f, x1, v1) = (&v[..n], &f[..n], &mut x1[..n], &mut v1[..n]);
-    let (g, wind, h, inv_m, dm) = (
-        m.gravity[axis],
-        m.wind[axis],
-        m.h,
-        m.inv_mass,
-        m.drag_over_mass,
-    );
+    let inv_m = &inv_mass[..n];
+    let (g, wind, h, drag) = (m.gravity[axis], m.wind[axis], m.h, m.drag);
+    // The same expression, in the same order, as the GPU kernel's.
     match m.integrator {
         Integrator::SymplecticEuler => {
             for t in 0..n {
-                let a = f[t] * inv_m + g - dm * (v[t] - wind);
+                let a = f[t] * inv_m[t] + g - drag * inv_m[t] * (v[t] - wind);
                 let vn = v[t] + a * h;
                 v1[t] = vn;
                 x1[t] = x[t] + vn * h;
@@ -1032,7 +1035,7 @@ fn integrate_axis(
         Integrator::Paper => {
             let half_h2 = 0.5 * h * h;
             for t in 0..n {
-                let a = f[t] * inv_m + g - dm * (v[t] - wind);
+                let a = f[t] * inv_m[t] + g - drag * inv_m[t] * (v[t] - wind);
                 x1[t] = x[t] + v[t] * h + a * half_h2;
                 v1[t] = v[t] + a * h;
             }

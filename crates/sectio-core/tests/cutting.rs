@@ -30,7 +30,7 @@ fn bits_agree(lattice: &Lattice, s: &State) {
 /// springs already cut.
 fn deformed(seed: u64, amount: f32, stretch: f32) -> (Lattice, State) {
     let lattice = Lattice::new([6, 5, 7], 0.1, Vec3::new(-0.25, 0.0, -0.3));
-    let mut s = State::at_rest(&lattice);
+    let mut s = State::at_rest(&lattice, 1.0);
     let mut rng = SplitMix64(seed);
     let a = amount * lattice.spacing;
     for i in 0..lattice.len() {
@@ -97,7 +97,7 @@ proptest! {
         let Ok(template) = Blade::new(a, b, a + Vec3::Y, 0.2, 0.05) else { return Ok(()); };
         let total = 0.3f32;
         let ds = total / n_steps as f32;
-        let mut many = State::at_rest(&lattice);
+        let mut many = State::at_rest(&lattice, 1.0);
         let mut blade = template;
         while blade.travel() < total {
             let d = ds.min(total - blade.travel());
@@ -105,7 +105,7 @@ proptest! {
         }
         // One step over the same travel.
         let travelled = blade.travel();
-        let mut one = State::at_rest(&lattice);
+        let mut one = State::at_rest(&lattice, 1.0);
         let mut blade = template;
         blade.set_travel(travelled);
         cut(&lattice, &mut one, BladeMove { blade: &blade, from: 0.0, to: travelled }, CutAlgorithm::Swept);
@@ -184,7 +184,7 @@ fn a_stroke_through_a_resting_box_cuts_exactly_the_springs_crossing_it() {
         CutAlgorithm::BoundingVolume,
         CutAlgorithm::Brute,
     ] {
-        let mut s = State::at_rest(&lattice);
+        let mut s = State::at_rest(&lattice, 1.0);
         let mut blade = Blade::new(a, b, dp, 0.06, 0.02).expect("valid");
         let travel = 0.2f32;
         while blade.travel() < travel {
@@ -197,7 +197,7 @@ fn a_stroke_through_a_resting_box_cuts_exactly_the_springs_crossing_it() {
         }
         let expected = crossing_the_rectangle(
             &lattice,
-            &State::at_rest(&lattice),
+            &State::at_rest(&lattice, 1.0),
             a.as_dvec3(),
             b.as_dvec3(),
             blade.direction().as_dvec3(),

@@ -251,7 +251,7 @@ fn check(text: &str) -> Result<(), TestCaseError> {
     let s = &sim.state;
     prop_assert!(s.is_finite(), "a non-finite state ({error:?})\n{text}");
     prop_assert!(
-        s.max_speed().is_finite() && s.kinetic_energy(sim.params.particle_mass).is_finite()
+        s.max_speed().is_finite() && s.kinetic_energy().is_finite()
     );
     for m in sim.piece_metrics() {
         prop_assert!(

@@ -49,7 +49,7 @@ fn particle_and_spring_counts_match_an_independent_count() {
             dims.iter().product::<usize>(),
             "N for {cells:?}"
         );
-        let state = State::at_rest(&lattice);
+        let state = State::at_rest(&lattice, 1.0);
         let counts = SpringCounts::of_masks(&state.alive);
         let (st, sh, be) = count_pairs(dims);
         assert_eq!(
@@ -68,7 +68,7 @@ fn particle_and_spring_counts_match_an_independent_count() {
 #[test]
 fn rest_lengths_by_kind() {
     let lattice = Lattice::new([3, 3, 3], 0.05, Vec3::ZERO);
-    let state = State::at_rest(&lattice);
+    let state = State::at_rest(&lattice, 1.0);
     for i in 0..lattice.len() {
         for b in 0..BITS {
             if let Some(j) = lattice.neighbour(i, b) {
@@ -84,7 +84,7 @@ fn rest_lengths_by_kind() {
 #[test]
 fn masks_are_symmetric_at_rest() {
     let lattice = Lattice::new([4, 2, 5], 0.1, Vec3::ZERO);
-    let state = State::at_rest(&lattice);
+    let state = State::at_rest(&lattice, 1.0);
     for i in 0..lattice.len() {
         for b in 0..BITS {
             match lattice.neighbour(i, b) {

@@ -1,4 +1,5 @@
-//! Tests that prove the physics: exact discrete free fall, the spring's frequency, bounded
+//! Tests that prove the scheme (on the plain lattice, every particle the same mass and
+//! every spring whole, unless said otherwise): exact discrete free fall, the spring's frequency, bounded
 //! energy, conserved momentum, settling on the floor, never leaving the room, and
 //! bit-identical results for any number of threads.
 
@@ -29,11 +30,12 @@ fn big_room() -> Room {
 fn params(material: Material, world: World, integrator: Integrator, dt: f32) -> Params {
     Params {
         material,
-        particle_mass: 0.1,
+        interior_mass: 0.1,
         world,
         solver: Solver {
             integrator,
             dt,
+            auto_dt: false,
             integrations: 1,
         },
     }
@@ -60,7 +62,7 @@ fn free_fall_follows_each_integrator_exactly() {
         world.gravity = g;
         let h = 1e-3f32;
         let p = params(uniform(0.0, 0.0), world, integrator, h);
-        let mut state = State::at_rest(&lattice);
+        let mut state = State::uniform(&lattice, p.interior_mass);
         state.vel.set(0, Vec3::new(1.0, 2.0, -0.5));
         let (mut x, mut v) = (state.pos.get(0), state.vel.get(0));
         let mut stepper = Stepper::new();
@@ -108,8 +110,8 @@ fn two_particles_oscillate_at_the_analytic_frequency() {
         Integrator::SymplecticEuler,
         h,
     );
-    p.particle_mass = m;
-    let mut state = State::at_rest(&lattice);
+    p.interior_mass = m;
+    let mut state = State::uniform(&lattice, p.interior_mass);
     state
         .pos
         .set(1, lattice.rest_position(1) + Vec3::new(0.01, 0.0, 0.0));
@@ -138,7 +140,7 @@ fn two_particles_oscillate_at_the_analytic_frequency() {
 
 /// Kinetic plus spring energy.
 fn energy(lattice: &Lattice, p: &Params, s: &State) -> f64 {
-    let mut e = s.kinetic_energy(p.particle_mass);
+    let mut e = s.kinetic_energy();
     for i in 0..s.len() {
         for b in (0..BITS).step_by(2) {
             if s.alive[i] & (1 << b) != 0 {
@@ -149,7 +151,8 @@ fn energy(lattice: &Lattice, p: &Params, s: &State) -> f64 {
                     .stiffness;
                 let stretch =
                     f64::from(s.pos.get(i).distance(s.pos.get(j)) - lattice.rest_length(b));
-                e += 0.5 * f64::from(k) * stretch * stretch;
+                let k = f64::from(k) * f64::from(s.shares.get(i, b));
+                e += 0.5 * k * stretch * stretch;
             }
         }
     }
@@ -179,7 +182,7 @@ fn undamped_symplectic_euler_keeps_energy_bounded() {
         Integrator::SymplecticEuler,
         1e-3,
     );
-    let mut state = State::at_rest(&lattice);
+    let mut state = State::uniform(&lattice, p.interior_mass);
     jitter(&lattice, &mut state, 0.01, 0.1, 7);
     let e0 = energy(&lattice, &p, &state);
     let mut stepper = Stepper::new();
@@ -210,7 +213,7 @@ fn the_paper_integrator_needs_damping() {
             Integrator::Paper,
             2e-3,
         );
-        let mut state = State::at_rest(&lattice);
+        let mut state = State::uniform(&lattice, p.interior_mass);
         jitter(&lattice, &mut state, 0.01, 0.1, 3);
         let e0 = energy(&lattice, &p, &state);
         // The scheme itself is under test: no safety net for the energy it gains.
@@ -245,7 +248,7 @@ fn springs_conserve_momentum() {
         Integrator::SymplecticEuler,
         5e-4,
     );
-    let mut state = State::at_rest(&lattice);
+    let mut state = State::uniform(&lattice, p.interior_mass);
     jitter(&lattice, &mut state, 0.02, 0.5, 11);
     // Cut a few springs (both bits) so that the mask is not trivial.
     for i in (0..lattice.len()).step_by(7) {
@@ -287,15 +290,16 @@ fn a_dropped_box_settles_on_the_floor() {
     };
     let p = Params {
         material: MaterialPreset::Rigid.material(0.025, mass),
-        particle_mass: mass,
+        interior_mass: mass,
         world,
         solver: Solver {
             integrator: Integrator::SymplecticEuler,
             dt: 1e-4,
+            auto_dt: false,
             integrations: 2,
         },
     };
-    let mut state = State::at_rest(&lattice);
+    let mut state = State::at_rest(&lattice, p.interior_mass);
     let mut stepper = Stepper::new();
     for _ in 0..30_000 {
         stepper.step(&lattice, &p, &mut state, &[]).expect("finite");
@@ -331,7 +335,7 @@ fn fast_particles_never_end_a_step_outside_the_room() {
     world.friction = 0.7;
     world.restitution = 0.9;
     let p = params(uniform(500.0, 0.2), world, Integrator::Paper, 1e-3);
-    let mut state = State::at_rest(&lattice);
+    let mut state = State::uniform(&lattice, p.interior_mass);
     let mut rng = SplitMix64(5);
     for i in 0..lattice.len() {
         let v = Vec3::new(
@@ -369,7 +373,7 @@ fn blow_up_is_reported_not_hidden() {
         Integrator::SymplecticEuler,
         0.05,
     );
-    let mut state = State::at_rest(&lattice);
+    let mut state = State::uniform(&lattice, p.interior_mass);
     jitter(&lattice, &mut state, 0.02, 0.0, 1);
     let mut stepper = Stepper::new();
     let err = (0..1000).find_map(|_| stepper.step(&lattice, &p, &mut state, &[]).err());
@@ -426,7 +430,7 @@ fn pinned_particles_stay_and_forces_push() {
         Integrator::SymplecticEuler,
         1e-3,
     );
-    let mut state = State::at_rest(&lattice);
+    let mut state = State::uniform(&lattice, p.interior_mass);
     for i in 0..lattice.len() {
         if lattice.coords(i)[1] == 2 {
             state.flags[i] |= sectio_core::state::flags::PINNED;

@@ -1,6 +1,7 @@
 //! The vectorized, chunked step against a plain per-particle reference written here in
-//! f64: gather the 24 springs, add gravity and drag, symplectic Euler, clamp and reflect at
-//! the walls. They must agree to float32 rounding.
+//! f64: gather the 24 springs (each with its share of the cells, counted here from the
+//! coordinates), add gravity and drag with each particle's lumped mass, symplectic Euler,
+//! clamp and reflect at the walls. They must agree to float32 rounding.
 
 use glam::DVec3;
 use sectio_core::lattice::{BITS, kind_of_bit};
@@ -8,12 +9,22 @@ use sectio_core::{Lattice, Params, State, Stepper};
 
 fn reference_step(lattice: &Lattice, p: &Params, s: &State) -> (Vec<DVec3>, Vec<DVec3>) {
     let h = f64::from(p.solver.h());
-    let m = f64::from(p.particle_mass);
+    // The share of the cells on both sides of coordinate c of n, counted here again.
+    let cover = |c: usize, n: usize| -> f64 {
+        if n == 1 {
+            1.0
+        } else {
+            0.5 * f64::from(u8::from(c > 0)) + 0.5 * f64::from(u8::from(c + 1 < n))
+        }
+    };
     let (lo, hi) = (p.world.room.min.as_dvec3(), p.world.room.max.as_dvec3());
     let e = f64::from(p.world.restitution);
     let mut xs = Vec::new();
     let mut vs = Vec::new();
     for i in 0..lattice.len() {
+        let c = lattice.coords(i);
+        let mass_share: f64 = (0..3).map(|a| cover(c[a], lattice.dims[a])).product();
+        let m = f64::from(p.interior_mass) * mass_share;
         let (xi, vi) = (s.pos.get(i).as_dvec3(), s.vel.get(i).as_dvec3());
         let mut f = DVec3::ZERO;
         for b in 0..BITS {
@@ -29,8 +40,14 @@ fn reference_step(lattice: &Lattice, p: &Params, s: &State) -> (Vec<DVec3>, Vec<
             let dir = d / len;
             let sp = p.material.of_kind(kind_of_bit(b));
             let rest = f64::from(lattice.rest_length(b));
-            f += (f64::from(sp.stiffness) * (len - rest)
-                + f64::from(sp.damping) * (vj - vi).dot(dir))
+            let o = sectio_core::lattice::OFFSETS[b];
+            let share: f64 = (0..3)
+                .filter(|&a| o[a] == 0)
+                .map(|a| cover(c[a], lattice.dims[a]))
+                .product();
+            f += share
+                * (f64::from(sp.stiffness) * (len - rest)
+                    + f64::from(sp.damping) * (vj - vi).dot(dir))
                 * dir;
         }
         let a = f / m + p.world.gravity.as_dvec3()
@@ -58,8 +75,12 @@ fn reference_step(lattice: &Lattice, p: &Params, s: &State) -> (Vec<DVec3>, Vec<
 
 #[test]
 fn the_step_matches_a_plain_reference() {
-    // The peers' model: jittered, moving, partly cut, every wall hit.
-    let (lattice, params, state) = sectio_core::bench::peer_setup(11, 4);
+    // The peers' scene: jittered, moving, partly cut, every wall hit; with the lumped
+    // masses and spring shares of a body.
+    let (lattice, params, mut state) = sectio_core::bench::peer_setup(11, 4);
+    let body = State::at_rest(&lattice, params.interior_mass);
+    state.set_masses(body.mass().to_vec());
+    state.shares = body.shares.clone();
     for threads in [1, 2, 3] {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)

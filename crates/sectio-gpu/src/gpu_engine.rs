@@ -101,6 +101,10 @@ struct Buffers {
     checkpoint: [wgpu::Buffer; 2],
     alive: wgpu::Buffer,
     flags: wgpu::Buffer,
+    /// Each particle's 1 / mass and its springs' shares of their cells (three words per
+    /// particle, `SpringShares::packed_words`): set by the upload, never changed here.
+    inv_mass: wgpu::Buffer,
+    shares: wgpu::Buffer,
     forces: wgpu::Buffer,
     force_slots: usize,
     stats: wgpu::Buffer,
@@ -166,6 +170,9 @@ pub struct GpuEngine {
     errors: Arc<Mutex<Vec<String>>>,
 }
 
+/// Storage buffers of the step's bind group (bindings 1 to 10).
+const STEP_STORAGE_BUFFERS: u32 = 10;
+
 fn storage(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
     wgpu::BindGroupLayoutEntry {
         binding,
@@ -217,6 +224,8 @@ impl Pipelines {
                 storage(6, false),
                 storage(7, false),
                 storage(8, false),
+                storage(9, true),
+                storage(10, true),
             ],
         });
         let cut_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
@@ -283,6 +292,15 @@ impl GpuEngine {
         let info = adapter.get_info();
         // Take what the adapter offers: big lattices need big storage bindings.
         let limits = adapter.limits();
+        if limits.max_storage_buffers_per_shader_stage < STEP_STORAGE_BUFFERS {
+            return Err(GpuError::Device {
+                adapter: info.name.clone(),
+                message: format!(
+                    "the step binds {STEP_STORAGE_BUFFERS} storage buffers and the adapter allows {} per shader stage: use --backend cpu",
+                    limits.max_storage_buffers_per_shader_stage
+                ),
+            });
+        }
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("sectio"),
             required_features: wgpu::Features::empty(),
@@ -433,6 +451,8 @@ impl GpuEngine {
         ];
         let alive = self.storage_buffer("alive", words, none);
         let flags = self.storage_buffer("flags", words, none);
+        let inv_mass = self.storage_buffer("inverse masses", words, none);
+        let shares = self.storage_buffer("spring shares", 3 * words, none);
         let forces = self.storage_buffer(
             "forces",
             (FORCE_SLOT_BYTES * force_slots.max(1)) as u64,
@@ -451,6 +471,8 @@ impl GpuEngine {
             checkpoint,
             alive,
             flags,
+            inv_mass,
+            shares,
             forces,
             force_slots: force_slots.max(1),
             stats,
@@ -482,6 +504,8 @@ impl GpuEngine {
                     entry(6, &b.pos[1 - f]),
                     entry(7, &b.vel[1 - f]),
                     entry(8, &b.stats),
+                    entry(9, &b.inv_mass),
+                    entry(10, &b.shares),
                 ],
             })
         };
@@ -1097,6 +1121,10 @@ impl Engine for GpuEngine {
         self.queue.write_buffer(&b.alive, 0, bytes(&state.alive));
         self.queue
             .write_buffer(&b.flags, 0, bytes(&self.device_flags));
+        self.queue
+            .write_buffer(&b.inv_mass, 0, bytemuck::cast_slice(state.inv_mass()));
+        self.queue
+            .write_buffer(&b.shares, 0, bytes(&state.shares.packed_words()));
         // The reach of the uploaded state, as if its last step had not moved it.
         self.queue
             .write_buffer(&b.stats, 0, bytes(&[state.reach.to_bits(), 0, 0, 0]));

@@ -50,12 +50,13 @@ pub struct StepParams {
     /// One integration [s].
     pub h: f32,
     pub wind: [f32; 3],
-    pub drag_over_mass: f32,
+    /// Air drag per particle [N·s/m].
+    pub drag: f32,
     pub room_min: [f32; 3],
     pub restitution: f32,
     pub room_max: [f32; 3],
     pub friction: f32,
-    pub inv_mass: f32,
+    pub _pad1: u32,
     /// The fastest rate a spring's ends may close in or separate [m/s] and the longest
     /// alive spring [m] before the step counts as unstable
     /// (`sectio_core::step::instability_bounds`).
@@ -134,7 +135,6 @@ impl StepParams {
     pub fn new(lattice: &Lattice, params: &Params, stride: u32) -> Self {
         let [nx, ny, nz, n] = dims(lattice);
         let world = &params.world;
-        let inv_mass = 1.0 / params.particle_mass;
         let (max_move, max_length) = instability_bounds(lattice.spacing);
         StepParams {
             nx,
@@ -148,12 +148,12 @@ impl StepParams {
             gravity: xyz(world.gravity),
             h: params.solver.h(),
             wind: xyz(world.wind),
-            drag_over_mass: world.drag * inv_mass,
+            drag: world.drag,
             room_min: xyz(world.room.min),
             restitution: world.restitution,
             room_max: xyz(world.room.max),
             friction: world.friction,
-            inv_mass,
+            _pad1: 0,
             max_rate: max_move / params.solver.h(),
             max_length,
             max_travel2: travel_bound(lattice.spacing).powi(2),
@@ -281,8 +281,8 @@ mod tests {
     #[test]
     fn step_params_match_the_wgsl_struct_member_for_member() {
         let rust = rust_layout!(StepParams; nx, ny, nz, n, stride, integrator, friction_on,
-            _pad0, gravity, h, wind, drag_over_mass, room_min, restitution, room_max, friction,
-            inv_mass, max_rate, max_length, max_travel2, bit_offset, bit_spring);
+            _pad0, gravity, h, wind, drag, room_min, restitution, room_max, friction,
+            _pad1, max_rate, max_length, max_travel2, bit_offset, bit_spring);
         let (wgsl, size) = wgsl_layout(&module("step.wgsl"), "StepParams");
         assert_eq!(wgsl, rust);
         assert_eq!(size, std::mem::size_of::<StepParams>());

@@ -142,7 +142,7 @@ fn positions_agree_with_the_cpu_after_k_steps() {
         }
         g.sync().expect("read-back");
         let gap = relative_gap(&cpu.state, &g.state, size);
-        let moved = relative_gap(&cpu.state, &State::at_rest(&cpu.lattice), size);
+        let moved = relative_gap(&cpu.state, &State::at_rest(&cpu.lattice, 1.0), size);
         eprintln!(
             "{name}: after {steps} steps the engines differ by {gap:.2e} of the size (the body moved {moved:.2e})"
         );

@@ -170,7 +170,7 @@ mod tests {
     #[test]
     fn an_uncut_box_shows_its_six_sides() {
         let l = Lattice::new([4, 3, 5], 0.1, Vec3::ZERO);
-        let s = State::at_rest(&l);
+        let s = State::at_rest(&l, 1.0);
         let faces = surface_triangles(&l, &s.alive).len() / 6;
         // Cells 3 × 2 × 4: 2·(3·2 + 3·4 + 2·4) faces on the outside.
         assert_eq!(faces, 2 * (6 + 12 + 8));
@@ -179,7 +179,7 @@ mod tests {
     #[test]
     fn a_cut_exposes_faces_inside() {
         let l = Lattice::new([6, 3, 3], 0.1, Vec3::ZERO);
-        let mut s = State::at_rest(&l);
+        let mut s = State::at_rest(&l, 1.0);
         let before = surface_triangles(&l, &s.alive).len();
         // Cut every spring crossing the plane between ix = 2 and ix = 3.
         for i in 0..l.len() {

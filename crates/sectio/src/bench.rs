@@ -221,7 +221,8 @@ fn bench_blade(lattice: &Lattice) -> Blade {
 
 fn bench_cut(args: &BenchArgs, n: usize, engine: &mut dyn Engine) -> CliResult {
     let lattice = Lattice::new([n; 3], PEER_SPACING, Vec3::ZERO);
-    let fresh = State::at_rest(&lattice);
+    // The peers' model: masses and springs alike everywhere (the cut does not read them).
+    let fresh = State::uniform(&lattice, 1.0);
     let template = bench_blade(&lattice);
     let total = lattice.size().y + 2.0 * PEER_SPACING;
     let mut results = Vec::new();

@@ -63,7 +63,7 @@ impl Summary {
             wall_time_s,
             pieces: sim.piece_metrics(),
             max_speed: s.max_speed(),
-            kinetic_energy: s.kinetic_energy(sim.params.particle_mass),
+            kinetic_energy: s.kinetic_energy(),
             finite: s.is_finite(),
             inside_room: s.pos.iter().all(|p| room.contains(p)),
             integrator: sim.params.solver.integrator.name(),

@@ -9,6 +9,7 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use sectio_core::cut::CutAlgorithm;
 use sectio_core::engine::Backend;
 use sectio_core::lattice::SpringKind;
+use sectio_core::params::{AUTO_DT_SAFETY, MaterialPreset};
 use sectio_core::ranges::{self, FieldRange};
 use sectio_core::scene::Scene;
 use sectio_core::sim::Simulation;
@@ -446,18 +447,33 @@ pub fn info(path: &Path) -> CliResult {
         l.spacing * 2f32.sqrt(),
         2.0 * l.spacing
     );
+    let volume = l.volume();
+    let total = scene.initial_state().total_mass();
     say!(
-        "mass         {:.6} kg per particle, {:.4} kg in all",
-        p.particle_mass,
-        f64::from(p.particle_mass) * l.len() as f64
+        "mass         {:.4} kg in all (ρ = {:.6} kg/m³ over V = {:.6} m³); {:.6} kg per interior particle, a share of it on faces, edges and corners",
+        total,
+        total / volume,
+        volume,
+        p.interior_mass
     );
-    if let Some(preset) = &scene.preset {
-        say!("material     preset \"{preset}\"");
+    let elastic = p.material.elastic(l.spacing);
+    match &scene.preset {
+        Some(name) => {
+            let label = MaterialPreset::from_name(name).map_or(name.clone(), |m| m.label());
+            say!("material     preset {label}");
+        }
+        None => say!("material     set in the scene"),
     }
+    say!(
+        "  effective  E = {:.6e} Pa, ν = {:.4}, shear modulus {:.6e} Pa (along the lattice axes; isotropic at ν = 0.25)",
+        elastic.youngs_modulus,
+        elastic.poisson_ratio,
+        elastic.shear_modulus
+    );
     for kind in SpringKind::ALL {
         let s = p.material.of_kind(kind);
         say!(
-            "  {:<10} k = {:.4} N/m, c = {:.5} N·s/m",
+            "  {:<10} k = {:.4} N/m, c = {:.5} N·s/m (inside; springs on faces and edges have their share)",
             kind.name(),
             s.stiffness,
             s.damping
@@ -467,9 +483,14 @@ pub fn info(path: &Path) -> CliResult {
     let est = p.stability();
     let h = p.solver.h();
     say!(
-        "solver       {}, dt = {} s, {} substep(s): h = {:.3e} s",
+        "solver       {}, dt = {} s{}, {} substep(s): h = {:.3e} s",
         p.solver.integrator.name(),
         p.solver.dt,
+        if p.solver.auto_dt {
+            format!(" (\"auto\": {AUTO_DT_SAFETY} of the stable estimate)")
+        } else {
+            format!("; \"auto\" would give {:.3e} s", p.auto_dt())
+        },
         p.solver.integrations,
         h
     );

@@ -38,12 +38,13 @@ struct StepParams {
     // one integration [s]
     h: f32,
     wind: vec3<f32>,
-    drag_over_mass: f32,
+    // air drag per particle [N s/m]
+    drag: f32,
     room_min: vec3<f32>,
     restitution: f32,
     room_max: vec3<f32>,
     friction: f32,
-    inv_mass: f32,
+    _pad1: u32,
     // the fastest rate a spring's ends may close in or separate [m/s] and the longest
     // alive spring [m] before the step counts as unstable
     max_rate: f32,
@@ -71,6 +72,11 @@ struct StepParams {
 // the step began), [2] UNSTABLE_* bits of what made the state unphysical since the
 // engine's last check (sticky), [3] unused
 @group(0) @binding(8) var<storage, read_write> stats: array<atomic<u32>, 4>;
+// Each particle's 1 / mass (its share of the cells times the interior mass).
+@group(0) @binding(9) var<storage, read> inv_mass: array<f32>;
+// The shares of the springs' cells, in 1/128: particle i's even bit b is byte (b/2) % 4
+// of word 3i + (b/2) / 4; an odd bit is its neighbour's even bit b ^ 1.
+@group(0) @binding(10) var<storage, read> shares: array<u32>;
 
 var<workgroup> wg_longest: atomic<u32>;
 var<workgroup> wg_moved: atomic<u32>;
@@ -84,6 +90,17 @@ fn load_pos(i: u32, n: u32) -> vec3<f32> {
 
 fn load_vel(i: u32, n: u32) -> vec3<f32> {
     return vec3<f32>(vel_in[i], vel_in[n + i], vel_in[2u * n + i]);
+}
+
+// The share of spring (i, b) whose other end is j, as a factor.
+fn spring_share(i: u32, j: u32, b: u32) -> f32 {
+    var owner = i;
+    let e = b >> 1u;
+    if (b & 1u) != 0u {
+        owner = j;
+    }
+    let word = shares[3u * owner + e / 4u];
+    return f32((word >> (8u * (e % 4u))) & 0xffu) * (1.0 / 128.0);
 }
 
 fn non_finite(v: f32) -> bool {
@@ -124,11 +141,12 @@ fn spring_force(i: u32, n: u32, x: vec3<f32>, v: vec3<f32>) -> vec4<f32> {
         if len > 0.0 {
             inv = 1.0 / len;
         }
+        let weighted = inv * spring_share(i, j, b);
         let dv = load_vel(j, n) - v;
         let closing = dv.x * d.x + dv.y * d.y + dv.z * d.z;
         let s = P.bit_spring[b];
         let rate = closing * inv;
-        let along = (s.x * (len - s.z) + s.y * rate) * inv;
+        let along = (s.x * (len - s.z) + s.y * rate) * weighted;
         f += along * d;
         longest = max(longest, len);
         if ((STRUCTURAL_BITS >> b) & 1u) != 0u {
@@ -160,7 +178,8 @@ fn forces(i: u32, n: u32, x: vec3<f32>, v: vec3<f32>) -> vec4<f32> {
 // Stage 2: the integrator; a pinned particle stays where it is, at rest.
 fn integrate_particle(i: u32, x: vec3<f32>, v: vec3<f32>, f: vec3<f32>) -> Moved {
     let h = P.h;
-    let a = f * P.inv_mass + P.gravity - P.drag_over_mass * (v - P.wind);
+    let im = inv_mass[i];
+    let a = f * im + P.gravity - P.drag * im * (v - P.wind);
     var out: Moved;
     if P.integrator == INTEGRATOR_SYMPLECTIC_EULER {
         out.v = v + a * h;

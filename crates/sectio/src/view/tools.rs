@@ -192,7 +192,7 @@ mod tests {
 
     fn lattice_state() -> (Lattice, State) {
         let l = Lattice::new([5, 4, 3], 0.1, Vec3::new(-0.2, 0.0, -0.1));
-        let s = State::at_rest(&l);
+        let s = State::at_rest(&l, 1.0);
         (l, s)
     }
 

@@ -36,6 +36,18 @@ fn ranged<T: egui::emath::Numeric>(
     changed
 }
 
+/// The damping ratio of the structural springs (ζ of `Material::from_elastic`), or the
+/// scenes' default 0.05 when they have no stiffness.
+fn damping_ratio(p: &Params) -> f32 {
+    let s = p.material.structural;
+    let critical = 2.0 * (s.stiffness * p.interior_mass).sqrt();
+    if critical > 0.0 {
+        s.damping / critical
+    } else {
+        0.05
+    }
+}
+
 impl ViewerApp {
     pub(super) fn side_panel(&mut self, ui: &mut egui::Ui) {
         egui::ScrollArea::vertical().show(ui, |ui| {
@@ -344,43 +356,81 @@ impl ViewerApp {
             let Some(mut p) = self.snap.params else {
                 return;
             };
+            let spacing = self.scene.lattice.spacing;
             let mut changed = false;
-            ui.horizontal(|ui| {
-                for name in MaterialPreset::NAMES {
-                    if ui.button(name).clicked()
-                        && let Some(preset) = MaterialPreset::from_name(name)
+            ui.horizontal_wrapped(|ui| {
+                for preset in MaterialPreset::ALL {
+                    if ui
+                        .button(preset.name())
+                        .on_hover_text(preset.label())
+                        .clicked()
                     {
-                        p.material = preset.material(self.scene.lattice.spacing, p.particle_mass);
+                        p.material = preset.material(spacing, p.interior_mass);
                         changed = true;
                     }
                 }
             });
-            for kind in SpringKind::ALL {
-                let s = p.material.of_kind_mut(kind);
-                ui.label(kind.name());
-                changed |= ranged(
-                    ui,
-                    &mut s.stiffness,
-                    &ranges::SPRING_STIFFNESS,
-                    "k [N/m]",
-                    true,
-                );
-                changed |= ranged(
-                    ui,
-                    &mut s.damping,
-                    &ranges::SPRING_DAMPING,
-                    "c [N·s/m]",
-                    true,
-                );
+            // Young's modulus and Poisson's ratio of whatever springs are set; editing
+            // them sets all three kinds, keeping the structural springs' damping ratio.
+            let elastic = p.material.elastic(spacing);
+            let (mut e, mut nu) = (
+                elastic.youngs_modulus as f32,
+                elastic.poisson_ratio as f32,
+            );
+            let edited_e = ranged(
+                ui,
+                &mut e,
+                &ranges::MATERIAL_YOUNGS_MODULUS,
+                "E [Pa]",
+                true,
+            );
+            let edited_nu = ranged(
+                ui,
+                &mut nu,
+                &ranges::MATERIAL_POISSON_RATIO,
+                "ν (0.25: isotropic)",
+                false,
+            );
+            if edited_e || edited_nu {
+                let zeta = damping_ratio(&p);
+                let nu = nu.max(1e-3);
+                p.material = sectio_core::Material::from_elastic(e, nu, zeta, spacing, p.interior_mass);
+                changed = true;
+            }
+            ui.collapsing("springs (inside the body)", |ui| {
+                for kind in SpringKind::ALL {
+                    let s = p.material.of_kind_mut(kind);
+                    ui.label(kind.name());
+                    changed |= ranged(
+                        ui,
+                        &mut s.stiffness,
+                        &ranges::SPRING_STIFFNESS,
+                        "k [N/m]",
+                        true,
+                    );
+                    changed |= ranged(
+                        ui,
+                        &mut s.damping,
+                        &ranges::SPRING_DAMPING,
+                        "c [N·s/m]",
+                        true,
+                    );
+                }
+            });
+            if changed {
+                p.follow_auto_dt();
             }
             if !p.inside_stability_estimate() {
                 ui.colored_label(
                     Color32::from_rgb(255, 170, 60),
-                    format!("unstable: h must be ≲ {:.2e} s", p.stability().max_h),
+                    format!("unstable: h must be ≲ {:.2e} s (try dt auto)", p.stability().max_h),
                 );
             }
             if changed {
-                self.edit_params(|q| q.material = p.material);
+                self.edit_params(|q| {
+                    q.material = p.material;
+                    q.solver = p.solver;
+                });
             }
         });
     }
@@ -450,7 +500,18 @@ impl ViewerApp {
                             .changed();
                     }
                 });
-            changed |= ranged(ui, &mut p.solver.dt, &ranges::SOLVER_DT, "dt [s]", true);
+            ui.horizontal(|ui| {
+                changed |= ui
+                    .checkbox(&mut p.solver.auto_dt, "auto dt")
+                    .on_hover_text(format!(
+                        "{} of the stability estimate's step, following the material",
+                        sectio_core::params::AUTO_DT_SAFETY
+                    ))
+                    .changed();
+                ui.add_enabled_ui(!p.solver.auto_dt, |ui| {
+                    changed |= ranged(ui, &mut p.solver.dt, &ranges::SOLVER_DT, "dt [s]", true);
+                });
+            });
             changed |= ranged(
                 ui,
                 &mut p.solver.integrations,
@@ -459,6 +520,7 @@ impl ViewerApp {
                 false,
             );
             if changed {
+                p.follow_auto_dt();
                 let solver = p.solver;
                 self.edit_params(|q| q.solver = solver);
             }

@@ -66,12 +66,11 @@ impl ViewerApp {
             }
             self.snap.pos.clone_from(&s.sim.state.pos);
         }
-        let m = s.sim.params.particle_mass;
-        let n = s.sim.state.len();
+        let mass = s.sim.state.mass();
         s.sim.external = pulls
             .into_iter()
-            .filter(|&(i, _)| i < n)
-            .map(|(i, target)| tools::grab_pull(i as u32, target, strength, m))
+            .filter(|&(i, _)| i < mass.len())
+            .map(|(i, target)| tools::grab_pull(i as u32, target, strength, mass[i]))
             .collect();
         let topology = s.sim.totals.springs_cut;
         if topology != self.snap.topology
