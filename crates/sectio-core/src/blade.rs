@@ -39,7 +39,7 @@ pub enum BladeError {
 }
 
 /// The blade and where it is.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Serialize)]
 pub struct Blade {
     /// Edge start where the current aim began [m].
     anchor: Vec3,
@@ -57,6 +57,25 @@ pub struct Blade {
     ds: f32,
     /// Distance travelled along −d since `anchor` [m].
     travel: f32,
+    /// Which stroke this is: a new blade or a repositioned one starts a new stroke (and
+    /// the cut's side labels afresh, `cut.rs`); moving, re-aiming or changing Δs does not.
+    #[serde(skip)]
+    stroke: u64,
+}
+
+/// Blades are equal when they lie and move alike, whichever stroke they belong to.
+impl PartialEq for Blade {
+    fn eq(&self, o: &Self) -> bool {
+        (self.anchor, self.length, self.u, self.d, self.n) == (o.anchor, o.length, o.u, o.d, o.n)
+            && (self.width, self.ds, self.travel) == (o.width, o.ds, o.travel)
+    }
+}
+
+/// A new stroke's number, unique in this process.
+fn next_stroke() -> u64 {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static NEXT: AtomicU64 = AtomicU64::new(1);
+    NEXT.fetch_add(1, Ordering::Relaxed)
 }
 
 fn finite(field: &'static str, v: Vec3) -> Result<Vec3, BladeError> {
@@ -96,6 +115,7 @@ impl Blade {
             width,
             ds,
             travel: 0.0,
+            stroke: next_stroke(),
         })
     }
 
@@ -164,8 +184,16 @@ impl Blade {
     pub fn aim(&mut self, d_point: Vec3) -> Result<(), BladeError> {
         let a = self.a();
         let next = Blade::new(a, self.b(), d_point, self.width, self.ds)?;
-        *self = next;
+        *self = Blade {
+            stroke: self.stroke,
+            ..next
+        };
         Ok(())
+    }
+
+    /// The stroke this blade belongs to (see the field's docs).
+    pub fn stroke(&self) -> u64 {
+        self.stroke
     }
 
     /// Move the blade anywhere (never cuts): a new edge A→B and direction point D.

@@ -1,35 +1,45 @@
-//! Cutting (SPEC §4): which springs a blade move breaks, three ways.
+//! Cutting (SPEC §4): which springs a blade move breaks.
 //!
-//! - [`CutAlgorithm::Brute`], the paper's test over every particle: particle i is
-//!   *analysed* when its projection on the blade plane falls inside the blade rectangle
-//!   A B B' A' (at the move's end); a spring is broken when one of its ends is analysed and
-//!   its two ends lie in different half-spaces of the plane.
-//! - [`CutAlgorithm::BoundingVolume`], the paper's optimisation, breaking exactly the same
-//!   springs: only particles inside an axis-aligned box around the blade are looked at,
-//!   then only those close enough to the plane. The paper's thresholds (p√2 for shear,
-//!   p/2 for the others) miss bend springs (length 2p) and stretched springs; ours is the
-//!   *reach*, a bound of every alive spring's current length that the simulation step maintains
-//!   (an analysed end of a broken spring is never farther from the plane than the spring
-//!   is long). Rows whose bounds miss the box are skipped without touching their particles.
-//! - [`CutAlgorithm::Swept`] (the default), exact: a spring is broken iff it crosses the
-//!   plane at a point inside the area the edge swept during the move, or inside the blade
-//!   itself (the rectangle between the edge and the back A'B') at the move's end. It does
-//!   not depend on Δs: on a resting lattice, with the blade starting outside the object,
-//!   one move or many give the same cut, every spring crossing the stroke's rectangle.
+//! # Method: each particle's side is fixed when the blade passes it
 //!
-//! # Decision: the blade's body cuts too
+//! A blade move covers the strip its edge sweeps (travel `from` → `to`) and the blade's
+//! own body behind the edge (the width w). Every particle in that region (laterally on
+//! the edge, no farther from the plane than any alive spring is long) that the blade had
+//! not passed before in this stroke gets a *side label*: which side of the blade's plane
+//! it lies on at that moment. A spring breaks when its two ends carry opposite labels;
+//! nothing else decides. So:
 //!
-//! The first version tested only the strip the edge swept in the move, which is exact for
-//! a body at rest. A soft body moves while it is cut: a crossing point that moves against
-//! the blade across the boundary between two moves' strips escapes both, and the halves
-//! stay joined by one spring (seen on `paper-soft`, where crossing points of shear
-//! springs sit at half-rows that fall on move boundaries). A spring cannot pass through
-//! steel either, so a crossing point behind the edge, within the width w, is cut as well.
+//! - motion cannot flip a decision: a particle that drifts across the plane while the
+//!   blade covers it keeps its label, and keeps the springs to its own side;
+//! - no particle can lose its springs to both sides of one stroke (each spring is cut iff
+//!   its two labels differ, so a particle stays joined to every labelled neighbour on its
+//!   side);
+//! - a re-aimed blade (D changed mid-cut) continues the same surface, labelled the same
+//!   way; backing off and cutting again keeps the labels; a repositioned blade starts a
+//!   new stroke ([`crate::blade::Blade::stroke`]) and fresh labels.
 //!
-//! Every predicate is a function of the two end positions evaluated in a fixed order (the
-//! lower particle index first), so both ends of a spring reach the same verdict, and a
-//! broken spring's two bits are always cleared together. A retracting move (travel going
-//! down) never cuts.
+//! The labels are the swept surface as seen by the material: DiSECt labels nodes above
+//! or below the blade's swept surface the same way. The other way the field uses, mapping
+//! the swept surface back into the rest configuration (Seiler et al. 2011), needs the
+//! inverse of the deformation in every cell the blade crosses; the labels need nothing
+//! but the positions when the blade passes, cost one test per particle the blade passes,
+//! and give the blade obstacle ([`crate::obstacle`]) the side each particle must stay on.
+//!
+//! # Three searches, one decision
+//!
+//! The algorithms differ only in how they find the particles a move passes, so they break
+//! exactly the same springs (tested):
+//!
+//! - [`CutAlgorithm::Brute`], the paper's test over every particle;
+//! - [`CutAlgorithm::BoundingVolume`], the paper's optimisation: only rows whose bounds
+//!   meet the box around the region, and in them only particles inside the box;
+//! - [`CutAlgorithm::Swept`] (the default): as bounding volume, and rows whose bounds lie
+//!   wholly farther from the plane than the reach are skipped too (an oblique blade's box
+//!   holds many rows its plane never comes near).
+//!
+//! The reach is a bound of every alive spring's current length that the simulation step
+//! maintains: an end of a spring that crosses the plane is never farther from it than
+//! the spring is long. A retracting move (travel going down) never cuts.
 
 use glam::Vec3;
 use rayon::prelude::*;
@@ -37,7 +47,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::blade::Blade;
 use crate::lattice::{BITS, Lattice, break_spring};
-use crate::state::State;
+use crate::state::{RowBounds, State};
 
 /// Which test decides the broken springs.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -97,46 +107,23 @@ pub struct BladeMove<'a> {
 }
 
 impl BladeMove<'_> {
-    /// Paper: is a point (in blade frame coordinates) inside the blade rectangle at the
-    /// move's end?
+    /// Whether the move passes a point of frame coordinates `f` (see
+    /// [`crate::blade::Blade::frame`]): on the edge laterally, between the swept start and
+    /// the edge in travel, and within `band` of the plane.
     #[inline]
-    fn analysed(&self, f: Vec3) -> bool {
+    pub fn passes(&self, f: Vec3, band: f32) -> bool {
         f.x >= 0.0
             && f.x <= self.blade.length()
+            && f.y >= self.swept_start()
             && f.y <= self.to
-            && f.y >= self.to - self.blade.width()
+            && f.z.abs() <= band
     }
 
-    /// Paper's predicate for a spring whose ends have frame coordinates `fi`, `fj`.
-    #[inline]
-    fn paper_cuts(&self, fi: Vec3, fj: Vec3) -> bool {
-        opposite(fi.z, fj.z) && (self.analysed(fi) || self.analysed(fj))
-    }
-
-    /// Exact predicate; `lo` is the end with the lower particle index.
-    #[inline]
-    fn swept_cuts(&self, lo: Vec3, hi: Vec3) -> bool {
-        if !opposite(lo.z, hi.z) {
-            return false;
-        }
-        let t = lo.z / (lo.z - hi.z);
-        let x = lo + (hi - lo) * t;
-        x.x >= 0.0 && x.x <= self.blade.length() && x.y >= self.swept_start() && x.y < self.to
-    }
-
-    /// Start of the travel range the exact test covers: the strip swept in this move and
-    /// the blade's own width behind the edge.
+    /// Start of the travel range a move covers: the strip swept in this move and the
+    /// blade's own width behind the edge.
     #[inline]
     pub fn swept_start(&self) -> f32 {
         self.from.min(self.to - self.blade.width())
-    }
-
-    fn cuts(&self, algorithm: CutAlgorithm, i: usize, fi: Vec3, j: usize, fj: Vec3) -> bool {
-        match algorithm {
-            CutAlgorithm::Swept if i < j => self.swept_cuts(fi, fj),
-            CutAlgorithm::Swept => self.swept_cuts(fj, fi),
-            _ => self.paper_cuts(fi, fj),
-        }
     }
 
     /// Absolute rounding margin of this move's frame coordinates: they are differences of
@@ -147,14 +134,9 @@ impl BladeMove<'_> {
         ROUNDING_MARGIN * scale
     }
 
-    /// Region the tested particles can lie in: the blade rectangle at the move's end
-    /// (paper) or the swept area (swept), as a box grown by `reach`.
-    pub fn query_box(&self, algorithm: CutAlgorithm, reach: f32) -> (Vec3, Vec3) {
-        let (from, to) = match algorithm {
-            CutAlgorithm::Swept => (self.swept_start(), self.to),
-            _ => (self.to - self.blade.width(), self.to),
-        };
-        let corners = self.blade.swept_corners(from, to);
+    /// The box around the region the move covers, grown by `reach`.
+    pub fn query_box(&self, reach: f32) -> (Vec3, Vec3) {
+        let corners = self.blade.swept_corners(self.swept_start(), self.to);
         let mut lo = corners[0];
         let mut hi = corners[0];
         for c in corners {
@@ -163,6 +145,91 @@ impl BladeMove<'_> {
         }
         let grow = Vec3::splat(reach);
         (lo - grow, hi + grow)
+    }
+
+    /// Whether a box lies wholly farther than `band` from the blade's plane.
+    fn box_misses_plane(&self, b: &RowBounds, band: f32) -> bool {
+        let n = self.blade.normal();
+        let centre = (b.min + b.max) * 0.5 - self.blade.anchor();
+        let half = (b.max - b.min) * 0.5;
+        let spread = half.x * n.x.abs() + half.y * n.y.abs() + half.z * n.z.abs();
+        (centre.dot(n).abs() - spread) > band
+    }
+}
+
+/// The side label of a signed distance to the plane: +1, or −1 below it (a point on the
+/// plane counts as the positive side).
+#[inline]
+pub fn side_of(z: f32) -> i8 {
+    if z >= 0.0 { 1 } else { -1 }
+}
+
+/// Which side of one blade's swept surface each particle lay on when the blade passed
+/// it (module docs): +1, −1, or 0 for not passed yet in this stroke.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SideLabels {
+    stroke: u64,
+    side: Vec<i8>,
+    /// The particles labelled, in the order the blade passed them.
+    passed: Vec<u32>,
+}
+
+impl SideLabels {
+    /// Make these the labels of `blade`'s stroke over `n` particles: cleared when the
+    /// blade has started another stroke since (or the particles changed).
+    pub fn follow(&mut self, blade: &Blade, n: usize) {
+        if self.stroke != blade.stroke() || self.side.len() != n {
+            self.stroke = blade.stroke();
+            self.side.clear();
+            self.side.resize(n, 0);
+            self.passed.clear();
+        }
+    }
+
+    /// The stroke these labels belong to ([`crate::blade::Blade::stroke`]).
+    pub fn stroke(&self) -> u64 {
+        self.stroke
+    }
+
+    /// Whether these are the labels of `blade`'s stroke.
+    pub fn belong_to(&self, blade: &Blade) -> bool {
+        self.stroke == blade.stroke()
+    }
+
+    /// Every particle's label, in index order.
+    pub fn sides(&self) -> &[i8] {
+        &self.side
+    }
+
+    /// How many particles the stroke has passed.
+    pub fn labelled(&self) -> usize {
+        self.passed.len()
+    }
+
+    /// The particles the stroke has passed, in the order it passed them.
+    pub fn passed(&self) -> &[u32] {
+        &self.passed
+    }
+
+    /// Forget every label (the blade starts over).
+    pub fn clear(&mut self) {
+        self.side.iter_mut().for_each(|s| *s = 0);
+        self.passed.clear();
+    }
+
+    /// Two bits per particle, 16 particles per word, low bits first: 0 not passed,
+    /// 1 positive, 2 negative (the layout the GPU's obstacle reads).
+    pub fn packed_words(&self) -> Vec<u32> {
+        let mut words = vec![0u32; self.side.len().div_ceil(16)];
+        for (i, &s) in self.side.iter().enumerate() {
+            let code = match s {
+                1 => 1u32,
+                -1 => 2,
+                _ => 0,
+            };
+            words[i / 16] |= code << (2 * (i % 16));
+        }
+        words
     }
 }
 
@@ -198,27 +265,26 @@ pub fn padded_reach(reach: f32, margin: f32) -> f32 {
     reach * (1.0 + REACH_GROWTH) + margin
 }
 
-/// Both ends on different sides (a point on the plane counts as the positive side).
-#[inline]
-fn opposite(si: f32, sj: f32) -> bool {
-    (si >= 0.0) != (sj >= 0.0)
-}
-
-/// Break the springs that one blade move cuts. A move with `to <= from` (a retraction or no
-/// move) cuts nothing.
+/// Break the springs that one blade move cuts (module docs): label the particles it
+/// passes, then break the springs between opposite labels. A move with `to <= from` (a
+/// retraction or no move) cuts and labels nothing.
 pub fn cut(
     lattice: &Lattice,
     state: &mut State,
     mv: BladeMove<'_>,
+    sides: &mut SideLabels,
     algorithm: CutAlgorithm,
 ) -> CutReport {
     if !moves_cut(mv.from, mv.to) {
         return CutReport::default();
     }
-    match algorithm {
-        CutAlgorithm::Brute => cut_brute(lattice, state, mv),
-        _ => cut_bounded(lattice, state, mv, algorithm),
-    }
+    let band = padded_reach(state.reach, mv.rounding_margin());
+    let passed = match algorithm {
+        CutAlgorithm::Brute => passed_brute(lattice, state, &mv, band),
+        CutAlgorithm::BoundingVolume => passed_in_box(lattice, state, &mv, band, false),
+        CutAlgorithm::Swept => passed_in_box(lattice, state, &mv, band, true),
+    };
+    label_and_break(lattice, state, mv.blade, sides, &passed)
 }
 
 /// Move `blade` by `distance` along −d (one blade move: > 0 cuts, < 0 retracts) and break
@@ -227,116 +293,115 @@ pub fn advance_and_cut(
     lattice: &Lattice,
     state: &mut State,
     blade: &mut Blade,
+    sides: &mut SideLabels,
     distance: f32,
     algorithm: CutAlgorithm,
 ) -> CutReport {
     let (from, to) = blade.advance(distance);
-    cut(lattice, state, BladeMove { blade, from, to }, algorithm)
+    cut(
+        lattice,
+        state,
+        BladeMove { blade, from, to },
+        sides,
+        algorithm,
+    )
 }
 
-/// Every particle tests its own alive springs and clears its own bits; the predicate is
-/// symmetric, so the other end clears the twin bit.
-fn cut_brute(lattice: &Lattice, state: &mut State, mv: BladeMove<'_>) -> CutReport {
-    let nz = lattice.row_len();
-    let offsets: [isize; BITS] = std::array::from_fn(|b| lattice.index_offset(b));
-    let pos = &state.pos;
-    // Per row: bits cleared, and the broken springs seen from their lower end.
-    let rows: Vec<(u64, Vec<(u32, u32)>)> = state
-        .alive
-        .par_chunks_mut(nz)
-        .enumerate()
-        .map(|(row, masks)| {
-            let (mut cleared, mut broken) = (0u64, Vec::new());
-            for (k, mask) in masks.iter_mut().enumerate() {
-                let i = row * nz + k;
-                let fi = mv.blade.frame(pos.get(i));
-                let mut m = *mask;
-                let mut bits = m;
-                while bits != 0 {
-                    let b = bits.trailing_zeros() as usize;
-                    bits &= bits - 1;
-                    let j = (i as isize + offsets[b]) as usize;
-                    if mv.paper_cuts(fi, mv.blade.frame(pos.get(j))) {
-                        m &= !(1 << b);
-                        cleared += 1;
-                        if i < j {
-                            broken.push((i as u32, j as u32));
-                        }
-                    }
-                }
-                *mask = m;
+/// A particle a move passes and its side then.
+pub type Passed = (u32, i8);
+
+/// The particles of `range` (a row) that the move passes, in order.
+fn passed_in(
+    state: &State,
+    mv: &BladeMove<'_>,
+    band: f32,
+    range: std::ops::Range<usize>,
+    bounds: Option<(Vec3, Vec3)>,
+) -> Vec<Passed> {
+    range
+        .filter_map(|i| {
+            let p = state.pos.get(i);
+            if let Some((lo, hi)) = bounds
+                && !(p.cmpge(lo).all() && p.cmple(hi).all())
+            {
+                return None;
             }
-            (cleared, broken)
+            let f = mv.blade.frame(p);
+            mv.passes(f, band).then(|| (i as u32, side_of(f.z)))
         })
-        .collect();
-    let mut report = CutReport {
-        particles_analysed: state.len() as u64,
-        ..CutReport::default()
-    };
-    for (cleared, broken) in rows {
-        report.springs_cut += cleared;
-        report.broken.extend(broken);
-    }
-    report.springs_cut /= 2;
-    report
+        .collect()
 }
 
-/// A spring found broken: particle, neighbour, bit.
-type BrokenSpring = (u32, u32, u8);
-
-/// Bounding volume (paper predicate) and swept (exact predicate): candidates from the box,
-/// then the distance to the plane, then the predicate; broken springs are collected in
-/// parallel and applied to both ends.
-fn cut_bounded(
-    lattice: &Lattice,
-    state: &mut State,
-    mv: BladeMove<'_>,
-    algorithm: CutAlgorithm,
-) -> CutReport {
+/// Every particle tested (the paper's brute force).
+fn passed_brute(lattice: &Lattice, state: &State, mv: &BladeMove<'_>, band: f32) -> Vec<Passed> {
     let nz = lattice.row_len();
-    let offsets: [isize; BITS] = std::array::from_fn(|b| lattice.index_offset(b));
-    let reach = padded_reach(state.reach, mv.rounding_margin());
-    let (lo, hi) = mv.query_box(algorithm, reach);
-    let (pos, alive, bounds) = (&state.pos, &state.alive, &state.row_bounds);
-    // Per row that meets the box: particles analysed, and broken springs (i, j, bit).
-    let rows: Vec<(u64, Vec<BrokenSpring>)> = (0..lattice.rows())
+    let rows: Vec<Vec<Passed>> = (0..lattice.rows())
+        .into_par_iter()
+        .map(|r| passed_in(state, mv, band, r * nz..(r + 1) * nz, None))
+        .collect();
+    rows.concat()
+}
+
+/// Rows whose bounds meet the region's box (and, `plane_cull`, the plane's band), and
+/// in them the particles inside the box.
+fn passed_in_box(
+    lattice: &Lattice,
+    state: &State,
+    mv: &BladeMove<'_>,
+    band: f32,
+    plane_cull: bool,
+) -> Vec<Passed> {
+    let nz = lattice.row_len();
+    let (lo, hi) = mv.query_box(band);
+    let bounds = &state.row_bounds;
+    let rows: Vec<Vec<Passed>> = (0..lattice.rows())
         .into_par_iter()
         .filter(|&r| bounds[r].max.cmpge(lo).all() && bounds[r].min.cmple(hi).all())
-        .map(|r| {
-            let (mut analysed, mut broken) = (0u64, Vec::new());
-            for i in r * nz..(r + 1) * nz {
-                let p = pos.get(i);
-                if !(p.cmpge(lo).all() && p.cmple(hi).all()) {
-                    continue;
-                }
-                let fi = mv.blade.frame(p);
-                if fi.z.abs() > reach {
-                    continue;
-                }
-                analysed += 1;
-                let mut bits = alive[i];
-                while bits != 0 {
-                    let b = bits.trailing_zeros() as usize;
-                    bits &= bits - 1;
-                    let j = (i as isize + offsets[b]) as usize;
-                    if mv.cuts(algorithm, i, fi, j, mv.blade.frame(pos.get(j))) {
-                        broken.push((i as u32, j as u32, b as u8));
-                    }
-                }
-            }
-            (analysed, broken)
-        })
+        .filter(|&r| !(plane_cull && mv.box_misses_plane(&bounds[r], band)))
+        .map(|r| passed_in(state, mv, band, r * nz..(r + 1) * nz, Some((lo, hi))))
         .collect();
-    let mut report = CutReport::default();
-    for (analysed, broken) in rows {
-        report.particles_analysed += analysed;
-        for (i, j, b) in broken {
-            let (i, j, b) = (i as usize, j as usize, u32::from(b));
-            if break_spring(&mut state.alive, i, j, b) {
+    rows.concat()
+}
+
+/// The decision both engines share: give the `passed` particles (in index order) that
+/// carry no label yet the side they lie on now, then break every alive spring of theirs
+/// whose other end carries the opposite label. The CPU finds `passed` with one of the
+/// three searches, the GPU on the device.
+pub fn label_and_break(
+    lattice: &Lattice,
+    state: &mut State,
+    blade: &Blade,
+    sides: &mut SideLabels,
+    passed: &[Passed],
+) -> CutReport {
+    sides.follow(blade, state.len());
+    let mut fresh = Vec::new();
+    for &(i, side) in passed {
+        let label = &mut sides.side[i as usize];
+        if *label == 0 {
+            *label = side;
+            fresh.push(i as usize);
+        }
+    }
+    sides.passed.extend(fresh.iter().map(|&i| i as u32));
+    let offsets: [isize; BITS] = std::array::from_fn(|b| lattice.index_offset(b));
+    let mut report = CutReport {
+        particles_analysed: passed.len() as u64,
+        ..CutReport::default()
+    };
+    for i in fresh {
+        let side = sides.side[i];
+        let mut bits = state.alive[i];
+        while bits != 0 {
+            let b = bits.trailing_zeros();
+            bits &= bits - 1;
+            let j = (i as isize + offsets[b as usize]) as usize;
+            if sides.side[j] == -side && break_spring(&mut state.alive, i, j, b) {
                 report.springs_cut += 1;
                 report.broken.push((i.min(j) as u32, i.max(j) as u32));
             }
         }
     }
+    report.broken.sort_unstable();
     report
 }

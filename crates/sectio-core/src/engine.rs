@@ -23,8 +23,9 @@ use glam::Vec3;
 pub use rayon::ThreadPoolBuildError;
 use serde::{Deserialize, Serialize};
 
-use crate::cut::{BladeMove, CutAlgorithm, CutReport, cut};
+use crate::cut::{BladeMove, CutAlgorithm, CutReport, SideLabels, cut};
 use crate::lattice::Lattice;
+use crate::obstacle::Obstacle;
 use crate::params::Params;
 use crate::state::State;
 use crate::step::{BlowUp, ExternalForce, Stepper};
@@ -121,6 +122,7 @@ pub trait Engine: Send {
         params: &Params,
         state: &mut State,
         external: &[ExternalForce],
+        obstacles: &[Obstacle<'_>],
     ) -> Result<(), EngineError>;
 
     /// Break the springs one blade move cuts; the report lists every broken spring and
@@ -130,6 +132,7 @@ pub trait Engine: Send {
         lattice: &Lattice,
         state: &mut State,
         blade_move: BladeMove<'_>,
+        sides: &mut SideLabels,
         algorithm: CutAlgorithm,
     ) -> Result<CutReport, EngineError>;
 
@@ -213,10 +216,11 @@ impl Engine for CpuEngine {
         params: &Params,
         state: &mut State,
         external: &[ExternalForce],
+        obstacles: &[Obstacle<'_>],
     ) -> Result<(), EngineError> {
         let stepper = &mut self.stepper;
         install(self.pool.as_deref(), || {
-            stepper.step(lattice, params, state, external)
+            stepper.step_with(lattice, params, state, external, obstacles)
         })
         .map_err(EngineError::from)
     }
@@ -226,9 +230,10 @@ impl Engine for CpuEngine {
         lattice: &Lattice,
         state: &mut State,
         blade_move: BladeMove<'_>,
+        sides: &mut SideLabels,
         algorithm: CutAlgorithm,
     ) -> Result<CutReport, EngineError> {
-        Ok(self.install(|| cut(lattice, state, blade_move, algorithm)))
+        Ok(self.install(|| cut(lattice, state, blade_move, sides, algorithm)))
     }
 
     fn sync(&mut self, _state: &mut State) -> Result<(), EngineError> {

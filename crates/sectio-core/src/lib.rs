@@ -10,6 +10,7 @@ pub mod blade;
 pub mod cut;
 pub mod engine;
 pub mod lattice;
+pub mod obstacle;
 pub mod params;
 pub mod pieces;
 pub mod ranges;

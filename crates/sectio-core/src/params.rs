@@ -161,13 +161,7 @@ impl Material {
     /// Damping of each kind is ζ times the critical damping 2·√(k·m) of one spring
     /// between two interior particles of mass `interior_mass`, so behaviour changes
     /// little with p.
-    pub fn from_elastic(
-        e: f32,
-        nu: f32,
-        zeta: f32,
-        spacing: f32,
-        interior_mass: f32,
-    ) -> Material {
+    pub fn from_elastic(e: f32, nu: f32, zeta: f32, spacing: f32, interior_mass: f32) -> Material {
         let spring = |k: f32| SpringParams {
             stiffness: k,
             damping: zeta * 2.0 * (k * interior_mass).sqrt(),
@@ -328,8 +322,8 @@ pub struct Solver {
     /// actions happen once per step.
     pub dt: f32,
     /// Whether `dt` follows the stability estimate (`dt = "auto"` in scenes): then it is
-    /// [`Params::auto_dt`], recomputed whenever the material, the mass or the spacing
-    /// changes ([`Params::follow_auto_dt`]).
+    /// [`Params::auto_dt`], recomputed whenever the material, the mass, the world or the
+    /// spacing changes ([`Params::follow_auto_dt`]).
     pub auto_dt: bool,
     /// Integrations per simulation step, each of dt/integrations, in [1, 1000]. Default 1.
     /// Scenes call them `substeps`; the code says *integration* so that "step" means only
@@ -383,29 +377,48 @@ pub struct StabilityEstimate {
 ///
 /// The estimate bounds the highest frequency from above (Gershgorin), so the true limit
 /// lies beyond it; 0.8 leaves room for what the estimate does not see (a grab pull's
-/// spring, a hard impact). Measured: every preset dropped, cut and pulled at this step
-/// stays stable (`tests/materials.rs`).
+/// spring). Measured: every preset dropped, cut and landed at this step stays stable
+/// (`tests/materials.rs`).
 pub const AUTO_DT_SAFETY: f32 = 0.8;
 
+/// The most a landing may close two neighbours in one integration under `dt = "auto"`,
+/// in spacings.
+///
+/// A soft material's stability estimate allows long steps (11 ms for `very-soft` at
+/// p = 0.025 m), in which a body that lands at a few m/s has its bottom layer stopped by
+/// the floor while the next layer moves on by more than half a spacing: the springs
+/// cannot act in time, and the step stops as unstable. So `auto` also keeps the
+/// relative motion of such a landing below a quarter spacing per integration.
+pub const AUTO_DT_LANDING_CLOSURE: f32 = 0.25;
+
+/// The slowest impact `dt = "auto"` provides for [m/s]: a hand dragging the body.
+pub const AUTO_DT_MIN_IMPACT_SPEED: f32 = 1.0;
+
 impl Params {
-    /// The step `dt = "auto"` gives: [`AUTO_DT_SAFETY`] of the stability estimate's
-    /// largest integration, times the integrations per step, within `solver.dt`'s range
-    /// (at most 0.1 s).
-    pub fn auto_dt(&self) -> f32 {
-        let h = AUTO_DT_SAFETY * self.stability().max_h;
-        let dt = h * self.solver.integrations as f32;
-        if dt.is_finite() {
-            dt.min(crate::ranges::SOLVER_DT.max as f32)
-        } else {
-            crate::ranges::SOLVER_DT.max as f32
-        }
+    /// The step `dt = "auto"` gives for a lattice of spacing `spacing`: the smaller of
+    /// [`AUTO_DT_SAFETY`] of the stability estimate's largest integration and the
+    /// integration in which a landing at the impact speed closes neighbours by
+    /// [`AUTO_DT_LANDING_CLOSURE`] spacings, times the integrations per step, within
+    /// `solver.dt`'s range (at most 0.1 s). The impact speed is that of a fall from the
+    /// room's ceiling to its floor, √(2·|g|·height), and at least
+    /// [`AUTO_DT_MIN_IMPACT_SPEED`].
+    pub fn auto_dt(&self, spacing: f32) -> f32 {
+        let by_stability = AUTO_DT_SAFETY * self.stability().max_h;
+        let height = (self.world.room.max - self.world.room.min).y;
+        let impact = (2.0 * self.world.gravity.length() * height)
+            .sqrt()
+            .max(AUTO_DT_MIN_IMPACT_SPEED);
+        let by_landing = AUTO_DT_LANDING_CLOSURE * spacing / impact;
+        let dt = by_stability.min(by_landing) * self.solver.integrations as f32;
+        let most = crate::ranges::SOLVER_DT.max as f32;
+        if dt.is_finite() { dt.min(most) } else { most }
     }
 
     /// With `solver.auto_dt`, set dt to [`Params::auto_dt`]; call after changing the
-    /// material, the mass or the integrations.
-    pub fn follow_auto_dt(&mut self) {
+    /// material, the mass, the world or the integrations.
+    pub fn follow_auto_dt(&mut self, spacing: f32) {
         if self.solver.auto_dt {
-            self.solver.dt = self.auto_dt();
+            self.solver.dt = self.auto_dt(spacing);
         }
     }
 

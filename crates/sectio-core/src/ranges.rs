@@ -241,6 +241,20 @@ pub const OUTPUT_FRAMES_EVERY: FieldRange = FieldRange::int("output.frames_every
 pub const BLADE_WIDTH: FieldRange = FieldRange::real("blades[i].width", 0.0, true, f64::INFINITY)
     .unit("m")
     .doc("default 2p; Δs (`step`) must lie in (0, width)");
+pub const BLADE_FRICTION: FieldRange = FieldRange::real("blades[i].friction", 0.0, false, 100.0)
+    .typical(0.0, 1.0)
+    .doc("Coulomb coefficient of the blade on the material it holds back; default 0.1");
+pub const BLADE_COMPLIANCE: FieldRange = FieldRange::real(
+    "blades[i].compliance",
+    0.0,
+    false,
+    f64::INFINITY,
+)
+.unit("m/N")
+.typical(0.0, 1e-3)
+.doc(
+    "of the blade's contact with the material; default 0 (rigid); `obstacle = false` turns it off",
+);
 pub const ACTION_AT: FieldRange = FieldRange::real("actions[i].at", 0.0, false, 1e9).unit("s");
 pub const ACTION_DISTANCE: FieldRange =
     FieldRange::real("actions[i].cut / retract", 0.0, true, 1e6).unit("m");
@@ -249,7 +263,7 @@ pub const ACTION_EVERY: FieldRange = FieldRange::int("actions[i].every", 1.0, 1e
     .doc("simulation steps per blade move of a stroke");
 
 /// Every range, in the order of the README's table.
-pub const ALL: [FieldRange; 24] = [
+pub const ALL: [FieldRange; 26] = [
     OBJECT_STEP,
     OBJECT_SIZE,
     OBJECT_MASS,
@@ -271,6 +285,8 @@ pub const ALL: [FieldRange; 24] = [
     OUTPUT_STEPS,
     OUTPUT_FRAMES_EVERY,
     BLADE_WIDTH,
+    BLADE_FRICTION,
+    BLADE_COMPLIANCE,
     ACTION_AT,
     ACTION_DISTANCE,
     ACTION_EVERY,

@@ -18,6 +18,7 @@ use crate::blade::{Blade, BladeError};
 use crate::cut::CutAlgorithm;
 use crate::engine::Backend;
 use crate::lattice::Lattice;
+use crate::obstacle::BladeContact;
 use crate::params::{
     DEFAULT_POISSON_RATIO, Integrator, Material, MaterialPreset, Params, Room, Solver,
     SpringParams, World,
@@ -175,6 +176,9 @@ struct RawBlade {
     d: Option<[f64; 3]>,
     width: Option<f64>,
     step: Option<f64>,
+    obstacle: Option<bool>,
+    friction: Option<f64>,
+    compliance: Option<f64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -530,9 +534,7 @@ impl Scene {
             .map_err(|m| {
                 ctx.err(
                     mass_field,
-                    format!(
-                        "gives the particles masses whose {m}; choose a value that does not"
-                    ),
+                    format!("gives the particles masses whose {m}; choose a value that does not"),
                 )
             })?;
         let particle_mass = particle_mass as f32;
@@ -586,7 +588,7 @@ impl Scene {
             world,
             solver,
         };
-        params.follow_auto_dt();
+        params.follow_auto_dt(lattice.spacing);
         let pinned = pins(&o.pin, ctx, &lattice)?;
         let mut blades = blades(&raw.blades, ctx, &lattice)?;
         implicit_preset_blades(&raw.actions, ctx, &lattice, &mut blades)?;
@@ -864,7 +866,10 @@ fn solver(s: &RawSolver, ctx: &Ctx<'_>) -> Result<Solver, SceneError> {
     };
     let (dt, auto_dt) = match &s.dt {
         None => (d.dt, false),
-        Some(RawDt::Seconds(v)) => (ctx.within("solver.dt", *v, &ranges::SOLVER_DT)? as f32, false),
+        Some(RawDt::Seconds(v)) => (
+            ctx.within("solver.dt", *v, &ranges::SOLVER_DT)? as f32,
+            false,
+        ),
         Some(RawDt::Word(w)) if w == "auto" => (d.dt, true),
         Some(RawDt::Word(w)) => {
             return Err(ctx.err(
@@ -1031,9 +1036,26 @@ fn blades(
             }
             ctx.err(&f(blade_error_field(&e)), e.to_string())
         })?;
+        let d = BladeContact::default();
+        let contact = BladeContact {
+            enabled: rb.obstacle.unwrap_or(d.enabled),
+            friction: ctx.within_or(
+                &f("friction"),
+                rb.friction,
+                d.friction,
+                &ranges::BLADE_FRICTION,
+            )?,
+            compliance: ctx.within_or(
+                &f("compliance"),
+                rb.compliance,
+                d.compliance,
+                &ranges::BLADE_COMPLIANCE,
+            )?,
+        };
         out.push(NamedBlade {
             name: rb.name.clone(),
             blade,
+            contact,
         });
     }
     Ok(out)
@@ -1060,10 +1082,7 @@ fn implicit_preset_blades(
         let p = lattice.spacing;
         let blade = Blade::new(a, b, d, 2.0 * p, 0.25 * p)
             .map_err(|e| ctx.err(&format!("actions[{k}].blade"), e.to_string()))?;
-        blades.push(NamedBlade {
-            name: ra.blade.clone(),
-            blade,
-        });
+        blades.push(NamedBlade::new(ra.blade.clone(), blade));
     }
     Ok(())
 }

@@ -30,9 +30,10 @@ use std::sync::Arc;
 use glam::Vec3;
 
 use crate::blade::{Blade, BladeError};
-use crate::cut::{BladeMove, CutAlgorithm, CutReport};
+use crate::cut::{BladeMove, CutAlgorithm, CutReport, SideLabels};
 use crate::engine::{CpuEngine, Engine, EngineError, install, thread_pool, threads_of};
 use crate::lattice::{Lattice, SpringCounts};
+use crate::obstacle::{BladeContact, Obstacle};
 use crate::params::Params;
 use crate::pieces::{Piece, PieceMetrics, PieceTracker, piece_metrics};
 use crate::state::State;
@@ -43,6 +44,49 @@ use crate::step::ExternalForce;
 pub struct NamedBlade {
     pub name: String,
     pub blade: Blade,
+    /// How it holds the material back while inside it ([`crate::obstacle`]).
+    pub contact: BladeContact,
+}
+
+impl NamedBlade {
+    /// A blade with the default contact.
+    pub fn new(name: impl Into<String>, blade: Blade) -> Self {
+        NamedBlade {
+            name: name.into(),
+            blade,
+            contact: BladeContact::default(),
+        }
+    }
+}
+
+/// The blades that hold the material back in the next step: those whose stroke has
+/// passed particles and whose body meets the box around the particles.
+fn obstacles<'a>(
+    blades: &[NamedBlade],
+    sides: &'a [SideLabels],
+    bounds: Option<(Vec3, Vec3)>,
+) -> Vec<Obstacle<'a>> {
+    let Some((lo, hi)) = bounds else {
+        return Vec::new();
+    };
+    blades
+        .iter()
+        .zip(sides)
+        .filter(|(b, s)| b.contact.enabled && s.belong_to(&b.blade) && s.labelled() > 0)
+        .filter(|(b, _)| {
+            let bl = &b.blade;
+            let corners = [bl.a(), bl.b(), bl.a_back(), bl.b_back()];
+            let (c_lo, c_hi) = corners
+                .iter()
+                .fold((corners[0], corners[0]), |(l, h), &c| (l.min(c), h.max(c)));
+            c_hi.cmpge(lo).all() && c_lo.cmple(hi).all()
+        })
+        .map(|(b, sides)| Obstacle {
+            blade: b.blade,
+            sides,
+            contact: b.contact,
+        })
+        .collect()
 }
 
 /// What a scripted action does.
@@ -202,6 +246,9 @@ pub struct Simulation {
     actions: Vec<Action>,
     next_action: usize,
     strokes: Vec<Stroke>,
+    /// Per blade, the side labels of its current stroke (`cut.rs`); a blade that starts
+    /// another stroke (new, repositioned) finds them cleared.
+    sides: Vec<SideLabels>,
     engine: Box<dyn Engine>,
     pieces: PieceTracker,
     pool: Option<Arc<rayon::ThreadPool>>,
@@ -233,6 +280,7 @@ impl Simulation {
             actions,
             next_action: 0,
             strokes: Vec::new(),
+            sides: Vec::new(),
             engine: Box::new(CpuEngine::new(pool.clone())),
             pieces,
             pool,
@@ -308,14 +356,23 @@ impl Simulation {
     /// After replacing or editing the state by hand (call [`Simulation::sync`] first
     /// when only some of it changes): tell the engine and recount the pieces.
     pub fn state_changed(&mut self) -> Result<(), EngineError> {
+        // Sides seen on the old state say nothing about the new one.
+        self.sides.clear();
         self.relabel_pieces();
         self.engine.upload(&self.state)
     }
 
     /// One simulation step (see the module docs for the order).
     pub fn step(&mut self) -> Result<(), EngineError> {
-        self.engine
-            .step(&self.lattice, &self.params, &mut self.state, &self.external)?;
+        let bounds = self.engine.particle_bounds(&self.state);
+        let obstacles = obstacles(&self.blades, &self.sides, bounds);
+        self.engine.step(
+            &self.lattice,
+            &self.params,
+            &mut self.state,
+            &self.external,
+            &obstacles,
+        )?;
         while self.next_action < self.actions.len()
             && self.actions[self.next_action].at <= self.state.time + 1e-9
         {
@@ -452,12 +509,23 @@ impl Simulation {
 
     /// One blade move of at most Δs: cuts if `distance > 0`.
     fn blade_move_once(&mut self, blade: usize, distance: f32) -> Result<CutReport, EngineError> {
+        if self.sides.len() < self.blades.len() {
+            self.sides
+                .resize_with(self.blades.len(), SideLabels::default);
+        }
         let b = &mut self.blades[blade].blade;
         let (from, to) = b.advance(distance);
         let mv = BladeMove { blade: b, from, to };
         let report = if crate::cut::moves_cut(from, to) {
-            self.engine
-                .cut(&self.lattice, &mut self.state, mv, self.cut_algorithm)?
+            let sides = &mut self.sides[blade];
+            sides.follow(mv.blade, self.state.len());
+            self.engine.cut(
+                &self.lattice,
+                &mut self.state,
+                mv,
+                sides,
+                self.cut_algorithm,
+            )?
         } else {
             CutReport::default()
         };
@@ -488,6 +556,13 @@ impl Simulation {
             total.broken.extend(r.broken);
         }
         Ok(total)
+    }
+
+    /// The side labels of a blade's current stroke (None before it has cut, or once it
+    /// started another stroke).
+    pub fn side_labels(&self, blade: usize) -> Option<&SideLabels> {
+        let b = self.blades.get(blade)?;
+        self.sides.get(blade).filter(|s| s.belong_to(&b.blade))
     }
 
     /// Place a blade anywhere (never cuts).

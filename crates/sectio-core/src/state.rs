@@ -66,7 +66,7 @@ impl SpringShares {
     /// The shares of the springs of even bit `b` of every particle, in particle order.
     #[inline]
     pub fn of_bit(&self, b: usize) -> &[u8] {
-        debug_assert!(b % 2 == 0, "shares are stored per even bit");
+        debug_assert!(b.is_multiple_of(2), "shares are stored per even bit");
         let e = b / 2;
         &self.units[e * self.n..(e + 1) * self.n]
     }

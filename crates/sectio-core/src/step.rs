@@ -15,7 +15,8 @@
 //! 3. [`Stage::Constraints`]: position-level constraints and particle contacts, as
 //!    [`PositionStage`]s in [`Slot::Constraints`] (none are built in yet).
 //! 4. [`Stage::Collisions`] (`collide_walls`, then the [`PositionStage`]s in
-//!    [`Slot::Collisions`], the place for tools such as a blade obstacle): a particle past
+//!    [`Slot::Collisions`], then the blades inside the body as obstacles,
+//!    [`crate::obstacle`]): a particle past
 //!    a wall is put back on it; its normal velocity is reflected with the restitution and
 //!    its tangential velocity reduced by Coulomb friction μ·(1 + e)·|v_n| (the impulse of
 //!    the bounce), never reversed. No particle ever ends a step outside the room.
@@ -62,6 +63,7 @@ use rayon::prelude::*;
 
 use crate::cut::reach_bound;
 use crate::lattice::{BITS, Lattice, OFFSETS, SpringKind, kind_of_bit};
+use crate::obstacle::{Obstacle, apply_obstacles};
 use crate::params::{Integrator, Params, Room};
 use crate::state::{RowBounds, SpringShares, State, Vec3s, flags};
 
@@ -525,6 +527,19 @@ impl Stepper {
         state: &mut State,
         external: &[ExternalForce],
     ) -> Result<(), BlowUp> {
+        self.step_with(lattice, params, state, external, &[])
+    }
+
+    /// [`Stepper::step`] with blades holding the material back ([`crate::obstacle`]), as
+    /// tools after the walls.
+    pub fn step_with(
+        &mut self,
+        lattice: &Lattice,
+        params: &Params,
+        state: &mut State,
+        external: &[ExternalForce],
+        obstacles: &[Obstacle<'_>],
+    ) -> Result<(), BlowUp> {
         let n = lattice.len();
         if self.next_pos.len() != n {
             self.next_pos = Vec3s::zeros(n);
@@ -535,10 +550,12 @@ impl Stepper {
         let specials = specials(state, external);
         let mut last = Extremes::default();
         for _ in 0..params.solver.integrations {
-            if self.is_fused() {
+            if self.is_fused() && obstacles.is_empty() {
                 self.integrate_once::<true>(lattice, &table, &motion, state, &specials);
             } else {
-                self.integrate_in_stages(lattice, params, &table, &motion, state, &specials);
+                self.integrate_in_stages(
+                    lattice, params, &table, &motion, state, &specials, obstacles,
+                );
             }
             last = self.extremes();
             if let Some(what) = self.instability(&last, lattice.spacing, motion.h) {
@@ -563,7 +580,8 @@ impl Stepper {
     }
 
     /// The unfused order: stages 1-2 over every row, then the constraint stages, the walls,
-    /// the collision stages, and the row statistics.
+    /// the collision stages, the blades as obstacles, and the row statistics.
+    #[allow(clippy::too_many_arguments)]
     fn integrate_in_stages(
         &mut self,
         lattice: &Lattice,
@@ -572,6 +590,7 @@ impl Stepper {
         motion: &Motion,
         state: &State,
         specials: &[Special],
+        obstacles: &[Obstacle<'_>],
     ) {
         self.integrate_once::<false>(lattice, table, motion, state, specials);
         let springs: Vec<SpringExtremes> = self.stats.iter().map(|s| s.springs).collect();
@@ -593,6 +612,13 @@ impl Stepper {
             |impulse, mut out| collide_walls(motion, &mut out, impulse),
         );
         run(&self.collisions, &mut self.next_pos, &mut self.next_vel);
+        apply_obstacles(
+            obstacles,
+            state,
+            motion.h,
+            &mut self.next_pos,
+            &mut self.next_vel,
+        );
         let pos = &state.pos;
         let stats: Vec<RowStats> = chunks_of(&mut self.next_pos, &mut self.next_vel, nz)
             .enumerate()
@@ -897,7 +923,16 @@ fn finish_row<const FUSED: bool>(
         (&pos.z, &vel.z, &fz[forces], &mut *out.z, &mut *out.vz),
     ];
     for (axis, (x, v, f, x1, v1)) in axes.into_iter().enumerate() {
-        integrate_axis(motion, axis, &x[r.clone()], &v[r.clone()], f, inv_mass, x1, v1);
+        integrate_axis(
+            motion,
+            axis,
+            &x[r.clone()],
+            &v[r.clone()],
+            f,
+            inv_mass,
+            x1,
+            v1,
+        );
     }
     for p in specials.iter().filter(|p| p.pinned) {
         let (k, i) = (p.particle - base, p.particle);

@@ -1,12 +1,13 @@
-//! The cut: brute force and bounding volume agree bit for bit on deformed lattices; the
-//! swept cut does not depend on Δs; retracting never cuts; a stroke through a resting box
-//! cuts exactly the springs crossing its rectangle; the two bits of a spring always agree.
+//! The cut: the three searches agree bit for bit on deformed lattices; the cut does not
+//! depend on Δs; retracting never cuts; a stroke through a resting box cuts exactly the
+//! springs between particles it passed on opposite sides; the two bits of a spring
+//! always agree; a particle's side, once the blade passed it, does not change with motion.
 
 use glam::{DVec3, Vec3};
 use proptest::prelude::*;
 use sectio_core::bench::SplitMix64;
 use sectio_core::blade::Blade;
-use sectio_core::cut::{BladeMove, CutAlgorithm, advance_and_cut, cut};
+use sectio_core::cut::{BladeMove, CutAlgorithm, SideLabels, advance_and_cut, cut};
 use sectio_core::lattice::BITS;
 use sectio_core::{Lattice, State};
 
@@ -58,7 +59,7 @@ proptest! {
     #![proptest_config(ProptestConfig::with_cases(300))]
 
     #[test]
-    fn brute_and_bounding_volume_break_the_same_springs(
+    fn the_three_searches_break_the_same_springs(
         seed in any::<u64>(),
         amount in 0.0f32..0.45,
         stretch in 0.8f32..1.6,
@@ -72,16 +73,23 @@ proptest! {
             return Ok(()); // degenerate blades are tested elsewhere
         };
         let (lattice, s0) = deformed(seed, amount, stretch);
-        let (mut brute, mut bounded) = (s0.clone(), s0);
+        let mut states = [s0.clone(), s0.clone(), s0];
+        let mut sides: [SideLabels; 3] = Default::default();
         for _ in 0..steps {
             let (from, to) = blade.advance(blade.ds());
             let step = BladeMove { blade: &blade, from, to };
-            let rb = cut(&lattice, &mut brute, step, CutAlgorithm::Brute);
-            let rv = cut(&lattice, &mut bounded, step, CutAlgorithm::BoundingVolume);
-            prop_assert_eq!(rb.springs_cut, rv.springs_cut);
-            prop_assert_eq!(&brute.alive, &bounded.alive);
+            let reports: Vec<_> = CutAlgorithm::ALL
+                .iter()
+                .zip(states.iter_mut().zip(sides.iter_mut()))
+                .map(|(&alg, (s, l))| cut(&lattice, s, step, l, alg))
+                .collect();
+            for k in 1..3 {
+                prop_assert_eq!(&reports[0].broken, &reports[k].broken);
+                prop_assert_eq!(&states[0].alive, &states[k].alive);
+                prop_assert_eq!(sides[0].sides(), sides[k].sides());
+            }
         }
-        bits_agree(&lattice, &bounded);
+        bits_agree(&lattice, &states[2]);
     }
 
     #[test]
@@ -99,16 +107,18 @@ proptest! {
         let ds = total / n_steps as f32;
         let mut many = State::at_rest(&lattice, 1.0);
         let mut blade = template;
+        let mut sides = SideLabels::default();
         while blade.travel() < total {
             let d = ds.min(total - blade.travel());
-            advance_and_cut(&lattice, &mut many, &mut blade, d, CutAlgorithm::Swept);
+            advance_and_cut(&lattice, &mut many, &mut blade, &mut sides, d, CutAlgorithm::Swept);
         }
         // One step over the same travel.
         let travelled = blade.travel();
         let mut one = State::at_rest(&lattice, 1.0);
         let mut blade = template;
         blade.set_travel(travelled);
-        cut(&lattice, &mut one, BladeMove { blade: &blade, from: 0.0, to: travelled }, CutAlgorithm::Swept);
+        let mut sides = SideLabels::default();
+        cut(&lattice, &mut one, BladeMove { blade: &blade, from: 0.0, to: travelled }, &mut sides, CutAlgorithm::Swept);
         prop_assert_eq!(&many.alive, &one.alive);
         bits_agree(&lattice, &one);
     }
@@ -127,17 +137,19 @@ fn retracting_never_cuts() {
             0.1,
         )
         .expect("valid");
+        let mut sides = SideLabels::default();
         for _ in 0..10 {
             let back = -blade.ds();
-            let r = advance_and_cut(&lattice, &mut s, &mut blade, back, alg);
+            let r = advance_and_cut(&lattice, &mut s, &mut blade, &mut sides, back, alg);
             assert_eq!(r.springs_cut, 0, "{alg:?}");
         }
         assert_eq!(before, s.alive, "{alg:?}");
     }
 }
 
-/// An independent computation in f64: the springs whose segment crosses the plane of the
-/// stroke at a point inside the rectangle it covers (edge length × travel).
+/// An independent computation in f64 from the definition: the springs whose two ends
+/// both lie in the rectangle the stroke covers (edge length × travel, seen along the
+/// plane's normal) on opposite sides of the plane.
 fn crossing_the_rectangle(
     lattice: &Lattice,
     s: &State,
@@ -163,9 +175,11 @@ fn crossing_the_rectangle(
             if si.signum() == sj.signum() {
                 continue;
             }
-            let x = pi + (pj - pi) * (si / (si - sj));
-            let (along, down) = ((x - a).dot(u), -(x - a).dot(d));
-            if (0.0..=len).contains(&along) && (0.0..travel).contains(&down) {
+            let inside = |x: DVec3| {
+                let (along, down) = ((x - a).dot(u), -(x - a).dot(d));
+                (0.0..=len).contains(&along) && (0.0..=travel).contains(&down)
+            };
+            if inside(pi) && inside(pj) {
                 out.push((i, bit));
             }
         }
@@ -186,15 +200,13 @@ fn a_stroke_through_a_resting_box_cuts_exactly_the_springs_crossing_it() {
     ] {
         let mut s = State::at_rest(&lattice, 1.0);
         let mut blade = Blade::new(a, b, dp, 0.06, 0.02).expect("valid");
+        let mut sides = SideLabels::default();
         let travel = 0.2f32;
         while blade.travel() < travel {
             let d = blade.ds().min(travel - blade.travel());
-            advance_and_cut(&lattice, &mut s, &mut blade, d, alg);
+            advance_and_cut(&lattice, &mut s, &mut blade, &mut sides, d, alg);
         }
         bits_agree(&lattice, &s);
-        if alg != CutAlgorithm::Swept {
-            continue; // the paper's tests are approximations of this, checked against brute
-        }
         let expected = crossing_the_rectangle(
             &lattice,
             &State::at_rest(&lattice, 1.0),
@@ -232,8 +244,56 @@ fn a_blade_that_misses_cuts_nothing() {
     )
     .expect("valid");
     for alg in CutAlgorithm::ALL {
-        let r = advance_and_cut(&lattice, &mut s, &mut blade, 0.1, alg);
+        let mut sides = SideLabels::default();
+        let r = advance_and_cut(&lattice, &mut s, &mut blade, &mut sides, 0.1, alg);
         assert_eq!(r.springs_cut, 0);
     }
     assert_eq!(before, s.alive);
+}
+
+/// A layer of particles lying exactly on the blade's plane, jittered across it by a
+/// rounding's worth between blade moves, as a body at rest is: each keeps the side it had
+/// when the blade passed it, so the stroke leaves two pieces and no stray particle (the
+/// decision by current positions left single particles here).
+#[test]
+fn motion_after_the_blade_passed_does_not_flip_a_side() {
+    let lattice = Lattice::new([9, 5, 5], 0.025, Vec3::new(-0.1, 0.0, -0.05));
+    for alg in CutAlgorithm::ALL {
+        let mut s = State::at_rest(&lattice, 1.0);
+        let mut rng = SplitMix64(5);
+        // Edge along x in the plane z = 0, a lattice plane, cutting down from above.
+        let mut blade = Blade::new(
+            Vec3::new(-0.2, 0.15, 0.0),
+            Vec3::new(0.2, 0.15, 0.0),
+            Vec3::new(0.0, 0.5, 0.0),
+            0.05,
+            0.01,
+        )
+        .expect("valid");
+        let mut sides = SideLabels::default();
+        while blade.travel() < 0.3 {
+            for i in 0..lattice.len() {
+                let r = lattice.rest_position(i);
+                let jitter = Vec3::new(0.0, 0.0, rng.uniform(-1e-6, 1e-6));
+                s.pos.set(i, r + jitter);
+            }
+            s.refresh_bounds(&lattice);
+            advance_and_cut(&lattice, &mut s, &mut blade, &mut sides, 0.01, alg);
+        }
+        bits_agree(&lattice, &s);
+        let roots = sectio_core::pieces::component_roots(&lattice, &s.alive);
+        let mut sizes = std::collections::HashMap::new();
+        for r in roots {
+            *sizes.entry(r).or_insert(0usize) += 1;
+        }
+        let mut sizes: Vec<usize> = sizes.into_values().collect();
+        sizes.sort_unstable();
+        // Two pieces: the 2 × 45 particles off the plane and each on-plane particle with
+        // the side it had when the blade passed it.
+        assert_eq!(sizes.len(), 2, "{alg:?}: pieces {sizes:?}");
+        assert!(
+            sizes[0] >= 90 && sizes.iter().sum::<usize>() == 225,
+            "{alg:?}: {sizes:?}"
+        );
+    }
 }

@@ -1,8 +1,9 @@
 //! Switching engines never loses the simulation: an engine that refuses the state leaves
 //! the old one running with everything as it was.
 
-use sectio_core::cut::{BladeMove, CutAlgorithm, CutReport};
+use sectio_core::cut::{BladeMove, CutAlgorithm, CutReport, SideLabels};
 use sectio_core::engine::{Backend, CpuEngine, Engine, EngineError, thread_pool};
+use sectio_core::obstacle::Obstacle;
 use sectio_core::scene::Scene;
 use sectio_core::step::ExternalForce;
 use sectio_core::{Lattice, Params, State};
@@ -23,6 +24,7 @@ impl Engine for Refuses {
         _: &Params,
         _: &mut State,
         _: &[ExternalForce],
+        _: &[Obstacle<'_>],
     ) -> Result<(), EngineError> {
         Err(EngineError::Device("full".into()))
     }
@@ -31,6 +33,7 @@ impl Engine for Refuses {
         _: &Lattice,
         _: &mut State,
         _: BladeMove<'_>,
+        _: &mut SideLabels,
         _: CutAlgorithm,
     ) -> Result<CutReport, EngineError> {
         Err(EngineError::Device("full".into()))

@@ -250,9 +250,7 @@ fn check(text: &str) -> Result<(), TestCaseError> {
     }
     let s = &sim.state;
     prop_assert!(s.is_finite(), "a non-finite state ({error:?})\n{text}");
-    prop_assert!(
-        s.max_speed().is_finite() && s.kinetic_energy().is_finite()
-    );
+    prop_assert!(s.max_speed().is_finite() && s.kinetic_energy().is_finite());
     for m in sim.piece_metrics() {
         prop_assert!(
             m.centroid_shift.is_finite() && m.shape_error.is_finite(),

@@ -26,13 +26,13 @@
 //! `sync` reads the positions back once per change: a second call before the next step
 //! (a frame and a summary at the same step) returns what the first found.
 //!
-//! A blade move is one more submission: the prefilter appends candidates, a one-thread
-//! kernel writes the indirect dispatch, the cut kernel tests the candidates' springs (or
-//! every particle's, for brute force) and appends the broken ones; then the count and the
-//! list come back (one read-back, or two when more than [`FIRST_READ`] springs broke),
-//! are sorted the way the CPU lists them, and are cleared in the CPU's mirror of the
-//! masks, from which the pieces follow. If more springs break than the list holds, the
-//! whole mask buffer comes back and is compared with the mirror instead.
+//! A blade move is one more submission: a kernel appends the particles the move passes,
+//! with their sides; they come back (one read-back, or two when more than [`FIRST_READ`]
+//! did), sorted the way the CPU finds them, and the CPU's own decision
+//! (`cut::label_and_break`) labels them and breaks the springs in the CPU's mirror of the
+//! masks, from which the pieces follow. The new masks of the particles that lost springs
+//! go back to the device in one small write and one dispatch. So both engines break the
+//! same springs by construction; the device does the O(N) search.
 //!
 //! # Decision: pieces on the CPU
 //!
@@ -42,17 +42,20 @@
 
 use std::sync::{Arc, Mutex};
 
-use sectio_core::cut::{BladeMove, CutAlgorithm, CutReport, moves_cut, reach_bound};
+use sectio_core::cut::{
+    BladeMove, CutAlgorithm, CutReport, Passed, SideLabels, label_and_break, moves_cut, reach_bound,
+};
 use sectio_core::engine::{Backend, Engine, EngineError};
-use sectio_core::lattice::{Lattice, break_spring};
+use sectio_core::lattice::Lattice;
+use sectio_core::obstacle::Obstacle;
 use sectio_core::params::Params;
 use sectio_core::state::{State, flags};
 use sectio_core::step::{BlowUp, ExternalForce, Instability};
 
 use crate::GpuError;
 use crate::uniforms::{
-    CutParams, FLAG_PINNED, MAX_GROUPS, StepParams, UNSTABLE_NON_FINITE, UNSTABLE_RUNAWAY,
-    UNSTABLE_TOO_FAST, WORKGROUP,
+    CutParams, FLAG_PINNED, MAX_GROUPS, ObstacleParams, StepParams, UNSTABLE_NON_FINITE,
+    UNSTABLE_RUNAWAY, UNSTABLE_TOO_FAST, WORKGROUP,
 };
 
 /// Steps recorded before a submission.
@@ -111,26 +114,27 @@ struct Buffers {
     candidates: wgpu::Buffer,
     broken: wgpu::Buffer,
     broken_capacity: u32,
-    indirect: wgpu::Buffer,
     /// Indexed by the front pair.
     step_groups: Vec<wgpu::BindGroup>,
     cut_groups: Vec<wgpu::BindGroup>,
-    indirect_group: Option<wgpu::BindGroup>,
 }
 
 struct Pipelines {
     step_layout: wgpu::BindGroupLayout,
     cut_layout: wgpu::BindGroupLayout,
-    indirect_layout: wgpu::BindGroupLayout,
     /// Stages 1, 2 and 4 fused (step.wgsl).
     integrate: wgpu::ComputePipeline,
     /// Stages 1 and 2, then stage 4, then the statistics: the split order.
     integrate_free: wgpu::ComputePipeline,
     collide: wgpu::ComputePipeline,
     measure: wgpu::ComputePipeline,
-    prefilter: wgpu::ComputePipeline,
-    prepare: wgpu::ComputePipeline,
-    cut: wgpu::ComputePipeline,
+    /// The particles a blade move passes, with their sides (cut.wgsl).
+    passed: wgpu::ComputePipeline,
+    /// The host's new masks after a cut.
+    set_masks: wgpu::ComputePipeline,
+    obstacle_layout: wgpu::BindGroupLayout,
+    /// A blade holding the material back (obstacle.wgsl).
+    hold_back: wgpu::ComputePipeline,
 }
 
 /// The GPU backend of [`Engine`]; see the module docs.
@@ -167,11 +171,24 @@ pub struct GpuEngine {
     synced: Option<Result<(), EngineError>>,
     /// Staging buffer of the blade move's read-back.
     cut_staging: Option<wgpu::Buffer>,
+    /// Device copies of the obstacles' side labels, one per obstacle of the last step.
+    obstacles: Vec<ObstacleSlot>,
     errors: Arc<Mutex<Vec<String>>>,
 }
 
 /// Storage buffers of the step's bind group (bindings 1 to 10).
 const STEP_STORAGE_BUFFERS: u32 = 10;
+
+/// One obstacle's device buffers: its parameters, its side labels (2 bits a particle) and
+/// the bind groups for both orientations of the position and velocity pairs.
+struct ObstacleSlot {
+    params: wgpu::Buffer,
+    labels: wgpu::Buffer,
+    groups: [wgpu::BindGroup; 2],
+    last: Option<ObstacleParams>,
+    /// The stroke and label count the device copy holds.
+    uploaded: (u64, usize),
+}
 
 fn storage(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
     wgpu::BindGroupLayoutEntry {
@@ -239,16 +256,25 @@ impl Pipelines {
                 storage(5, false),
             ],
         });
-        let indirect_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("indirect"),
-            entries: &[storage(0, false)],
-        });
         let module = |name: &str, src: &str| {
             device.create_shader_module(wgpu::ShaderModuleDescriptor {
                 label: Some(name),
                 source: wgpu::ShaderSource::Wgsl(src.into()),
             })
         };
+        let obstacle_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("obstacle"),
+            entries: &[
+                uniform(0),
+                storage(1, false),
+                storage(2, false),
+                storage(3, true),
+                storage(4, true),
+                storage(5, true),
+                storage(6, true),
+            ],
+        });
+        let obstacle_module = module("obstacle.wgsl", &crate::shader_source("obstacle.wgsl"));
         let step_module = module("step.wgsl", &crate::shader_source("step.wgsl"));
         let cut_module = module("cut.wgsl", &crate::shader_source("cut.wgsl"));
         let pipeline =
@@ -272,16 +298,12 @@ impl Pipelines {
             integrate_free: pipeline(&[Some(&step_layout)], &step_module, "integrate_free"),
             collide: pipeline(&[Some(&step_layout)], &step_module, "collide"),
             measure: pipeline(&[Some(&step_layout)], &step_module, "measure"),
-            prefilter: pipeline(&[Some(&cut_layout)], &cut_module, "prefilter"),
-            prepare: pipeline(
-                &[Some(&cut_layout), Some(&indirect_layout)],
-                &cut_module,
-                "prepare",
-            ),
-            cut: pipeline(&[Some(&cut_layout)], &cut_module, "cut_springs"),
+            passed: pipeline(&[Some(&cut_layout)], &cut_module, "passed"),
+            set_masks: pipeline(&[Some(&cut_layout)], &cut_module, "set_masks"),
+            hold_back: pipeline(&[Some(&obstacle_layout)], &obstacle_module, "hold_back"),
+            obstacle_layout,
             step_layout,
             cut_layout,
-            indirect_layout,
         }
     }
 }
@@ -359,6 +381,7 @@ impl GpuEngine {
             inside_estimate: false,
             synced: None,
             cut_staging: None,
+            obstacles: Vec::new(),
             errors,
         };
         engine.check_errors()?;
@@ -463,7 +486,6 @@ impl GpuEngine {
         // Room for every spring of a plane through the whole lattice, at least.
         let broken_capacity = (n as u32).clamp(FIRST_READ, 1 << 24);
         let broken = self.storage_buffer("broken", 8 + 8 * u64::from(broken_capacity), none);
-        let indirect = self.storage_buffer("indirect", 16, wgpu::BufferUsages::INDIRECT);
         let mut b = Buffers {
             n,
             pos,
@@ -479,10 +501,8 @@ impl GpuEngine {
             candidates,
             broken,
             broken_capacity,
-            indirect,
             step_groups: Vec::new(),
             cut_groups: Vec::new(),
-            indirect_group: None,
         };
         self.bind(&mut b);
         b
@@ -527,11 +547,6 @@ impl GpuEngine {
         let cut_groups = vec![cut_group(0), cut_group(1)];
         b.step_groups = step_groups;
         b.cut_groups = cut_groups;
-        b.indirect_group = Some(self.device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("indirect"),
-            layout: &self.pipelines.indirect_layout,
-            entries: &[entry(0, &b.indirect)],
-        }));
     }
 
     fn encoder(&mut self) -> &mut wgpu::CommandEncoder {
@@ -697,6 +712,80 @@ impl GpuEngine {
     }
 
     /// Read the blow-up flag; an error if it is set.
+    /// Make obstacle slot `k` hold `o`: buffers for this lattice, the labels as the cut
+    /// left them, the blade where it is now. A changed parameter or label set waits for
+    /// the steps already recorded (a queue write takes effect at the next submission).
+    fn prepare_obstacle(
+        &mut self,
+        k: usize,
+        o: &Obstacle<'_>,
+        stride: u32,
+        h: f32,
+    ) -> Result<(), EngineError> {
+        let n = self.buffers()?.n;
+        if self.obstacles.len() <= k {
+            let slot = self.obstacle_slot(n)?;
+            self.obstacles.push(slot);
+        }
+        let uniform = ObstacleParams::new(o, n, stride, h);
+        let labels = (o.sides.stroke(), o.sides.labelled());
+        let slot = &self.obstacles[k];
+        let (stale_params, stale_labels) = (slot.last != Some(uniform), slot.uploaded != labels);
+        if stale_params || stale_labels {
+            self.flush()?;
+            let slot = &mut self.obstacles[k];
+            if stale_params {
+                self.queue
+                    .write_buffer(&slot.params, 0, bytemuck::bytes_of(&uniform));
+                slot.last = Some(uniform);
+            }
+            if stale_labels {
+                self.queue
+                    .write_buffer(&slot.labels, 0, bytes(&o.sides.packed_words()));
+                slot.uploaded = labels;
+            }
+        }
+        Ok(())
+    }
+
+    fn obstacle_slot(&self, n: usize) -> Result<ObstacleSlot, EngineError> {
+        let b = self.buffers()?;
+        let params = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("obstacle params"),
+            size: std::mem::size_of::<ObstacleParams>() as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let labels = self.storage_buffer(
+            "obstacle labels",
+            4 * n.div_ceil(16) as u64,
+            wgpu::BufferUsages::empty(),
+        );
+        let group = |f: usize| {
+            self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("obstacle"),
+                layout: &self.pipelines.obstacle_layout,
+                entries: &[
+                    entry(0, &params),
+                    entry(1, &b.pos[1 - f]),
+                    entry(2, &b.vel[1 - f]),
+                    entry(3, &b.inv_mass),
+                    entry(4, &b.flags),
+                    entry(5, &labels),
+                    entry(6, &b.pos[f]),
+                ],
+            })
+        };
+        let groups = [group(0), group(1)];
+        Ok(ObstacleSlot {
+            params,
+            labels,
+            groups,
+            last: None,
+            uploaded: (0, usize::MAX),
+        })
+    }
+
     fn check_blow_up(&mut self, state: &mut State) -> Result<(), EngineError> {
         let stats = self.buffers()?.stats.clone();
         let out = self.read_back(&[(&stats, 0, 16)])?;
@@ -772,26 +861,6 @@ impl GpuEngine {
 
     /// Broken springs as (lower particle, bit), from the whole mask buffer: what the
     /// device cleared that the mirror still has.
-    fn broken_from_masks(
-        &mut self,
-        lattice: &Lattice,
-        state: &State,
-    ) -> Result<Vec<(u32, u32)>, EngineError> {
-        let masks = self.read_masks()?;
-        let mut out = Vec::new();
-        for (i, (&mirror, &device)) in state.alive.iter().zip(&masks).enumerate() {
-            let mut gone = mirror & !device;
-            while gone != 0 {
-                let b = gone.trailing_zeros();
-                gone &= gone - 1;
-                if lattice.index_offset(b as usize) > 0 {
-                    out.push((i as u32, b));
-                }
-            }
-        }
-        Ok(out)
-    }
-
     fn read_masks(&mut self) -> Result<Vec<u32>, EngineError> {
         let b = self.buffers()?;
         let (alive, n) = (b.alive.clone(), b.n);
@@ -847,6 +916,7 @@ impl Engine for GpuEngine {
         params: &Params,
         state: &mut State,
         external: &[ExternalForce],
+        obstacles: &[Obstacle<'_>],
     ) -> Result<(), EngineError> {
         let n = self.buffers()?.n;
         if n != lattice.len() {
@@ -868,6 +938,14 @@ impl Engine for GpuEngine {
             self.last_step_params = Some(uniform);
         }
         let integrations = params.solver.integrations;
+        let held: Vec<&Obstacle<'_>> = obstacles.iter().filter(|o| o.contact.enabled).collect();
+        for (k, o) in held.iter().enumerate() {
+            self.prepare_obstacle(k, o, groups * WORKGROUP, params.solver.h())?;
+        }
+        let obstacle_groups: Vec<[wgpu::BindGroup; 2]> = self.obstacles[..held.len()]
+            .iter()
+            .map(|o| o.groups.clone())
+            .collect();
         let mut front = self.front;
         {
             let b = self
@@ -883,7 +961,8 @@ impl Engine for GpuEngine {
                 p.collide.clone(),
                 p.measure.clone(),
             );
-            let split = self.split;
+            let split = self.split || !obstacle_groups.is_empty();
+            let hold_back = p.hold_back.clone();
             let enc = self.encoder();
             enc.clear_buffer(&stats, 0, Some(8));
             let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
@@ -902,7 +981,13 @@ impl Engine for GpuEngine {
                     // Stage 3 (constraints, contacts) records its dispatches here.
                     pass.set_pipeline(&collide);
                     pass.dispatch_workgroups(groups, 1, 1);
-                    // Tools record theirs here, before the statistics.
+                    // Tools record theirs here, before the statistics: the blades.
+                    for groups_of in &obstacle_groups {
+                        pass.set_bind_group(0, &groups_of[front], &[]);
+                        pass.set_pipeline(&hold_back);
+                        pass.dispatch_workgroups(groups, 1, 1);
+                    }
+                    pass.set_bind_group(0, &step_groups[front], &[]);
                     pass.set_pipeline(&measure);
                     pass.dispatch_workgroups(groups, 1, 1);
                 } else {
@@ -931,14 +1016,14 @@ impl Engine for GpuEngine {
         lattice: &Lattice,
         state: &mut State,
         blade_move: BladeMove<'_>,
+        sides: &mut SideLabels,
         algorithm: CutAlgorithm,
     ) -> Result<CutReport, EngineError> {
         if !moves_cut(blade_move.from, blade_move.to) {
             return Ok(CutReport::default());
         }
         let b = self.buffers()?;
-        let n = b.n;
-        let groups = groups_for(n);
+        let groups = groups_for(b.n);
         let capacity = b.broken_capacity;
         let uniform = CutParams::new(
             lattice,
@@ -947,65 +1032,38 @@ impl Engine for GpuEngine {
             groups * WORKGROUP,
             capacity,
         );
-        let (candidates, broken, indirect) =
-            (b.candidates.clone(), b.broken.clone(), b.indirect.clone());
+        let (candidates, broken, stats) = (b.candidates.clone(), b.broken.clone(), b.stats.clone());
         let group = b.cut_groups[self.front].clone();
-        let indirect_group = b.indirect_group.clone();
         self.queue
             .write_buffer(&self.cut_params, 0, bytemuck::bytes_of(&uniform));
-        let p = &self.pipelines;
-        let (prefilter, prepare, cut) = (p.prefilter.clone(), p.prepare.clone(), p.cut.clone());
+        let passed_pipeline = self.pipelines.passed.clone();
         {
             let enc = self.encoder();
             enc.clear_buffer(&candidates, 0, Some(4));
-            enc.clear_buffer(&broken, 0, Some(8));
-            let desc = wgpu::ComputePassDescriptor {
-                label: Some("cut"),
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("cut: passed"),
                 timestamp_writes: None,
-            };
-            if algorithm == CutAlgorithm::Brute {
-                let mut pass = enc.begin_compute_pass(&desc);
-                pass.set_bind_group(0, &group, &[]);
-                pass.set_pipeline(&cut);
-                pass.dispatch_workgroups(groups, 1, 1);
-            } else {
-                {
-                    let mut pass = enc.begin_compute_pass(&desc);
-                    pass.set_bind_group(0, &group, &[]);
-                    pass.set_bind_group(1, indirect_group.as_ref(), &[]);
-                    pass.set_pipeline(&prefilter);
-                    pass.dispatch_workgroups(groups, 1, 1);
-                    pass.set_pipeline(&prepare);
-                    pass.dispatch_workgroups(1, 1, 1);
-                }
-                // A pass of its own, so that the indirect buffer is not bound for writing.
-                let mut pass = enc.begin_compute_pass(&desc);
-                pass.set_bind_group(0, &group, &[]);
-                pass.set_pipeline(&cut);
-                pass.dispatch_workgroups_indirect(&indirect, 0);
-            }
+            });
+            pass.set_bind_group(0, &group, &[]);
+            pass.set_pipeline(&passed_pipeline);
+            pass.dispatch_workgroups(groups, 1, 1);
         }
-        let first = 8 + 8 * u64::from(FIRST_READ.min(capacity));
+        // At most every particle can be passed: the first read never needs more.
+        let first_count = FIRST_READ.min(self.buffers()?.n as u32);
+        let first = 4 + 4 * u64::from(first_count);
         // The staging buffer of every blade move is kept: one allocation per lattice.
         let staging = match self.cut_staging.take() {
             Some(s) => s,
-            None => self.staging(first + 4 + 16),
+            None => self.staging(first + 16),
         };
-        let stats = self.buffers()?.stats.clone();
-        let out = self.read_back_via(
-            &staging,
-            &[(&broken, 0, first), (&candidates, 0, 4), (&stats, 0, 16)],
-        );
+        let out = self.read_back_via(&staging, &[(&candidates, 0, first), (&stats, 0, 16)]);
         // After a failed read-back the buffer may still be mapped: start afresh next time.
         self.cut_staging = out.is_ok().then_some(staging);
         let out = out?;
-        let stats = words(&out[2]);
+        let stats = words(&out[1]);
         if stats[2] != 0 {
-            // The state was unphysical before this cut: it cuts nothing. The mirror's
-            // masks are the ones before it; the device takes them back, and the
+            // The state was unphysical before this cut: it cuts nothing, and the
             // positions roll back to the last check.
-            let alive = self.buffers()?.alive.clone();
-            self.queue.write_buffer(&alive, 0, bytes(&state.alive));
             return Err(self
                 .verdict(&stats, state)
                 .err()
@@ -1013,35 +1071,39 @@ impl Engine for GpuEngine {
         }
         let head = words(&out[0]);
         let count = head[0];
-        let analysed = if algorithm == CutAlgorithm::Brute {
-            n as u64
-        } else {
-            u64::from(words(&out[1])[0])
-        };
-        let mut pairs: Vec<(u32, u32)> = if count > capacity {
-            self.broken_from_masks(lattice, state)?
-        } else {
-            let mut list = head[2..].to_vec();
-            if count > FIRST_READ {
-                let rest = 8 * u64::from(count - FIRST_READ);
-                let more = self.read_back(&[(&broken, first, rest)])?;
-                list.extend(words(&more[0]));
+        let mut list = head[1..1 + count.min(first_count) as usize].to_vec();
+        if count > first_count {
+            let rest = 4 * u64::from(count - first_count);
+            let more = self.read_back(&[(&candidates, first, rest)])?;
+            list.extend(words(&more[0]));
+        }
+        // The order the CPU finds them in: by particle.
+        let mut passed: Vec<Passed> = list
+            .iter()
+            .map(|&w| (w & 0x7fff_ffff, if w >> 31 != 0 { -1 } else { 1 }))
+            .collect();
+        passed.sort_unstable();
+        let report = label_and_break(lattice, state, blade_move.blade, sides, &passed);
+        if report.springs_cut > 0 {
+            // The new masks of the particles that lost springs, each once.
+            let mut changed: Vec<u32> = report.broken.iter().flat_map(|&(i, j)| [i, j]).collect();
+            changed.sort_unstable();
+            changed.dedup();
+            let mut words = vec![changed.len() as u32, 0];
+            for &i in &changed {
+                words.extend([i, state.alive[i as usize]]);
             }
-            list.truncate(2 * count as usize);
-            list.chunks_exact(2).map(|c| (c[0], c[1])).collect()
-        };
-        // The order the CPU lists them in: by lower particle, then bit.
-        pairs.sort_unstable();
-        let mut report = CutReport {
-            particles_analysed: analysed,
-            ..CutReport::default()
-        };
-        for (i, bit) in pairs {
-            let j = (i as isize + lattice.index_offset(bit as usize)) as usize;
-            let i = i as usize;
-            break_spring(&mut state.alive, i, j, bit);
-            report.springs_cut += 1;
-            report.broken.push((i as u32, j as u32));
+            self.queue.write_buffer(&broken, 0, bytes(&words));
+            let set_masks = self.pipelines.set_masks.clone();
+            let group = self.buffers()?.cut_groups[self.front].clone();
+            let enc = self.encoder();
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("cut: set masks"),
+                timestamp_writes: None,
+            });
+            pass.set_bind_group(0, &group, &[]);
+            pass.set_pipeline(&set_masks);
+            pass.dispatch_workgroups(groups_for(changed.len()), 1, 1);
         }
         Ok(report)
     }
@@ -1096,6 +1158,7 @@ impl Engine for GpuEngine {
         if self.buffers.as_ref().is_none_or(|b| b.n != n) {
             self.buffers = Some(self.allocate(n, 16));
             self.cut_staging = None;
+            self.obstacles.clear();
         }
         self.set_front(0);
         self.forced.clear();

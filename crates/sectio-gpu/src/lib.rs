@@ -7,7 +7,8 @@
 //!   engine a `--backend` choice means (auto: a hardware adapter, else the CPU engine —
 //!   never silently a software rasterizer).
 //! - The kernels are in `src/shaders/`: `step.wgsl` (one integration) and `cut.wgsl`
-//!   (prefilter, indirect dispatch set-up, the cut). [`SHADERS`] lists them so that the
+//!   (the particles a blade move passes, the new masks), `obstacle.wgsl` (the blade
+//!   holding the material back). [`SHADERS`] lists them so that the
 //!   tests validate each with naga; [`shader_source`] is what the device compiles: the
 //!   module behind the prelude of constants that `uniforms.rs` writes from the core's
 //!   definitions.
@@ -20,9 +21,10 @@ use sectio_core::engine::{Backend, Engine};
 pub use gpu_engine::{GpuEngine, PositionFeed, vec3s_bytes};
 
 /// The WGSL modules, by file name, as written (without the prelude).
-pub const SHADERS: [(&str, &str); 2] = [
+pub const SHADERS: [(&str, &str); 3] = [
     ("step.wgsl", include_str!("shaders/step.wgsl")),
     ("cut.wgsl", include_str!("shaders/cut.wgsl")),
+    ("obstacle.wgsl", include_str!("shaders/obstacle.wgsl")),
 ];
 
 /// The source the device compiles for `file`: [`uniforms::prelude`], then the module.

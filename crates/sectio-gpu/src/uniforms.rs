@@ -16,6 +16,7 @@ use bytemuck::{Pod, Zeroable};
 use glam::Vec3;
 use sectio_core::cut::{BladeMove, CutAlgorithm, REACH_GROWTH, REACH_MOVE_FACTOR};
 use sectio_core::lattice::{BITS, Lattice, OFFSETS, SpringKind, kind_bits, kind_of_bit};
+use sectio_core::obstacle::Obstacle;
 use sectio_core::params::{Integrator, Params};
 use sectio_core::step::{instability_bounds, travel_bound};
 
@@ -105,12 +106,52 @@ pub struct CutParams {
     pub box_hi: [f32; 3],
     /// Rounding margin added to the reach ([`BladeMove::rounding_margin`]).
     pub margin: f32,
-    /// Paper: start of the blade rectangle (travel_to − width).
-    pub paper_start: f32,
+    /// 1: test the query box first (bounding volume, swept); 0: brute force.
+    pub use_box: u32,
     pub _pad1: u32,
     pub _pad2: u32,
     pub _pad3: u32,
     pub bit_offset: [[i32; 4]; BITS],
+}
+
+/// `ObstacleParams` of obstacle.wgsl: one blade holding the material back.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+pub struct ObstacleParams {
+    pub anchor: [f32; 3],
+    pub length: f32,
+    pub u: [f32; 3],
+    pub width: f32,
+    pub d: [f32; 3],
+    /// The blade's travel now: its edge.
+    pub travel: f32,
+    pub normal: [f32; 3],
+    pub friction: f32,
+    pub n: u32,
+    pub stride: u32,
+    pub compliance: f32,
+    /// One integration [s].
+    pub h: f32,
+}
+
+impl ObstacleParams {
+    pub fn new(o: &Obstacle<'_>, n: usize, stride: u32, h: f32) -> Self {
+        let b = &o.blade;
+        ObstacleParams {
+            anchor: xyz(b.anchor()),
+            length: b.length(),
+            u: xyz(b.edge_dir()),
+            width: b.width(),
+            d: xyz(b.direction()),
+            travel: b.travel(),
+            normal: xyz(b.normal()),
+            friction: o.contact.friction,
+            n: n as u32,
+            stride,
+            compliance: o.contact.compliance,
+            h,
+        }
+    }
 }
 
 fn bit_offsets(lattice: &Lattice) -> [[i32; 4]; BITS] {
@@ -178,7 +219,7 @@ impl CutParams {
         let [nx, ny, nz, n] = dims(lattice);
         let blade = mv.blade;
         // The same box and rounding margin as the CPU's bounded cut (cut.rs).
-        let (lo, hi) = mv.query_box(algorithm, 0.0);
+        let (lo, hi) = mv.query_box(0.0);
         CutParams {
             nx,
             ny,
@@ -200,7 +241,7 @@ impl CutParams {
             swept_start: mv.swept_start(),
             box_hi: xyz(hi),
             margin: mv.rounding_margin(),
-            paper_start: mv.to - blade.width(),
+            use_box: u32::from(algorithm != CutAlgorithm::Brute),
             _pad1: 0,
             _pad2: 0,
             _pad3: 0,
@@ -289,10 +330,19 @@ mod tests {
     }
 
     #[test]
+    fn obstacle_params_match_the_wgsl_struct_member_for_member() {
+        let rust = rust_layout!(ObstacleParams; anchor, length, u, width, d, travel, normal,
+            friction, n, stride, compliance, h);
+        let (wgsl, size) = wgsl_layout(&module("obstacle.wgsl"), "ObstacleParams");
+        assert_eq!(wgsl, rust);
+        assert_eq!(size, std::mem::size_of::<ObstacleParams>());
+    }
+
+    #[test]
     fn cut_params_match_the_wgsl_struct_member_for_member() {
         let rust = rust_layout!(CutParams; nx, ny, nz, n, stride, algorithm, capacity, _pad0,
             anchor, length, u, width, d, travel_from, normal, travel_to, box_lo, swept_start,
-            box_hi, margin, paper_start, _pad1, _pad2, _pad3, bit_offset);
+            box_hi, margin, use_box, _pad1, _pad2, _pad3, bit_offset);
         let (wgsl, size) = wgsl_layout(&module("cut.wgsl"), "CutParams");
         assert_eq!(wgsl, rust);
         assert_eq!(size, std::mem::size_of::<CutParams>());

@@ -9,7 +9,7 @@ use std::path::PathBuf;
 use glam::Vec3;
 use sectio_core::bench::peer_setup;
 use sectio_core::blade::Blade;
-use sectio_core::cut::{BladeMove, CutAlgorithm};
+use sectio_core::cut::{BladeMove, CutAlgorithm, SideLabels};
 use sectio_core::engine::{CpuEngine, Engine};
 use sectio_core::scene::Scene;
 use sectio_core::sim::{NamedBlade, Simulation};
@@ -222,7 +222,8 @@ fn one_blade_move_breaks_the_same_springs() {
     let mut cpu = CpuEngine::new(None);
     let mut state = state;
     for _ in 0..20 {
-        cpu.step(&lattice, &params, &mut state, &[]).expect("step");
+        cpu.step(&lattice, &params, &mut state, &[], &[])
+            .expect("step");
     }
     let blades = blades(&lattice);
     for algorithm in CutAlgorithm::ALL {
@@ -237,10 +238,14 @@ fn one_blade_move_breaks_the_same_springs() {
                 from,
                 to,
             };
-            let ra = cpu.cut(&lattice, &mut a, step, algorithm).expect("cpu cut");
+            let (mut sides_a, mut sides_b) = (SideLabels::default(), SideLabels::default());
+            let ra = cpu
+                .cut(&lattice, &mut a, step, &mut sides_a, algorithm)
+                .expect("cpu cut");
             let rb = engine
-                .cut(&lattice, &mut b, step, algorithm)
+                .cut(&lattice, &mut b, step, &mut sides_b, algorithm)
                 .expect("gpu cut");
+            assert!(sides_a == sides_b, "side labels");
             let label = format!("{} blade {k}", algorithm.name());
             assert!(ra.springs_cut > 0, "{label}: the blade should cut");
             assert_eq!(ra.springs_cut, rb.springs_cut, "{label}");
@@ -248,14 +253,8 @@ fn one_blade_move_breaks_the_same_springs() {
             assert!(a.alive == b.alive, "{label}: masks");
             let device = engine.device_masks().expect("read").expect("masks");
             assert!(device == b.alive, "{label}: device masks");
-            if algorithm == CutAlgorithm::Brute {
-                assert_eq!(rb.particles_analysed, lattice.len() as u64);
-            } else {
-                assert!(
-                    rb.particles_analysed < lattice.len() as u64,
-                    "{label}: prefilter"
-                );
-            }
+            // Both find the particles the move passes, the same ones whatever the search.
+            assert_eq!(ra.particles_analysed, rb.particles_analysed, "{label}");
         }
     }
 }

@@ -16,7 +16,7 @@ use clap::Args;
 use glam::Vec3;
 use sectio_core::bench::{PEER_SPACING, peer_setup};
 use sectio_core::blade::Blade;
-use sectio_core::cut::{BladeMove, CutAlgorithm};
+use sectio_core::cut::{BladeMove, CutAlgorithm, SideLabels};
 use sectio_core::engine::{Backend, Engine};
 use sectio_core::pieces::PieceTracker;
 use sectio_core::{Lattice, State};
@@ -157,14 +157,14 @@ fn bench_step(args: &BenchArgs, n: usize, steps: usize, engine: &mut dyn Engine)
     let (lattice, params, mut state) = peer_setup(n, 0);
     engine.upload(&state)?;
     for _ in 0..5 {
-        engine.step(&lattice, &params, &mut state, &[])?;
+        engine.step(&lattice, &params, &mut state, &[], &[])?;
     }
     engine.finish()?;
     let mut times = Vec::new();
     for _ in 0..args.reps {
         let t = Instant::now();
         for _ in 0..steps {
-            engine.step(&lattice, &params, &mut state, &[])?;
+            engine.step(&lattice, &params, &mut state, &[], &[])?;
         }
         engine.finish()?;
         times.push(t.elapsed().as_secs_f64());
@@ -232,6 +232,7 @@ fn bench_cut(args: &BenchArgs, n: usize, engine: &mut dyn Engine) -> CliResult {
         engine.upload(&state)?;
         let mut tracker = PieceTracker::new(&lattice, &mut state);
         let mut blade = template;
+        let mut sides = SideLabels::default();
         let (mut times, mut piece_times) = (Vec::new(), Vec::new());
         let (mut cut_total, mut analysed) = (0u64, 0u64);
         while blade.travel() < total {
@@ -243,7 +244,7 @@ fn bench_cut(args: &BenchArgs, n: usize, engine: &mut dyn Engine) -> CliResult {
                 from,
                 to,
             };
-            let r = engine.cut(&lattice, &mut state, mv, alg)?;
+            let r = engine.cut(&lattice, &mut state, mv, &mut sides, alg)?;
             times.push(t.elapsed().as_secs_f64() * 1e3);
             let t = Instant::now();
             tracker.after_cut(&lattice, &mut state, &r.broken);

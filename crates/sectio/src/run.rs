@@ -489,7 +489,7 @@ pub fn info(path: &Path) -> CliResult {
         if p.solver.auto_dt {
             format!(" (\"auto\": {AUTO_DT_SAFETY} of the stable estimate)")
         } else {
-            format!("; \"auto\" would give {:.3e} s", p.auto_dt())
+            format!("; \"auto\" would give {:.3e} s", p.auto_dt(l.spacing))
         },
         p.solver.integrations,
         h

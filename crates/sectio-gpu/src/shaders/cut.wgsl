@@ -1,16 +1,13 @@
-// One blade move on the GPU: the same three algorithms and predicates as cut.rs.
+// One blade move on the GPU: the search of cut.rs, on the device.
 //
-// - `prefilter` (bounding volume and swept): every particle inside the query box grown by
-//   the reach, and no farther from the plane than the reach, is appended to `candidates`.
-//   Both ends of any spring the step can cut pass it (an end of a cut spring is never
-//   farther from the other end than the spring is long, and the reach bounds every
-//   alive spring's length), so each end can decide for itself.
-// - `prepare` turns the candidate count into the indirect dispatch of `cut_springs`.
-// - `cut_springs`: each particle tests its own alive springs and clears its own bits; the
-//   predicate is symmetric in the two ends, so the other end clears the twin bit, and no
-//   two invocations ever write the same mask. The lower end appends the broken spring
-//   (particle, bit) to `broken`. Brute force runs it over every particle, the others over
-//   the candidates.
+// - `passed`: every particle the move passes (`BladeMove::passes`: on the edge laterally,
+//   between the swept start and the edge in travel, within the reach of the plane) is
+//   appended to `candidates` with its side: the particle index, bit 31 set when it lies
+//   below the plane. Bounding volume and swept test the query box first; brute force
+//   tests every particle alike, so the three find the same particles.
+// - The host labels them and decides the broken springs (`cut::label_and_break`, the
+//   CPU's own code), and hands back the new masks of the particles that lost springs;
+//   `set_masks` writes them.
 
 // The constants in capitals (BITS, WORKGROUP, MAX_GROUPS, CUT_*, REACH_*) come from the
 // prelude that uniforms.rs writes from sectio-core's definitions.
@@ -46,8 +43,8 @@ struct CutParams {
     box_hi: vec3<f32>,
     // rounding margin added to the reach
     margin: f32,
-    // paper: start of the blade rectangle (travel_to − width)
-    paper_start: f32,
+    // 1: test the query box first (bounding volume, swept); 0: brute force
+    use_box: u32,
     _pad1: u32,
     _pad2: u32,
     _pad3: u32,
@@ -59,13 +56,10 @@ struct CutParams {
 @group(0) @binding(2) var<storage, read_write> alive: array<u32>;
 // the step's stats: [0] bits of the longest spring, [1] bits of the largest squared move
 @group(0) @binding(3) var<storage, read> stats: array<u32, 4>;
-// [0] count, then particle indices
+// [0] count, then particle indices (bit 31: below the plane)
 @group(0) @binding(4) var<storage, read_write> candidates: array<atomic<u32>>;
-// [0] count, [1] unused, then (lower particle, bit) pairs
+// [0] count, [1] unused, then (particle, new mask) pairs for `set_masks`
 @group(0) @binding(5) var<storage, read_write> broken: array<atomic<u32>>;
-// In a group of its own: the cut kernel's indirect dispatch reads it, and a buffer may
-// not be bound for writing in the dispatch that reads it as arguments.
-@group(1) @binding(0) var<storage, read_write> indirect: array<u32, 4>;
 
 var<workgroup> wg_count: atomic<u32>;
 var<workgroup> wg_base: u32;
@@ -88,26 +82,10 @@ fn frame(p: vec3<f32>) -> vec3<f32> {
     );
 }
 
-fn opposite(si: f32, sj: f32) -> bool {
-    return (si >= 0.0) != (sj >= 0.0);
-}
-
-fn analysed(f: vec3<f32>) -> bool {
-    return f.x >= 0.0 && f.x <= C.length && f.y <= C.travel_to && f.y >= C.paper_start;
-}
-
-fn paper_cuts(fi: vec3<f32>, fj: vec3<f32>) -> bool {
-    return opposite(fi.z, fj.z) && (analysed(fi) || analysed(fj));
-}
-
-// Exact test; `lo` is the end with the lower particle index.
-fn swept_cuts(lo: vec3<f32>, hi: vec3<f32>) -> bool {
-    if !opposite(lo.z, hi.z) {
-        return false;
-    }
-    let t = lo.z / (lo.z - hi.z);
-    let x = lo + (hi - lo) * t;
-    return x.x >= 0.0 && x.x <= C.length && x.y >= C.swept_start && x.y < C.travel_to;
+// BladeMove::passes of cut.rs.
+fn passes(f: vec3<f32>, band: f32) -> bool {
+    return f.x >= 0.0 && f.x <= C.length && f.y >= C.swept_start && f.y <= C.travel_to
+        && abs(f.z) <= band;
 }
 
 fn reach() -> f32 {
@@ -117,7 +95,7 @@ fn reach() -> f32 {
 }
 
 @compute @workgroup_size(WORKGROUP)
-fn prefilter(
+fn passed(
     @builtin(global_invocation_id) gid: vec3<u32>,
     @builtin(local_invocation_index) local: u32,
 ) {
@@ -135,11 +113,16 @@ fn prefilter(
         workgroupBarrier();
         let i = gid.x + round * C.stride;
         var slot = 0xffffffffu;
+        var below = 0u;
         if i < n {
             let p = load_pos(i, n);
-            let inside = all(p >= lo) && all(p <= hi);
-            if inside && abs(frame(p).z) <= r {
+            let inside = C.use_box == 0u || (all(p >= lo) && all(p <= hi));
+            let f = frame(p);
+            if inside && passes(f, r) {
                 slot = atomicAdd(&wg_count, 1u);
+                if f.z < 0.0 {
+                    below = 0x80000000u;
+                }
             }
         }
         workgroupBarrier();
@@ -148,66 +131,19 @@ fn prefilter(
         }
         workgroupBarrier();
         if slot != 0xffffffffu {
-            atomicStore(&candidates[1u + wg_base + slot], i);
+            atomicStore(&candidates[1u + wg_base + slot], i | below);
         }
         workgroupBarrier();
     }
 }
 
-@compute @workgroup_size(1)
-fn prepare() {
-    let count = atomicLoad(&candidates[0]);
-    indirect[0] = min((count + WORKGROUP - 1u) / WORKGROUP, MAX_GROUPS);
-    indirect[1] = 1u;
-    indirect[2] = 1u;
-}
-
+// The host's verdict: `broken[0]` pairs (particle, new mask) after the header, each
+// particle once.
 @compute @workgroup_size(WORKGROUP)
-fn cut_springs(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let n = C.n;
-    let brute = C.algorithm == CUT_BRUTE;
-    var count = n;
-    if !brute {
-        count = atomicLoad(&candidates[0]);
-    }
-    let stride = select(WORKGROUP * min((count + WORKGROUP - 1u) / WORKGROUP, MAX_GROUPS), C.stride, brute);
-    for (var k = gid.x; k < count; k += stride) {
-        var i = k;
-        if !brute {
-            i = atomicLoad(&candidates[1u + k]);
-        }
-        let fi = frame(load_pos(i, n));
-        let mask = alive[i];
-        var keep = mask;
-        var bits = mask;
-        while bits != 0u {
-            let b = firstTrailingBit(bits);
-            bits = bits & (bits - 1u);
-            let j = u32(i32(i) + C.bit_offset[b].w);
-            let fj = frame(load_pos(j, n));
-            var cuts: bool;
-            if C.algorithm == CUT_SWEPT {
-                if i < j {
-                    cuts = swept_cuts(fi, fj);
-                } else {
-                    cuts = swept_cuts(fj, fi);
-                }
-            } else {
-                cuts = paper_cuts(fi, fj);
-            }
-            if cuts {
-                keep = keep & ~(1u << b);
-                if i < j {
-                    let s = atomicAdd(&broken[0], 1u);
-                    if s < C.capacity {
-                        atomicStore(&broken[2u + 2u * s], i);
-                        atomicStore(&broken[3u + 2u * s], b);
-                    }
-                }
-            }
-        }
-        if keep != mask {
-            alive[i] = keep;
-        }
+fn set_masks(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let count = atomicLoad(&broken[0]);
+    for (var k = gid.x; k < count; k += C.stride) {
+        let i = atomicLoad(&broken[2u + 2u * k]);
+        alive[i] = atomicLoad(&broken[3u + 2u * k]);
     }
 }

@@ -218,10 +218,9 @@ impl ViewerApp {
     pub(super) fn add_blade(&mut self, blade: sectio_core::blade::Blade) {
         let index = self.with_sim(|s| {
             let n = s.sim.blades.len();
-            s.sim.blades.push(NamedBlade {
-                name: format!("blade {}", n + 1),
-                blade,
-            });
+            s.sim
+                .blades
+                .push(NamedBlade::new(format!("blade {}", n + 1), blade));
             n
         });
         self.input.active_blade = index;

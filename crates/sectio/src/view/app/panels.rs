@@ -373,17 +373,8 @@ impl ViewerApp {
             // Young's modulus and Poisson's ratio of whatever springs are set; editing
             // them sets all three kinds, keeping the structural springs' damping ratio.
             let elastic = p.material.elastic(spacing);
-            let (mut e, mut nu) = (
-                elastic.youngs_modulus as f32,
-                elastic.poisson_ratio as f32,
-            );
-            let edited_e = ranged(
-                ui,
-                &mut e,
-                &ranges::MATERIAL_YOUNGS_MODULUS,
-                "E [Pa]",
-                true,
-            );
+            let (mut e, mut nu) = (elastic.youngs_modulus as f32, elastic.poisson_ratio as f32);
+            let edited_e = ranged(ui, &mut e, &ranges::MATERIAL_YOUNGS_MODULUS, "E [Pa]", true);
             let edited_nu = ranged(
                 ui,
                 &mut nu,
@@ -394,7 +385,8 @@ impl ViewerApp {
             if edited_e || edited_nu {
                 let zeta = damping_ratio(&p);
                 let nu = nu.max(1e-3);
-                p.material = sectio_core::Material::from_elastic(e, nu, zeta, spacing, p.interior_mass);
+                p.material =
+                    sectio_core::Material::from_elastic(e, nu, zeta, spacing, p.interior_mass);
                 changed = true;
             }
             ui.collapsing("springs (inside the body)", |ui| {
@@ -418,12 +410,15 @@ impl ViewerApp {
                 }
             });
             if changed {
-                p.follow_auto_dt();
+                p.follow_auto_dt(spacing);
             }
             if !p.inside_stability_estimate() {
                 ui.colored_label(
                     Color32::from_rgb(255, 170, 60),
-                    format!("unstable: h must be ≲ {:.2e} s (try dt auto)", p.stability().max_h),
+                    format!(
+                        "unstable: h must be ≲ {:.2e} s (try dt auto)",
+                        p.stability().max_h
+                    ),
                 );
             }
             if changed {
@@ -479,8 +474,13 @@ impl ViewerApp {
                 false,
             );
             if changed {
-                let world = p.world;
-                self.edit_params(|q| q.world = world);
+                // Gravity sets the landing speed `dt = "auto"` provides for.
+                p.follow_auto_dt(self.scene.lattice.spacing);
+                let (world, solver) = (p.world, p.solver);
+                self.edit_params(|q| {
+                    q.world = world;
+                    q.solver = solver;
+                });
             }
         });
     }
@@ -520,7 +520,7 @@ impl ViewerApp {
                 false,
             );
             if changed {
-                p.follow_auto_dt();
+                p.follow_auto_dt(self.scene.lattice.spacing);
                 let solver = p.solver;
                 self.edit_params(|q| q.solver = solver);
             }
