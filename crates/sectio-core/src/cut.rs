@@ -16,7 +16,9 @@
 //!   side);
 //! - a re-aimed blade (D changed mid-cut) continues the same surface, labelled the same
 //!   way; backing off and cutting again keeps the labels; a repositioned blade starts a
-//!   new stroke ([`crate::blade::Blade::stroke`]) and fresh labels.
+//!   new stroke ([`crate::blade::Blade::stroke`]) and fresh labels;
+//! - no move cuts off less than one cell's worth of particles ([`MIN_PIECE`]): a plane
+//!   that grazes a corner of a deformed body leaves that corner on the body.
 //!
 //! The labels are the swept surface as seen by the material: DiSECt labels nodes above
 //! or below the blade's swept surface the same way. The other way the field uses, mapping
@@ -363,10 +365,82 @@ fn passed_in_box(
     rows.concat()
 }
 
+/// The fewest particles a move may cut off as a piece: one cell's corners.
+///
+/// A tilted plane that grazes a corner of a deformed body can have a single particle (or
+/// a few) on its far side with every neighbour on the near one; cutting them off would
+/// leave debris smaller than anything the lattice resolves. So a move that would make a
+/// piece of fewer than `MIN_PIECE` particles keeps those springs, and the sliver's
+/// particles take the side of the body they stay with.
+pub const MIN_PIECE: usize = 8;
+
+/// Undo the breaks of this move that would leave a piece smaller than [`MIN_PIECE`]
+/// (found by a flood fill from each broken spring's ends that stops at `MIN_PIECE`
+/// particles), and relabel the sliver's particles with the side they stay joined to.
+fn keep_slivers(
+    offsets: &[isize; BITS],
+    state: &mut State,
+    sides: &mut SideLabels,
+    broken: &mut Vec<(usize, usize, u32)>,
+) {
+    if broken.is_empty() {
+        return;
+    }
+    let mut ends: Vec<usize> = broken.iter().flat_map(|&(i, j, _)| [i, j]).collect();
+    ends.sort_unstable();
+    ends.dedup();
+    for start in ends {
+        let Some(sliver) = small_piece(offsets, &state.alive, start) else {
+            continue;
+        };
+        let mut outside = 0i8;
+        broken.retain(|&(i, j, b)| {
+            let (inside_i, inside_j) = (sliver.contains(&i), sliver.contains(&j));
+            if inside_i || inside_j {
+                state.alive[i] |= 1 << b;
+                state.alive[j] |= 1 << crate::lattice::twin_bit(b);
+                outside = sides.side[if inside_i { j } else { i }];
+                false
+            } else {
+                true
+            }
+        });
+        for &k in &sliver {
+            if sides.side[k] != 0 {
+                sides.side[k] = outside;
+            }
+        }
+    }
+}
+
+/// The particles joined to `start` by alive springs, if fewer than [`MIN_PIECE`].
+fn small_piece(offsets: &[isize; BITS], alive: &[u32], start: usize) -> Option<Vec<usize>> {
+    let mut piece = vec![start];
+    let mut next = 0;
+    while next < piece.len() {
+        let i = piece[next];
+        next += 1;
+        let mut bits = alive[i];
+        while bits != 0 {
+            let b = bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            let j = (i as isize + offsets[b]) as usize;
+            if !piece.contains(&j) {
+                piece.push(j);
+                if piece.len() >= MIN_PIECE {
+                    return None;
+                }
+            }
+        }
+    }
+    Some(piece)
+}
+
 /// The decision both engines share: give the `passed` particles (in index order) that
 /// carry no label yet the side they lie on now, then break every alive spring of theirs
-/// whose other end carries the opposite label. The CPU finds `passed` with one of the
-/// three searches, the GPU on the device.
+/// whose other end carries the opposite label, unless that would cut off a sliver
+/// ([`MIN_PIECE`]). The CPU finds `passed` with one of the three searches, the GPU on
+/// the device.
 pub fn label_and_break(
     lattice: &Lattice,
     state: &mut State,
@@ -389,6 +463,7 @@ pub fn label_and_break(
         particles_analysed: passed.len() as u64,
         ..CutReport::default()
     };
+    let mut broken = Vec::new();
     for i in fresh {
         let side = sides.side[i];
         let mut bits = state.alive[i];
@@ -397,10 +472,14 @@ pub fn label_and_break(
             bits &= bits - 1;
             let j = (i as isize + offsets[b as usize]) as usize;
             if sides.side[j] == -side && break_spring(&mut state.alive, i, j, b) {
-                report.springs_cut += 1;
-                report.broken.push((i.min(j) as u32, i.max(j) as u32));
+                broken.push((i, j, b));
             }
         }
+    }
+    keep_slivers(&offsets, state, sides, &mut broken);
+    for (i, j, _) in broken {
+        report.springs_cut += 1;
+        report.broken.push((i.min(j) as u32, i.max(j) as u32));
     }
     report.broken.sort_unstable();
     report

@@ -104,14 +104,16 @@ impl MaterialPreset {
     /// Young's modulus E [Pa], Poisson's ratio ν and damping ratio ζ of the preset.
     ///
     /// Chosen for a body of water's density (1000 kg/m³) some decimetres tall: gravity
-    /// compresses a column of height h by about ρgh/(2E) on average, for h = 0.4 m
-    /// 0.25 % (rigid, like a firm rubber), 2.5 % (soft, like a soft silicone) and
-    /// 200 %, that is, it slumps (very soft, like soft tissue or a jelly).
+    /// compresses a column of height h by about ρgh/(2E) on average; for the paper's box
+    /// (h = 0.4 m) 0.25 % (rigid, like a firm rubber) and 2.5 % (soft, like a soft
+    /// silicone), while the very soft one (like soft tissue) sags to about half its
+    /// height (measured: 0.21 m after 2 s; a lattice of springs collapses in compression
+    /// well before linear theory says, and at 1 kPa the box flattens to one layer, 2.5 cm).
     pub fn elastic_and_damping(self) -> (f32, f32, f32) {
         match self {
             Self::Rigid => (8.0e5, DEFAULT_POISSON_RATIO, 0.08),
             Self::Soft => (8.0e4, DEFAULT_POISSON_RATIO, 0.05),
-            Self::VerySoft => (1.0e3, DEFAULT_POISSON_RATIO, 0.05),
+            Self::VerySoft => (1.0e4, DEFAULT_POISSON_RATIO, 0.05),
         }
     }
 

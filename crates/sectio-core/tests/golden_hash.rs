@@ -36,7 +36,9 @@ fn state_hash(s: &sectio_core::State) -> u64 {
 fn the_state_hash_is_pinned_and_the_same_on_one_and_two_threads() {
     let path =
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenes/paper-soft.toml");
-    let scene = Scene::load(&path).expect("scene");
+    let mut scene = Scene::load(&path).expect("scene");
+    // Cut early, so that the pinned run covers the cut, its labels and the obstacle.
+    scene.actions[0].at = 0.02;
     let mut hashes = Vec::new();
     for threads in [1, 2] {
         let mut sim = scene.simulation(Some(threads)).expect("pool");

@@ -171,7 +171,9 @@ fn cut_masks_and_pieces_are_identical_on_the_paper_experiments() {
         "paper-very-soft.toml",
     ] {
         for algorithm in CutAlgorithm::ALL {
-            let s = scene(name);
+            // Cut early, before the two engines' states drift apart in their last bits.
+            let mut s = scene(name);
+            s.actions[0].at = 0.02;
             let mut cpu = s.simulation(None).expect("sim");
             cpu.cut_algorithm = algorithm;
             let mut g = s
@@ -408,4 +410,75 @@ fn issue_10_a_gpu_blow_up_rolls_back_to_the_last_physical_state() {
         device == sim.state.alive,
         "the device and the mirror agree on the masks"
     );
+}
+
+/// The steps of a run at which some particle the blade passed crossed the blade's body to
+/// the wrong side (within rounding of the plane).
+fn crossed(sim: &Simulation, before: &[Vec3]) -> bool {
+    let blade = sim.blades[0].blade;
+    let Some(sides) = sim.side_labels(0) else {
+        return false;
+    };
+    sides.passed().iter().any(|&i| {
+        let i = i as usize;
+        let s = f32::from(sides.sides()[i]);
+        let (f0, f1) = (blade.frame(before[i]), blade.frame(sim.state.pos.get(i)));
+        if s * f1.z >= -1e-6 || s * f0.z < 0.0 {
+            return false;
+        }
+        let c = f0 + (f1 - f0) * (f0.z / (f0.z - f1.z));
+        c.x >= 0.0
+            && c.x <= blade.length()
+            && c.y <= blade.travel()
+            && c.y >= blade.travel() - blade.width()
+    })
+}
+
+/// The blade as an obstacle on the GPU: a blade cuts halfway into a soft box and stays,
+/// the box pushed against it; the GPU keeps the same masks as the CPU, and on neither
+/// does a particle cross the blade's body at any step.
+#[test]
+fn the_blade_holds_the_material_back_on_the_gpu_too() {
+    let Some(engine) = gpu() else { return };
+    let text = "[object]\nsize = [0.2, 0.2, 0.15]\nstep = 0.025\n[material]\npreset = \"soft\"\n[solver]\ndt = \"auto\"\n[[blades]]\nname = \"k\"\na = [-0.3, 0.25, -0.01]\nb = [0.3, 0.25, 0.02]\nd = [0.0, 1.0, 0.2]\nwidth = 0.05\nstep = 0.005\n[[actions]]\nat = 0.0\nblade = \"k\"\ncut = 0.15\nevery = 2\n";
+    let s = Scene::parse(text, std::path::Path::new("hold.toml"), "hold").expect("scene");
+    let mut cpu = s.simulation(None).expect("sim");
+    let mut g = s
+        .simulation(None)
+        .expect("sim")
+        .with_engine(Box::new(engine))
+        .expect("upload");
+    let steps = (0.4 / f64::from(s.params.solver.dt)) as usize;
+    let n = cpu.state.len();
+    let mut crossings = (0, 0);
+    for k in 0..steps {
+        if k == steps / 2 {
+            // Push the positive side toward the blade.
+            let normal = cpu.blades[0].blade.normal();
+            let sides = cpu.side_labels(0).expect("labels").sides().to_vec();
+            let push: Vec<ExternalForce> = (0..n)
+                .filter(|&i| sides[i] == 1)
+                .map(|i| ExternalForce::constant(i as u32, -normal * 5.0 * cpu.state.mass()[i]))
+                .collect();
+            cpu.external = push.clone();
+            g.external = push;
+        }
+        let before: Vec<Vec3> = (0..n).map(|i| cpu.state.pos.get(i)).collect();
+        cpu.step().expect("cpu");
+        crossings.0 += usize::from(crossed(&cpu, &before));
+        let before: Vec<Vec3> = (0..n).map(|i| g.state.pos.get(i)).collect();
+        g.step().expect("gpu");
+        g.sync().expect("sync");
+        crossings.1 += usize::from(crossed(&g, &before));
+    }
+    assert!(cpu.totals.springs_cut > 0);
+    assert_eq!(cpu.totals, g.totals);
+    assert!(cpu.state.alive == g.state.alive, "masks");
+    assert_eq!(crossings, (0, 0), "steps with a crossing (cpu, gpu)");
+    // A contact is a switch: one rounding can decide whether a particle is held this
+    // integration or the next, so the states part a little faster than without one
+    // (measured on lavapipe: 1.5e-4 of the size after 0.4 s, against 1e-7 without).
+    let gap = relative_gap(&cpu.state, &g.state, 0.2);
+    assert!(gap < 1e-3, "positions differ by {gap}");
+    eprintln!("obstacle on the GPU: relative gap {gap:.2e}, no crossing in {steps} steps");
 }

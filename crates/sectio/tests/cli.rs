@@ -206,11 +206,15 @@ fn gpu_available() -> bool {
     found
 }
 
-fn summary_of(scene_name: &str, backend: &str, steps: &str) -> serde_json::Value {
-    let out = temp_dir(&format!("{backend}-{scene_name}"));
+fn summary_of(scene_path: &Path, backend: &str, steps: &str) -> serde_json::Value {
+    let name = scene_path
+        .file_name()
+        .and_then(|n| n.to_str())
+        .unwrap_or("scene");
+    let out = temp_dir(&format!("{backend}-{name}"));
     let o = sectio()
         .arg("run")
-        .arg(scene(scene_name))
+        .arg(scene_path)
         .args(["--steps", steps, "--backend", backend, "--out"])
         .arg(&out)
         .output()
@@ -228,9 +232,15 @@ fn the_gpu_backend_runs_the_paper_cut_like_the_cpu() {
     if !gpu_available() {
         return;
     }
-    // Through the whole stroke (t = 0.02 s to 0.11 s) and a little after.
-    let gpu = summary_of("paper-soft.toml", "gpu", "700");
-    let cpu = summary_of("paper-soft.toml", "cpu", "700");
+    // The paper's soft box cut early (t = 0.02 s to 0.11 s), before the two engines'
+    // states drift apart in their last bits, and a little after.
+    let dir = temp_dir("early-cut");
+    std::fs::create_dir_all(&dir).expect("dir");
+    let text = std::fs::read_to_string(scene("paper-soft.toml")).expect("scene");
+    let early = dir.join("paper-soft-early.toml");
+    std::fs::write(&early, text.replace("at = 1.0 ", "at = 0.02")).expect("write");
+    let gpu = summary_of(&early, "gpu", "700");
+    let cpu = summary_of(&early, "cpu", "700");
     assert!(
         gpu["engine"].as_str().expect("engine").starts_with("gpu"),
         "{gpu}"
