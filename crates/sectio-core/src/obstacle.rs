@@ -127,14 +127,19 @@ impl Obstacle<'_> {
 /// particle (pinned ones keep their place) that crossed through a blade's body to the
 /// wrong side is corrected ([`Obstacle::correct`]). The corrections are found in
 /// parallel and applied in particle order, so the result does not depend on the number
-/// of threads.
+/// of threads. Returns the particles corrected, in that order.
+///
+/// No correction moves a particle farther from where the integration started than the
+/// integration did (the projection onto the side it started on cannot), so the step's
+/// bound of the springs' reach holds after it.
 pub fn apply_obstacles(
     obstacles: &[Obstacle<'_>],
     state: &State,
     h: f32,
     pos: &mut Vec3s,
     vel: &mut Vec3s,
-) {
+) -> Vec<usize> {
+    let mut corrected = Vec::new();
     let inv_mass = state.inv_mass();
     for o in obstacles.iter().filter(|o| o.contact.enabled) {
         let sides = o.sides.sides();
@@ -154,6 +159,8 @@ pub fn apply_obstacles(
         for (i, x, v) in fixes {
             pos.set(i, x);
             vel.set(i, v);
+            corrected.push(i);
         }
     }
+    corrected
 }

@@ -16,7 +16,8 @@
 //!    [`PositionStage`]s in [`Slot::Constraints`] (none are built in yet).
 //! 4. [`Stage::Collisions`] (`collide_walls`, then the [`PositionStage`]s in
 //!    [`Slot::Collisions`], then the blades inside the body as obstacles,
-//!    [`crate::obstacle`]): a particle past
+//!    [`crate::obstacle`], which look only at the particles a blade has passed, so they
+//!    run after the fused pass too): a particle past
 //!    a wall is put back on it; its normal velocity is reflected with the restitution and
 //!    its tangential velocity reduced by Coulomb friction μ·(1 + e)·|v_n| (the impulse of
 //!    the bounce), never reversed. No particle ever ends a step outside the room.
@@ -550,8 +551,11 @@ impl Stepper {
         let specials = specials(state, external);
         let mut last = Extremes::default();
         for _ in 0..params.solver.integrations {
-            if self.is_fused() && obstacles.is_empty() {
+            if self.is_fused() {
                 self.integrate_once::<true>(lattice, &table, &motion, state, &specials);
+                if !obstacles.is_empty() {
+                    self.hold_back(lattice, obstacles, state, motion.h);
+                }
             } else {
                 self.integrate_in_stages(
                     lattice, params, &table, &motion, state, &specials, obstacles,
@@ -577,6 +581,21 @@ impl Stepper {
         // Springs were measured before the last move; each end moved at most `largest_move`.
         state.reach = reach_bound(last.longest, last.largest_move);
         Ok(())
+    }
+
+    /// The blades as obstacles after the fused pass: only the particles they passed are
+    /// looked at, and the rows of those corrected have their bounds grown to hold them
+    /// (a correction never lengthens a particle's move, so the reach stays a bound).
+    fn hold_back(&mut self, lattice: &Lattice, obstacles: &[Obstacle<'_>], state: &State, h: f32) {
+        let corrected =
+            apply_obstacles(obstacles, state, h, &mut self.next_pos, &mut self.next_vel);
+        let nz = lattice.row_len();
+        for i in corrected {
+            let b = &mut self.stats[i / nz].bounds;
+            let p = self.next_pos.get(i);
+            b.min = b.min.min(p);
+            b.max = b.max.max(p);
+        }
     }
 
     /// The unfused order: stages 1-2 over every row, then the constraint stages, the walls,

@@ -308,3 +308,137 @@ fn push_toward_plane(sim: &Simulation, side: i8, per_kg: f32) -> Vec<ExternalFor
         })
         .collect()
 }
+
+/// No alive spring joins two particles that one stroke labelled on opposite sides, and no
+/// piece is smaller than a cell.
+fn clean(sim: &Simulation, what: &str) {
+    for k in 0..sim.blades.len() {
+        let Some(sides) = sim.side_labels(k) else {
+            continue;
+        };
+        let s = sides.sides();
+        for i in 0..sim.lattice.len() {
+            for b in 0..sectio_core::lattice::BITS {
+                if sim.state.alive[i] & (1 << b) != 0 {
+                    let j = sim
+                        .lattice
+                        .neighbour(i, b)
+                        .expect("alive springs have two ends");
+                    assert!(
+                        s[i] * s[j] >= 0,
+                        "{what}: blade {k} left spring {i}-{j} across"
+                    );
+                }
+            }
+        }
+    }
+    let sizes = piece_sizes(sim);
+    assert!(sizes.iter().all(|&p| p >= 8), "{what}: pieces {sizes:?}");
+}
+
+/// Every way a blade moves, on a settled soft box: a stroke re-aimed halfway, a stroke
+/// that starts inside the body (the viewer's three clicks on the object), two blades at
+/// once, and a blade that backs off and cuts again.
+#[test]
+fn every_way_a_blade_moves_cuts_cleanly() {
+    let settled = || {
+        let mut sim = paper_box("soft", 0.0).simulation(Some(2)).expect("pool");
+        for _ in 0..(1.0 / f64::from(sim.params.solver.dt)) as usize {
+            sim.step().unwrap_or_else(|e| panic!("{e}"));
+        }
+        sim
+    };
+    let run_until_still = |sim: &mut Simulation| {
+        let mut steps = 0;
+        while !sim.strokes().is_empty() {
+            sim.step().unwrap_or_else(|e| panic!("{e}"));
+            steps += 1;
+            assert!(steps < 20_000);
+        }
+    };
+    // Re-aimed halfway: down, then tilted 0.5 rad, through.
+    let mut sim = settled();
+    let top = Vec3::new(0.0, 0.4, 0.0);
+    let a = top + Vec3::new(-1.0, 0.05, 0.01);
+    let b = top + Vec3::new(1.0, 0.05, -0.02);
+    let blade = Blade::new(a, b, a + Vec3::Y, 0.05, 0.005).expect("blade");
+    sim.blades = vec![NamedBlade::new("knife", blade)];
+    sim.start_stroke(Stroke::cut(0, 0.2).every(5))
+        .expect("stroke");
+    run_until_still(&mut sim);
+    let here = sim.blades[0].blade.a();
+    let tilt = Vec3::new(0.0, 0.5f32.cos(), 0.5f32.sin());
+    sim.aim_blade(0, here + tilt).expect("aim");
+    sim.start_stroke(Stroke::cut_through(0).every(5))
+        .expect("stroke");
+    run_until_still(&mut sim);
+    clean(&sim, "re-aimed");
+    assert_eq!(piece_sizes(&sim).len(), 2, "re-aimed through-cut");
+
+    // Started inside the body: the edge 0.1 m below the top, cutting down through.
+    let mut sim = settled();
+    let inside = top - Vec3::Y * 0.1;
+    let a = inside + Vec3::new(0.01, 0.0, -1.0);
+    let b = inside + Vec3::new(-0.02, 0.0, 1.0);
+    let blade = Blade::new(a, b, a + Vec3::new(0.3, 1.0, 0.0), 0.05, 0.005).expect("blade");
+    sim.blades = vec![NamedBlade::new("inside", blade)];
+    sim.start_stroke(Stroke::cut_through(0).every(5))
+        .expect("stroke");
+    run_until_still(&mut sim);
+    clean(&sim, "started inside");
+
+    // Two blades at once, crossing, both through.
+    let mut sim = settled();
+    let one = Blade::new(
+        top + Vec3::new(-1.0, 0.05, 0.03),
+        top + Vec3::new(1.0, 0.05, 0.03),
+        top + Vec3::new(0.0, 1.0, 0.2),
+        0.05,
+        0.005,
+    )
+    .expect("blade");
+    let two = Blade::new(
+        top + Vec3::new(0.04, 0.05, -1.0),
+        top + Vec3::new(0.04, 0.05, 1.0),
+        top + Vec3::new(-0.3, 1.0, 0.0),
+        0.05,
+        0.005,
+    )
+    .expect("blade");
+    sim.blades = vec![NamedBlade::new("one", one), NamedBlade::new("two", two)];
+    sim.start_stroke(Stroke::cut_through(0).every(5))
+        .expect("stroke");
+    sim.start_stroke(Stroke::cut_through(1).every(3))
+        .expect("stroke");
+    run_until_still(&mut sim);
+    clean(&sim, "two blades");
+    assert_eq!(piece_sizes(&sim).len(), 4, "two crossing through-cuts");
+
+    // Back off and cut again along the same plane: nothing cut twice, nothing left.
+    let mut sim = settled();
+    let blade = Blade::new(
+        top + Vec3::new(-1.0, 0.05, 0.02),
+        top + Vec3::new(1.0, 0.05, 0.0),
+        top + Vec3::new(0.0, 1.0, 0.1),
+        0.05,
+        0.005,
+    )
+    .expect("blade");
+    sim.blades = vec![NamedBlade::new("knife", blade)];
+    sim.start_stroke(Stroke::cut(0, 0.25).every(5))
+        .expect("stroke");
+    run_until_still(&mut sim);
+    let first = sim.totals.springs_cut;
+    sim.start_stroke(Stroke::retract(0, 0.15).every(2))
+        .expect("stroke");
+    run_until_still(&mut sim);
+    assert_eq!(sim.totals.springs_cut, first, "backing off cuts nothing");
+    for _ in 0..(0.3 / f64::from(sim.params.solver.dt)) as usize {
+        sim.step().unwrap_or_else(|e| panic!("{e}"));
+    }
+    sim.start_stroke(Stroke::cut_through(0).every(5))
+        .expect("stroke");
+    run_until_still(&mut sim);
+    clean(&sim, "backed off and cut again");
+    assert_eq!(piece_sizes(&sim).len(), 2, "cut again through");
+}

@@ -961,7 +961,7 @@ impl Engine for GpuEngine {
                 p.collide.clone(),
                 p.measure.clone(),
             );
-            let split = self.split || !obstacle_groups.is_empty();
+            let split = self.split;
             let hold_back = p.hold_back.clone();
             let enc = self.encoder();
             enc.clear_buffer(&stats, 0, Some(8));
@@ -993,6 +993,13 @@ impl Engine for GpuEngine {
                 } else {
                     pass.set_pipeline(&fused);
                     pass.dispatch_workgroups(groups, 1, 1);
+                    // The blades after the fused pass: a correction never lengthens a
+                    // particle's move, so the pass's statistics stay bounds.
+                    for groups_of in &obstacle_groups {
+                        pass.set_bind_group(0, &groups_of[front], &[]);
+                        pass.set_pipeline(&hold_back);
+                        pass.dispatch_workgroups(groups, 1, 1);
+                    }
                 }
                 front = 1 - front;
             }

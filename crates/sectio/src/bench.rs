@@ -14,10 +14,11 @@ use std::time::Instant;
 
 use clap::Args;
 use glam::Vec3;
-use sectio_core::bench::{PEER_SPACING, peer_setup};
+use sectio_core::bench::{PEER_SPACING, peer_params, peer_setup};
 use sectio_core::blade::Blade;
 use sectio_core::cut::{BladeMove, CutAlgorithm, SideLabels};
 use sectio_core::engine::{Backend, Engine};
+use sectio_core::obstacle::{BladeContact, Obstacle};
 use sectio_core::pieces::PieceTracker;
 use sectio_core::{Lattice, State};
 use serde::Serialize;
@@ -101,6 +102,19 @@ struct CutBenchAll {
     brute_over_swept: f64,
     /// Recounting the pieces from scratch after the stroke, for comparison.
     recount_ms: f64,
+    /// The blade as an obstacle: one step with the blade stopped halfway down, holding
+    /// the material it passed, against the same step without it.
+    obstacle: ObstacleBench,
+}
+
+#[derive(Serialize)]
+struct ObstacleBench {
+    /// Particles the blade passed (the obstacle looks at these).
+    passed: usize,
+    step_ms: f64,
+    step_with_obstacle_ms: f64,
+    /// The difference: what holding the material back costs per step.
+    obstacle_ms: f64,
 }
 
 pub fn bench(args: &BenchArgs) -> CliResult {
@@ -266,6 +280,7 @@ fn bench_cut(args: &BenchArgs, n: usize, engine: &mut dyn Engine) -> CliResult {
         });
         last = state;
     }
+    let obstacle = bench_obstacle(args, &lattice, &fresh, &template, engine)?;
     let mut recount = Vec::new();
     for _ in 0..3 {
         let mut state = last.clone();
@@ -282,6 +297,7 @@ fn bench_cut(args: &BenchArgs, n: usize, engine: &mut dyn Engine) -> CliResult {
         brute_over_swept: results[0].median_ms / results[2].median_ms,
         algorithms: results,
         recount_ms: median(&recount),
+        obstacle,
     };
     if args.json {
         say!("{}", serde_json::to_string(&r)?);
@@ -318,8 +334,69 @@ fn bench_cut(args: &BenchArgs, n: usize, engine: &mut dyn Engine) -> CliResult {
             r.brute_over_swept,
             r.recount_ms
         );
+        let o = &r.obstacle;
+        say!(
+            "  blade as an obstacle, stopped halfway ({} particles passed): step {:.3} ms, with the obstacle {:.3} ms: {:+.3} ms per step ({:+.1} %)",
+            o.passed,
+            o.step_ms,
+            o.step_with_obstacle_ms,
+            o.obstacle_ms,
+            100.0 * o.obstacle_ms / o.step_ms
+        );
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The step with and without the blade holding the material back, the blade stopped
+/// halfway down through the lattice (medians over `reps` runs of `steps` steps, both in
+/// the same run, alternating).
+fn bench_obstacle(
+    args: &BenchArgs,
+    lattice: &Lattice,
+    fresh: &State,
+    template: &Blade,
+    engine: &mut dyn Engine,
+) -> Result<ObstacleBench, Box<dyn std::error::Error + Send + Sync>> {
+    let params = peer_params(lattice.dims[0]);
+    let mut state = fresh.clone();
+    engine.upload(&state)?;
+    let mut blade = *template;
+    let mut sides = SideLabels::default();
+    let half = 0.5 * (lattice.size().y + 2.0 * PEER_SPACING);
+    while blade.travel() < half {
+        let (from, to) = blade.advance(blade.ds());
+        let mv = BladeMove {
+            blade: &blade,
+            from,
+            to,
+        };
+        engine.cut(lattice, &mut state, mv, &mut sides, CutAlgorithm::Swept)?;
+    }
+    let held = [Obstacle {
+        blade,
+        sides: &sides,
+        contact: BladeContact::default(),
+    }];
+    let steps = args.steps.unwrap_or(10);
+    let (mut plain, mut with) = (Vec::new(), Vec::new());
+    for _ in 0..args.reps {
+        for (obstacles, times) in [(&held[..0], &mut plain), (&held[..], &mut with)] {
+            let t = Instant::now();
+            for _ in 0..steps {
+                engine.step(lattice, &params, &mut state, &[], obstacles)?;
+            }
+            engine.finish()?;
+            times.push(1e3 * t.elapsed().as_secs_f64() / steps as f64);
+        }
+    }
+    engine.sync(&mut state)?;
+    let (step_ms, step_with_obstacle_ms) = (median(&plain), median(&with));
+    Ok(ObstacleBench {
+        passed: sides.labelled(),
+        step_ms,
+        step_with_obstacle_ms,
+        obstacle_ms: step_with_obstacle_ms - step_ms,
+    })
 }
 
 #[derive(Serialize)]

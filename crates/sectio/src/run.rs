@@ -450,7 +450,7 @@ pub fn info(path: &Path) -> CliResult {
     let volume = l.volume();
     let total = scene.initial_state().total_mass();
     say!(
-        "mass         {:.4} kg in all (ρ = {:.6} kg/m³ over V = {:.6} m³); {:.6} kg per interior particle, a share of it on faces, edges and corners",
+        "mass         {:.4} kg in all (ρ = {:.3} kg/m³ over V = {:.6} m³); {:.6} kg per interior particle, a share of it on faces, edges and corners",
         total,
         total / volume,
         volume,
