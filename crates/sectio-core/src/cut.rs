@@ -219,19 +219,19 @@ impl SideLabels {
         self.passed.clear();
     }
 
-    /// Two bits per particle, 16 particles per word, low bits first: 0 not passed,
-    /// 1 positive, 2 negative (the layout the GPU's obstacle reads).
-    pub fn packed_words(&self) -> Vec<u32> {
-        let mut words = vec![0u32; self.side.len().div_ceil(16)];
-        for (i, &s) in self.side.iter().enumerate() {
-            let code = match s {
-                1 => 1u32,
-                -1 => 2,
-                _ => 0,
-            };
-            words[i / 16] |= code << (2 * (i % 16));
-        }
-        words
+    /// The passed particles as the GPU's obstacle reads them: one word each, the index
+    /// with bit 31 set for the negative side, in the order the blade passed them.
+    pub fn passed_words(&self) -> Vec<u32> {
+        self.passed
+            .iter()
+            .map(|&i| {
+                i | if self.side[i as usize] < 0 {
+                    1 << 31
+                } else {
+                    0
+                }
+            })
+            .collect()
     }
 }
 

@@ -179,11 +179,15 @@ pub struct GpuEngine {
 /// Storage buffers of the step's bind group (bindings 1 to 10).
 const STEP_STORAGE_BUFFERS: u32 = 10;
 
-/// One obstacle's device buffers: its parameters, its side labels (2 bits a particle) and
-/// the bind groups for both orientations of the position and velocity pairs.
+/// One obstacle's device buffers: its parameters, the particles it passed with their
+/// sides, and the bind groups for both orientations of the position and velocity pairs.
 struct ObstacleSlot {
     params: wgpu::Buffer,
     labels: wgpu::Buffer,
+    /// Particles the list holds.
+    capacity: usize,
+    /// Workgroups of the kernel's dispatch: enough for the particles passed.
+    dispatch: u32,
     groups: [wgpu::BindGroup; 2],
     last: Option<ObstacleParams>,
     /// The stroke and label count the device copy holds.
@@ -715,20 +719,22 @@ impl GpuEngine {
     /// Make obstacle slot `k` hold `o`: buffers for this lattice, the labels as the cut
     /// left them, the blade where it is now. A changed parameter or label set waits for
     /// the steps already recorded (a queue write takes effect at the next submission).
-    fn prepare_obstacle(
-        &mut self,
-        k: usize,
-        o: &Obstacle<'_>,
-        stride: u32,
-        h: f32,
-    ) -> Result<(), EngineError> {
+    fn prepare_obstacle(&mut self, k: usize, o: &Obstacle<'_>, h: f32) -> Result<(), EngineError> {
         let n = self.buffers()?.n;
         if self.obstacles.len() <= k {
-            let slot = self.obstacle_slot(n)?;
+            let slot = self.obstacle_slot(n, o.sides.labelled())?;
             self.obstacles.push(slot);
         }
-        let uniform = ObstacleParams::new(o, n, stride, h);
+        // One invocation per particle passed, not per particle.
+        let dispatch = groups_for(o.sides.labelled());
+        let uniform = ObstacleParams::new(o, n, dispatch * WORKGROUP, h);
         let labels = (o.sides.stroke(), o.sides.labelled());
+        if o.sides.labelled() > self.obstacles[k].capacity {
+            // The stroke outgrew the list: new buffers, written below.
+            self.flush()?;
+            self.obstacles[k] = self.obstacle_slot(n, o.sides.labelled())?;
+        }
+        self.obstacles[k].dispatch = dispatch;
         let slot = &self.obstacles[k];
         let (stale_params, stale_labels) = (slot.last != Some(uniform), slot.uploaded != labels);
         if stale_params || stale_labels {
@@ -741,14 +747,17 @@ impl GpuEngine {
             }
             if stale_labels {
                 self.queue
-                    .write_buffer(&slot.labels, 0, bytes(&o.sides.packed_words()));
+                    .write_buffer(&slot.labels, 0, bytes(&o.sides.passed_words()));
                 slot.uploaded = labels;
             }
         }
         Ok(())
     }
 
-    fn obstacle_slot(&self, n: usize) -> Result<ObstacleSlot, EngineError> {
+    /// Buffers for an obstacle whose list holds at least `passed` particles (room for
+    /// twice as many, so a growing stroke reallocates seldom).
+    fn obstacle_slot(&self, n: usize, passed: usize) -> Result<ObstacleSlot, EngineError> {
+        let capacity = (2 * passed).clamp(1024.min(n.max(1)), n.max(1));
         let b = self.buffers()?;
         let params = self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("obstacle params"),
@@ -757,8 +766,8 @@ impl GpuEngine {
             mapped_at_creation: false,
         });
         let labels = self.storage_buffer(
-            "obstacle labels",
-            4 * n.div_ceil(16) as u64,
+            "obstacle: passed particles",
+            4 * capacity as u64,
             wgpu::BufferUsages::empty(),
         );
         let group = |f: usize| {
@@ -780,6 +789,8 @@ impl GpuEngine {
         Ok(ObstacleSlot {
             params,
             labels,
+            capacity,
+            dispatch: 1,
             groups,
             last: None,
             uploaded: (0, usize::MAX),
@@ -940,11 +951,11 @@ impl Engine for GpuEngine {
         let integrations = params.solver.integrations;
         let held: Vec<&Obstacle<'_>> = obstacles.iter().filter(|o| o.contact.enabled).collect();
         for (k, o) in held.iter().enumerate() {
-            self.prepare_obstacle(k, o, groups * WORKGROUP, params.solver.h())?;
+            self.prepare_obstacle(k, o, params.solver.h())?;
         }
-        let obstacle_groups: Vec<[wgpu::BindGroup; 2]> = self.obstacles[..held.len()]
+        let obstacle_groups: Vec<([wgpu::BindGroup; 2], u32)> = self.obstacles[..held.len()]
             .iter()
-            .map(|o| o.groups.clone())
+            .map(|o| (o.groups.clone(), o.dispatch))
             .collect();
         let mut front = self.front;
         {
@@ -982,10 +993,10 @@ impl Engine for GpuEngine {
                     pass.set_pipeline(&collide);
                     pass.dispatch_workgroups(groups, 1, 1);
                     // Tools record theirs here, before the statistics: the blades.
-                    for groups_of in &obstacle_groups {
+                    for (groups_of, dispatch) in &obstacle_groups {
                         pass.set_bind_group(0, &groups_of[front], &[]);
                         pass.set_pipeline(&hold_back);
-                        pass.dispatch_workgroups(groups, 1, 1);
+                        pass.dispatch_workgroups(*dispatch, 1, 1);
                     }
                     pass.set_bind_group(0, &step_groups[front], &[]);
                     pass.set_pipeline(&measure);
@@ -995,10 +1006,10 @@ impl Engine for GpuEngine {
                     pass.dispatch_workgroups(groups, 1, 1);
                     // The blades after the fused pass: a correction never lengthens a
                     // particle's move, so the pass's statistics stay bounds.
-                    for groups_of in &obstacle_groups {
+                    for (groups_of, dispatch) in &obstacle_groups {
                         pass.set_bind_group(0, &groups_of[front], &[]);
                         pass.set_pipeline(&hold_back);
-                        pass.dispatch_workgroups(groups, 1, 1);
+                        pass.dispatch_workgroups(*dispatch, 1, 1);
                     }
                 }
                 front = 1 - front;

@@ -132,6 +132,11 @@ pub struct ObstacleParams {
     pub compliance: f32,
     /// One integration [s].
     pub h: f32,
+    /// Particles the blade passed (the kernel's list).
+    pub count: u32,
+    pub _pad0: u32,
+    pub _pad1: u32,
+    pub _pad2: u32,
 }
 
 impl ObstacleParams {
@@ -150,6 +155,10 @@ impl ObstacleParams {
             stride,
             compliance: o.contact.compliance,
             h,
+            count: o.sides.labelled() as u32,
+            _pad0: 0,
+            _pad1: 0,
+            _pad2: 0,
         }
     }
 }
@@ -332,7 +341,7 @@ mod tests {
     #[test]
     fn obstacle_params_match_the_wgsl_struct_member_for_member() {
         let rust = rust_layout!(ObstacleParams; anchor, length, u, width, d, travel, normal,
-            friction, n, stride, compliance, h);
+            friction, n, stride, compliance, h, count, _pad0, _pad1, _pad2);
         let (wgsl, size) = wgsl_layout(&module("obstacle.wgsl"), "ObstacleParams");
         assert_eq!(wgsl, rust);
         assert_eq!(size, std::mem::size_of::<ObstacleParams>());

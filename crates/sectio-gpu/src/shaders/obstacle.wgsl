@@ -20,6 +20,11 @@ struct ObstacleParams {
     stride: u32,
     compliance: f32,
     h: f32,
+    // particles in `passed`
+    count: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 @group(0) @binding(0) var<uniform> O: ObstacleParams;
@@ -27,8 +32,9 @@ struct ObstacleParams {
 @group(0) @binding(2) var<storage, read_write> vel_out: array<f32>;
 @group(0) @binding(3) var<storage, read> inv_mass: array<f32>;
 @group(0) @binding(4) var<storage, read> flags: array<u32>;
-// Two bits per particle, 16 per word: 0 not passed, 1 positive side, 2 negative side.
-@group(0) @binding(5) var<storage, read> labels: array<u32>;
+// The particles the blade passed, in the order it passed them: the index, bit 31 set
+// for the negative side (`SideLabels::passed_words`).
+@group(0) @binding(5) var<storage, read> passed: array<u32>;
 // The positions the integration started from (the front buffer).
 @group(0) @binding(6) var<storage, read> pos_in: array<f32>;
 
@@ -45,12 +51,13 @@ fn frame(p: vec3<f32>) -> vec3<f32> {
 @compute @workgroup_size(WORKGROUP)
 fn hold_back(@builtin(global_invocation_id) gid: vec3<u32>) {
     let n = O.n;
-    for (var i = gid.x; i < n; i += O.stride) {
-        let code = (labels[i / 16u] >> (2u * (i % 16u))) & 3u;
-        if code == 0u || (flags[i] & FLAG_PINNED) != 0u {
+    for (var k = gid.x; k < O.count; k += O.stride) {
+        let word = passed[k];
+        let i = word & 0x7fffffffu;
+        if (flags[i] & FLAG_PINNED) != 0u {
             continue;
         }
-        let s = select(-1.0, 1.0, code == 1u);
+        let s = select(1.0, -1.0, (word >> 31u) != 0u);
         let x = vec3<f32>(pos_out[i], pos_out[n + i], pos_out[2u * n + i]);
         let f = frame(x);
         if s * f.z >= 0.0 {
