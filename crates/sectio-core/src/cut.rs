@@ -159,6 +159,13 @@ impl BladeMove<'_> {
     }
 }
 
+/// A new label set's number, unique in this process.
+fn next_generation() -> u64 {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static NEXT: AtomicU64 = AtomicU64::new(1);
+    NEXT.fetch_add(1, Ordering::Relaxed)
+}
+
 /// The side label of a signed distance to the plane: +1, or −1 below it (a point on the
 /// plane counts as the positive side).
 #[inline]
@@ -168,9 +175,11 @@ pub fn side_of(z: f32) -> i8 {
 
 /// Which side of one blade's swept surface each particle lay on when the blade passed
 /// it (module docs): +1, −1, or 0 for not passed yet in this stroke.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default)]
 pub struct SideLabels {
     stroke: u64,
+    /// Changes whenever the labels start over (a device copy knows it is stale).
+    generation: u64,
     side: Vec<i8>,
     /// The particles labelled, in the order the blade passed them.
     passed: Vec<u32>,
@@ -182,6 +191,7 @@ impl SideLabels {
     pub fn follow(&mut self, blade: &Blade, n: usize) {
         if self.stroke != blade.stroke() || self.side.len() != n {
             self.stroke = blade.stroke();
+            self.generation = next_generation();
             self.side.clear();
             self.side.resize(n, 0);
             self.passed.clear();
@@ -217,6 +227,13 @@ impl SideLabels {
     pub fn clear(&mut self) {
         self.side.iter_mut().for_each(|s| *s = 0);
         self.passed.clear();
+        self.generation = next_generation();
+    }
+
+    /// Which set of labels this is: it changes whenever they start over, and together
+    /// with [`SideLabels::labelled`] says whether a copy is current.
+    pub fn generation(&self) -> u64 {
+        self.generation
     }
 
     /// The passed particles as the GPU's obstacle reads them: one word each, the index
@@ -399,15 +416,20 @@ fn keep_slivers(
             if inside_i || inside_j {
                 state.alive[i] |= 1 << b;
                 state.alive[j] |= 1 << crate::lattice::twin_bit(b);
-                outside = sides.side[if inside_i { j } else { i }];
+                if inside_i != inside_j {
+                    outside = sides.side[if inside_i { j } else { i }];
+                }
                 false
             } else {
                 true
             }
         });
-        for &k in &sliver {
-            if sides.side[k] != 0 {
-                sides.side[k] = outside;
+        // The sliver stays with the body it was joined to, and takes that body's side.
+        if outside != 0 {
+            for &k in &sliver {
+                if sides.side[k] != 0 {
+                    sides.side[k] = outside;
+                }
             }
         }
     }

@@ -30,6 +30,7 @@ use rayon::prelude::*;
 
 use crate::blade::Blade;
 use crate::cut::SideLabels;
+use crate::params::Room;
 use crate::state::{State, Vec3s};
 
 /// How a blade touches the material ([`Obstacle`]): scene keys `blades[i].friction` and
@@ -62,6 +63,8 @@ pub struct Obstacle<'a> {
     pub blade: Blade,
     pub sides: &'a SideLabels,
     pub contact: BladeContact,
+    /// The room: a correction never puts a particle outside it.
+    pub room: Room,
 }
 
 impl Obstacle<'_> {
@@ -102,7 +105,7 @@ impl Obstacle<'_> {
         }
         let n = b.normal();
         let fraction = inv_mass / (inv_mass + self.contact.compliance / (h * h));
-        let x1 = x - n * (f.z * fraction);
+        let x1 = (x - n * (f.z * fraction)).clamp(self.room.min, self.room.max);
         // Take out the velocity toward the wrong side, then friction along the blade.
         let vn = v.dot(n);
         let mut v1 = v;
@@ -125,9 +128,10 @@ impl Obstacle<'_> {
 
 /// Apply every obstacle to the new positions and velocities, in order: each labelled
 /// particle (pinned ones keep their place) that crossed through a blade's body to the
-/// wrong side is corrected ([`Obstacle::correct`]). The corrections are found in
-/// parallel and applied in particle order, so the result does not depend on the number
-/// of threads. Returns the particles corrected, in that order.
+/// wrong side is corrected ([`Obstacle::correct`]), and kept inside the room. The
+/// corrections are found in parallel and applied in the order the blade passed the
+/// particles, so the result does not depend on the number of threads. Returns the
+/// particles corrected, in that order.
 ///
 /// No correction moves a particle farther from where the integration started than the
 /// integration did (the projection onto the side it started on cannot), so the step's

@@ -21,8 +21,11 @@
 //! E = (a + c)(a + 4c) / (a + 3c),    ν = c / (a + 3c),
 //! ```
 //!
-//! so a lattice of central springs represents exactly 0 < ν ≤ 1/3 (ν = 0 would leave no
-//! shear stiffness, ν = 1/3 puts everything in the shear springs). Solving for the springs:
+//! so a lattice of central springs represents 0 < ν ≤ 1/3 (ν = 0 would leave no shear
+//! stiffness, ν = 1/3 puts everything in the shear springs). Scenes may ask for up to
+//! [`MAX_POISSON_RATIO`] = 0.3: the structural springs alone join the lattice's two
+//! sublattices of even and odd ix + iy + iz, and near 1/3 they vanish, leaving two lattices
+//! that slide through each other. Solving for the springs:
 //!
 //! ```text
 //! k_sh = p·E·ν / ((1 + ν)(1 − 2ν))           (c is Lamé's λ)
@@ -78,8 +81,12 @@ pub enum MaterialPreset {
 /// isotropic point of the lattice (module docs).
 pub const DEFAULT_POISSON_RATIO: f32 = 0.25;
 
-/// The largest Poisson's ratio a lattice of central springs represents (module docs).
-pub const MAX_POISSON_RATIO: f64 = 1.0 / 3.0;
+/// The largest Poisson's ratio scenes may ask for (module docs): the continuum limit
+/// allows up to 1/3, where the structural and bend springs vanish; but only the structural
+/// springs join the lattice's two sublattices (shear and bend springs keep the parity of
+/// ix + iy + iz), so near 1/3 those slide through each other almost freely. At 0.3 the
+/// structural springs keep a tenth of E·p.
+pub const MAX_POISSON_RATIO: f64 = 0.3;
 
 /// Bend over structural stiffness in [`Material::from_elastic`] (the peers' 1000 : 5000).
 pub const BEND_PER_STRUCTURAL: f32 = 0.2;
@@ -218,7 +225,8 @@ impl Material {
 
     /// Sum over the 24 springs of one interior particle of (stiffness, damping). With the
     /// shares of masses and springs, no particle's sums over its mass exceed these over
-    /// the interior mass (each share scales a spring by at most the particle's own share).
+    /// the interior mass: summed per kind, a particle's spring shares come to 6, 12 and 6
+    /// times its own cell share at most (fewer near a face one particle in).
     pub fn per_particle_sums(&self) -> (f32, f32) {
         let k = 6.0 * self.structural.stiffness
             + 12.0 * self.shear.stiffness
@@ -444,7 +452,14 @@ impl Params {
         } else {
             f32::INFINITY
         };
-        let by_damping = if c > 0.0 { m / c } else { f32::INFINITY };
+        // Air drag acts per particle, whatever its mass: a corner particle (an eighth of
+        // the interior mass, an eighth of its springs' damping) feels it eight times.
+        let damping = c + 8.0 * self.world.drag;
+        let by_damping = if damping > 0.0 {
+            m / damping
+        } else {
+            f32::INFINITY
+        };
         let mut max_h = by_stiffness.min(by_damping);
         if self.solver.integrator == Integrator::Paper && omega > 0.0 {
             max_h = max_h.min(2.0 * c / (m * omega * omega));

@@ -193,7 +193,7 @@ pub const MATERIAL_YOUNGS_MODULUS: FieldRange =
         .doc("instead of a preset, with poisson_ratio");
 pub const MATERIAL_POISSON_RATIO: FieldRange =
     FieldRange::real("material.poisson_ratio", 0.0, true, crate::params::MAX_POISSON_RATIO)
-        .doc("with youngs_modulus; default 0.25 (isotropic); springs between particle centres cannot represent more than 1/3");
+        .doc("with youngs_modulus; default 0.25 (isotropic); springs between particle centres cannot represent more than 1/3, and near it the lattice comes apart");
 pub const MATERIAL_DAMPING_RATIO: FieldRange =
     FieldRange::real("material.damping_ratio", 0.0, false, 10.0)
         .doc("fraction of one spring's critical damping; default 0.05");

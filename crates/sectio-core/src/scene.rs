@@ -781,8 +781,9 @@ fn material(
                         ctx.err(
                             "material.poisson_ratio",
                             format!(
-                                "value {} is out of range: allowed > 0 and <= 1/3. Springs that pull along the line between particles obey Cauchy's relation (C12 = C44), which caps a lattice's Poisson's ratio at 1/3; 0.25 is the isotropic one. A nearly incompressible material (ν ≈ 0.5) needs a volume term this model does not have",
-                                ranges::show(nu)
+                                "value {} is out of range: allowed > 0 and <= {}. Springs that pull along the line between particles obey Cauchy's relation (C12 = C44), which caps a lattice's Poisson's ratio at 1/3, and above 0.3 its structural springs grow too weak to hold it together; 0.25 is the isotropic one. A nearly incompressible material (ν ≈ 0.5) needs a volume term this model does not have",
+                                ranges::show(nu),
+                                ranges::show(crate::params::MAX_POISSON_RATIO)
                             ),
                         )
                     })?,

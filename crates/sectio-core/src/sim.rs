@@ -31,10 +31,10 @@ use glam::Vec3;
 
 use crate::blade::{Blade, BladeError};
 use crate::cut::{BladeMove, CutAlgorithm, CutReport, SideLabels};
-use crate::engine::{CpuEngine, Engine, EngineError, install, thread_pool, threads_of};
+use crate::engine::{Backend, CpuEngine, Engine, EngineError, install, thread_pool, threads_of};
 use crate::lattice::{Lattice, SpringCounts};
 use crate::obstacle::{BladeContact, Obstacle};
-use crate::params::Params;
+use crate::params::{Params, Room};
 use crate::pieces::{Piece, PieceMetrics, PieceTracker, piece_metrics};
 use crate::state::State;
 use crate::step::ExternalForce;
@@ -60,15 +60,15 @@ impl NamedBlade {
 }
 
 /// The blades that hold the material back in the next step: those whose stroke has
-/// passed particles and whose body meets the box around the particles.
+/// passed particles and whose body meets the box around the particles (`bounds`; None:
+/// not known, every such blade holds).
 fn obstacles<'a>(
     blades: &[NamedBlade],
     sides: &'a [SideLabels],
     bounds: Option<(Vec3, Vec3)>,
+    room: Room,
 ) -> Vec<Obstacle<'a>> {
-    let Some((lo, hi)) = bounds else {
-        return Vec::new();
-    };
+    let (lo, hi) = bounds.unwrap_or((Vec3::NEG_INFINITY, Vec3::INFINITY));
     blades
         .iter()
         .zip(sides)
@@ -85,6 +85,7 @@ fn obstacles<'a>(
             blade: b.blade,
             sides,
             contact: b.contact,
+            room,
         })
         .collect()
 }
@@ -356,16 +357,32 @@ impl Simulation {
     /// After replacing or editing the state by hand (call [`Simulation::sync`] first
     /// when only some of it changes): tell the engine and recount the pieces.
     pub fn state_changed(&mut self) -> Result<(), EngineError> {
-        // Sides seen on the old state say nothing about the new one.
-        self.sides.clear();
+        // The blades' side labels stay: they say which side of each stroke's swept
+        // surface a particle belongs to, which editing positions does not change.
         self.relabel_pieces();
         self.engine.upload(&self.state)
     }
 
     /// One simulation step (see the module docs for the order).
     pub fn step(&mut self) -> Result<(), EngineError> {
-        let bounds = self.engine.particle_bounds(&self.state);
-        let obstacles = obstacles(&self.blades, &self.sides, bounds);
+        let holding = self
+            .blades
+            .iter()
+            .zip(&self.sides)
+            .any(|(b, s)| b.contact.enabled && s.belong_to(&b.blade) && s.labelled() > 0);
+        // The CPU knows the particles' bounds after every step; the GPU's mirror may be
+        // old, so there every blade that has passed particles holds (the kernel looks only
+        // at those).
+        let bounds = if holding && self.engine.backend() == Backend::Cpu {
+            self.engine.particle_bounds(&self.state)
+        } else {
+            None
+        };
+        let obstacles = if holding {
+            obstacles(&self.blades, &self.sides, bounds, self.params.world.room)
+        } else {
+            Vec::new()
+        };
         self.engine.step(
             &self.lattice,
             &self.params,

@@ -103,7 +103,7 @@ fn tension(spacing: f64, e: f64, nu: f64) -> (f64, f64) {
 #[test]
 fn uniaxial_tension_gives_back_the_requested_modulus_and_poisson_ratio() {
     for spacing in [0.025, 0.0125] {
-        for nu in [0.1, 0.25, 0.33] {
+        for nu in [0.1, 0.25, 0.3] {
             let e = 1e5;
             let (e_measured, nu_measured) = tension(spacing, e, nu);
             println!(
@@ -383,13 +383,10 @@ fn bad_materials_and_steps_are_named() {
     assert!(e.contains("goes with youngs_modulus"), "{e}");
     let e = parse("", "dt = \"fast\"").expect("refused");
     assert!(e.contains("solver.dt") && e.contains("\"auto\""), "{e}");
-    assert!(
-        parse(
-            "youngs_modulus = 1e5\npoisson_ratio = 0.3333",
-            "dt = \"auto\""
-        )
-        .is_none()
-    );
+    assert!(parse("youngs_modulus = 1e5\npoisson_ratio = 0.3", "dt = \"auto\"").is_none());
+    // Between 0.3 and the continuum's 1/3 the lattice would come apart: refused.
+    let e = parse("youngs_modulus = 1e5\npoisson_ratio = 0.32", "").expect("refused");
+    assert!(e.contains("<= 0.3") && e.contains("too weak"), "{e}");
 }
 
 /// The springs a scene sets by hand report the E and ν they amount to, and E and ν map

@@ -190,7 +190,7 @@ struct ObstacleSlot {
     dispatch: u32,
     groups: [wgpu::BindGroup; 2],
     last: Option<ObstacleParams>,
-    /// The stroke and label count the device copy holds.
+    /// The label set (`SideLabels::generation`) and count the device copy holds.
     uploaded: (u64, usize),
 }
 
@@ -728,7 +728,7 @@ impl GpuEngine {
         // One invocation per particle passed, not per particle.
         let dispatch = groups_for(o.sides.labelled());
         let uniform = ObstacleParams::new(o, n, dispatch * WORKGROUP, h);
-        let labels = (o.sides.stroke(), o.sides.labelled());
+        let labels = (o.sides.generation(), o.sides.labelled());
         if o.sides.labelled() > self.obstacles[k].capacity {
             // The stroke outgrew the list: new buffers, written below.
             self.flush()?;
@@ -1107,21 +1107,31 @@ impl Engine for GpuEngine {
             let mut changed: Vec<u32> = report.broken.iter().flat_map(|&(i, j)| [i, j]).collect();
             changed.sort_unstable();
             changed.dedup();
-            let mut words = vec![changed.len() as u32, 0];
-            for &i in &changed {
-                words.extend([i, state.alive[i as usize]]);
+            // In lists the buffer holds; a queue write lands at the next submission, so
+            // each list but the last is submitted before the next is written.
+            let chunks: Vec<&[u32]> = changed.chunks(capacity as usize).collect();
+            for (k, chunk) in chunks.iter().enumerate() {
+                let mut words = vec![chunk.len() as u32, 0];
+                for &i in chunk.iter() {
+                    words.extend([i, state.alive[i as usize]]);
+                }
+                self.queue.write_buffer(&broken, 0, bytes(&words));
+                let set_masks = self.pipelines.set_masks.clone();
+                let group = self.buffers()?.cut_groups[self.front].clone();
+                {
+                    let enc = self.encoder();
+                    let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                        label: Some("cut: set masks"),
+                        timestamp_writes: None,
+                    });
+                    pass.set_bind_group(0, &group, &[]);
+                    pass.set_pipeline(&set_masks);
+                    pass.dispatch_workgroups(groups_for(chunk.len()), 1, 1);
+                }
+                if k + 1 < chunks.len() {
+                    self.flush()?;
+                }
             }
-            self.queue.write_buffer(&broken, 0, bytes(&words));
-            let set_masks = self.pipelines.set_masks.clone();
-            let group = self.buffers()?.cut_groups[self.front].clone();
-            let enc = self.encoder();
-            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                label: Some("cut: set masks"),
-                timestamp_writes: None,
-            });
-            pass.set_bind_group(0, &group, &[]);
-            pass.set_pipeline(&set_masks);
-            pass.dispatch_workgroups(groups_for(changed.len()), 1, 1);
         }
         Ok(report)
     }
@@ -1176,8 +1186,9 @@ impl Engine for GpuEngine {
         if self.buffers.as_ref().is_none_or(|b| b.n != n) {
             self.buffers = Some(self.allocate(n, 16));
             self.cut_staging = None;
-            self.obstacles.clear();
         }
+        // A new state: whatever the obstacles' device copies held is stale.
+        self.obstacles.clear();
         self.set_front(0);
         self.forced.clear();
         self.device_flags = state

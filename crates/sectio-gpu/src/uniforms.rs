@@ -137,6 +137,11 @@ pub struct ObstacleParams {
     pub _pad0: u32,
     pub _pad1: u32,
     pub _pad2: u32,
+    /// The room: no correction puts a particle outside it.
+    pub room_min: [f32; 3],
+    pub _pad3: u32,
+    pub room_max: [f32; 3],
+    pub _pad4: u32,
 }
 
 impl ObstacleParams {
@@ -159,6 +164,10 @@ impl ObstacleParams {
             _pad0: 0,
             _pad1: 0,
             _pad2: 0,
+            room_min: xyz(o.room.min),
+            _pad3: 0,
+            room_max: xyz(o.room.max),
+            _pad4: 0,
         }
     }
 }
@@ -341,7 +350,8 @@ mod tests {
     #[test]
     fn obstacle_params_match_the_wgsl_struct_member_for_member() {
         let rust = rust_layout!(ObstacleParams; anchor, length, u, width, d, travel, normal,
-            friction, n, stride, compliance, h, count, _pad0, _pad1, _pad2);
+            friction, n, stride, compliance, h, count, _pad0, _pad1, _pad2, room_min, _pad3,
+            room_max, _pad4);
         let (wgsl, size) = wgsl_layout(&module("obstacle.wgsl"), "ObstacleParams");
         assert_eq!(wgsl, rust);
         assert_eq!(size, std::mem::size_of::<ObstacleParams>());

@@ -247,7 +247,10 @@ fn one_blade_move_breaks_the_same_springs() {
             let rb = engine
                 .cut(&lattice, &mut b, step, &mut sides_b, algorithm)
                 .expect("gpu cut");
-            assert!(sides_a == sides_b, "side labels");
+            assert!(
+                sides_a.sides() == sides_b.sides() && sides_a.passed() == sides_b.passed(),
+                "side labels"
+            );
             let label = format!("{} blade {k}", algorithm.name());
             assert!(ra.springs_cut > 0, "{label}: the blade should cut");
             assert_eq!(ra.springs_cut, rb.springs_cut, "{label}");

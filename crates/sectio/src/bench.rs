@@ -376,6 +376,7 @@ fn bench_obstacle(
         blade,
         sides: &sides,
         contact: BladeContact::default(),
+        room: params.world.room,
     }];
     let steps = args.steps.unwrap_or(10);
     let (mut plain, mut with) = (Vec::new(), Vec::new());

@@ -25,6 +25,11 @@ struct ObstacleParams {
     _pad0: u32,
     _pad1: u32,
     _pad2: u32,
+    // the room: no correction puts a particle outside it
+    room_min: vec3<f32>,
+    _pad3: u32,
+    room_max: vec3<f32>,
+    _pad4: u32,
 }
 
 @group(0) @binding(0) var<uniform> O: ObstacleParams;
@@ -77,7 +82,7 @@ fn hold_back(@builtin(global_invocation_id) gid: vec3<u32>) {
         let nn = O.normal;
         let w = inv_mass[i];
         let fraction = w / (w + O.compliance / (O.h * O.h));
-        let x1 = x - nn * (f.z * fraction);
+        let x1 = clamp(x - nn * (f.z * fraction), O.room_min, O.room_max);
         let v = vec3<f32>(vel_out[i], vel_out[n + i], vel_out[2u * n + i]);
         let vn = dot3(v, nn);
         var v1 = v;

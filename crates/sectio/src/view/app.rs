@@ -296,6 +296,8 @@ impl ViewerApp {
                     if keep_material {
                         sim.params = p;
                     }
+                    // An automatic step follows the new lattice and material.
+                    sim.params.follow_auto_dt(scene.lattice.spacing);
                 }
                 // Blades the user made survive a reset.
                 for b in blades.into_iter().skip(sim.blades.len()) {
