@@ -262,6 +262,12 @@ pub const ACTION_EVERY: FieldRange = FieldRange::int("actions[i].every", 1.0, 1e
     .typical(1.0, 50.0)
     .doc("simulation steps per blade move of a stroke");
 
+/// The viewer's blade pace (not a scene field: a scene's strokes say `every`).
+pub const VIEWER_BLADE_PACE: FieldRange = FieldRange::real("viewer blade pace", 0.0, true, 100.0)
+    .unit("m/s")
+    .typical(0.01, 5.0)
+    .doc("how fast C and V drive the active blade; default 0.1");
+
 /// Every range, in the order of the README's table.
 pub const ALL: [FieldRange; 26] = [
     OBJECT_STEP,

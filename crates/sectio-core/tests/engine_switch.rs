@@ -51,12 +51,13 @@ impl Engine for Refuses {
 
 #[test]
 fn a_refused_switch_keeps_the_old_engine_and_the_state() {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenes/default.toml");
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenes/oblique-cut.toml");
     let mut sim = Scene::load(&path)
         .expect("scene")
         .simulation(Some(1))
         .expect("sim");
-    for _ in 0..3000 {
+    for _ in 0..1500 {
         sim.step().expect("step");
     }
     let (before, steps, cut) = (
@@ -64,7 +65,7 @@ fn a_refused_switch_keeps_the_old_engine_and_the_state() {
         sim.state.steps,
         sim.totals.springs_cut,
     );
-    assert!(cut > 0, "the default scene cuts at 0.5 s");
+    assert!(cut > 0, "the scene cuts from t = 1 s (step 800) on");
     let err = sim.set_engine(Box::new(Refuses)).expect_err("refused");
     assert!(err.to_string().contains("out of memory"));
     assert!(sim.engine_description().starts_with("cpu"));

@@ -35,12 +35,12 @@ fn run_writes_a_summary_and_paraview_frames() {
     let out = temp_dir("run");
     let status = sectio()
         .arg("run")
-        .arg(scene("default.toml"))
+        .arg(scene("oblique-cut.toml"))
         .args([
             "--steps",
-            "3000",
+            "1500",
             "--frames-every",
-            "1000",
+            "500",
             "--threads",
             "2",
             "--out",
@@ -56,8 +56,8 @@ fn run_writes_a_summary_and_paraview_frames() {
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary"))
             .expect("json");
-    assert_eq!(summary["particles"], 13 * 7 * 9);
-    assert_eq!(summary["steps"], 3000);
+    assert_eq!(summary["particles"], 11 * 17 * 9);
+    assert_eq!(summary["steps"], 1500);
     assert_eq!(summary["finite"], true);
     assert_eq!(summary["inside_room"], true);
     for key in ["structural", "shear", "bend"] {
@@ -66,7 +66,7 @@ fn run_writes_a_summary_and_paraview_frames() {
     for key in ["sim_time_s", "wall_time_s", "max_speed", "kinetic_energy"] {
         assert!(summary[key].is_number(), "{key}");
     }
-    // The default scene's stroke starts at 0.5 s and has finished by 0.6 s.
+    // The stroke starts at 1 s (step 800 at dt = 1.25 ms) and ends by step 1280.
     let pieces = summary["pieces"].as_array().expect("pieces");
     assert_eq!(pieces.len(), 2, "{pieces:?}");
     for p in pieces {
@@ -78,16 +78,16 @@ fn run_writes_a_summary_and_paraview_frames() {
     assert_eq!(
         pvd.matches("<DataSet").count(),
         4,
-        "frames at 0, 1000, 2000, 3000"
+        "frames at 0, 500, 1000, 1500"
     );
-    let vtu = std::fs::read(out.join("frames/003000.vtu")).expect("vtu");
+    let vtu = std::fs::read(out.join("frames/001500.vtu")).expect("vtu");
     let head = String::from_utf8_lossy(&vtu[..vtu.len().min(3000)]);
     for needle in [
         "UnstructuredGrid",
         "Name=\"velocity\"",
         "Name=\"piece\"",
         "Name=\"kind\"",
-        "NumberOfPoints=\"819\"",
+        "NumberOfPoints=\"1683\"",
     ] {
         assert!(head.contains(needle), "{needle}");
     }

@@ -43,8 +43,9 @@ fn can_run() -> bool {
     false
 }
 
-fn temp_dir() -> PathBuf {
-    let d = std::env::temp_dir().join(format!("sectio-viewer-{}", std::process::id()));
+/// A directory of the test's own (tests run in parallel).
+fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("sectio-viewer-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).expect("temp dir");
     d
@@ -145,7 +146,7 @@ fn scripted_input_selects_drags_defines_a_blade_and_cuts() {
     if !can_run() {
         return;
     }
-    let dir = temp_dir();
+    let dir = temp_dir("scripted");
     let state = run_viewer(&dir, SCENE, SCRIPT);
     let context = serde_json::to_string_pretty(&state).unwrap_or_default();
 
@@ -219,7 +220,7 @@ fn scripted_input_selects_drags_defines_a_blade_and_cuts() {
 
 #[test]
 fn bad_view_arguments_are_clear_errors() {
-    let dir = temp_dir();
+    let dir = temp_dir("bad-arguments");
     let script = dir.join("bad.txt");
     std::fs::write(&script, "1.0 jump 3 4\n").expect("write");
     let o = sectio()
@@ -237,4 +238,34 @@ fn bad_view_arguments_are_clear_errors() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("WIDTHxHEIGHT"));
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The default scene waits for the user: nothing is cut until C, which cuts at the Blade
+/// panel's pace (0.1 m/s) and says when the cut is through and into how many pieces.
+#[test]
+fn the_default_scene_waits_for_c_and_says_when_the_cut_is_through() {
+    if !can_run() {
+        return;
+    }
+    let dir = temp_dir("default");
+    let scene = include_str!("../../../scenes/default.toml");
+    // 3 s untouched, then C; the stroke needs 0.215 m at 0.1 m/s of simulated time.
+    let waited = run_viewer(&dir, scene, "3.0 quit\n");
+    assert_eq!(
+        waited["pieces"].as_array().map(Vec::len),
+        Some(1),
+        "{waited}"
+    );
+    assert_eq!(
+        waited["blades"][0]["travel"].as_f64(),
+        Some(0.0),
+        "{waited}"
+    );
+    let cut = run_viewer(&dir, scene, "1.0 move 800 400\n1.2 key C\n14.0 quit\n");
+    assert_eq!(cut["pieces"].as_array().map(Vec::len), Some(2), "{cut}");
+    let message = cut["message"].as_str().unwrap_or_default();
+    assert!(
+        message.contains("the cut is through: 2 pieces"),
+        "{message}"
+    );
 }

@@ -21,7 +21,7 @@ use sectio_core::Vec3s;
 use sectio_core::engine::Backend;
 use sectio_core::pieces::PieceMetrics;
 use sectio_core::scene::Scene;
-use sectio_core::sim::Simulation;
+use sectio_core::sim::{NamedBlade, Simulation};
 use sectio_gpu::{GpuEngine, PositionFeed};
 use sectio_render::{Camera, Layers, Painter};
 use serde::{Deserialize, Serialize};
@@ -60,8 +60,8 @@ pub struct Settings {
     pub layers: Layers,
     /// Stiffness of the grab tool [N/m per kg of particle mass].
     pub drag_strength: f32,
-    /// Simulation steps per blade move when cutting continuously.
-    pub continuous_every: u32,
+    /// How fast C drives a blade [m/s]: slow enough to watch a cut.
+    pub blade_pace: f32,
     pub hints: bool,
     pub speed: f64,
 }
@@ -71,7 +71,7 @@ impl Default for Settings {
         Settings {
             layers: Layers::default(),
             drag_strength: 2000.0,
-            continuous_every: 20,
+            blade_pace: 0.1,
             hints: true,
             speed: 1.0,
         }
@@ -108,6 +108,10 @@ struct UserInput {
     selection: BTreeSet<usize>,
     hovered: Option<usize>,
     cursor_point: Option<Vec3>,
+    /// The blades the user drew, as drawn: a reset puts them back there.
+    drawn: Vec<NamedBlade>,
+    /// The blade whose continuous cut the user started, to report when it is through.
+    watching: Option<usize>,
 }
 
 /// Where and how the 3D view is drawn (`viewport.rs`).
@@ -126,6 +130,8 @@ struct Records {
     screenshot_rx: Option<Receiver<std::sync::Arc<egui::ColorImage>>>,
     screenshot_done: bool,
     quitting: bool,
+    /// `--dump-state` has been written (once, on whichever exit comes first).
+    dumped: bool,
 }
 
 pub struct ViewerApp {
@@ -247,6 +253,8 @@ impl ViewerApp {
                 selection: BTreeSet::new(),
                 hovered: None,
                 cursor_point: None,
+                drawn: Vec::new(),
+                watching: None,
             },
             message: None,
             frames: 0,
@@ -287,7 +295,7 @@ impl ViewerApp {
     /// its own spring constants).
     fn replace_sim(&mut self, scene: Scene, keep_material: bool) {
         let params = self.snap.params;
-        let blades = self.snap.blades.clone();
+        let drawn = self.input.drawn.clone();
         match build_sim(&scene, self.backend, &self.render_state, self.opts.threads) {
             Ok((mut sim, feed)) => {
                 if let Some(p) = params {
@@ -299,10 +307,9 @@ impl ViewerApp {
                     // An automatic step follows the new lattice and material.
                     sim.params.follow_auto_dt(scene.lattice.spacing);
                 }
-                // Blades the user made survive a reset.
-                for b in blades.into_iter().skip(sim.blades.len()) {
-                    sim.blades.push(b);
-                }
+                // Blades the user drew survive a reset, back where they were drawn (the
+                // scene's own come back where the scene puts them).
+                sim.blades.extend(drawn);
                 if self.thread.is_alive() {
                     let mut s = self.thread.lock();
                     s.sim = sim;
@@ -390,6 +397,7 @@ impl eframe::App for ViewerApp {
         }
         self.last_frame = now;
         self.exchange();
+        self.report_finished_cut();
         let ctx = ui.ctx().clone();
         self.keys(&ctx);
         // A fixed width in scripted runs, so that window coordinates mean the same place.
@@ -414,6 +422,12 @@ impl eframe::App for ViewerApp {
             eframe::set_value(storage, SETTINGS_KEY, &self.settings);
         }
     }
+
+    /// However the window closes (the close button, Ctrl+Q, the end of a script),
+    /// `--dump-state` is written.
+    fn on_exit(&mut self) {
+        self.dump_state();
+    }
 }
 
 #[cfg(test)]
@@ -434,6 +448,6 @@ mod tests {
         // A file from an older version, with fields missing, still loads.
         let old: Settings = serde_json::from_str(r#"{"hints": false}"#).expect("partial");
         assert!(!old.hints);
-        assert_eq!(old.continuous_every, Settings::default().continuous_every);
+        assert_eq!(old.blade_pace, Settings::default().blade_pace);
     }
 }

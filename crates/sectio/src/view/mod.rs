@@ -37,7 +37,10 @@ pub struct ViewArgs {
     /// Worker threads of the CPU backend.
     #[arg(long)]
     pub threads: Option<usize>,
-    /// Timed input events to play (see `sectio view --help-script`).
+    /// Timed input events to play, one per line: `TIME EVENT ARGS`, TIME in seconds since
+    /// the first frame; EVENT one of `move X Y`, `press [right] X Y`, `release [right] X Y`,
+    /// `click X Y`, `drag X0 Y0 X1 Y1`, `key NAME` (egui's key names: B, Space,
+    /// Enter…), `scroll LINES`, `quit`; `#` starts a comment.
     #[arg(long)]
     pub script: Option<PathBuf>,
     /// Save a screenshot of the window here before quitting (with --quit-after-frames or

@@ -36,10 +36,15 @@ impl ViewerApp {
         if pressed(Key::N) {
             self.with_sim(|s| s.step_once += 1);
         }
+        if ctx.input(|i| i.modifiers.command && i.key_pressed(Key::Q)) {
+            // Ctrl+Q (⌘Q): quit, with the screenshot and state dump a script asked for.
+            self.records.quitting = true;
+            return;
+        }
         if pressed(Key::R) {
             let scene = self.scene.clone();
             self.replace_sim(scene, true);
-            self.say("reset");
+            self.say("reset: the body as it started, every blade back where it began");
         }
         if pressed(Key::B) {
             self.start_blade_tool();
@@ -223,6 +228,9 @@ impl ViewerApp {
                 .push(NamedBlade::new(format!("blade {}", n + 1), blade));
             n
         });
+        self.input
+            .drawn
+            .push(NamedBlade::new(format!("blade {}", index + 1), blade));
         self.input.active_blade = index;
         self.say(format!(
             "blade {} ready: Enter cuts one Δs, C cuts continuously",
@@ -252,11 +260,13 @@ impl ViewerApp {
     /// Start the active blade cutting until it is through (`forward`) or backing off until
     /// stopped; the same key again stops it.
     pub(super) fn set_continuous(&mut self, forward: bool) {
-        let (blade, every) = (self.input.active_blade, self.settings.continuous_every);
+        let (blade, pace) = (self.input.active_blade, self.settings.blade_pace);
         let on = self.with_sim(|s| {
             if blade >= s.sim.blades.len() {
                 return None;
             }
+            let ds = s.sim.blades[blade].blade.ds();
+            let every = steps_per_move(ds, pace, s.sim.params.solver.dt);
             let same = s.sim.stroke(blade).is_some_and(|c| c.cutting == forward);
             if same {
                 s.sim.stop_stroke(blade);
@@ -271,9 +281,42 @@ impl ViewerApp {
         });
         match on {
             None => self.say("no blade yet: press B and click A, B, D"),
-            Some(true) if forward => self.say("cutting continuously (C stops)"),
-            Some(true) => self.say("backing off continuously (V stops)"),
-            Some(false) => self.say("stopped"),
+            Some(true) if forward => {
+                self.input.watching = Some(blade);
+                self.say(format!("cutting at {pace} m/s (C stops)"))
+            }
+            Some(true) => self.say(format!("backing off at {pace} m/s (V stops)")),
+            Some(false) => {
+                self.input.watching = None;
+                self.say("stopped")
+            }
         }
+    }
+
+    /// After each frame's exchange: a cut the user started that has just ended says how
+    /// it ended.
+    pub(super) fn report_finished_cut(&mut self) {
+        let Some(blade) = self.input.watching else {
+            return;
+        };
+        if self.snap.stroke_of(blade).is_some() {
+            return;
+        }
+        self.input.watching = None;
+        let pieces = self.snap.pieces;
+        self.say(format!(
+            "the cut is through: {pieces} piece{}",
+            if pieces == 1 { "" } else { "s" }
+        ));
+    }
+}
+
+/// Simulation steps per blade move for a pace of `pace` m/s: Δs / (pace · dt), at least 1.
+pub fn steps_per_move(ds: f32, pace: f32, dt: f32) -> u32 {
+    let steps = f64::from(ds) / (f64::from(pace) * f64::from(dt));
+    if steps.is_finite() {
+        steps.round().clamp(1.0, 1e6) as u32
+    } else {
+        1
     }
 }

@@ -263,10 +263,10 @@ impl ViewerApp {
                 });
                 ranged(
                     ui,
-                    &mut self.settings.continuous_every,
-                    &ranges::ACTION_EVERY,
-                    "steps per Δs",
-                    false,
+                    &mut self.settings.blade_pace,
+                    &ranges::VIEWER_BLADE_PACE,
+                    "pace [m/s] of C and V",
+                    true,
                 );
             });
     }

@@ -36,6 +36,10 @@ impl ViewerApp {
         let Some(path) = self.opts.dump_state.clone() else {
             return;
         };
+        if self.records.dumped {
+            return;
+        }
+        self.records.dumped = true;
         let fps = self.frames_per_s();
         let mut s = self.thread.lock();
         let _ = s.sim.sync();
@@ -91,6 +95,7 @@ impl ViewerApp {
             "engine": s.sim.engine_description(),
             "error": s.error,
             "frames_per_s": fps,
+            "message": self.message.as_ref().map(|(m, _)| m.clone()),
             "wall_s": self.started.elapsed().as_secs_f64(),
         });
         drop(s);

@@ -254,8 +254,8 @@ impl ViewerApp {
             let hints = "left drag: orbit · on a particle: pull it · click: select\n\
                          right drag / shift drag: pan · wheel: zoom · Home: frame · 1 2 3 0: front, side, top, corner\n\
                          B: new blade (A, B, D) · D: re-aim · Enter / Backspace: cut / back one Δs\n\
-                         C / V: cut / back off continuously · Tab: next blade · Esc: cancel\n\
-                         P / F / S: particles / surface / springs · Space: pause · N: one step · R: reset · H: hide these hints";
+                         C / V: cut / back off at the Blade panel's pace · Tab: next blade · Esc: cancel\n\
+                         P / F / S: particles / surface / springs · Space: pause · N: one step · R: reset · H: hide these hints · Ctrl+Q: quit";
             painter.text(
                 rect.left_bottom() + egui::vec2(10.0, -10.0),
                 egui::Align2::LEFT_BOTTOM,
