@@ -343,6 +343,8 @@ pub struct PieceMetrics {
     pub particles: u64,
     /// |centroid − rest centroid| / rest bounding-box diagonal.
     pub centroid_shift: f64,
+    /// |centroid − rest centroid| [m].
+    pub centroid_shift_m: f64,
     /// Angle of the best rigid rotation from the rest shape [degrees].
     pub rotation_deg: f64,
     /// RMS distance after the best rigid alignment / rest bounding-box diagonal.
@@ -422,6 +424,7 @@ impl Sums {
             id,
             particles: n as u64,
             centroid_shift: (cx - cr).length() / diag,
+            centroid_shift_m: (cx - cr).length(),
             rotation_deg: angle.to_degrees(),
             shape_error: rms / diag,
         }

@@ -170,11 +170,41 @@ impl Camera {
             self.distance = (self.distance / factor).clamp(1e-3, 1e3);
         }
     }
+
+    /// Zoom by a factor toward `focus` (the point under the cursor): eye and target move
+    /// toward it together, so it stays where it is on the screen.
+    pub fn zoom_toward(&mut self, factor: f32, focus: Vec3) {
+        if !(factor.is_finite() && factor > 0.0) {
+            return;
+        }
+        let distance = (self.distance / factor).clamp(1e-3, 1e3);
+        let k = distance / self.distance;
+        self.target = focus + (self.target - focus) * k;
+        self.distance = distance;
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn zooming_toward_a_point_keeps_it_on_the_same_pixel() {
+        let mut c = Camera {
+            yaw: 0.7,
+            pitch: 0.4,
+            ..Camera::default()
+        };
+        let size = Vec2::new(1280.0, 720.0);
+        let px = Vec2::new(900.0, 250.0);
+        let ray = c.ray(px, size);
+        let focus = ray.origin + ray.dir * 0.8;
+        c.zoom_toward(1.3, focus);
+        let after = c.ray(px, size);
+        let off = (focus - after.origin).cross(after.dir).length();
+        assert!(off < 1e-4, "the focus left its pixel by {off}");
+        assert!(c.eye().distance(focus) < 0.8);
+    }
 
     #[test]
     fn the_centre_ray_goes_through_the_target() {

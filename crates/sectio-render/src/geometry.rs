@@ -132,6 +132,17 @@ pub fn spring_lines(lattice: &Lattice, masks: &[u32], kinds: [bool; 3]) -> Vec<u
 }
 
 /// Colour code bits above the piece id (scene.wgsl reads the same bits).
+/// A piece's colour, linear RGB: the same golden-ratio hues as `piece_colour` in
+/// scene.wgsl (the panel's swatches use it), mixed with grey so that they shade.
+pub fn piece_colour(piece: u32) -> [f32; 3] {
+    let h = (piece as f32 * 0.618_034 + 0.58).fract();
+    let k = [0.0, 2.0 / 3.0, 1.0 / 3.0];
+    k.map(|k| {
+        let c = (((h + k).fract() * 6.0 - 3.0).abs() - 1.0).clamp(0.0, 1.0);
+        0.55 + (c - 0.55) * 0.75
+    })
+}
+
 pub const CODE_SELECTED: u32 = 1 << 24;
 pub const CODE_HOVERED: u32 = 1 << 25;
 pub const CODE_DRAGGED: u32 = 1 << 26;

@@ -85,6 +85,8 @@ pub struct Frame<'a> {
     pub translucent: &'a [PlainVertex],
     pub lines: &'a [PlainVertex],
     pub background: [f64; 3],
+    /// Some particle is selected, hovered or dragged: draw the marks over everything.
+    pub marked: bool,
 }
 
 /// A storage or vertex buffer that grows when needed.
@@ -142,6 +144,8 @@ struct Target {
 struct Pipelines {
     layout: wgpu::BindGroupLayout,
     particles: wgpu::RenderPipeline,
+    /// The marked particles (selected, hovered, dragged) once more, over everything.
+    marks: wgpu::RenderPipeline,
     surface: wgpu::RenderPipeline,
     springs: wgpu::RenderPipeline,
     opaque: wgpu::RenderPipeline,
@@ -223,14 +227,15 @@ impl Pipelines {
             step_mode: wgpu::VertexStepMode::Vertex,
             attributes: &wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x4],
         };
-        let make = |label: &str,
-                    vs: &str,
-                    fs: &str,
-                    topology: wgpu::PrimitiveTopology,
-                    cull: Option<wgpu::Face>,
-                    blend: bool,
-                    depth_write: bool,
-                    buffers: &[Option<wgpu::VertexBufferLayout<'_>>]| {
+        let make_with = |label: &str,
+                         vs: &str,
+                         fs: &str,
+                         topology: wgpu::PrimitiveTopology,
+                         cull: Option<wgpu::Face>,
+                         blend: bool,
+                         depth_write: bool,
+                         buffers: &[Option<wgpu::VertexBufferLayout<'_>>],
+                         depth_compare: wgpu::CompareFunction| {
             device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
                 label: Some(label),
                 layout: Some(&pl),
@@ -248,7 +253,7 @@ impl Pipelines {
                 depth_stencil: Some(wgpu::DepthStencilState {
                     format: DEPTH_FORMAT,
                     depth_write_enabled: Some(depth_write),
-                    depth_compare: Some(wgpu::CompareFunction::LessEqual),
+                    depth_compare: Some(depth_compare),
                     stencil: wgpu::StencilState::default(),
                     bias: wgpu::DepthBiasState::default(),
                 }),
@@ -267,9 +272,40 @@ impl Pipelines {
                 cache: None,
             })
         };
+        let make = |label: &str,
+                    vs: &str,
+                    fs: &str,
+                    topology: wgpu::PrimitiveTopology,
+                    cull: Option<wgpu::Face>,
+                    blend: bool,
+                    depth_write: bool,
+                    buffers: &[Option<wgpu::VertexBufferLayout<'_>>]| {
+            make_with(
+                label,
+                vs,
+                fs,
+                topology,
+                cull,
+                blend,
+                depth_write,
+                buffers,
+                wgpu::CompareFunction::LessEqual,
+            )
+        };
         use wgpu::PrimitiveTopology::{LineList, TriangleList};
         let plain = &[Some(plain_layout)];
         Pipelines {
+            marks: make_with(
+                "marks",
+                "marks_vs",
+                "particle_fs",
+                TriangleList,
+                None,
+                false,
+                false,
+                &[],
+                wgpu::CompareFunction::Always,
+            ),
             particles: make(
                 "particles",
                 "particle_vs",
@@ -492,6 +528,7 @@ impl Renderer {
         let (surface_len, springs_len) = (self.surface_len, self.springs_len);
         let [r, g, b] = frame.background;
         let p = &self.pipelines;
+        let marks_pipe = p.marks.clone();
         let (opaque_pipe, surface_pipe, particle_pipe, spring_pipe, translucent_pipe, line_pipe) = (
             p.opaque.clone(),
             p.surface.clone(),
@@ -562,6 +599,11 @@ impl Renderer {
                 pass.set_pipeline(&line_pipe);
                 pass.set_vertex_buffer(0, vb_lines.slice(..));
                 pass.draw(0..counts.2, 0..1);
+            }
+            if frame.marked && frame.particles > 0 {
+                pass.set_bind_group(0, &surface_group, &[]);
+                pass.set_pipeline(&marks_pipe);
+                pass.draw(0..6 * frame.particles as u32, 0..1);
             }
         }
         queue.submit(Some(enc.finish()));

@@ -118,6 +118,9 @@ impl Painter {
             translucent: &translucent,
             lines: &lines,
             background: BACKGROUND,
+            marked: !scene.marks.selected.is_empty()
+                || scene.marks.hovered.is_some()
+                || scene.marks.dragged.is_some(),
         });
     }
 }

@@ -52,10 +52,23 @@ struct Sphere {
     @builtin(position) clip: vec4<f32>,
     @location(0) uv: vec2<f32>,
     @location(1) @interpolate(flat) colour: vec3<f32>,
+    // 1 for a selected, hovered or dragged particle: drawn with a dark rim
+    @location(2) @interpolate(flat) marked: f32,
 }
 
 @vertex
 fn particle_vs(@builtin(vertex_index) vid: u32) -> Sphere {
+    return sphere(vid, V.counts.y != 0u);
+}
+
+// The marked particles again, after everything else and over it (their pipeline does not
+// test depth), so that a selection never sinks into the surface.
+@vertex
+fn marks_vs(@builtin(vertex_index) vid: u32) -> Sphere {
+    return sphere(vid, true);
+}
+
+fn sphere(vid: u32, only_marked: bool) -> Sphere {
     let i = vid / 6u;
     let corner = array<vec2<f32>, 6>(
         vec2<f32>(-1.0, -1.0), vec2<f32>(1.0, -1.0), vec2<f32>(1.0, 1.0),
@@ -70,8 +83,9 @@ fn particle_vs(@builtin(vertex_index) vid: u32) -> Sphere {
     if highlighted {
         grow = 1.5;
     }
-    if V.counts.y != 0u && !highlighted {
-        // Particles are switched off: only the highlighted ones are drawn.
+    if only_marked && !highlighted {
+        // Particles are switched off (or this is the marks' pass): only the highlighted
+        // ones are drawn.
         grow = 0.0;
     }
     let p = position(i) + (V.right.xyz * uv.x + V.up.xyz * uv.y) * r * grow;
@@ -79,6 +93,7 @@ fn particle_vs(@builtin(vertex_index) vid: u32) -> Sphere {
     out.clip = V.view_proj * vec4<f32>(p, 1.0);
     out.uv = uv;
     out.colour = particle_colour(c);
+    out.marked = select(0.0, 1.0, highlighted);
     return out;
 }
 
@@ -87,6 +102,10 @@ fn particle_fs(in: Sphere) -> @location(0) vec4<f32> {
     let d2 = dot(in.uv, in.uv);
     if d2 > 1.0 {
         discard;
+    }
+    if in.marked > 0.5 && d2 > 0.6 {
+        // A dark rim: a mark stands out against any piece's colour.
+        return vec4<f32>(0.03, 0.03, 0.05, 1.0);
     }
     // The sphere's normal in view space: right, up, toward the eye.
     let nz = sqrt(1.0 - d2);

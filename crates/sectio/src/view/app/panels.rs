@@ -165,13 +165,33 @@ impl ViewerApp {
                         .show(ui, |ui| {
                             ui.label("piece");
                             ui.label("particles");
-                            ui.label("shift");
-                            ui.label("shape err");
+                            ui.label("shift").on_hover_text(
+                                "how far the piece's centroid moved from its rest place: in metres, and as a fraction of its rest size (bounding-box diagonal)",
+                            );
+                            ui.label("shape err").on_hover_text(
+                                "RMS distance left after the best rigid alignment, as a fraction of the rest size",
+                            );
                             ui.end_row();
                             for m in self.metrics.iter().take(12) {
-                                ui.label(format!("{}", m.id));
+                                ui.horizontal(|ui| {
+                                    let [r, g, b] = sectio_render::geometry::piece_colour(m.id);
+                                    let (rect, _) = ui.allocate_exact_size(
+                                        egui::vec2(12.0, 12.0),
+                                        egui::Sense::hover(),
+                                    );
+                                    ui.painter().rect_filled(
+                                        rect,
+                                        2.0,
+                                        egui::Color32::from(egui::Rgba::from_rgb(r, g, b)),
+                                    );
+                                    ui.label(format!("{}", m.id));
+                                });
                                 ui.label(format!("{}", m.particles));
-                                ui.label(format!("{:.3}", m.centroid_shift));
+                                ui.label(format!(
+                                    "{:.3} m ({:.1} %)",
+                                    m.centroid_shift_m,
+                                    100.0 * m.centroid_shift
+                                ));
                                 ui.label(format!("{:.4}", m.shape_error));
                                 ui.end_row();
                             }

@@ -12,6 +12,32 @@ use super::{Tool, ViewerApp};
 use crate::view::tools;
 
 impl ViewerApp {
+    /// Zoom toward what is under `cursor` (a particle, else the plane through the target
+    /// facing the camera), never bringing the eye inside the object: the zoom stops a
+    /// spacing short of the particles' bounds.
+    pub(super) fn zoom_at(&mut self, factor: f32, cursor: Option<egui::Pos2>) {
+        let camera = self.viewport.camera;
+        let focus = cursor.map_or(camera.target, |p| {
+            let ray = self.ray_at(p);
+            match tools::pick(&ray, &self.snap.pos, self.radius()) {
+                Some((i, _)) => self.snap.pos.get(i),
+                None => tools::drag_target(&camera, &ray, camera.target).unwrap_or(camera.target),
+            }
+        });
+        let mut next = camera;
+        next.zoom_toward(factor, focus);
+        if factor > 1.0
+            && let Some((lo, hi)) = self.snap.pos.bounds()
+        {
+            let margin = glam::Vec3::splat(self.scene.lattice.spacing);
+            let eye = next.eye();
+            if eye.cmpge(lo - margin).all() && eye.cmple(hi + margin).all() {
+                return;
+            }
+        }
+        self.viewport.camera = next;
+    }
+
     pub(super) fn view(&mut self, ui: &mut egui::Ui) {
         let (rect, response) = ui.allocate_exact_size(ui.available_size(), Sense::click_and_drag());
         self.viewport.view_rect = rect;
@@ -58,10 +84,13 @@ impl ViewerApp {
             if let Some(drag) = self.input.drag.clone() {
                 if let Some(p) = response.interact_pointer_pos() {
                     let ray = self.ray_at(p);
+                    let room = self.snap.params.map(|p| p.world.room);
                     if let Some(t) = tools::drag_target(&self.viewport.camera, &ray, drag.target)
                         && let Some(d) = self.input.drag.as_mut()
                     {
-                        d.target = t;
+                        // The pull's target (and its marker) stays in the room, above the
+                        // floor, however far the cursor goes.
+                        d.target = room.map_or(t, |r| t.clamp(r.min, r.max));
                     }
                 }
             } else if response.dragged_by(PointerButton::Secondary)
@@ -87,11 +116,11 @@ impl ViewerApp {
         if response.hovered() {
             let scroll = ui.input(|i| i.smooth_scroll_delta.y);
             let zoom = ui.input(|i| i.zoom_delta());
-            if scroll != 0.0 {
-                self.viewport.camera.zoom((scroll / 200.0).exp());
-            }
-            if zoom != 1.0 {
-                self.viewport.camera.zoom(zoom);
+            // Finer steps than before (×1.2 a wheel notch), toward the cursor.
+            let factor = (scroll / 400.0).exp() * zoom;
+            if factor != 1.0 {
+                let cursor = ui.input(|i| i.pointer.hover_pos());
+                self.zoom_at(factor, cursor);
             }
         }
         self.paint(ui, rect);
