@@ -84,6 +84,8 @@ pub struct Frame<'a> {
     pub opaque: &'a [PlainVertex],
     pub translucent: &'a [PlainVertex],
     pub lines: &'a [PlainVertex],
+    /// Lines drawn over everything, without a depth test (the blades' outlines).
+    pub overlay: &'a [PlainVertex],
     pub background: [f64; 3],
     /// Some particle is selected, hovered or dragged: draw the marks over everything.
     pub marked: bool,
@@ -146,6 +148,8 @@ struct Pipelines {
     particles: wgpu::RenderPipeline,
     /// The marked particles (selected, hovered, dragged) once more, over everything.
     marks: wgpu::RenderPipeline,
+    /// Lines over everything (the blades' outlines).
+    overlay: wgpu::RenderPipeline,
     surface: wgpu::RenderPipeline,
     springs: wgpu::RenderPipeline,
     opaque: wgpu::RenderPipeline,
@@ -169,6 +173,7 @@ pub struct Renderer {
     opaque: Grow,
     translucent: Grow,
     lines: Grow,
+    overlay: Grow,
     target: Option<Target>,
 }
 
@@ -359,6 +364,17 @@ impl Pipelines {
             lines: make(
                 "lines", "plain_vs", "plain_fs", LineList, None, true, false, plain,
             ),
+            overlay: make_with(
+                "overlay",
+                "plain_vs",
+                "plain_fs",
+                LineList,
+                None,
+                true,
+                false,
+                plain,
+                wgpu::CompareFunction::Always,
+            ),
             layout,
         }
     }
@@ -386,6 +402,7 @@ impl Renderer {
             opaque: Grow::new(device, "room", vertex),
             translucent: Grow::new(device, "blade", vertex),
             lines: Grow::new(device, "lines", vertex),
+            overlay: Grow::new(device, "overlay", vertex),
             target: None,
             device: device.clone(),
             queue: queue.clone(),
@@ -490,6 +507,10 @@ impl Renderer {
         self.translucent
             .write(&device, &queue, &plain(frame.translucent));
         self.lines.write(&device, &queue, &plain(frame.lines));
+        self.overlay.write(&device, &queue, &plain(frame.overlay));
+        let overlay_len = frame.overlay.len() as u32;
+        let (vb_overlay, overlay_pipe) =
+            (self.overlay.buffer.clone(), self.pipelines.overlay.clone());
         let positions = match frame.positions {
             Positions::Cpu(_) => self.positions.buffer.clone(),
             Positions::Device(b) => b.clone(),
@@ -599,6 +620,11 @@ impl Renderer {
                 pass.set_pipeline(&line_pipe);
                 pass.set_vertex_buffer(0, vb_lines.slice(..));
                 pass.draw(0..counts.2, 0..1);
+            }
+            if overlay_len > 0 {
+                pass.set_pipeline(&overlay_pipe);
+                pass.set_vertex_buffer(0, vb_overlay.slice(..));
+                pass.draw(0..overlay_len, 0..1);
             }
             if frame.marked && frame.particles > 0 {
                 pass.set_bind_group(0, &surface_group, &[]);

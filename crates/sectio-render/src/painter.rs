@@ -26,20 +26,21 @@ pub fn particle_radius(lattice: &Lattice) -> f32 {
 }
 
 /// What a picture shows besides the object: the room and the blades (`highlight` drawn
-/// stronger), as opaque triangles, translucent triangles and lines.
+/// stronger), as opaque triangles, translucent triangles, lines, and the lines drawn over
+/// everything: the blades' outlines, so that a blade inside the body stays in sight.
 pub fn decorations(
     room: &Room,
     blades: &[NamedBlade],
     highlight: Option<usize>,
-) -> [Vec<PlainVertex>; 3] {
-    let (opaque, mut lines) = shapes::room(room);
-    let mut translucent = Vec::new();
+) -> [Vec<PlainVertex>; 4] {
+    let (opaque, lines) = shapes::room(room);
+    let (mut translucent, mut overlay) = (Vec::new(), Vec::new());
     for (k, b) in blades.iter().enumerate() {
         let (t, l) = shapes::blade(&b.blade, [0.75, 0.8, 0.9], highlight == Some(k));
         translucent.extend(t);
-        lines.extend(l);
+        overlay.extend(l);
     }
-    [opaque, translucent, lines]
+    [opaque, translucent, lines, overlay]
 }
 
 /// The marks a viewer puts on particles.
@@ -95,7 +96,7 @@ impl Painter {
             scene.marks.hovered,
             scene.marks.dragged,
         );
-        let [opaque, mut translucent, mut lines] =
+        let [opaque, mut translucent, mut lines, overlay] =
             decorations(scene.room, scene.blades, scene.highlight);
         translucent.extend(scene.translucent);
         lines.extend(scene.lines);
@@ -117,6 +118,7 @@ impl Painter {
             opaque: &opaque,
             translucent: &translucent,
             lines: &lines,
+            overlay: &overlay,
             background: BACKGROUND,
             marked: !scene.marks.selected.is_empty()
                 || scene.marks.hovered.is_some()

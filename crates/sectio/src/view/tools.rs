@@ -53,6 +53,46 @@ pub fn point_under_cursor(
     ray.hit_plane(centre(pos) + forward * offset, forward)
 }
 
+/// Where the click for D points: the hit on the object, else the plane through the edge
+/// A B that faces the camera as squarely as a plane holding the edge can, so that the
+/// blade comes out as drawn on the screen (a plane through the object's centre would
+/// turn it away from what the user drew when A and B lie on the object's surface).
+pub fn d_point_under_cursor(
+    camera: &Camera,
+    ray: &Ray,
+    pos: &Vec3s,
+    radius: f32,
+    a: Vec3,
+    b: Vec3,
+) -> Option<Vec3> {
+    if let Some((_, hit)) = pick(ray, pos, radius) {
+        return Some(hit);
+    }
+    let (_, _, forward) = camera.basis();
+    let u = (b - a).normalize_or_zero();
+    let normal = (forward - u * forward.dot(u)).normalize_or_zero();
+    if normal == Vec3::ZERO {
+        // The edge points at the camera: any plane holding it is seen edge on.
+        return ray.hit_plane(a, forward);
+    }
+    ray.hit_plane(a, normal)
+}
+
+/// Whether a blade cuts away from the particles: their centre lies behind its edge along
+/// its cutting direction −d, so moving it cuts nothing it is not already past.
+pub fn faces_away(blade: &Blade, pos: &Vec3s) -> bool {
+    let c = centre(pos);
+    (c - blade.a()).dot(-blade.direction()) < 0.0
+}
+
+/// The same blade cutting the other way: D mirrored through the edge.
+pub fn flipped(blade: &Blade) -> Result<Blade, BladeError> {
+    let a = blade.a();
+    let mut b = *blade;
+    b.aim(a - blade.direction())?;
+    Ok(b)
+}
+
 /// The grab tool's pull on one particle: a spring of `strength` [N/m per kg] times the
 /// particle's mass toward the point under the cursor, critically damped so it pulls
 /// without ringing. The step evaluates it at every integration.
@@ -257,6 +297,25 @@ mod tests {
         // Within 1.5 steps of an interior particle: itself, 6 faces and 12 edges.
         assert_eq!(patch.len(), 19);
         assert_eq!(grab_patch(&s.pos, i, 0.05), vec![i]);
+    }
+
+    #[test]
+    fn d_off_the_object_lies_on_the_edge_s_plane_facing_the_camera() {
+        let cam = Camera::default();
+        let size = Vec2::new(800.0, 600.0);
+        let (a, b) = (Vec3::new(-0.1, 0.3, 0.05), Vec3::new(0.1, 0.3, 0.05));
+        let ray = cam.ray(Vec2::new(400.0, 100.0), size);
+        let d = d_point_under_cursor(&cam, &ray, &Vec3s::zeros(0), 0.01, a, b).expect("hit");
+        let (_, _, forward) = cam.basis();
+        let u = (b - a).normalize();
+        let n = (forward - u * forward.dot(u)).normalize();
+        assert!((d - a).dot(n).abs() < 1e-4, "D off the plane through A B");
+        let blade = Blade::new(a, b, d, 0.05, 0.01).expect("blade");
+        // A blade drawn upward from an edge above nothing faces away from a body below…
+        let pos = Vec3s::from_fn(1, |_| Vec3::new(0.0, 0.0, 0.05));
+        let flipped_blade = flipped(&blade).expect("flip");
+        assert_ne!(faces_away(&blade, &pos), faces_away(&flipped_blade, &pos));
+        assert!((flipped_blade.direction() + blade.direction()).length() < 1e-5);
     }
 
     #[test]

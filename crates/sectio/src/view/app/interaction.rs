@@ -98,6 +98,9 @@ impl ViewerApp {
                 self.set_view(view);
             }
         }
+        if pressed(Key::X) {
+            self.flip_active_blade();
+        }
         if pressed(Key::Tab) && !self.snap.blades.is_empty() {
             self.input.active_blade = (self.input.active_blade + 1) % self.snap.blades.len();
         }
@@ -156,7 +159,14 @@ impl ViewerApp {
                 match self.with_sim(|s| s.sim.aim_blade(blade, point)) {
                     Ok(()) => {
                         self.input.tool = Tool::Select;
-                        self.say("re-aimed");
+                        let away = self
+                            .with_sim(|s| s.sim.blades.get(blade).map(|b| b.blade))
+                            .is_some_and(|b| tools::faces_away(&b, &self.snap.pos));
+                        self.say(if away {
+                            "re-aimed; it faces away from the object: X flips it"
+                        } else {
+                            "re-aimed"
+                        });
                     }
                     Err(e) => self.say(e.to_string()),
                 }
@@ -192,6 +202,31 @@ impl ViewerApp {
     /// Where a click of the blade tools points: the hit on the object, else the working
     /// plane a quarter spacing past its centre (see `tools::point_under_cursor`).
     pub(super) fn point_at(&self, ray: &sectio_render::Ray) -> Option<Vec3> {
+        if self.input.tool == Tool::Blade
+            && let (Some(a), Some(b)) = (self.input.draft.a, self.input.draft.b)
+        {
+            return tools::d_point_under_cursor(
+                &self.viewport.camera,
+                ray,
+                &self.snap.pos,
+                self.radius(),
+                a,
+                b,
+            );
+        }
+        if self.input.tool == Tool::Aim
+            && let Some(nb) = self.snap.blades.get(self.input.active_blade)
+        {
+            let bl = &nb.blade;
+            return tools::d_point_under_cursor(
+                &self.viewport.camera,
+                ray,
+                &self.snap.pos,
+                self.radius(),
+                bl.a(),
+                bl.b(),
+            );
+        }
         let spacing = self.scene.lattice.spacing;
         tools::point_under_cursor(
             &self.viewport.camera,
@@ -232,10 +267,17 @@ impl ViewerApp {
             .drawn
             .push(NamedBlade::new(format!("blade {}", index + 1), blade));
         self.input.active_blade = index;
-        self.say(format!(
-            "blade {} ready: Enter cuts one Δs, C cuts continuously",
-            index + 1
-        ));
+        if tools::faces_away(&blade, &self.snap.pos) {
+            self.say(format!(
+                "blade {} faces away from the object: X flips it",
+                index + 1
+            ));
+        } else {
+            self.say(format!(
+                "blade {} ready: Enter cuts one Δs, C cuts continuously",
+                index + 1
+            ));
+        }
     }
 
     pub(super) fn move_active_blade(&mut self, forward: bool) {
@@ -290,6 +332,29 @@ impl ViewerApp {
                 self.input.watching = None;
                 self.say("stopped")
             }
+        }
+    }
+
+    /// X: the active blade cuts the other way (D mirrored through its edge).
+    fn flip_active_blade(&mut self) {
+        let blade = self.input.active_blade;
+        let flipped = self.with_sim(|s| {
+            let b = s.sim.blades.get_mut(blade)?;
+            Some(tools::flipped(&b.blade).map(|f| b.blade = f))
+        });
+        match flipped {
+            None => self.say("no blade to flip"),
+            Some(Ok(())) => {
+                // A blade the user drew is reset to where it was drawn, flipped.
+                let drawn = blade.wrapping_sub(self.scene.blades.len());
+                if let Some(d) = self.input.drawn.get_mut(drawn)
+                    && let Ok(f) = tools::flipped(&d.blade)
+                {
+                    d.blade = f;
+                }
+                self.say("flipped: the blade cuts the other way")
+            }
+            Some(Err(e)) => self.say(e.to_string()),
         }
     }
 

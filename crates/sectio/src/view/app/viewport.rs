@@ -157,6 +157,20 @@ impl ViewerApp {
                 lines.extend(shapes::marker(p, spacing, preview));
             }
         }
+        if self.input.tool == Tool::Aim
+            && let (Some(c), Some(nb)) = (
+                self.input.cursor_point,
+                self.snap.blades.get(self.input.active_blade),
+            )
+        {
+            // The blade as the click would re-aim it.
+            let mut b = nb.blade;
+            if b.aim(c).is_ok() {
+                let (t, l) = shapes::blade(&b, [0.4, 1.0, 0.6], true);
+                translucent.extend(t);
+                lines.extend(l);
+            }
+        }
         if let Some(c) = self
             .input
             .cursor_point
@@ -282,7 +296,7 @@ impl ViewerApp {
         if self.settings.hints {
             let hints = "left drag: orbit · on a particle: pull it · click: select\n\
                          right drag / shift drag: pan · wheel: zoom · Home: frame · 1 2 3 0: front, side, top, corner\n\
-                         B: new blade (A, B, D) · D: re-aim · Enter / Backspace: cut / back one Δs\n\
+                         B: new blade (A, B, D) · D: re-aim · X: flip · Enter / Backspace: cut / back one Δs\n\
                          C / V: cut / back off at the Blade panel's pace · Tab: next blade · Esc: cancel\n\
                          P / F / S: particles / surface / springs · Space: pause · N: one step · R: reset · H: hide these hints · Ctrl+Q: quit";
             painter.text(
