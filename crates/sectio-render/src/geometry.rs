@@ -131,7 +131,6 @@ pub fn spring_lines(lattice: &Lattice, masks: &[u32], kinds: [bool; 3]) -> Vec<u
     out
 }
 
-/// Colour code bits above the piece id (scene.wgsl reads the same bits).
 /// A piece's colour, linear RGB: the same golden-ratio hues as `piece_colour` in
 /// scene.wgsl (the panel's swatches use it), mixed with grey so that they shade.
 pub fn piece_colour(piece: u32) -> [f32; 3] {
@@ -143,21 +142,44 @@ pub fn piece_colour(piece: u32) -> [f32; 3] {
     })
 }
 
+/// Colour code bits above the piece id (scene.wgsl reads the same bits).
 pub const CODE_SELECTED: u32 = 1 << 24;
 pub const CODE_HOVERED: u32 = 1 << 25;
 pub const CODE_DRAGGED: u32 = 1 << 26;
+/// A particle of a piece too small to have a cell, hence no faces: drawn as a sphere
+/// even when particles are off, so that no piece is invisible.
+pub const CODE_LONE: u32 = 1 << 27;
+/// Pieces of fewer particles than this have no whole cell (`cut::MIN_PIECE`).
+pub const LONE_PIECE: u32 = 8;
 /// The piece id's bits.
 pub const CODE_PIECE: u32 = CODE_SELECTED - 1;
 
 /// Colour code of each particle for the shaders: piece id in the low 24 bits, then
-/// [`CODE_SELECTED`], [`CODE_HOVERED`] (under the cursor) and [`CODE_DRAGGED`].
+/// [`CODE_SELECTED`], [`CODE_HOVERED`] (under the cursor), [`CODE_DRAGGED`] and
+/// [`CODE_LONE`].
 pub fn colour_codes(
     pieces: &[u32],
     selected: &[u32],
     hovered: Option<usize>,
     dragged: Option<usize>,
 ) -> Vec<u32> {
-    let mut out: Vec<u32> = pieces.iter().map(|&p| p & CODE_PIECE).collect();
+    // Piece sizes by id (ids are small: one per piece ever made).
+    let top = pieces.iter().map(|&p| p & CODE_PIECE).max().unwrap_or(0) as usize;
+    let mut sizes = vec![0u32; top + 1];
+    for &p in pieces {
+        sizes[(p & CODE_PIECE) as usize] += 1;
+    }
+    let mut out: Vec<u32> = pieces
+        .iter()
+        .map(|&p| {
+            let id = p & CODE_PIECE;
+            if sizes[id as usize] < LONE_PIECE {
+                id | CODE_LONE
+            } else {
+                id
+            }
+        })
+        .collect();
     for &i in selected {
         if let Some(c) = out.get_mut(i as usize) {
             *c |= CODE_SELECTED;
@@ -219,9 +241,12 @@ mod tests {
 
     #[test]
     fn colour_codes_carry_piece_selection_and_hover() {
-        let c = colour_codes(&[3, 4], &[1], Some(0), None);
-        assert_eq!(c[0], 3 | 1 << 25);
-        assert_eq!(c[1], 4 | 1 << 24);
+        // Piece 3 has eight particles, piece 4 one: a piece without a cell.
+        let pieces = [3, 4, 3, 3, 3, 3, 3, 3, 3];
+        let c = colour_codes(&pieces, &[1], Some(0), None);
+        assert_eq!(c[0], 3 | CODE_HOVERED);
+        assert_eq!(c[1], 4 | CODE_SELECTED | CODE_LONE);
+        assert_eq!(c[2], 3);
     }
 }
 

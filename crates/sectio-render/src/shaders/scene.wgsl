@@ -18,7 +18,8 @@ struct View {
 
 @group(0) @binding(0) var<uniform> V: View;
 @group(0) @binding(1) var<storage, read> pos: array<f32>;
-// piece id (bits 0-23), selected (24), hovered (25), dragged (26)
+// piece id (bits 0-23), selected (24), hovered (25), dragged (26), in a piece too small
+// to have faces (27)
 @group(0) @binding(2) var<storage, read> code: array<u32>;
 @group(0) @binding(3) var<storage, read> indices: array<u32>;
 
@@ -58,17 +59,17 @@ struct Sphere {
 
 @vertex
 fn particle_vs(@builtin(vertex_index) vid: u32) -> Sphere {
-    return sphere(vid, V.counts.y != 0u);
+    return sphere(vid, V.counts.y != 0u, false);
 }
 
 // The marked particles again, after everything else and over it (their pipeline does not
 // test depth), so that a selection never sinks into the surface.
 @vertex
 fn marks_vs(@builtin(vertex_index) vid: u32) -> Sphere {
-    return sphere(vid, true);
+    return sphere(vid, true, true);
 }
 
-fn sphere(vid: u32, only_marked: bool) -> Sphere {
+fn sphere(vid: u32, only_marked: bool, marks_pass: bool) -> Sphere {
     let i = vid / 6u;
     let corner = array<vec2<f32>, 6>(
         vec2<f32>(-1.0, -1.0), vec2<f32>(1.0, -1.0), vec2<f32>(1.0, 1.0),
@@ -83,7 +84,9 @@ fn sphere(vid: u32, only_marked: bool) -> Sphere {
     if highlighted {
         grow = 1.5;
     }
-    if only_marked && !highlighted {
+    // A particle of a piece without faces shows whenever the particles do not.
+    let lone = (c & (1u << 27u)) != 0u && !marks_pass;
+    if only_marked && !highlighted && !lone {
         // Particles are switched off (or this is the marks' pass): only the highlighted
         // ones are drawn.
         grow = 0.0;
