@@ -69,6 +69,9 @@ pub struct Scene<'a> {
     /// More translucent triangles and lines (a tool's preview).
     pub translucent: Vec<PlainVertex>,
     pub lines: Vec<PlainVertex>,
+    /// A blade whose path into the body to draw on the surface, with the positions to
+    /// draw it on (the CPU's copy).
+    pub trace: Option<(sectio_core::blade::Blade, &'a sectio_core::Vec3s)>,
 }
 
 /// The renderer and the geometry cached for it; see the module docs.
@@ -96,8 +99,16 @@ impl Painter {
             scene.marks.hovered,
             scene.marks.dragged,
         );
-        let [opaque, mut translucent, mut lines, overlay] =
+        let [opaque, mut translucent, mut lines, mut overlay] =
             decorations(scene.room, scene.blades, scene.highlight);
+        if let Some((blade, pos)) = scene.trace {
+            overlay.extend(shapes::plane_trace(
+                &self.geometry.surface,
+                pos,
+                &blade,
+                [1.0, 0.55, 0.15, 1.0],
+            ));
+        }
         translucent.extend(scene.translucent);
         lines.extend(scene.lines);
         self.renderer.render(&Frame {

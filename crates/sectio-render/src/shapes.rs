@@ -163,6 +163,42 @@ pub fn marker(p: Vec3, size: f32, colour: [f32; 4]) -> Vec<PlainVertex> {
 }
 
 /// A line segment, for previews and the drag tool.
+/// Where a blade's plane meets the surface ahead of its edge, within the edge's length:
+/// a segment on each surface triangle (three particle indices each in `surface`) that the
+/// plane crosses. The viewer draws it before a cut, so the user sees where the blade will
+/// go in.
+pub fn plane_trace(
+    surface: &[u32],
+    pos: &sectio_core::Vec3s,
+    blade: &Blade,
+    colour: [f32; 4],
+) -> Vec<PlainVertex> {
+    let mut v = Vec::new();
+    let n = pos.len();
+    for tri in surface.chunks_exact(3) {
+        if tri.iter().any(|&i| i as usize >= n) {
+            continue;
+        }
+        let p = [0, 1, 2].map(|k| pos.get(tri[k] as usize));
+        let f = p.map(|x| blade.frame(x));
+        let mut cross = Vec::with_capacity(2);
+        for (a, b) in [(0, 1), (1, 2), (2, 0)] {
+            if (f[a].z >= 0.0) != (f[b].z >= 0.0) {
+                let t = f[a].z / (f[a].z - f[b].z);
+                cross.push((p[a] + (p[b] - p[a]) * t, f[a] + (f[b] - f[a]) * t));
+            }
+        }
+        let ahead = |g: Vec3| g.x >= 0.0 && g.x <= blade.length() && g.y >= blade.travel();
+        if let [(x0, g0), (x1, g1)] = cross[..]
+            && ahead(g0)
+            && ahead(g1)
+        {
+            line(&mut v, x0, x1, colour);
+        }
+    }
+    v
+}
+
 pub fn segment(a: Vec3, b: Vec3, colour: [f32; 4]) -> Vec<PlainVertex> {
     let mut v = Vec::new();
     line(&mut v, a, b, colour);

@@ -28,6 +28,7 @@ pub fn scene_of<'a>(sim: &'a Simulation, positions: Positions<'a>) -> Scene<'a> 
         marks: Marks::default(),
         translucent: Vec::new(),
         lines: Vec::new(),
+        trace: None,
     }
 }
 

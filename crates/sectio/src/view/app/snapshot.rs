@@ -30,6 +30,8 @@ pub struct Snapshot {
     pub running: bool,
     /// The strokes in progress.
     pub strokes: Vec<Stroke>,
+    /// Per blade, the particles its current stroke has passed (0: it has not cut in).
+    pub passed: Vec<usize>,
     pub error: Option<String>,
     pub engine: String,
     /// The GPU engine's positions buffer, when it runs the simulation.
@@ -93,6 +95,9 @@ impl ViewerApp {
         self.snap.realtime = s.realtime;
         self.snap.running = s.running;
         self.snap.strokes = s.sim.strokes().to_vec();
+        self.snap.passed = (0..s.sim.blades.len())
+            .map(|k| s.sim.side_labels(k).map_or(0, |l| l.labelled()))
+            .collect();
         self.snap.error.clone_from(&s.error);
         self.snap.engine = s.sim.engine_description();
         self.snap.device_positions = match &self.feed {

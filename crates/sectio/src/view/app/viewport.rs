@@ -12,6 +12,14 @@ use super::{Tool, ViewerApp};
 use crate::view::tools;
 
 impl ViewerApp {
+    /// The active blade while it has not cut into the body yet (its path is traced on the
+    /// surface).
+    fn poised_blade(&self) -> Option<sectio_core::blade::Blade> {
+        let k = self.input.active_blade;
+        let nb = self.snap.blades.get(k)?;
+        (self.snap.passed.get(k).copied().unwrap_or(0) == 0).then_some(nb.blade)
+    }
+
     /// Zoom toward what is under `cursor` (a particle, else the plane through the target
     /// facing the camera), never bringing the eye inside the object: the zoom stops a
     /// spacing short of the particles' bounds.
@@ -226,6 +234,7 @@ impl ViewerApp {
             },
             translucent,
             lines,
+            trace: self.poised_blade().map(|b| (b, &self.snap.pos)),
         };
         self.viewport
             .painter
