@@ -229,6 +229,18 @@ impl Blade {
         (p - self.anchor).dot(self.n)
     }
 
+    /// The axis-aligned box around the area the edge sweeps while travel goes from `from`
+    /// to `to`, as (min, max). With `from = travel − width, to = travel` it is the box
+    /// around the blade's own body.
+    pub fn swept_box(&self, from: f32, to: f32) -> (Vec3, Vec3) {
+        let corners = self.swept_corners(from, to);
+        corners
+            .iter()
+            .fold((corners[0], corners[0]), |(lo, hi), &c| {
+                (lo.min(c), hi.max(c))
+            })
+    }
+
     /// The four corners of the area the edge sweeps while travel goes from `from` to `to`.
     pub fn swept_corners(&self, from: f32, to: f32) -> [Vec3; 4] {
         let e0 = self.anchor - self.d * from;

@@ -138,13 +138,7 @@ impl BladeMove<'_> {
 
     /// The box around the region the move covers, grown by `reach`.
     pub fn query_box(&self, reach: f32) -> (Vec3, Vec3) {
-        let corners = self.blade.swept_corners(self.swept_start(), self.to);
-        let mut lo = corners[0];
-        let mut hi = corners[0];
-        for c in corners {
-            lo = lo.min(c);
-            hi = hi.max(c);
-        }
+        let (lo, hi) = self.blade.swept_box(self.swept_start(), self.to);
         let grow = Vec3::splat(reach);
         (lo - grow, hi + grow)
     }

@@ -75,7 +75,6 @@ impl Obstacle<'_> {
     /// its ends) and is left alone, so no correction is ever larger than one
     /// integration's motion.
     #[inline]
-    #[allow(clippy::too_many_arguments)]
     pub fn correct(
         &self,
         x0: Vec3,

@@ -88,6 +88,9 @@ pub const DEFAULT_POISSON_RATIO: f32 = 0.25;
 /// structural springs keep a tenth of E·p.
 pub const MAX_POISSON_RATIO: f64 = 0.3;
 
+/// The damping ratio ζ of `material.damping_ratio` when a scene gives none.
+pub const DEFAULT_DAMPING_RATIO: f32 = 0.05;
+
 /// Bend over structural stiffness in [`Material::from_elastic`] (the peers' 1000 : 5000).
 pub const BEND_PER_STRUCTURAL: f32 = 0.2;
 
@@ -185,6 +188,15 @@ impl Material {
             shear: spring(shear as f32),
             bend: spring((structural * f64::from(BEND_PER_STRUCTURAL)) as f32),
         }
+    }
+
+    /// The damping ratio ζ that [`Material::from_elastic`] gave these springs: the
+    /// structural springs' damping over their critical damping 2·√(k·m) for interior
+    /// particles of mass `interior_mass`; None without structural stiffness.
+    pub fn damping_ratio(&self, interior_mass: f32) -> Option<f32> {
+        let s = self.structural;
+        let critical = 2.0 * (s.stiffness * interior_mass).sqrt();
+        (critical > 0.0).then(|| s.damping / critical)
     }
 
     /// The effective E, ν and shear modulus of these springs at spacing `spacing`: the

@@ -20,8 +20,8 @@ use crate::engine::Backend;
 use crate::lattice::Lattice;
 use crate::obstacle::BladeContact;
 use crate::params::{
-    DEFAULT_POISSON_RATIO, Integrator, Material, MaterialPreset, Params, Room, Solver,
-    SpringParams, World,
+    DEFAULT_DAMPING_RATIO, DEFAULT_POISSON_RATIO, Integrator, Material, MaterialPreset, Params,
+    Room, Solver, SpringParams, World,
 };
 use crate::ranges::{self, FieldRange};
 use crate::sim::{Action, ActionKind, NamedBlade, Simulation};
@@ -790,7 +790,7 @@ fn material(
             };
             let z = ctx.within(
                 "material.damping_ratio",
-                m.damping_ratio.unwrap_or(0.05),
+                m.damping_ratio.unwrap_or(f64::from(DEFAULT_DAMPING_RATIO)),
                 &ranges::MATERIAL_DAMPING_RATIO,
             )?;
             Material::from_elastic(e as f32, nu as f32, z as f32, step, mass)

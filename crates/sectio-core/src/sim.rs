@@ -60,26 +60,29 @@ impl NamedBlade {
 }
 
 /// The blades that hold the material back in the next step: those whose stroke has
-/// passed particles and whose body meets the box around the particles (`bounds`; None:
-/// not known, every such blade holds).
+/// passed particles and whose body meets the box around the particles. `bounds` is asked
+/// only when some blade has passed particles (None: not known, every such blade holds).
 fn obstacles<'a>(
     blades: &[NamedBlade],
     sides: &'a [SideLabels],
-    bounds: Option<(Vec3, Vec3)>,
+    bounds: impl FnOnce() -> Option<(Vec3, Vec3)>,
     room: Room,
 ) -> Vec<Obstacle<'a>> {
-    let (lo, hi) = bounds.unwrap_or((Vec3::NEG_INFINITY, Vec3::INFINITY));
-    blades
+    let holding: Vec<(&NamedBlade, &SideLabels)> = blades
         .iter()
         .zip(sides)
         .filter(|(b, s)| b.contact.enabled && s.belong_to(&b.blade) && s.labelled() > 0)
+        .collect();
+    if holding.is_empty() {
+        return Vec::new();
+    }
+    let (lo, hi) = bounds().unwrap_or((Vec3::NEG_INFINITY, Vec3::INFINITY));
+    holding
+        .into_iter()
         .filter(|(b, _)| {
             let bl = &b.blade;
-            let corners = [bl.a(), bl.b(), bl.a_back(), bl.b_back()];
-            let (c_lo, c_hi) = corners
-                .iter()
-                .fold((corners[0], corners[0]), |(l, h), &c| (l.min(c), h.max(c)));
-            c_hi.cmpge(lo).all() && c_lo.cmple(hi).all()
+            let (b_lo, b_hi) = bl.swept_box(bl.travel() - bl.width(), bl.travel());
+            b_hi.cmpge(lo).all() && b_lo.cmple(hi).all()
         })
         .map(|(b, sides)| Obstacle {
             blade: b.blade,
@@ -365,24 +368,16 @@ impl Simulation {
 
     /// One simulation step (see the module docs for the order).
     pub fn step(&mut self) -> Result<(), EngineError> {
-        let holding = self
-            .blades
-            .iter()
-            .zip(&self.sides)
-            .any(|(b, s)| b.contact.enabled && s.belong_to(&b.blade) && s.labelled() > 0);
         // The CPU knows the particles' bounds after every step; the GPU's mirror may be
         // old, so there every blade that has passed particles holds (the kernel looks only
         // at those).
-        let bounds = if holding && self.engine.backend() == Backend::Cpu {
-            self.engine.particle_bounds(&self.state)
-        } else {
-            None
+        let (engine, state) = (&self.engine, &self.state);
+        let bounds = || {
+            (engine.backend() == Backend::Cpu)
+                .then(|| engine.particle_bounds(state))
+                .flatten()
         };
-        let obstacles = if holding {
-            obstacles(&self.blades, &self.sides, bounds, self.params.world.room)
-        } else {
-            Vec::new()
-        };
+        let obstacles = obstacles(&self.blades, &self.sides, bounds, self.params.world.room);
         self.engine.step(
             &self.lattice,
             &self.params,
@@ -534,13 +529,13 @@ impl Simulation {
         let (from, to) = b.advance(distance);
         let mv = BladeMove { blade: b, from, to };
         let report = if crate::cut::moves_cut(from, to) {
-            let sides = &mut self.sides[blade];
-            sides.follow(mv.blade, self.state.len());
+            // The engine's decision (`cut::label_and_break`) starts the labels afresh
+            // when the blade began another stroke.
             self.engine.cut(
                 &self.lattice,
                 &mut self.state,
                 mv,
-                sides,
+                &mut self.sides[blade],
                 self.cut_algorithm,
             )?
         } else {

@@ -183,7 +183,8 @@ const STEP_STORAGE_BUFFERS: u32 = 10;
 /// sides, and the bind groups for both orientations of the position and velocity pairs.
 struct ObstacleSlot {
     params: wgpu::Buffer,
-    labels: wgpu::Buffer,
+    /// The particles the blade passed, with their sides (`SideLabels::passed_words`).
+    passed: wgpu::Buffer,
     /// Particles the list holds.
     capacity: usize,
     /// Workgroups of the kernel's dispatch: enough for the particles passed.
@@ -747,7 +748,7 @@ impl GpuEngine {
             }
             if stale_labels {
                 self.queue
-                    .write_buffer(&slot.labels, 0, bytes(&o.sides.passed_words()));
+                    .write_buffer(&slot.passed, 0, bytes(&o.sides.passed_words()));
                 slot.uploaded = labels;
             }
         }
@@ -765,7 +766,7 @@ impl GpuEngine {
             usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        let labels = self.storage_buffer(
+        let passed = self.storage_buffer(
             "obstacle: passed particles",
             4 * capacity as u64,
             wgpu::BufferUsages::empty(),
@@ -780,7 +781,7 @@ impl GpuEngine {
                     entry(2, &b.vel[1 - f]),
                     entry(3, &b.inv_mass),
                     entry(4, &b.flags),
-                    entry(5, &labels),
+                    entry(5, &passed),
                     entry(6, &b.pos[f]),
                 ],
             })
@@ -788,7 +789,7 @@ impl GpuEngine {
         let groups = [group(0), group(1)];
         Ok(ObstacleSlot {
             params,
-            labels,
+            passed,
             capacity,
             dispatch: 1,
             groups,

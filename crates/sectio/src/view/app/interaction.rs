@@ -256,16 +256,13 @@ impl ViewerApp {
     }
 
     pub(super) fn add_blade(&mut self, blade: sectio_core::blade::Blade) {
-        let index = self.with_sim(|s| {
-            let n = s.sim.blades.len();
-            s.sim
-                .blades
-                .push(NamedBlade::new(format!("blade {}", n + 1), blade));
-            n
+        let (index, named) = self.with_sim(|s| {
+            let index = s.sim.blades.len();
+            let named = NamedBlade::new(format!("blade {}", index + 1), blade);
+            s.sim.blades.push(named.clone());
+            (index, named)
         });
-        self.input
-            .drawn
-            .push(NamedBlade::new(format!("blade {}", index + 1), blade));
+        self.input.drawn.push(named);
         self.input.active_blade = index;
         if tools::faces_away(&blade, &self.snap.pos) {
             self.say(format!(

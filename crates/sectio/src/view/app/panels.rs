@@ -36,18 +36,6 @@ fn ranged<T: egui::emath::Numeric>(
     changed
 }
 
-/// The damping ratio of the structural springs (ζ of `Material::from_elastic`), or the
-/// scenes' default 0.05 when they have no stiffness.
-fn damping_ratio(p: &Params) -> f32 {
-    let s = p.material.structural;
-    let critical = 2.0 * (s.stiffness * p.interior_mass).sqrt();
-    if critical > 0.0 {
-        s.damping / critical
-    } else {
-        0.05
-    }
-}
-
 impl ViewerApp {
     pub(super) fn side_panel(&mut self, ui: &mut egui::Ui) {
         egui::ScrollArea::vertical().show(ui, |ui| {
@@ -403,7 +391,10 @@ impl ViewerApp {
                 false,
             );
             if edited_e || edited_nu {
-                let zeta = damping_ratio(&p);
+                let zeta = p
+                    .material
+                    .damping_ratio(p.interior_mass)
+                    .unwrap_or(sectio_core::params::DEFAULT_DAMPING_RATIO);
                 let nu = nu.max(1e-3);
                 p.material =
                     sectio_core::Material::from_elastic(e, nu, zeta, spacing, p.interior_mass);
