@@ -70,6 +70,11 @@ pub fn peer_params(n: usize) -> Params {
             auto_dt: false,
             integrations: 1,
         },
+        // The peers' model has no particle contacts.
+        contacts: crate::contact::Contacts {
+            enabled: false,
+            ..Default::default()
+        },
     }
 }
 

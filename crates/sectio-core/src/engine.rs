@@ -23,6 +23,7 @@ use glam::Vec3;
 pub use rayon::ThreadPoolBuildError;
 use serde::{Deserialize, Serialize};
 
+use crate::contact::Candidates;
 use crate::cut::{BladeMove, CutAlgorithm, CutReport, SideLabels, cut};
 use crate::lattice::Lattice;
 use crate::obstacle::Obstacle;
@@ -114,8 +115,9 @@ pub trait Engine: Send {
         state.pos.bounds()
     }
 
-    /// Advance by one step of `params.solver.dt` (all its integrations). `state.time` and
-    /// `state.steps` advance; on the CPU everything else does too.
+    /// Advance by one step of `params.solver.dt` (all its integrations), with particle
+    /// contacts among `contacts` (None: none). `state.time` and `state.steps` advance; on
+    /// the CPU everything else does too.
     fn step(
         &mut self,
         lattice: &Lattice,
@@ -123,6 +125,7 @@ pub trait Engine: Send {
         state: &mut State,
         external: &[ExternalForce],
         obstacles: &[Obstacle<'_>],
+        contacts: Option<&Candidates>,
     ) -> Result<(), EngineError>;
 
     /// Break the springs one blade move cuts; the report lists every broken spring and
@@ -217,10 +220,11 @@ impl Engine for CpuEngine {
         state: &mut State,
         external: &[ExternalForce],
         obstacles: &[Obstacle<'_>],
+        contacts: Option<&Candidates>,
     ) -> Result<(), EngineError> {
         let stepper = &mut self.stepper;
         install(self.pool.as_deref(), || {
-            stepper.step_with(lattice, params, state, external, obstacles)
+            stepper.step_with(lattice, params, state, external, obstacles, contacts)
         })
         .map_err(EngineError::from)
     }

@@ -9,6 +9,8 @@
 use glam::{IVec3, Vec3};
 use serde::Serialize;
 
+use crate::params::{Material, Params};
+
 /// The three kinds of spring (SPEC §1), each with its own stiffness and damping.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize)]
 #[serde(rename_all = "lowercase")]
@@ -99,27 +101,197 @@ pub fn rest_factor(b: usize) -> f32 {
     }
 }
 
+/// Most objects ([`Body`]s) one lattice holds: the GPU keeps their spring constants in
+/// one uniform block.
+pub const MAX_BODIES: usize = 8;
+
+/// One object of a lattice: a box of `dims` particles at spacing `spacing` from `origin`,
+/// stored in the x-slabs `slabs` of the lattice's grid.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Body {
+    /// The lattice's x-slabs (first, end) that hold this body.
+    pub slabs: std::ops::Range<usize>,
+    /// Particles along x, y, z.
+    pub dims: [usize; 3],
+    /// Spacing p between neighbouring particles [m] (scenes call it `step`).
+    pub spacing: f32,
+    /// Rest position of the body's particle (0, 0, 0) [m].
+    pub origin: Vec3,
+    /// The body's own springs and interior mass ρ·p³, where they differ from the scene's
+    /// ([`Params::material`], [`Params::interior_mass`]); None: the scene's.
+    pub own: Option<(Material, f32)>,
+}
+
+impl Body {
+    /// Size of the box [m]: (L, h, l).
+    pub fn size(&self) -> Vec3 {
+        Vec3::new(
+            (self.dims[0] - 1) as f32,
+            (self.dims[1] - 1) as f32,
+            (self.dims[2] - 1) as f32,
+        ) * self.spacing
+    }
+
+    /// The box's volume [m³]: its cells times p³, an axis one particle thick counted as
+    /// one spacing (the thickness its particles' shares stand for).
+    pub fn volume(&self) -> f64 {
+        let p = f64::from(self.spacing);
+        self.dims
+            .iter()
+            .map(|&n| if n > 1 { (n - 1) as f64 * p } else { p })
+            .product()
+    }
+
+    pub fn len(&self) -> usize {
+        self.dims.iter().product()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
 /// Grid dimensions and geometry of a lattice; everything else is derived from it.
+///
+/// # Decision: several objects in one grid
+///
+/// A scene's objects ([`Body`]) lie side by side along x in one grid, each in its own
+/// x-slabs, padded in y and z to the largest object: grid positions outside every body
+/// are *absent* particles ([`crate::state::flags::ABSENT`]: no springs, no mass, held
+/// still, never drawn, in no piece). Springs never join two bodies ([`Lattice::neighbour`]
+/// stays inside one), so the step, the cut, the pieces and the GPU keep the one row
+/// layout they are fast on, and each body keeps its own spacing, origin and material
+/// (the step takes one spring table per body). The price is the padding: objects of very
+/// different cross-sections waste grid positions (`sectio info` says how many).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Lattice {
     /// Particles along x, y, z.
     pub dims: [usize; 3],
-    /// Spacing p between neighbouring particles [m] (scenes call it `object.step`).
+    /// The smallest spacing p of any body [m] (scenes call it `object.step`); bounds of
+    /// motion and of the cut's reach are taken in it.
     pub spacing: f32,
-    /// Rest position of particle (0, 0, 0) [m].
+    /// Rest position of the first body's particle (0, 0, 0) [m].
     pub origin: Vec3,
+    bodies: Vec<Body>,
 }
 
 impl Lattice {
+    /// One box of `dims` particles.
     pub fn new(dims: [usize; 3], spacing: f32, origin: Vec3) -> Self {
         Lattice {
             dims,
             spacing,
             origin,
+            bodies: vec![Body {
+                slabs: 0..dims[0],
+                dims,
+                spacing,
+                origin,
+                own: None,
+            }],
         }
     }
 
-    /// Number of particles N = nx·ny·nz.
+    /// Several boxes, each `(dims, spacing, origin)`, side by side in one grid (type
+    /// docs). Panics with no body or more than [`MAX_BODIES`].
+    pub fn of_bodies(boxes: &[([usize; 3], f32, Vec3)]) -> Self {
+        assert!(
+            (1..=MAX_BODIES).contains(&boxes.len()),
+            "a lattice holds 1 to {MAX_BODIES} bodies"
+        );
+        let mut bodies = Vec::with_capacity(boxes.len());
+        let mut slab = 0;
+        for &(dims, spacing, origin) in boxes {
+            bodies.push(Body {
+                slabs: slab..slab + dims[0],
+                dims,
+                spacing,
+                origin,
+                own: None,
+            });
+            slab += dims[0];
+        }
+        let ny = boxes.iter().map(|b| b.0[1]).max().unwrap_or(0);
+        let nz = boxes.iter().map(|b| b.0[2]).max().unwrap_or(0);
+        let spacing = boxes.iter().map(|b| b.1).fold(f32::INFINITY, f32::min);
+        Lattice {
+            dims: [slab, ny, nz],
+            spacing,
+            origin: boxes[0].2,
+            bodies,
+        }
+    }
+
+    /// The objects, in grid order.
+    pub fn bodies(&self) -> &[Body] {
+        &self.bodies
+    }
+
+    /// Give body `k` its own springs and interior mass ρ·p³ (see [`Body::own`]).
+    pub fn set_own_material(&mut self, k: usize, material: Material, interior_mass: f32) {
+        self.bodies[k].own = Some((material, interior_mass));
+    }
+
+    /// The parameters body `k` moves with: the scene's, with the body's own material and
+    /// interior mass where it has them.
+    pub fn body_params(&self, k: usize, params: &Params) -> Params {
+        let mut p = *params;
+        if let Some((material, mass)) = self.bodies[k].own {
+            p.material = material;
+            p.interior_mass = mass;
+        }
+        p
+    }
+
+    /// The largest stable integration of all bodies ([`Params::stability`]) [s].
+    pub fn stable_h(&self, params: &Params) -> f32 {
+        (0..self.bodies.len())
+            .map(|k| self.body_params(k, params).stability().max_h)
+            .fold(f32::INFINITY, f32::min)
+    }
+
+    /// The smallest [`Params::auto_dt`] of all bodies [s].
+    pub fn auto_dt(&self, params: &Params) -> f32 {
+        self.bodies
+            .iter()
+            .enumerate()
+            .map(|(k, b)| self.body_params(k, params).auto_dt(b.spacing))
+            .fold(f32::INFINITY, f32::min)
+    }
+
+    /// With `solver.auto_dt`, set dt to [`Lattice::auto_dt`]; call after changing a
+    /// material, a mass, the world or the integrations.
+    pub fn follow_auto_dt(&self, params: &mut Params) {
+        if params.solver.auto_dt {
+            params.solver.dt = self.auto_dt(params);
+        }
+    }
+
+    /// The body that holds x-slab `ix`.
+    pub fn body_of_slab(&self, ix: usize) -> usize {
+        self.bodies.partition_point(|b| b.slabs.end <= ix)
+    }
+
+    /// The body of particle `i` and its coordinates in that body, or None for an absent
+    /// particle (a grid position outside every body).
+    pub fn body_coords(&self, i: usize) -> Option<(usize, [usize; 3])> {
+        let [x, y, z] = self.coords(i);
+        let k = self.body_of_slab(x);
+        let b = &self.bodies[k];
+        (y < b.dims[1] && z < b.dims[2]).then_some((k, [x - b.slabs.start, y, z]))
+    }
+
+    /// True where the grid position holds no particle of any body.
+    pub fn is_absent(&self, i: usize) -> bool {
+        self.body_coords(i).is_none()
+    }
+
+    /// Particles that belong to a body (the grid's positions less the absent ones).
+    pub fn present(&self) -> usize {
+        self.bodies.iter().map(Body::len).sum()
+    }
+
+    /// Number of grid positions N = nx·ny·nz (absent ones included).
     pub fn len(&self) -> usize {
         self.dims[0] * self.dims[1] * self.dims[2]
     }
@@ -138,13 +310,17 @@ impl Lattice {
         self.dims[0] * self.dims[1]
     }
 
-    /// Size of the box [m]: (L, h, l).
+    /// The corners of the box that holds every body at rest [m].
+    pub fn rest_bounds(&self) -> (Vec3, Vec3) {
+        self.bodies.iter().fold(
+            (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
+            |(lo, hi), b| (lo.min(b.origin), hi.max(b.origin + b.size())),
+        )
+    }
+
+    /// Size of the first body [m]: (L, h, l).
     pub fn size(&self) -> Vec3 {
-        Vec3::new(
-            (self.dims[0] - 1) as f32,
-            (self.dims[1] - 1) as f32,
-            (self.dims[2] - 1) as f32,
-        ) * self.spacing
+        self.bodies[0].size()
     }
 
     pub fn index(&self, c: [usize; 3]) -> usize {
@@ -164,35 +340,51 @@ impl Lattice {
         (ox as isize * ny + oy as isize) * nz + oz as isize
     }
 
-    /// The neighbour of `i` through bit `b`, if it lies inside the grid.
+    /// The neighbour of `i` through bit `b`, if it lies inside the same body.
     pub fn neighbour(&self, i: usize, b: usize) -> Option<usize> {
-        let c = IVec3::from_array(self.coords(i).map(|v| v as i32)) + IVec3::from_array(OFFSETS[b]);
-        let d = IVec3::from_array(self.dims.map(|v| v as i32));
+        let (k, c) = self.body_coords(i)?;
+        let body = &self.bodies[k];
+        let c = IVec3::from_array(c.map(|v| v as i32)) + IVec3::from_array(OFFSETS[b]);
+        let d = IVec3::from_array(body.dims.map(|v| v as i32));
         if c.cmpge(IVec3::ZERO).all() && c.cmplt(d).all() {
-            Some(self.index([c.x as usize, c.y as usize, c.z as usize]))
+            let x = c.x as usize + body.slabs.start;
+            Some(self.index([x, c.y as usize, c.z as usize]))
         } else {
             None
         }
     }
 
-    /// Rest position of particle `i` (the undeformed grid).
+    /// Rest position of particle `i` (its body's undeformed grid; an absent particle sits
+    /// where the first body's grid would put it).
     pub fn rest_position(&self, i: usize) -> Vec3 {
-        let [x, y, z] = self.coords(i);
-        self.origin + Vec3::new(x as f32, y as f32, z as f32) * self.spacing
+        match self.body_coords(i) {
+            Some((k, [x, y, z])) => {
+                let b = &self.bodies[k];
+                b.origin + Vec3::new(x as f32, y as f32, z as f32) * b.spacing
+            }
+            None => {
+                let [x, y, z] = self.coords(i);
+                self.origin + Vec3::new(x as f32, y as f32, z as f32) * self.spacing
+            }
+        }
     }
 
-    /// Rest length of bit `b`'s spring [m].
+    /// Rest length of bit `b`'s spring [m] at the smallest spacing; a body's own is
+    /// `rest_factor(b) * body.spacing`.
     pub fn rest_length(&self, b: usize) -> f32 {
         rest_factor(b) * self.spacing
     }
 
-    /// The particle's share of the body's cells: an eighth of each of the (up to eight)
+    /// The particle's share of its body's cells: an eighth of each of the (up to eight)
     /// lattice cells it is a corner of, so 1 inside, ½ on a face, ¼ on an edge, ⅛ at a
-    /// corner. The shares of all particles add up to the number of cells, so lumped masses
-    /// ρ·p³·share add up to ρ times the box's volume ([`Lattice::volume`]).
+    /// corner, 0 for an absent particle. The shares of all particles add up to the number
+    /// of cells, so lumped masses ρ·p³·share add up to ρ times the bodies' volume.
     pub fn cell_share(&self, i: usize) -> f32 {
-        let c = self.coords(i);
-        (0..3).map(|a| axis_cover(c[a], self.dims[a])).product()
+        let Some((k, c)) = self.body_coords(i) else {
+            return 0.0;
+        };
+        let dims = self.bodies[k].dims;
+        (0..3).map(|a| axis_cover(c[a], dims[a])).product()
     }
 
     /// Spring (`i`, `b`)'s share of the cells it borders: the count of existing cells
@@ -205,21 +397,19 @@ impl Lattice {
     /// stores the same energy in every cell: a bar is as stiff as its cross-section,
     /// however thin (module docs of `params.rs`).
     pub fn spring_share(&self, i: usize, b: usize) -> f32 {
-        let c = self.coords(i);
+        let Some((k, c)) = self.body_coords(i) else {
+            return 0.0;
+        };
+        let dims = self.bodies[k].dims;
         (0..3)
             .filter(|&a| OFFSETS[b][a] == 0)
-            .map(|a| axis_cover(c[a], self.dims[a]))
+            .map(|a| axis_cover(c[a], dims[a]))
             .product()
     }
 
-    /// The box's volume [m³]: its cells times p³, an axis one particle thick counted as
-    /// one spacing (the thickness its particles' shares stand for).
+    /// The bodies' volume [m³] ([`Body::volume`]).
     pub fn volume(&self) -> f64 {
-        let p = f64::from(self.spacing);
-        self.dims
-            .iter()
-            .map(|&n| if n > 1 { (n - 1) as f64 * p } else { p })
-            .product()
+        self.bodies.iter().map(Body::volume).sum()
     }
 
     /// Mask with every spring whose neighbour exists (the uncut lattice).

@@ -7,6 +7,7 @@
 
 pub mod bench;
 pub mod blade;
+pub mod contact;
 pub mod cut;
 pub mod engine;
 pub mod lattice;
@@ -19,8 +20,9 @@ pub mod sim;
 pub mod state;
 pub mod step;
 
+pub use contact::{Candidates, Contacts};
 pub use engine::{Backend, CpuEngine, Engine, EngineError};
-pub use lattice::{Lattice, SpringCounts, SpringKind};
+pub use lattice::{Body, Lattice, SpringCounts, SpringKind};
 pub use params::{Integrator, Material, MaterialPreset, Params, Room, Solver, SpringParams, World};
 pub use state::{State, Vec3s};
 pub use step::{BlowUp, ExternalForce, Stepper};

@@ -383,6 +383,9 @@ pub struct Params {
     pub interior_mass: f32,
     pub world: World,
     pub solver: Solver,
+    /// Particle contacts (`[contacts]`).
+    #[serde(default)]
+    pub contacts: crate::contact::Contacts,
 }
 
 /// Stability estimate of the explicit step for the stiffest particle.
@@ -436,17 +439,17 @@ impl Params {
         if dt.is_finite() { dt.min(most) } else { most }
     }
 
-    /// With `solver.auto_dt`, set dt to [`Params::auto_dt`]; call after changing the
-    /// material, the mass, the world or the integrations.
-    pub fn follow_auto_dt(&mut self, spacing: f32) {
-        if self.solver.auto_dt {
-            self.solver.dt = self.auto_dt(spacing);
-        }
+    /// With `solver.auto_dt`, set dt to [`crate::Lattice::auto_dt`] (the smallest of its
+    /// bodies'); call after changing the material, the mass, the world or the
+    /// integrations.
+    pub fn follow_auto_dt(&mut self, lattice: &crate::Lattice) {
+        lattice.follow_auto_dt(self);
     }
 
-    /// Whether one integration, h = dt / integrations, lies inside [`Params::stability`].
-    pub fn inside_stability_estimate(&self) -> bool {
-        self.solver.h() <= self.stability().max_h
+    /// Whether one integration, h = dt / integrations, lies inside [`Params::stability`]
+    /// of every body of `lattice`.
+    pub fn inside_stability_estimate(&self, lattice: &crate::Lattice) -> bool {
+        self.solver.h() <= lattice.stable_h(self)
     }
 
     /// Stable-step estimate for the chosen integrator.

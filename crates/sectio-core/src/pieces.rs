@@ -88,6 +88,10 @@ pub fn component_roots(lattice: &Lattice, alive: &[u32]) -> Vec<u32> {
     parent
 }
 
+/// The piece id of an absent particle ([`crate::state::flags::ABSENT`]): it belongs to
+/// no piece.
+pub const NO_PIECE: u32 = u32::MAX;
+
 /// One piece's id and size.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 pub struct Piece {
@@ -209,6 +213,10 @@ impl PieceTracker {
         let mut ids: HashMap<u32, u32> = HashMap::new();
         let mut pieces: Vec<Piece> = Vec::new();
         for (i, &r) in roots.iter().enumerate() {
+            if state.is_absent(i) {
+                state.piece[i] = NO_PIECE;
+                continue;
+            }
             let next = ids.len() as u32;
             let id = *ids.entry(r).or_insert(next);
             if id as usize == pieces.len() {
@@ -299,6 +307,9 @@ impl PieceTracker {
         // Components by root, with their size and the old piece they came from.
         let mut comps: HashMap<u32, (u64, u32)> = HashMap::new();
         for (i, &r) in roots.iter().enumerate() {
+            if state.is_absent(i) {
+                continue;
+            }
             let e = comps.entry(r).or_insert((0, state.piece[i]));
             e.0 += 1;
         }
@@ -322,7 +333,11 @@ impl PieceTracker {
             self.next_id += 1;
         }
         for (i, &r) in roots.iter().enumerate() {
-            state.piece[i] = new_id[&r];
+            state.piece[i] = if state.is_absent(i) {
+                NO_PIECE
+            } else {
+                new_id[&r]
+            };
         }
         self.pieces = comps
             .iter()
@@ -513,6 +528,9 @@ pub fn piece_metrics(lattice: &Lattice, state: &State) -> Vec<PieceMetrics> {
         .map(|blk| {
             let mut sums: HashMap<u32, Sums> = HashMap::new();
             for i in blk * BLOCK..((blk + 1) * BLOCK).min(state.len()) {
+                if state.piece[i] == NO_PIECE {
+                    continue;
+                }
                 let x = state.pos.get(i).as_dvec3() - origin;
                 let r = lattice.rest_position(i).as_dvec3() - origin;
                 sums.entry(state.piece[i]).or_default().add(x, r);

@@ -255,6 +255,26 @@ pub const BLADE_COMPLIANCE: FieldRange = FieldRange::real(
 .doc(
     "of the blade's contact with the material; default 0 (rigid); `obstacle = false` turns it off",
 );
+pub const CONTACTS_RADIUS: FieldRange =
+    FieldRange::real("contacts.radius", 0.0, true, f64::INFINITY)
+        .unit("m")
+        .doc("each particle's contact sphere; default p/2 (\"auto\"); at most p/2·√3 keeps a body at rest untouched");
+pub const CONTACTS_COMPLIANCE: FieldRange =
+    FieldRange::real("contacts.compliance", 0.0, false, f64::INFINITY)
+        .unit("m/N")
+        .typical(0.0, 1e-3)
+        .doc("of a contact between particles; default 0 (rigid)");
+pub const CONTACTS_DAMPING: FieldRange =
+    FieldRange::real("contacts.damping", 0.0, false, f64::INFINITY)
+        .unit("N·s/m")
+        .doc("of a compliant contact; default 0");
+pub const CONTACTS_FRICTION: FieldRange =
+    FieldRange::real("contacts.friction", 0.0, false, 100.0)
+        .typical(0.0, 1.0)
+        .doc("Coulomb coefficient between particles; default 0.3");
+pub const CONTACTS_ITERATIONS: FieldRange = FieldRange::int("contacts.iterations", 1.0, 100.0)
+    .typical(1.0, 10.0)
+    .doc("Jacobi passes over the contacts per integration; default 4");
 pub const ACTION_AT: FieldRange = FieldRange::real("actions[i].at", 0.0, false, 1e9).unit("s");
 pub const ACTION_DISTANCE: FieldRange =
     FieldRange::real("actions[i].cut / retract", 0.0, true, 1e6).unit("m");
@@ -269,7 +289,7 @@ pub const VIEWER_BLADE_PACE: FieldRange = FieldRange::real("viewer blade pace", 
     .doc("how fast C and V drive the active blade; default 0.1");
 
 /// Every range, in the order of the README's table.
-pub const ALL: [FieldRange; 26] = [
+pub const ALL: [FieldRange; 31] = [
     OBJECT_STEP,
     OBJECT_SIZE,
     OBJECT_MASS,
@@ -293,6 +313,11 @@ pub const ALL: [FieldRange; 26] = [
     BLADE_WIDTH,
     BLADE_FRICTION,
     BLADE_COMPLIANCE,
+    CONTACTS_RADIUS,
+    CONTACTS_COMPLIANCE,
+    CONTACTS_DAMPING,
+    CONTACTS_FRICTION,
+    CONTACTS_ITERATIONS,
     ACTION_AT,
     ACTION_DISTANCE,
     ACTION_EVERY,

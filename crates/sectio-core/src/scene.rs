@@ -15,9 +15,10 @@ use serde::Deserialize;
 use toml::de::DeValue;
 
 use crate::blade::{Blade, BladeError};
+use crate::contact::Contacts;
 use crate::cut::CutAlgorithm;
 use crate::engine::Backend;
-use crate::lattice::Lattice;
+use crate::lattice::{Lattice, MAX_BODIES};
 use crate::obstacle::BladeContact;
 use crate::params::{
     DEFAULT_DAMPING_RATIO, DEFAULT_POISSON_RATIO, Integrator, Material, MaterialPreset, Params,
@@ -51,7 +52,8 @@ pub struct SceneError {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawScene {
-    object: RawObject,
+    object: Option<RawObject>,
+    objects: Option<Vec<RawObject>>,
     #[serde(default)]
     material: RawMaterial,
     #[serde(default)]
@@ -64,11 +66,25 @@ struct RawScene {
     actions: Vec<RawAction>,
     #[serde(default)]
     output: RawOutput,
+    #[serde(default)]
+    contacts: RawContacts,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawContacts {
+    enabled: Option<bool>,
+    radius: Option<RawDt>,
+    compliance: Option<f64>,
+    damping: Option<f64>,
+    friction: Option<f64>,
+    iterations: Option<i64>,
 }
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawObject {
+    name: Option<String>,
     size: [f64; 3],
     step: f64,
     origin: Option<[f64; 3]>,
@@ -76,6 +92,8 @@ struct RawObject {
     mass: Option<f64>,
     #[serde(default)]
     pin: Vec<RawPin>,
+    /// The object's own material (default: the scene's `[material]`).
+    material: Option<RawMaterial>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -134,7 +152,7 @@ struct RawSolver {
     backend: Option<String>,
 }
 
-/// `solver.dt`: seconds, or a word (only "auto" is one).
+/// `solver.dt` and `contacts.radius`: a number, or a word (only "auto" is one).
 #[derive(Debug)]
 enum RawDt {
     Seconds(f64),
@@ -147,7 +165,7 @@ impl<'de> Deserialize<'de> for RawDt {
         impl serde::de::Visitor<'_> for Visitor {
             type Value = RawDt;
             fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-                f.write_str("a number of seconds or \"auto\"")
+                f.write_str("a number or \"auto\"")
             }
             fn visit_f64<E>(self, v: f64) -> Result<RawDt, E> {
                 Ok(RawDt::Seconds(v))
@@ -226,8 +244,132 @@ pub struct Scene {
     /// Where it runs (`solver.backend`; default auto).
     pub backend: Backend,
     pub output: OutputSettings,
-    /// Name of the material preset, if one was used.
+    /// Name of the first object's material preset, if one was used.
     pub preset: Option<String>,
+    /// The objects, one per body of the lattice, in its order.
+    pub objects: Vec<SceneObject>,
+}
+
+/// What a scene says about one of its objects beyond its box (`Lattice::bodies`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct SceneObject {
+    /// `name`, or "object k".
+    pub name: String,
+    /// Its material preset, if one was used.
+    pub preset: Option<String>,
+    /// ρ [kg/m³].
+    pub density: f64,
+}
+
+/// The box of one object, read and checked.
+struct ObjectBox {
+    dims: [usize; 3],
+    step: f64,
+    origin: Vec3,
+}
+
+/// Read `{field}.size`, `.step` and `.origin` (required when the scene has `several`
+/// objects; one object stands on the floor in the middle of the room by default).
+fn object_box(
+    o: &RawObject,
+    field: &str,
+    ctx: &Ctx<'_>,
+    world: &World,
+    several: bool,
+) -> Result<ObjectBox, SceneError> {
+    let key = |k: &str| format!("{field}.{k}");
+    let step = ctx.within(&key("step"), o.step, &ranges::OBJECT_STEP)?;
+    let mut dims = [0usize; 3];
+    for (axis, (&len, label)) in o.size.iter().zip(["L (x)", "h (y)", "l (z)"]).enumerate() {
+        let len = ctx.within(&key("size"), len, &ranges::OBJECT_SIZE)?;
+        let cells = len / step;
+        if cells > MAX_PARTICLES as f64 {
+            return Err(ctx.err(
+                &key("size"),
+                format!(
+                    "{label} = {} m at a spacing of {} = {} m is {} spacings: the lattice would have more than the {MAX_PARTICLES} particles allowed",
+                    ranges::show(len),
+                    key("step"),
+                    ranges::show(step),
+                    ranges::show(cells)
+                ),
+            ));
+        }
+        let whole = cells.round();
+        if (cells - whole).abs() > 1e-6 * cells.max(1.0) {
+            let (below, above) = (cells.floor() * step, cells.ceil() * step);
+            return Err(ctx.err(
+                &key("size"),
+                format!(
+                    "{label} = {len} is not a whole multiple of the spacing p = {} = {step}: nearest valid sizes are {below} and {above}",
+                    key("step")
+                ),
+            ));
+        }
+        dims[axis] = whole as usize + 1;
+    }
+    dims.iter()
+        .try_fold(1usize, |n, &d| n.checked_mul(d))
+        .filter(|&n| n <= MAX_PARTICLES)
+        .ok_or_else(|| {
+            ctx.err(
+                &key("size"),
+                format!(
+                    "the lattice would have {} × {} × {} particles ({field}.size / {field}.step + 1 per axis); at most {MAX_PARTICLES} are allowed",
+                    dims[0], dims[1], dims[2]
+                ),
+            )
+        })?;
+    let size = Vec3::new(
+        (dims[0] - 1) as f32,
+        (dims[1] - 1) as f32,
+        (dims[2] - 1) as f32,
+    ) * step as f32;
+    let origin = match o.origin {
+        Some(v) => ctx.vec3(&key("origin"), v)?,
+        None if several => {
+            return Err(ctx.err(
+                field,
+                format!("{field}.origin is required when a scene has several objects (the corner of the box with the smallest x, y, z) [m]"),
+            ));
+        }
+        None => {
+            let c = (world.room.min + world.room.max) * 0.5;
+            Vec3::new(c.x - size.x * 0.5, world.room.min.y, c.z - size.z * 0.5)
+        }
+    };
+    // f32 must still tell neighbouring particles apart where the object is.
+    let far = (origin.abs() + size.abs()).max_element();
+    let resolution = far * f32::EPSILON;
+    if resolution > 1e-3 * step as f32 {
+        return Err(ctx.err(
+            &key("origin"),
+            format!(
+                "the object reaches {far:.3e} m from the room's origin, where 32-bit floats resolve only {resolution:.2e} m, more than a thousandth of the spacing p = {} m: move it nearer to 0 or use a larger spacing",
+                ranges::show(step)
+            ),
+        ));
+    }
+    let (lo, hi) = (origin, origin + size);
+    // Within f32 rounding of the room counts as inside (the walls hold it there).
+    let slack = Vec3::splat(
+        1e-6 * (world.room.min.abs().max(world.room.max.abs()).max_element() + 1.0),
+    );
+    let inside =
+        |p: Vec3| p.cmpge(world.room.min - slack).all() && p.cmple(world.room.max + slack).all();
+    if !(inside(lo) && inside(hi)) {
+        return Err(ctx.err(
+            &key("origin"),
+            format!(
+                "the object spans {:?} to {:?}, which is not inside the room {:?} to {:?}",
+                lo.to_array(),
+                hi.to_array(),
+                world.room.min.to_array(),
+                world.room.max.to_array()
+            ),
+        ));
+    }
+    Ok(ObjectBox { dims, step, origin })
 }
 
 /// Builds errors that point into the text.
@@ -414,145 +556,135 @@ impl Scene {
     }
 
     fn from_raw(raw: RawScene, ctx: &Ctx<'_>, name: &str) -> Result<Scene, SceneError> {
-        let o = &raw.object;
-        let step = ctx.within("object.step", o.step, &ranges::OBJECT_STEP)?;
-        let mut dims = [0usize; 3];
-        for (axis, (&len, label)) in o.size.iter().zip(["L (x)", "h (y)", "l (z)"]).enumerate() {
-            let len = ctx.within("object.size", len, &ranges::OBJECT_SIZE)?;
-            let cells = len / step;
-            if cells > MAX_PARTICLES as f64 {
-                return Err(ctx.err(
-                    "object.size",
-                    format!(
-                        "{label} = {} m at a spacing of object.step = {} m is {} spacings: the lattice would have more than the {MAX_PARTICLES} particles allowed",
-                        ranges::show(len),
-                        ranges::show(step),
-                        ranges::show(cells)
-                    ),
-                ));
-            }
-            let whole = cells.round();
-            if (cells - whole).abs() > 1e-6 * cells.max(1.0) {
-                let (below, above) = (cells.floor() * step, cells.ceil() * step);
-                return Err(ctx.err(
-                    "object.size",
-                    format!(
-                        "{label} = {len} is not a whole multiple of the spacing p = object.step = {step}: nearest valid sizes are {below} and {above}"
-                    ),
-                ));
-            }
-            dims[axis] = whole as usize + 1;
-        }
-        dims
-            .iter()
-            .try_fold(1usize, |n, &d| n.checked_mul(d))
-            .filter(|&n| n <= MAX_PARTICLES)
-            .ok_or_else(|| {
-                ctx.err(
-                    "object.size",
-                    format!(
-                        "the lattice would have {} × {} × {} particles (object.size / object.step + 1 per axis); at most {MAX_PARTICLES} are allowed",
-                        dims[0], dims[1], dims[2]
-                    ),
-                )
-            })?;
         let world = world(&raw.world, ctx)?;
-        let size = Vec3::new(
-            (dims[0] - 1) as f32,
-            (dims[1] - 1) as f32,
-            (dims[2] - 1) as f32,
-        ) * step as f32;
-        let origin = match o.origin {
-            Some(v) => ctx.vec3("object.origin", v)?,
-            None => {
-                let c = (world.room.min + world.room.max) * 0.5;
-                Vec3::new(c.x - size.x * 0.5, world.room.min.y, c.z - size.z * 0.5)
-            }
-        };
-        // f32 must still tell neighbouring particles apart where the object is.
-        let far = (origin.abs() + size.abs()).max_element();
-        let resolution = far * f32::EPSILON;
-        if resolution > 1e-3 * step as f32 {
-            return Err(ctx.err(
-                "object.origin",
-                format!(
-                    "the object reaches {far:.3e} m from the room's origin, where 32-bit floats resolve only {resolution:.2e} m, more than a thousandth of the spacing p = {} m: move it nearer to 0 or use a larger spacing",
-                    ranges::show(step)
-                ),
-            ));
-        }
-        let lattice = Lattice::new(dims, step as f32, origin);
-        let lo = origin;
-        let hi = origin + size;
-        // Within f32 rounding of the room counts as inside (the walls hold it there).
-        let slack = Vec3::splat(
-            1e-6 * (world.room.min.abs().max(world.room.max.abs()).max_element() + 1.0),
-        );
-        let inside = |p: Vec3| {
-            p.cmpge(world.room.min - slack).all() && p.cmple(world.room.max + slack).all()
-        };
-        if !(inside(lo) && inside(hi)) {
-            return Err(ctx.err(
-                "object.origin",
-                format!(
-                    "the object spans {:?} to {:?}, which is not inside the room {:?} to {:?}",
-                    lo.to_array(),
-                    hi.to_array(),
-                    world.room.min.to_array(),
-                    world.room.max.to_array()
-                ),
-            ));
-        }
-        // Each particle weighs its share of the cells (`state.rs`), so the body weighs
-        // ρ·V: the interior mass ρ·p³ follows from the density or from mass / V.
-        let density = match (o.density, o.mass) {
+        let (list, table): (Vec<&RawObject>, &str) = match (&raw.object, &raw.objects) {
+            (Some(o), None) => (vec![o], "object"),
+            (None, Some(list)) if !list.is_empty() => (list.iter().collect(), "objects"),
             (Some(_), Some(_)) => {
                 return Err(ctx.err(
-                    "object.mass",
-                    "give either object.mass (total) or object.density, not both",
+                    "objects",
+                    "give one [object] table or several [[objects]] tables, not both",
                 ));
             }
-            (None, Some(m)) => {
-                ctx.within("object.mass", m, &ranges::OBJECT_MASS)? / lattice.volume()
-            }
-            (d, None) => ctx.within(
-                "object.density",
-                d.unwrap_or(1000.0),
-                &ranges::OBJECT_DENSITY,
-            )?,
-        };
-        let particle_mass = density * step.powi(3);
-        // The smallest particle (a corner) weighs an eighth of an interior one.
-        let smallest = particle_mass / 8.0;
-        let mass_field = if o.mass.is_some() {
-            "object.mass"
-        } else {
-            "object.density"
-        };
-        ranges::fits_f32(particle_mass)
-            .and_then(|()| ranges::fits_f32(smallest))
-            .map_err(|m| {
-                ctx.err(
-                    mass_field,
-                    format!("gives the particles masses whose {m}; choose a value that does not"),
-                )
-            })?;
-        let particle_mass = particle_mass as f32;
-        let (material, preset) = material(&raw.material, ctx, step as f32, particle_mass)?;
-        for kind in crate::lattice::SpringKind::ALL {
-            let sp = material.of_kind(kind);
-            if !(sp.stiffness.is_finite() && sp.damping.is_finite()) {
+            _ => {
                 return Err(ctx.err(
-                    "material",
-                    format!(
-                        "the {} springs come out as k = {} N/m, c = {} N·s/m, beyond 32-bit floats: lower the modulus, the damping or the mass",
-                        kind.name(),
-                        sp.stiffness,
-                        sp.damping
-                    ),
+                    "object",
+                    "a scene needs an [object] table (one box) or [[objects]] tables (several)",
                 ));
             }
+        };
+        if list.len() > MAX_BODIES {
+            return Err(ctx.err(
+                &format!("objects[{MAX_BODIES}]"),
+                format!(
+                    "a scene holds at most {MAX_BODIES} objects; this one has {}",
+                    list.len()
+                ),
+            ));
         }
+        let several = list.len() > 1;
+        let field = |k: usize| {
+            if table == "object" {
+                "object".to_string()
+            } else {
+                format!("objects[{k}]")
+            }
+        };
+        let mut boxes = Vec::with_capacity(list.len());
+        for (k, o) in list.iter().enumerate() {
+            boxes.push(object_box(o, &field(k), ctx, &world, several)?);
+        }
+        let present: usize = boxes.iter().map(|b| b.dims.iter().product::<usize>()).sum();
+        let mut lattice = Lattice::of_bodies(
+            &boxes
+                .iter()
+                .map(|b| (b.dims, b.step as f32, b.origin))
+                .collect::<Vec<_>>(),
+        );
+        if present > MAX_PARTICLES || lattice.len() > MAX_PARTICLES {
+            return Err(ctx.err(
+                &field(0),
+                format!(
+                    "the objects have {present} particles in a grid of {} × {} × {} = {} (each object in its own x-slabs, padded to the largest in y and z); at most {MAX_PARTICLES} are allowed",
+                    lattice.dims[0],
+                    lattice.dims[1],
+                    lattice.dims[2],
+                    lattice.len()
+                ),
+            ));
+        }
+        let mut objects = Vec::with_capacity(list.len());
+        let mut first = None;
+        for (k, (o, b)) in list.iter().zip(&boxes).enumerate() {
+            let f = field(k);
+            let body = &lattice.bodies()[k];
+            let density = match (o.density, o.mass) {
+                (Some(_), Some(_)) => {
+                    return Err(ctx.err(
+                        &format!("{f}.mass"),
+                        format!("give either {f}.mass (total) or {f}.density, not both"),
+                    ));
+                }
+                (None, Some(m)) => {
+                    ctx.within(&format!("{f}.mass"), m, &ranges::OBJECT_MASS)? / body.volume()
+                }
+                (d, None) => ctx.within(
+                    &format!("{f}.density"),
+                    d.unwrap_or(1000.0),
+                    &ranges::OBJECT_DENSITY,
+                )?,
+            };
+            // Each particle weighs its share of the cells (`state.rs`), so the body weighs
+            // ρ·V: the interior mass ρ·p³ follows from the density or from mass / V.
+            let particle_mass = density * b.step.powi(3);
+            // The smallest particle (a corner) weighs an eighth of an interior one.
+            let smallest = particle_mass / 8.0;
+            let mass_field = if o.mass.is_some() {
+                format!("{f}.mass")
+            } else {
+                format!("{f}.density")
+            };
+            ranges::fits_f32(particle_mass)
+                .and_then(|()| ranges::fits_f32(smallest))
+                .map_err(|m| {
+                    ctx.err(
+                        &mass_field,
+                        format!("gives the particles masses whose {m}; choose a value that does not"),
+                    )
+                })?;
+            let particle_mass = particle_mass as f32;
+            let (raw_material, prefix) = match &o.material {
+                Some(m) => (m, format!("{f}.material")),
+                None => (&raw.material, "material".to_string()),
+            };
+            let (material, preset) =
+                material(raw_material, ctx, &prefix, b.step as f32, particle_mass)?;
+            for kind in crate::lattice::SpringKind::ALL {
+                let sp = material.of_kind(kind);
+                if !(sp.stiffness.is_finite() && sp.damping.is_finite()) {
+                    return Err(ctx.err(
+                        &prefix,
+                        format!(
+                            "the {} springs come out as k = {} N/m, c = {} N·s/m, beyond 32-bit floats: lower the modulus, the damping or the mass",
+                            kind.name(),
+                            sp.stiffness,
+                            sp.damping
+                        ),
+                    ));
+                }
+            }
+            if k == 0 {
+                first = Some((material, particle_mass, preset.clone()));
+            } else {
+                lattice.set_own_material(k, material, particle_mass);
+            }
+            objects.push(SceneObject {
+                name: o.name.clone().unwrap_or_else(|| format!("object {k}")),
+                preset,
+                density,
+            });
+        }
+        let (material, particle_mass, preset) = first.expect("at least one object");
         let solver = solver(&raw.solver, ctx)?;
         let cut_algorithm = match &raw.solver.cut {
             None => CutAlgorithm::default(),
@@ -582,14 +714,19 @@ impl Scene {
             None | Some(0) => None,
             Some(t) => Some(ctx.int_within("solver.threads", t, &ranges::SOLVER_THREADS)? as usize),
         };
+        let contacts = contacts(&raw.contacts, ctx, &lattice)?;
         let mut params = Params {
             material,
             interior_mass: particle_mass,
             world,
             solver,
+            contacts,
         };
-        params.follow_auto_dt(lattice.spacing);
-        let pinned = pins(&o.pin, ctx, &lattice)?;
+        params.follow_auto_dt(&lattice);
+        let mut pinned = Vec::new();
+        for (k, o) in list.iter().enumerate() {
+            pinned.extend(pins(&o.pin, ctx, &field(k), &lattice, k)?);
+        }
         let mut blades = blades(&raw.blades, ctx, &lattice)?;
         implicit_preset_blades(&raw.actions, ctx, &lattice, &mut blades)?;
         let actions = actions(&raw.actions, ctx, &blades)?;
@@ -622,12 +759,16 @@ impl Scene {
             backend,
             output,
             preset,
+            objects,
         })
     }
 
     /// The initial state: the lattice at rest with the scene's pins.
     pub fn initial_state(&self) -> State {
-        let mut s = State::at_rest(&self.lattice, self.params.interior_mass);
+        let masses: Vec<f32> = (0..self.lattice.bodies().len())
+            .map(|k| self.lattice.body_params(k, &self.params).interior_mass)
+            .collect();
+        let mut s = State::of_bodies(&self.lattice, &masses);
         for &i in &self.pinned {
             s.flags[i] |= flags::PINNED;
         }
@@ -753,33 +894,88 @@ fn world(w: &RawWorld, ctx: &Ctx<'_>) -> Result<World, SceneError> {
     })
 }
 
+fn contacts(c: &RawContacts, ctx: &Ctx<'_>, lattice: &Lattice) -> Result<Contacts, SceneError> {
+    let d = Contacts::default();
+    let radius = match &c.radius {
+        None => None,
+        Some(RawDt::Word(w)) if w == "auto" => None,
+        Some(RawDt::Word(w)) => {
+            return Err(ctx.err(
+                "contacts.radius",
+                format!("value \"{w}\" is not a radius: allowed a number of metres or \"auto\" (p/2)"),
+            ));
+        }
+        Some(RawDt::Seconds(r)) => {
+            Some(ctx.within("contacts.radius", *r, &ranges::CONTACTS_RADIUS)? as f32)
+        }
+    };
+    let contacts = Contacts {
+        enabled: c.enabled.unwrap_or(d.enabled),
+        radius,
+        compliance: ctx.within_or(
+            "contacts.compliance",
+            c.compliance,
+            d.compliance,
+            &ranges::CONTACTS_COMPLIANCE,
+        )?,
+        damping: ctx.within_or("contacts.damping", c.damping, d.damping, &ranges::CONTACTS_DAMPING)?,
+        friction: ctx.within_or(
+            "contacts.friction",
+            c.friction,
+            d.friction,
+            &ranges::CONTACTS_FRICTION,
+        )?,
+        iterations: ctx
+            .int_within_opt("contacts.iterations", c.iterations, &ranges::CONTACTS_ITERATIONS)?
+            .map_or(d.iterations, |v| v as u32),
+    };
+    // Beyond p·√3/2 the nearest pairs of a body at rest that are not lattice neighbours
+    // would start out touching.
+    let r = contacts.radius_on(lattice);
+    let most = lattice.spacing * 3f32.sqrt() * 0.5;
+    if r > most * (1.0 + 1e-6) {
+        return Err(ctx.err(
+            "contacts.radius",
+            format!(
+                "value {} is out of range: allowed > 0 and <= {} (p·√3/2 for the smallest spacing p = {} m); a larger sphere would touch particles that are not neighbours at rest",
+                ranges::show(f64::from(r)),
+                ranges::show(f64::from(most)),
+                ranges::show(f64::from(lattice.spacing))
+            ),
+        ));
+    }
+    Ok(contacts)
+}
+
 fn material(
     m: &RawMaterial,
     ctx: &Ctx<'_>,
+    prefix: &str,
     step: f32,
     mass: f32,
 ) -> Result<(Material, Option<String>), SceneError> {
+    let key = |k: &str| format!("{prefix}.{k}");
     let mut preset = None;
     let mut mat = match (&m.preset, m.youngs_modulus) {
         (Some(_), Some(_)) => {
             return Err(ctx.err(
-                "material.youngs_modulus",
-                "give either material.preset or material.youngs_modulus, not both",
+                &key("youngs_modulus"),
+                format!("give either {prefix}.preset or {prefix}.youngs_modulus, not both"),
             ));
         }
         (None, Some(e)) => {
             let e = ctx.within(
-                "material.youngs_modulus",
+                &key("youngs_modulus"),
                 e,
                 &ranges::MATERIAL_YOUNGS_MODULUS,
             )?;
             let nu = match m.poisson_ratio {
                 None => f64::from(DEFAULT_POISSON_RATIO),
                 Some(nu) => ctx
-                    .within("material.poisson_ratio", nu, &ranges::MATERIAL_POISSON_RATIO)
+                    .within(&key("poisson_ratio"), nu, &ranges::MATERIAL_POISSON_RATIO)
                     .map_err(|_| {
                         ctx.err(
-                            "material.poisson_ratio",
+                            &key("poisson_ratio"),
                             format!(
                                 "value {} is out of range: allowed > 0 and <= {}. Springs that pull along the line between particles obey Cauchy's relation (C12 = C44), which caps a lattice's Poisson's ratio at 1/3, and above 0.3 its structural springs grow too weak to hold it together; 0.25 is the isotropic one. A nearly incompressible material (ν ≈ 0.5) needs a volume term this model does not have",
                                 ranges::show(nu),
@@ -789,7 +985,7 @@ fn material(
                     })?,
             };
             let z = ctx.within(
-                "material.damping_ratio",
+                &key("damping_ratio"),
                 m.damping_ratio.unwrap_or(f64::from(DEFAULT_DAMPING_RATIO)),
                 &ranges::MATERIAL_DAMPING_RATIO,
             )?;
@@ -799,7 +995,7 @@ fn material(
             let name = p.as_deref().unwrap_or("soft");
             let pr = MaterialPreset::from_name(name).ok_or_else(|| {
                 ctx.err(
-                    "material.preset",
+                    &key("preset"),
                     format!(
                         "value \"{name}\" is not a material preset: allowed {:?}",
                         MaterialPreset::NAMES
@@ -808,13 +1004,13 @@ fn material(
             })?;
             if m.damping_ratio.is_some() {
                 return Err(ctx.err(
-                    "material.damping_ratio",
+                    &key("damping_ratio"),
                     "damping_ratio goes with youngs_modulus, not with a preset",
                 ));
             }
             if m.poisson_ratio.is_some() {
                 return Err(ctx.err(
-                    "material.poisson_ratio",
+                    &key("poisson_ratio"),
                     "poisson_ratio goes with youngs_modulus, not with a preset (the presets have ν = 0.25)",
                 ));
             }
@@ -835,14 +1031,14 @@ fn material(
         };
         if let Some(k) = raw.stiffness {
             target.stiffness = ctx.within(
-                &format!("material.{kind}.stiffness"),
+                &key(&format!("{kind}.stiffness")),
                 k,
                 &ranges::SPRING_STIFFNESS,
             )? as f32;
         }
         if let Some(c) = raw.damping {
             target.damping = ctx.within(
-                &format!("material.{kind}.damping"),
+                &key(&format!("{kind}.damping")),
                 c,
                 &ranges::SPRING_DAMPING,
             )? as f32;
@@ -892,12 +1088,20 @@ fn solver(s: &RawSolver, ctx: &Ctx<'_>) -> Result<Solver, SceneError> {
     })
 }
 
-fn pins(list: &[RawPin], ctx: &Ctx<'_>, lattice: &Lattice) -> Result<Vec<usize>, SceneError> {
+/// The particles of body `body` that its pins (`{object}.pin`) hold.
+fn pins(
+    list: &[RawPin],
+    ctx: &Ctx<'_>,
+    object: &str,
+    lattice: &Lattice,
+    body: usize,
+) -> Result<Vec<usize>, SceneError> {
     const FACES: [&str; 6] = ["bottom", "top", "left", "right", "back", "front"];
     let mut out = Vec::new();
-    let last = lattice.dims.map(|d| d - 1);
+    let last = lattice.bodies()[body].dims.map(|d| d - 1);
+    let mine = |i: usize| lattice.body_coords(i).filter(|(k, _)| *k == body);
     for (k, pin) in list.iter().enumerate() {
-        let field = format!("object.pin[{k}]");
+        let field = format!("{object}.pin[{k}]");
         let keep: Box<dyn Fn(usize) -> bool> = match (&pin.face, pin.min, pin.max) {
             (Some(face), None, None) => {
                 let (axis, at) = match face.as_str() {
@@ -914,7 +1118,7 @@ fn pins(list: &[RawPin], ctx: &Ctx<'_>, lattice: &Lattice) -> Result<Vec<usize>,
                         ));
                     }
                 };
-                Box::new(move |i| lattice.coords(i)[axis] == at)
+                Box::new(move |i| mine(i).is_some_and(|(_, c)| c[axis] == at))
             }
             (None, Some(min), Some(max)) => {
                 let (min, max) = (
@@ -923,7 +1127,7 @@ fn pins(list: &[RawPin], ctx: &Ctx<'_>, lattice: &Lattice) -> Result<Vec<usize>,
                 );
                 Box::new(move |i| {
                     let p = lattice.rest_position(i);
-                    p.cmpge(min).all() && p.cmple(max).all()
+                    mine(i).is_some() && p.cmpge(min).all() && p.cmple(max).all()
                 })
             }
             _ => {

@@ -29,6 +29,7 @@ use std::sync::Arc;
 
 use glam::Vec3;
 
+use crate::contact::Candidates;
 use crate::blade::{Blade, BladeError};
 use crate::cut::{BladeMove, CutAlgorithm, CutReport, SideLabels};
 use crate::engine::{Backend, CpuEngine, Engine, EngineError, install, thread_pool, threads_of};
@@ -255,6 +256,8 @@ pub struct Simulation {
     sides: Vec<SideLabels>,
     engine: Box<dyn Engine>,
     pieces: PieceTracker,
+    /// The particles that can touch ([`crate::contact`]).
+    candidates: Candidates,
     pool: Option<Arc<rayon::ThreadPool>>,
 }
 
@@ -272,6 +275,7 @@ impl Simulation {
         let pool = thread_pool(threads)?;
         actions.sort_by(|a, b| a.at.total_cmp(&b.at));
         let pieces = install(pool.as_deref(), || PieceTracker::new(&lattice, &mut state));
+        let candidates = install(pool.as_deref(), || Candidates::of_state(&lattice, &params, &state));
         Ok(Simulation {
             lattice,
             params,
@@ -287,6 +291,7 @@ impl Simulation {
             sides: Vec::new(),
             engine: Box::new(CpuEngine::new(pool.clone())),
             pieces,
+            candidates,
             pool,
         })
     }
@@ -378,12 +383,14 @@ impl Simulation {
                 .flatten()
         };
         let obstacles = obstacles(&self.blades, &self.sides, bounds, self.params.world.room);
+        let contacts = self.params.contacts.enabled.then_some(&self.candidates);
         self.engine.step(
             &self.lattice,
             &self.params,
             &mut self.state,
             &self.external,
             &obstacles,
+            contacts,
         )?;
         while self.next_action < self.actions.len()
             && self.actions[self.next_action].at <= self.state.time + 1e-9
@@ -545,9 +552,13 @@ impl Simulation {
         if report.springs_cut > 0 {
             self.totals.springs_cut += report.springs_cut;
             let (pieces, lattice, state) = (&mut self.pieces, &self.lattice, &mut self.state);
-            install(self.pool.as_deref(), || {
+            let split = install(self.pool.as_deref(), || {
                 pieces.after_cut(lattice, state, &report.broken)
             });
+            self.candidates.add_ends(&report.broken);
+            if split {
+                self.candidates.pieces_changed();
+            }
         }
         Ok(report)
     }
@@ -613,9 +624,20 @@ impl Simulation {
         SpringCounts::of_masks(&self.state.alive)
     }
 
-    /// Recount pieces from scratch (after editing masks by hand).
+    /// Recount pieces, and the particles that can touch, from scratch (after editing
+    /// masks by hand).
     pub fn relabel_pieces(&mut self) {
         let (lattice, state) = (&self.lattice, &mut self.state);
         self.pieces = install(self.pool.as_deref(), || PieceTracker::new(lattice, state));
+        let generation = self.candidates.generation();
+        let (params, state) = (&self.params, &self.state);
+        self.candidates =
+            install(self.pool.as_deref(), || Candidates::of_state(lattice, params, state));
+        self.candidates.set_generation_after(generation);
+    }
+
+    /// The particles that can touch ([`crate::contact::Candidates`]).
+    pub fn contact_candidates(&self) -> &Candidates {
+        &self.candidates
     }
 }

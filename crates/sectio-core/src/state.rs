@@ -148,6 +148,12 @@ impl Vec3s {
 pub mod flags {
     /// Held in place: position fixed, velocity zero.
     pub const PINNED: u8 = 1;
+    /// No particle here: a grid position outside every body ([`crate::Lattice`]'s docs).
+    /// Absent particles have no springs and no mass, are held where they are, and belong
+    /// to no piece ([`crate::pieces::NO_PIECE`]); nothing draws or writes them.
+    pub const ABSENT: u8 = 2;
+    /// Either of the above: the step keeps the particle where it is.
+    pub const HELD: u8 = PINNED | ABSENT;
 }
 
 /// Bounds of one row of particles after a step, used by the cut's bounding volume.
@@ -188,10 +194,19 @@ impl State {
     /// weighs `interior_mass` (ρ·p³) times its share of the cells, and each spring has
     /// its share of the cells it borders (module docs).
     pub fn at_rest(lattice: &Lattice, interior_mass: f32) -> Self {
-        let mut s = Self::uniform(lattice, interior_mass);
+        Self::of_bodies(lattice, &vec![interior_mass; lattice.bodies().len()])
+    }
+
+    /// [`State::at_rest`] with each body's own interior mass ρ·p³ (one per body).
+    pub fn of_bodies(lattice: &Lattice, interior_masses: &[f32]) -> Self {
+        assert_eq!(interior_masses.len(), lattice.bodies().len(), "one mass per body");
+        let mut s = Self::uniform(lattice, interior_masses[0]);
         s.set_masses(
             (0..lattice.len())
-                .map(|i| interior_mass * lattice.cell_share(i))
+                .map(|i| match lattice.body_coords(i) {
+                    Some((k, _)) => interior_masses[k] * lattice.cell_share(i),
+                    None => 0.0,
+                })
                 .collect(),
         );
         s.shares = SpringShares::of_lattice(lattice);
@@ -206,16 +221,23 @@ impl State {
             pos: Vec3s::from_fn(n, |i| lattice.rest_position(i)),
             vel: Vec3s::zeros(n),
             alive: (0..n).map(|i| lattice.full_mask(i)).collect(),
-            flags: vec![0; n],
+            flags: (0..n)
+                .map(|i| if lattice.is_absent(i) { flags::ABSENT } else { 0 })
+                .collect(),
             piece: vec![0; n],
             time: 0.0,
             steps: 0,
             row_bounds: Vec::new(),
             reach: 0.0,
-            mass: vec![mass; n],
-            inv_mass: vec![1.0 / mass; n],
+            mass: Vec::new(),
+            inv_mass: Vec::new(),
             shares: SpringShares::whole(n),
         };
+        s.set_masses(
+            (0..n)
+                .map(|i| if lattice.is_absent(i) { 0.0 } else { mass })
+                .collect(),
+        );
         s.refresh_bounds(lattice);
         s
     }
@@ -230,14 +252,21 @@ impl State {
         &self.inv_mass
     }
 
-    /// Give the particles these masses (one per particle, each positive and finite).
+    /// Give the particles these masses (one per particle, each positive and finite; 0
+    /// for an absent particle, whose reciprocal is then 0 too).
     pub fn set_masses(&mut self, mass: Vec<f32>) {
         assert_eq!(mass.len(), self.len(), "one mass per particle");
+        let absent = |i: usize| self.flags[i] & flags::ABSENT != 0;
         assert!(
-            mass.iter().all(|m| m.is_finite() && *m > 0.0),
-            "masses must be positive and finite"
+            mass.iter()
+                .enumerate()
+                .all(|(i, m)| m.is_finite() && (*m > 0.0 || (*m == 0.0 && absent(i)))),
+            "masses must be positive and finite (0 only where no particle is)"
         );
-        self.inv_mass = mass.iter().map(|m| 1.0 / m).collect();
+        self.inv_mass = mass
+            .iter()
+            .map(|&m| if m > 0.0 { 1.0 / m } else { 0.0 })
+            .collect();
         self.mass = mass;
     }
 
@@ -292,6 +321,16 @@ impl State {
 
     pub fn is_pinned(&self, i: usize) -> bool {
         self.flags[i] & flags::PINNED != 0
+    }
+
+    /// Pinned or absent: the step keeps the particle where it is.
+    pub fn is_held(&self, i: usize) -> bool {
+        self.flags[i] & flags::HELD != 0
+    }
+
+    /// A grid position with no particle ([`flags::ABSENT`]).
+    pub fn is_absent(&self, i: usize) -> bool {
+        self.flags[i] & flags::ABSENT != 0
     }
 
     /// True if every position and velocity is finite.

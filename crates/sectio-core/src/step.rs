@@ -12,13 +12,16 @@
 //!    gravity, air drag −drag·(v − wind) and [`ExternalForce`]s. **A new force goes here.**
 //! 2. [`Stage::Integrate`] (`integrate_axis`): the paper's scheme or symplectic Euler
 //!    ([`Integrator`]) with each particle's own mass; pinned particles keep their place.
-//! 3. [`Stage::Constraints`]: position-level constraints and particle contacts, as
+//! 3. [`Stage::Constraints`]: position-level constraints, as
 //!    [`PositionStage`]s in [`Slot::Constraints`] (none are built in yet).
 //! 4. [`Stage::Collisions`] (`collide_walls`, then the [`PositionStage`]s in
-//!    [`Slot::Collisions`], then the blades inside the body as obstacles,
+//!    [`Slot::Collisions`], then the particle contacts ([`crate::contact`]: they look
+//!    only at the particles that can touch, so they too run after the fused pass), then
+//!    the blades inside the body as obstacles,
 //!    [`crate::obstacle`], which look only at the particles a blade has passed, so they
 //!    run after the fused pass too): a particle past
-//!    a wall is put back on it; its normal velocity is reflected with the restitution and
+//!    a wall is put back on it; its normal velocity is reflected with the restitution (none
+//!    below [`resting_speed`]: a resting contact) and
 //!    its tangential velocity reduced by Coulomb friction μ·(1 + e)·|v_n| (the impulse of
 //!    the bounce), never reversed. No particle ever ends a step outside the room.
 //!
@@ -62,8 +65,9 @@
 use glam::Vec3;
 use rayon::prelude::*;
 
+use crate::contact::{Candidates, ContactSolver};
 use crate::cut::reach_bound;
-use crate::lattice::{BITS, Lattice, OFFSETS, SpringKind, kind_of_bit};
+use crate::lattice::{BITS, Lattice, OFFSETS, SpringKind, kind_of_bit, rest_factor};
 use crate::obstacle::{Obstacle, apply_obstacles};
 use crate::params::{Integrator, Params, Room};
 use crate::state::{RowBounds, SpringShares, State, Vec3s, flags};
@@ -182,6 +186,8 @@ pub struct Stepper {
     stats: Vec<RowStats>,
     constraints: Vec<Box<dyn PositionStage>>,
     collisions: Vec<Box<dyn PositionStage>>,
+    /// Scratch of the particle contacts ([`crate::contact`]).
+    contacts: ContactSolver,
     /// Stop at the bounds of [`Instability`] (always, except in [`Stepper::unchecked`]).
     unchecked: bool,
 }
@@ -380,7 +386,7 @@ impl std::fmt::Display for BlowUp {
     }
 }
 
-/// Per-bit constants of the spring model for one parameter set.
+/// Per-bit constants of the spring model for one body.
 struct SpringTable {
     stiffness: [f32; BITS],
     damping: [f32; BITS],
@@ -389,7 +395,9 @@ struct SpringTable {
 }
 
 impl SpringTable {
-    fn new(lattice: &Lattice, params: &Params) -> Self {
+    fn new(lattice: &Lattice, body: usize, params: &Params) -> Self {
+        let material = lattice.body_params(body, params).material;
+        let spacing = lattice.bodies()[body].spacing;
         let mut t = SpringTable {
             stiffness: [0.0; BITS],
             damping: [0.0; BITS],
@@ -397,13 +405,37 @@ impl SpringTable {
             index_offset: [0; BITS],
         };
         for b in 0..BITS {
-            let sp = params.material.of_kind(kind_of_bit(b));
+            let sp = material.of_kind(kind_of_bit(b));
             t.stiffness[b] = sp.stiffness;
             t.damping[b] = sp.damping;
-            t.rest[b] = lattice.rest_length(b);
+            t.rest[b] = rest_factor(b) * spacing;
             t.index_offset[b] = lattice.index_offset(b);
         }
         t
+    }
+}
+
+/// The spring tables of every body, and which one each x-slab uses (a spring starts and
+/// ends in one body, so the slab it starts in picks its table).
+struct SpringTables {
+    of_body: Vec<SpringTable>,
+    slab_body: Vec<u8>,
+}
+
+impl SpringTables {
+    fn new(lattice: &Lattice, params: &Params) -> Self {
+        SpringTables {
+            of_body: (0..lattice.bodies().len())
+                .map(|k| SpringTable::new(lattice, k, params))
+                .collect(),
+            slab_body: (0..lattice.dims[0])
+                .map(|s| lattice.body_of_slab(s) as u8)
+                .collect(),
+        }
+    }
+
+    fn of_slab(&self, s: usize) -> &SpringTable {
+        &self.of_body[usize::from(self.slab_body[s])]
     }
 }
 
@@ -417,7 +449,16 @@ struct Motion {
     drag: f32,
     room: Room,
     restitution: f32,
+    /// Wall hits slower than this bounce with no restitution ([`resting_speed`]).
+    resting_speed: f32,
     friction: f32,
+}
+
+/// The normal speed below which a wall hit is a resting contact, not an impact: what
+/// gravity adds in two integrations of length `h`. A body resting on the floor then lies
+/// still instead of hopping by g·h every integration (as Box2D's restitution threshold).
+pub fn resting_speed(gravity: Vec3, h: f32) -> f32 {
+    2.0 * gravity.length() * h
 }
 
 impl Motion {
@@ -430,6 +471,7 @@ impl Motion {
             drag: params.world.drag,
             room: params.world.room,
             restitution: params.world.restitution,
+            resting_speed: resting_speed(params.world.gravity, params.solver.h()),
             friction: params.world.friction,
         }
     }
@@ -528,11 +570,12 @@ impl Stepper {
         state: &mut State,
         external: &[ExternalForce],
     ) -> Result<(), BlowUp> {
-        self.step_with(lattice, params, state, external, &[])
+        self.step_with(lattice, params, state, external, &[], None)
     }
 
     /// [`Stepper::step`] with blades holding the material back ([`crate::obstacle`]), as
-    /// tools after the walls.
+    /// tools after the walls, and the particle contacts among `contacts`
+    /// ([`crate::contact`]; None: no contacts) before them.
     pub fn step_with(
         &mut self,
         lattice: &Lattice,
@@ -540,35 +583,42 @@ impl Stepper {
         state: &mut State,
         external: &[ExternalForce],
         obstacles: &[Obstacle<'_>],
+        contacts: Option<&Candidates>,
     ) -> Result<(), BlowUp> {
         let n = lattice.len();
         if self.next_pos.len() != n {
             self.next_pos = Vec3s::zeros(n);
             self.next_vel = Vec3s::zeros(n);
         }
-        let table = SpringTable::new(lattice, params);
+        let table = SpringTables::new(lattice, params);
         let motion = Motion::new(params);
         let specials = specials(state, external);
         let mut last = Extremes::default();
         for _ in 0..params.solver.integrations {
+            let mut pushed = 0.0;
             if self.is_fused() {
                 self.integrate_once::<true>(lattice, &table, &motion, state, &specials);
+                if let Some(c) = contacts {
+                    pushed = self.push_apart(lattice, params, c, state, motion.h);
+                }
                 if !obstacles.is_empty() {
                     self.hold_back(lattice, obstacles, state, motion.h);
                 }
             } else {
                 self.integrate_in_stages(
-                    lattice, params, &table, &motion, state, &specials, obstacles,
+                    lattice, params, &table, &motion, state, &specials, obstacles, contacts,
                 );
             }
             last = self.extremes();
+            // A contact moved particles after the fused pass measured the moves.
+            last.largest_move += pushed;
             if let Some(what) = self.instability(&last, lattice.spacing, motion.h) {
                 return Err(BlowUp {
                     time: state.time,
                     step: state.steps,
                     what,
                     since: None,
-                    inside_estimate: params.inside_stability_estimate(),
+                    inside_estimate: params.inside_stability_estimate(lattice),
                 });
             }
             std::mem::swap(&mut state.pos, &mut self.next_pos);
@@ -583,19 +633,51 @@ impl Stepper {
         Ok(())
     }
 
+    /// The particle contacts after the fused pass ([`crate::contact`]): the rows of the
+    /// particles they moved have their bounds grown to hold them. Returns the largest
+    /// correction.
+    fn push_apart(
+        &mut self,
+        lattice: &Lattice,
+        params: &Params,
+        candidates: &Candidates,
+        state: &State,
+        h: f32,
+    ) -> f32 {
+        let (moved, largest) = self.contacts.solve(
+            lattice,
+            &params.contacts,
+            candidates,
+            state,
+            &mut self.next_pos,
+            &mut self.next_vel,
+            h,
+            params.world.room,
+        );
+        self.grow_bounds(lattice, &moved);
+        largest
+    }
+
+    /// Grow the bounds of the rows of particles `moved` to hold their new positions.
+    fn grow_bounds(&mut self, lattice: &Lattice, moved: &[u32]) {
+        let nz = lattice.row_len();
+        for &i in moved {
+            let i = i as usize;
+            let b = &mut self.stats[i / nz].bounds;
+            let p = self.next_pos.get(i);
+            b.min = b.min.min(p);
+            b.max = b.max.max(p);
+        }
+    }
+
     /// The blades as obstacles after the fused pass: only the particles they passed are
     /// looked at, and the rows of those corrected have their bounds grown to hold them
     /// (a correction never lengthens a particle's move, so the reach stays a bound).
     fn hold_back(&mut self, lattice: &Lattice, obstacles: &[Obstacle<'_>], state: &State, h: f32) {
         let corrected =
             apply_obstacles(obstacles, state, h, &mut self.next_pos, &mut self.next_vel);
-        let nz = lattice.row_len();
-        for i in corrected {
-            let b = &mut self.stats[i / nz].bounds;
-            let p = self.next_pos.get(i);
-            b.min = b.min.min(p);
-            b.max = b.max.max(p);
-        }
+        let corrected: Vec<u32> = corrected.into_iter().map(|i| i as u32).collect();
+        self.grow_bounds(lattice, &corrected);
     }
 
     /// The unfused order: stages 1-2 over every row, then the constraint stages, the walls,
@@ -605,11 +687,12 @@ impl Stepper {
         &mut self,
         lattice: &Lattice,
         params: &Params,
-        table: &SpringTable,
+        table: &SpringTables,
         motion: &Motion,
         state: &State,
         specials: &[Special],
         obstacles: &[Obstacle<'_>],
+        contacts: Option<&Candidates>,
     ) {
         self.integrate_once::<false>(lattice, table, motion, state, specials);
         let springs: Vec<SpringExtremes> = self.stats.iter().map(|s| s.springs).collect();
@@ -626,11 +709,30 @@ impl Stepper {
         };
         run(&self.constraints, &mut self.next_pos, &mut self.next_vel);
         let nz = lattice.row_len();
-        chunks_of(&mut self.next_pos, &mut self.next_vel, nz).for_each_init(
-            || SlabForces::impulse_scratch(nz),
-            |impulse, mut out| collide_walls(motion, &mut out, impulse),
-        );
+        let pos = &state.pos;
+        chunks_of(&mut self.next_pos, &mut self.next_vel, nz)
+            .enumerate()
+            .for_each_init(
+                || SlabForces::impulse_scratch(nz),
+                |impulse, (row, mut out)| {
+                    let r = row * nz..(row + 1) * nz;
+                    let old = [&pos.x[r.clone()], &pos.y[r.clone()], &pos.z[r]];
+                    collide_walls(motion, &mut out, old, impulse)
+                },
+            );
         run(&self.collisions, &mut self.next_pos, &mut self.next_vel);
+        if let Some(c) = contacts {
+            self.contacts.solve(
+                lattice,
+                &params.contacts,
+                c,
+                state,
+                &mut self.next_pos,
+                &mut self.next_vel,
+                motion.h,
+                params.world.room,
+            );
+        }
         apply_obstacles(
             obstacles,
             state,
@@ -655,7 +757,7 @@ impl Stepper {
     fn integrate_once<const FUSED: bool>(
         &mut self,
         lattice: &Lattice,
-        table: &SpringTable,
+        table: &SpringTables,
         motion: &Motion,
         state: &State,
         specials: &[Special],
@@ -695,7 +797,7 @@ fn specials(state: &State, external: &[ExternalForce]) -> Vec<Special> {
         .flags
         .iter()
         .enumerate()
-        .filter(|(_, f)| **f & flags::PINNED != 0)
+        .filter(|(_, f)| **f & flags::HELD != 0)
         .map(|(i, _)| Special {
             particle: i,
             force: ExternalForce::constant(i as u32, Vec3::ZERO),
@@ -708,7 +810,7 @@ fn specials(state: &State, external: &[ExternalForce]) -> Vec<Special> {
             list.push(Special {
                 particle: i,
                 force: *e,
-                pinned: state.is_pinned(i),
+                pinned: state.is_held(i),
             });
         }
     }
@@ -773,7 +875,7 @@ const EVEN_BITS: [usize; 12] = [0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22];
 fn integrate_slabs<const FUSED: bool>(
     dims: [usize; 3],
     slabs: std::ops::Range<usize>,
-    table: &SpringTable,
+    table: &SpringTables,
     motion: &Motion,
     state: &State,
     out: RowOut<'_>,
@@ -783,7 +885,7 @@ fn integrate_slabs<const FUSED: bool>(
     let mut w = SlabForces::new(ny, nz);
     let mut stats = Vec::with_capacity(slabs.len() * ny);
     for s in slabs.start.saturating_sub(2)..slabs.end {
-        accumulate_springs(dims, s, table, state, &mut w);
+        accumulate_springs(dims, s, table.of_slab(s), state, &mut w);
         if s >= slabs.start {
             for iy in 0..ny {
                 let row = s * ny + iy;
@@ -965,7 +1067,8 @@ fn finish_row<const FUSED: bool>(
     if !FUSED {
         return RowStats::springs_only(w.slab_springs);
     }
-    collide_walls(motion, &mut out, &mut w.impulse);
+    let old = [&pos.x[r.clone()], &pos.y[r.clone()], &pos.z[r.clone()]];
+    collide_walls(motion, &mut out, old, &mut w.impulse);
     row_stats(
         &out,
         [&pos.x[r.clone()], &pos.y[r.clone()], &pos.z[r]],
@@ -1098,22 +1201,32 @@ fn integrate_axis(
 }
 
 /// Stage 4 (the walls) for one row: clamp into the room, reflect the normal velocity, then friction.
-fn collide_walls(m: &Motion, out: &mut RowOut<'_>, impulse: &mut [Vec<f32>; 3]) {
-    let e = m.restitution;
+/// A particle that started the integration (`old`) on a wall rests on it: it does not
+/// bounce off it, nor does a hit slower than [`resting_speed`].
+fn collide_walls(
+    m: &Motion,
+    out: &mut RowOut<'_>,
+    old: [&[f32]; 3],
+    impulse: &mut [Vec<f32>; 3],
+) {
+    let (e, resting) = (m.restitution, m.resting_speed);
     let [ix, iy, iz] = impulse;
+    let [ox, oy, oz] = old;
     let axes = [
-        (&mut *out.x, &mut *out.vx, ix, m.room.min.x, m.room.max.x),
-        (&mut *out.y, &mut *out.vy, iy, m.room.min.y, m.room.max.y),
-        (&mut *out.z, &mut *out.vz, iz, m.room.min.z, m.room.max.z),
+        (&mut *out.x, &mut *out.vx, ix, ox, m.room.min.x, m.room.max.x),
+        (&mut *out.y, &mut *out.vy, iy, oy, m.room.min.y, m.room.max.y),
+        (&mut *out.z, &mut *out.vz, iz, oz, m.room.min.z, m.room.max.z),
     ];
     // Normal impulse (per unit mass) of each axis' bounce, for the friction below.
-    for (x, v, impulse, lo, hi) in axes {
+    for (x, v, impulse, x0, lo, hi) in axes {
         let n = x.len();
-        let (v, impulse) = (&mut v[..n], &mut impulse[..n]);
+        let (v, impulse, x0) = (&mut v[..n], &mut impulse[..n], &x0[..n]);
         for t in 0..n {
             let p = x[t];
             let hit = (p < lo && v[t] < 0.0) || (p > hi && v[t] > 0.0);
             x[t] = p.max(lo).min(hi);
+            let was_off = x0[t] > lo && x0[t] < hi;
+            let e = if v[t].abs() > resting && was_off { e } else { 0.0 };
             impulse[t] = if hit { (1.0 + e) * v[t].abs() } else { 0.0 };
             v[t] = if hit { -e * v[t] } else { v[t] };
         }

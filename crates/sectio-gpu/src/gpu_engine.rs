@@ -45,6 +45,7 @@ use std::sync::{Arc, Mutex};
 use sectio_core::cut::{
     BladeMove, CutAlgorithm, CutReport, Passed, SideLabels, label_and_break, moves_cut, reach_bound,
 };
+use sectio_core::contact::Candidates;
 use sectio_core::engine::{Backend, Engine, EngineError};
 use sectio_core::lattice::Lattice;
 use sectio_core::obstacle::Obstacle;
@@ -686,7 +687,7 @@ impl GpuEngine {
         }
         for i in changed {
             let slot = wanted.iter().position(|w| w.0 == i);
-            let word = Self::flag_word(state.flags[i as usize] & flags::PINNED != 0, slot);
+            let word = Self::flag_word(state.flags[i as usize] & flags::HELD != 0, slot);
             if self.device_flags[i as usize] != word {
                 self.device_flags[i as usize] = word;
                 self.queue
@@ -929,6 +930,7 @@ impl Engine for GpuEngine {
         state: &mut State,
         external: &[ExternalForce],
         obstacles: &[Obstacle<'_>],
+        contacts: Option<&Candidates>,
     ) -> Result<(), EngineError> {
         let n = self.buffers()?.n;
         if n != lattice.len() {
@@ -939,7 +941,7 @@ impl Engine for GpuEngine {
         }
         self.synced = None;
         self.spacing = lattice.spacing;
-        self.inside_estimate = params.inside_stability_estimate();
+        self.inside_estimate = params.inside_stability_estimate(lattice);
         self.set_external(state, external)?;
         let groups = groups_for(n);
         let uniform = StepParams::new(lattice, params, groups * WORKGROUP);
@@ -1195,7 +1197,7 @@ impl Engine for GpuEngine {
         self.device_flags = state
             .flags
             .iter()
-            .map(|f| Self::flag_word(f & flags::PINNED != 0, None))
+            .map(|f| Self::flag_word(f & flags::HELD != 0, None))
             .collect();
         // The uploaded state is the first checkpoint.
         self.checkpoint_at = (state.time, state.steps);
@@ -1228,7 +1230,7 @@ impl Engine for GpuEngine {
         self.flush()?;
         for (i, f) in state.flags.iter().enumerate() {
             let slot = self.forced.iter().position(|w| w.0 as usize == i);
-            self.device_flags[i] = Self::flag_word(f & flags::PINNED != 0, slot);
+            self.device_flags[i] = Self::flag_word(f & flags::HELD != 0, slot);
         }
         let b = self.buffers()?;
         self.queue

@@ -171,14 +171,14 @@ fn bench_step(args: &BenchArgs, n: usize, steps: usize, engine: &mut dyn Engine)
     let (lattice, params, mut state) = peer_setup(n, 0);
     engine.upload(&state)?;
     for _ in 0..5 {
-        engine.step(&lattice, &params, &mut state, &[], &[])?;
+        engine.step(&lattice, &params, &mut state, &[], &[], None)?;
     }
     engine.finish()?;
     let mut times = Vec::new();
     for _ in 0..args.reps {
         let t = Instant::now();
         for _ in 0..steps {
-            engine.step(&lattice, &params, &mut state, &[], &[])?;
+            engine.step(&lattice, &params, &mut state, &[], &[], None)?;
         }
         engine.finish()?;
         times.push(t.elapsed().as_secs_f64());
@@ -384,7 +384,7 @@ fn bench_obstacle(
         for (obstacles, times) in [(&held[..0], &mut plain), (&held[..], &mut with)] {
             let t = Instant::now();
             for _ in 0..steps {
-                engine.step(lattice, &params, &mut state, &[], obstacles)?;
+                engine.step(lattice, &params, &mut state, &[], obstacles, None)?;
             }
             engine.finish()?;
             times.push(1e3 * t.elapsed().as_secs_f64() / steps as f64);

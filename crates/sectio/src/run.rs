@@ -8,7 +8,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use sectio_core::cut::CutAlgorithm;
 use sectio_core::engine::Backend;
-use sectio_core::lattice::SpringKind;
+use sectio_core::lattice::{Lattice, SpringKind};
 use sectio_core::params::{AUTO_DT_SAFETY, MaterialPreset};
 use sectio_core::ranges::{self, FieldRange};
 use sectio_core::scene::Scene;
@@ -116,12 +116,12 @@ pub fn check_threads(threads: Option<usize>) -> Result<(), String> {
 }
 
 /// What to say about a scene whose integration step lies outside the stability estimate.
-pub fn stability_warning(p: &sectio_core::Params) -> Option<String> {
-    let (est, h) = (p.stability(), p.solver.h());
-    (!p.inside_stability_estimate()).then(|| {
+pub fn stability_warning(lattice: &Lattice, p: &sectio_core::Params) -> Option<String> {
+    let (max_h, h) = (lattice.stable_h(p), p.solver.h());
+    (!p.inside_stability_estimate(lattice)).then(|| {
         format!(
             "the integration length h = dt / substeps = {h:.3e} s is outside the stability estimate h ≲ {:.3e} s for {}: lower solver.dt or raise solver.substeps",
-            est.max_h,
+            max_h,
             p.solver.integrator.name()
         )
     })
@@ -232,7 +232,7 @@ fn simulate(scene: &Scene, args: &RunArgs) -> CliResult {
         })
         .transpose()?;
     let png_size = parse_size(&args.png_size, "--png-size")?;
-    if let Some(warning) = stability_warning(&scene.params) {
+    if let Some(warning) = stability_warning(&scene.lattice, &scene.params) {
         if args.strict {
             return Err(format!("{warning} (--strict)").into());
         }
@@ -489,7 +489,7 @@ pub fn info(path: &Path) -> CliResult {
         if p.solver.auto_dt {
             format!(" (\"auto\": {AUTO_DT_SAFETY} of the stable estimate)")
         } else {
-            format!("; \"auto\" would give {:.3e} s", p.auto_dt(l.spacing))
+            format!("; \"auto\" would give {:.3e} s", l.auto_dt(p))
         },
         p.solver.integrations,
         h
@@ -499,7 +499,7 @@ pub fn info(path: &Path) -> CliResult {
         est.omega_max,
         est.max_h,
         p.solver.integrator.name(),
-        if p.inside_stability_estimate() {
+        if p.inside_stability_estimate(l) {
             "this scene is inside it"
         } else {
             "this scene is OUTSIDE it: lower dt or raise substeps"

@@ -33,7 +33,8 @@ struct StepParams {
     stride: u32,
     integrator: u32,
     friction_on: u32,
-    _pad0: u32,
+    // how many bodies the lattice holds
+    bodies: u32,
     gravity: vec3<f32>,
     // one integration [s]
     h: f32,
@@ -44,7 +45,8 @@ struct StepParams {
     restitution: f32,
     room_max: vec3<f32>,
     friction: f32,
-    _pad1: u32,
+    // wall hits slower than this have no restitution (step.rs `resting_speed`)
+    resting_speed: f32,
     // the fastest rate a spring's ends may close in or separate [m/s] and the longest
     // alive spring [m] before the step counts as unstable
     max_rate: f32,
@@ -53,8 +55,20 @@ struct StepParams {
     max_travel2: f32,
     // per bit: offset dx, dy, dz and the index offset
     bit_offset: array<vec4<i32>, BITS>,
-    // per bit: stiffness, damping, rest length, unused
-    bit_spring: array<vec4<f32>, BITS>,
+    // the x-slab each body ends at, four per vector
+    body_end: array<vec4<u32>, MAX_BODIES / 4u>,
+    // per body, per bit (body * BITS + bit): stiffness, damping, rest length, unused
+    bit_spring: array<vec4<f32>, BITS * MAX_BODIES>,
+}
+
+// The body that holds particle i (springs never join two bodies).
+fn body_of(i: u32) -> u32 {
+    let slab = i / (P.ny * P.nz);
+    var k = 0u;
+    while k + 1u < P.bodies && slab >= P.body_end[k / 4u][k % 4u] {
+        k += 1u;
+    }
+    return k;
 }
 
 @group(0) @binding(0) var<uniform> P: StepParams;
@@ -131,6 +145,7 @@ fn spring_force(i: u32, n: u32, x: vec3<f32>, v: vec3<f32>) -> vec4<f32> {
     var longest = 0.0;
     fastest_rate = 0.0;
     var bits = alive[i];
+    let table = body_of(i) * BITS;
     while bits != 0u {
         let b = firstTrailingBit(bits);
         bits = bits & (bits - 1u);
@@ -144,7 +159,7 @@ fn spring_force(i: u32, n: u32, x: vec3<f32>, v: vec3<f32>) -> vec4<f32> {
         let weighted = inv * spring_share(i, j, b);
         let dv = load_vel(j, n) - v;
         let closing = dv.x * d.x + dv.y * d.y + dv.z * d.z;
-        let s = P.bit_spring[b];
+        let s = P.bit_spring[table + b];
         let rate = closing * inv;
         let along = (s.x * (len - s.z) + s.y * rate) * weighted;
         f += along * d;
@@ -197,7 +212,9 @@ fn integrate_particle(i: u32, x: vec3<f32>, v: vec3<f32>, f: vec3<f32>) -> Moved
 
 // Stage 4: clamp into the room, reflect the normal velocity, then friction from the
 // bounce's normal impulse.
-fn collide_walls(m: Moved) -> Moved {
+// `x0`: where the particle started the integration; one already on a wall rests on it
+// and does not bounce off it.
+fn collide_walls(m: Moved, x0: vec3<f32>) -> Moved {
     let lo = P.room_min;
     let hi = P.room_max;
     let e = P.restitution;
@@ -210,8 +227,13 @@ fn collide_walls(m: Moved) -> Moved {
         let hit = (p < lo[k] && v1[k] < 0.0) || (p > hi[k] && v1[k] > 0.0);
         x1[k] = min(max(p, lo[k]), hi[k]);
         if hit {
-            impulse[k] = (1.0 + e) * abs(v1[k]);
-            v1[k] = -e * v1[k];
+            var ek = e;
+            let was_off = x0[k] > lo[k] && x0[k] < hi[k];
+            if abs(v1[k]) <= P.resting_speed || !was_off {
+                ek = 0.0;
+            }
+            impulse[k] = (1.0 + ek) * abs(v1[k]);
+            v1[k] = -ek * v1[k];
         }
     }
     if P.friction_on != 0u {
@@ -302,7 +324,7 @@ fn integrate(
         let x = load_pos(i, n);
         let v = load_vel(i, n);
         let f = forces(i, n, x, v);
-        let m = collide_walls(integrate_particle(i, x, v, f.xyz));
+        let m = collide_walls(integrate_particle(i, x, v, f.xyz), x);
         store(i, n, m);
         let mb = moved_bits(x, m);
         longest_bits = max(longest_bits, bitcast<u32>(f.w));
@@ -338,7 +360,7 @@ fn integrate_free(
 fn collide(@builtin(global_invocation_id) gid: vec3<u32>) {
     let n = P.n;
     for (var i = gid.x; i < n; i += P.stride) {
-        store(i, n, collide_walls(load_out(i, n)));
+        store(i, n, collide_walls(load_out(i, n), load_pos(i, n)));
     }
 }
 

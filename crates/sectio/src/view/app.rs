@@ -305,7 +305,7 @@ impl ViewerApp {
                         sim.params = p;
                     }
                     // An automatic step follows the new lattice and material.
-                    sim.params.follow_auto_dt(scene.lattice.spacing);
+                    sim.params.follow_auto_dt(&scene.lattice);
                 }
                 // Blades the user drew survive a reset, back where they were drawn (the
                 // scene's own come back where the scene puts them).

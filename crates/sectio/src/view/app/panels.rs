@@ -421,14 +421,14 @@ impl ViewerApp {
                 }
             });
             if changed {
-                p.follow_auto_dt(spacing);
+                p.follow_auto_dt(&self.scene.lattice);
             }
-            if !p.inside_stability_estimate() {
+            if !p.inside_stability_estimate(&self.scene.lattice) {
                 ui.colored_label(
                     Color32::from_rgb(255, 170, 60),
                     format!(
                         "unstable: h must be ≲ {:.2e} s (try dt auto)",
-                        p.stability().max_h
+                        self.scene.lattice.stable_h(&p)
                     ),
                 );
             }
@@ -486,7 +486,7 @@ impl ViewerApp {
             );
             if changed {
                 // Gravity sets the landing speed `dt = "auto"` provides for.
-                p.follow_auto_dt(self.scene.lattice.spacing);
+                p.follow_auto_dt(&self.scene.lattice);
                 let (world, solver) = (p.world, p.solver);
                 self.edit_params(|q| {
                     q.world = world;
@@ -531,7 +531,7 @@ impl ViewerApp {
                 false,
             );
             if changed {
-                p.follow_auto_dt(self.scene.lattice.spacing);
+                p.follow_auto_dt(&self.scene.lattice);
                 let solver = p.solver;
                 self.edit_params(|q| q.solver = solver);
             }

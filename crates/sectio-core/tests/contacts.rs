@@ -1,0 +1,248 @@
+//! Particle contacts and several objects per scene (issue 13): a stack of boxes comes to
+//! rest without interpenetrating, cut halves never pass through each other, a very soft
+//! body does not pass through itself, contacts add no energy and conserve momentum, and
+//! the whole thing is bit-identical on 1 and 2 threads.
+//!
+//! `cargo test -p sectio-core --test contacts -- --nocapture` prints the figures.
+
+use std::path::{Path, PathBuf};
+
+use glam::{DVec3, IVec3, Vec3};
+use sectio_core::sim::Simulation;
+use sectio_core::contact::rest_neighbours;
+use sectio_core::pieces::NO_PIECE;
+use sectio_core::scene::Scene;
+
+fn scenes_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenes")
+}
+
+fn load(name: &str) -> Scene {
+    Scene::load(&scenes_dir().join(format!("{name}.toml"))).unwrap_or_else(|e| panic!("{e}"))
+}
+
+fn parse(text: &str) -> Scene {
+    Scene::parse(text, Path::new("test.toml"), "test").unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// The closest two particles that belong to different pieces (objects are pieces of
+/// their own) [m], over every pair (the scenes here are small).
+fn closest_between_pieces(sim: &Simulation) -> f32 {
+    let s = &sim.state;
+    let live: Vec<usize> = (0..s.len()).filter(|&i| s.piece[i] != NO_PIECE).collect();
+    let mut best = f32::INFINITY;
+    for (k, &i) in live.iter().enumerate() {
+        let xi = s.pos.get(i);
+        for &j in &live[k + 1..] {
+            if s.piece[i] != s.piece[j] {
+                best = best.min(xi.distance(s.pos.get(j)));
+            }
+        }
+    }
+    best
+}
+
+/// The closest two particles of one piece that are not lattice neighbours at rest, in
+/// units of their body's spacing.
+fn closest_within_a_piece(sim: &Simulation) -> f32 {
+    let (s, l) = (&sim.state, &sim.lattice);
+    let live: Vec<usize> = (0..s.len()).filter(|&i| s.piece[i] != NO_PIECE).collect();
+    let mut best = f32::INFINITY;
+    for (k, &i) in live.iter().enumerate() {
+        let (body, ci) = l.body_coords(i).expect("present");
+        let p = l.bodies()[body].spacing;
+        let ci = IVec3::from_array(ci.map(|v| v as i32));
+        for &j in &live[k + 1..] {
+            if s.piece[i] != s.piece[j] {
+                continue;
+            }
+            let (_, cj) = l.body_coords(j).expect("present");
+            if rest_neighbours(IVec3::from_array(cj.map(|v| v as i32)) - ci) {
+                continue;
+            }
+            best = best.min(s.pos.get(i).distance(s.pos.get(j)) / p);
+        }
+    }
+    best
+}
+
+/// Potential energy of the bodies' weight above the floor [J].
+fn potential_energy(sim: &Simulation) -> f64 {
+    let s = &sim.state;
+    let g = f64::from(-sim.params.world.gravity.y);
+    let floor = f64::from(sim.params.world.room.min.y);
+    (0..s.len())
+        .map(|i| f64::from(s.mass()[i]) * g * (f64::from(s.pos.get(i).y) - floor))
+        .sum()
+}
+
+#[test]
+fn the_stack_scene_lists_its_objects_and_keeps_them_apart() {
+    let scene = load("stack");
+    assert_eq!(scene.lattice.bodies().len(), 3);
+    let names: Vec<&str> = scene.objects.iter().map(|o| o.name.as_str()).collect();
+    assert_eq!(names, ["base", "middle", "top"]);
+    let mut sim = scene.simulation(Some(2)).expect("pool");
+    assert_eq!(sim.pieces().len(), 3, "each object is a piece");
+    let d = 2.0 * sim.params.contacts.radius_on(&sim.lattice);
+    let start = potential_energy(&sim);
+    let mut closest = f32::INFINITY;
+    let steps = (1.4 / sim.params.solver.dt) as usize;
+    for k in 0..steps {
+        sim.step().expect("stable");
+        if k % 10 == 0 {
+            closest = closest.min(closest_between_pieces(&sim));
+        }
+    }
+    let settled = potential_energy(&sim);
+    let fall = start - settled;
+    let kinetic = sim.state.kinetic_energy();
+    println!(
+        "stack: closest particles of different objects {:.4} of the contact distance {d} m; potential energy lost {fall:.4} J; kinetic energy at 1.4 s {kinetic:.3e} J ({:.2e} of the drop's)",
+        closest / d,
+        kinetic / fall
+    );
+    assert!(fall > 0.0);
+    assert!(closest > 0.8 * d, "objects came within {closest} m (d = {d} m)");
+    assert!(kinetic < 1e-6 * fall, "the stack still moves: {kinetic} J of {fall} J");
+}
+
+/// Cut a paper box after it settled; the halves never come closer than 0.8·d, and no two
+/// particles of a piece that are not neighbours at rest come closer than `within` p.
+fn cut_after_settling(name: &str, within: f32) {
+    let mut scene = load(name);
+    scene.output.duration = None;
+    let mut sim = scene.simulation(Some(2)).expect("pool");
+    let d = 2.0 * sim.params.contacts.radius_on(&sim.lattice);
+    let (mut apart, mut inside) = (f32::INFINITY, f32::INFINITY);
+    let steps = (2.5 / sim.params.solver.dt) as usize;
+    for k in 0..steps {
+        sim.step().expect("stable");
+        if k % 50 == 0 {
+            inside = inside.min(closest_within_a_piece(&sim));
+            if sim.pieces().len() > 1 {
+                apart = apart.min(closest_between_pieces(&sim));
+            }
+        }
+    }
+    println!(
+        "{name}: {} pieces; halves at least {:.3} d apart; non-neighbours of a piece at least {inside:.3} p apart",
+        sim.pieces().len(),
+        apart / d
+    );
+    assert!(sim.pieces().len() >= 2, "{name} was not cut through");
+    assert!(apart > 0.8 * d, "{name}: the halves came within {apart} m");
+    assert!(inside > within, "{name}: a piece folded into itself ({inside} p)");
+}
+
+#[test]
+fn the_halves_of_a_cut_soft_box_never_interpenetrate() {
+    cut_after_settling("paper-soft", 0.5);
+}
+
+#[test]
+fn a_very_soft_box_does_not_pass_through_itself() {
+    cut_after_settling("paper-very-soft", 0.5);
+}
+
+const TWO_BOXES: &str = r#"
+[[objects]]
+name = "floor box"
+size = [0.2, 0.1, 0.2]
+step = 0.025
+origin = [-0.1, 0.0, -0.1]
+material = { preset = "rigid" }
+
+[[objects]]
+name = "falling box"
+size = [0.1, 0.05, 0.1]
+step = 0.025
+origin = [-0.05, HEIGHT, -0.05]
+material = { preset = "soft" }
+
+[world]
+drag = 0.0
+friction = 0.5
+room = { min = [-0.5, 0.0, -0.5], max = [0.5, 0.8, 0.5] }
+
+[solver]
+dt = "auto"
+"#;
+
+#[test]
+fn a_box_resting_on_another_keeps_its_energy_bounded() {
+    let mut sim = parse(&TWO_BOXES.replace("HEIGHT", "0.13"))
+        .simulation(Some(2))
+        .expect("pool");
+    let start = potential_energy(&sim);
+    let mut largest = 0.0f64;
+    let steps = (2.0 / sim.params.solver.dt) as usize;
+    for k in 0..steps {
+        sim.step().expect("stable");
+        if k > steps / 2 {
+            largest = largest.max(sim.state.kinetic_energy());
+        }
+    }
+    let lost = start - potential_energy(&sim);
+    println!(
+        "resting box: potential energy lost settling {lost:.4} J; largest kinetic energy in the second second {largest:.3e} J"
+    );
+    // Resting, nothing pumps energy in: the kinetic energy stays a tiny fraction of what
+    // the settling released.
+    assert!(lost > 0.0);
+    assert!(largest < 1e-6 * lost, "{largest} J");
+}
+
+#[test]
+fn a_fall_onto_a_box_conserves_momentum_through_the_impact() {
+    let mut scene = parse(&TWO_BOXES.replace("HEIGHT", "0.5"));
+    // No gravity after the release: the box flies at the other with its own speed, so
+    // the only forces between the two bodies are the contacts (the walls are not
+    // touched: the floor box floats too).
+    scene.params.world.gravity = Vec3::ZERO;
+    let mut sim = scene.simulation(Some(2)).expect("pool");
+    let falling = sim.lattice.bodies()[1].slabs.clone();
+    let slab = sim.lattice.dims[1] * sim.lattice.dims[2];
+    let lift = 0.3;
+    for i in falling.start * slab..falling.end * slab {
+        if !sim.state.is_absent(i) {
+            sim.state.vel.set(i, Vec3::new(0.0, -1.0, 0.0));
+        }
+    }
+    // The floor box floats a little above the floor, so that no wall takes part.
+    for i in 0..falling.start * slab {
+        if !sim.state.is_absent(i) {
+            let p = sim.state.pos.get(i);
+            sim.state.pos.set(i, p + Vec3::new(0.0, lift, 0.0));
+        }
+    }
+    sim.state_changed().expect("cpu");
+    let momentum = |sim: &Simulation| -> DVec3 { sim.state.momentum() };
+    let before = momentum(&sim);
+    let mut touched = false;
+    // Contact at 0.1 s; the floor box, pushed down at a ninth of the speed, stays above
+    // the floor.
+    let steps = (0.25 / sim.params.solver.dt) as usize;
+    for _ in 0..steps {
+        sim.step().expect("stable");
+        touched |= closest_between_pieces(&sim) < 1.01 * 2.0 * sim.params.contacts.radius_on(&sim.lattice);
+    }
+    let after = momentum(&sim);
+    let error = (after - before).length() / before.length();
+    println!("impact: momentum before {before:?}, after {after:?}: relative change {error:.2e}");
+    assert!(touched, "the boxes never met");
+    assert!(error < 1e-3, "momentum changed by {error}");
+}
+
+#[test]
+fn a_stack_with_contacts_is_bit_identical_on_one_and_two_threads() {
+    let scene = load("stack");
+    let run = |threads| {
+        let mut sim = scene.simulation(Some(threads)).expect("pool");
+        for _ in 0..600 {
+            sim.step().expect("stable");
+        }
+        (sim.state.pos.x.clone(), sim.state.pos.y.clone(), sim.state.vel.z.clone())
+    };
+    assert!(run(1) == run(2), "one and two threads differ");
+}
