@@ -240,10 +240,16 @@ pub fn rest_neighbours(d: IVec3) -> bool {
     more == 0 && ((twos == 0 && (ones == 1 || ones == 2)) || (twos == 1 && ones == 0))
 }
 
+/// The partner lists reach this fraction of the contact distance farther than it (the
+/// *skin*), so that they stay complete until some particle has moved half of that.
+pub const SKIN: f32 = 0.5;
+
 /// The constants of one contact solve.
 #[derive(Clone, Copy, Debug)]
 pub struct ContactConstants {
     pub distance: f32,
+    /// The partner lists' reach d·(1 + [`SKIN`]), and 1 over it: the hash's cell side.
+    pub reach: f32,
     pub inv_cell: f32,
     pub alpha_tilde: f32,
     pub gamma: f32,
@@ -254,9 +260,11 @@ pub struct ContactConstants {
 impl ContactConstants {
     pub fn new(contacts: &Contacts, lattice: &Lattice, h: f32) -> Self {
         let distance = contacts.distance(lattice);
+        let reach = distance * (1.0 + SKIN);
         ContactConstants {
             distance,
-            inv_cell: 1.0 / distance,
+            reach,
+            inv_cell: 1.0 / reach,
             alpha_tilde: contacts.compliance / (h * h),
             gamma: contacts.compliance * contacts.damping / h,
             friction: contacts.friction,
@@ -325,6 +333,20 @@ pub fn pair_correction(
 /// next integration). Twelve equal spheres can touch one; 32 leaves room for overlaps.
 pub const MAX_PARTNERS: usize = 32;
 
+/// Below this many candidates a pass runs on one thread: rayon's hand-off costs more
+/// than the work (the result is the same either way).
+const PARALLEL_MIN: usize = 4096;
+
+/// `f` of every slot in `slots`, in order: on the calling thread for a few, with rayon
+/// for many.
+fn map_slots<T: Send>(slots: &[u32], f: impl Fn(usize) -> T + Sync + Send) -> Vec<T> {
+    if slots.len() < PARALLEL_MIN {
+        slots.iter().map(|&a| f(a as usize)).collect()
+    } else {
+        slots.par_iter().map(|&a| f(a as usize)).collect()
+    }
+}
+
 /// One partner of a candidate: its slot and the distance the two touch at.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 struct Partner {
@@ -347,13 +369,19 @@ pub struct ContactSolver {
     partner: Vec<Partner>,
     /// Per candidate: its contacts now (those still overlapping).
     count: Vec<u32>,
+    /// The candidates' generation and the contact reach the lists were made for, and how
+    /// far any particle may have moved since (a sum of each integration's largest move).
+    built: Option<(u64, f32)>,
+    drift: f32,
 }
 
 impl ContactSolver {
     /// Resolve the contacts among `candidates`: `pos`, `vel` are the positions and
-    /// velocities after the integration (and the walls), `state` the ones before it. The
-    /// pairs closer than the contact distance are found once, then solved `iterations`
-    /// times (module docs). Returns the particles it moved and the largest total move [m].
+    /// velocities after the integration (and the walls), `state` the ones before it, and
+    /// no particle moved farther than `moved` in the integration. The partner lists are
+    /// remade when the candidates change or the particles may have moved half the skin
+    /// since they were made, then solved `iterations` times (module docs). Returns the
+    /// particles it moved and the largest total move [m].
     #[allow(clippy::too_many_arguments)]
     pub fn solve(
         &mut self,
@@ -365,6 +393,7 @@ impl ContactSolver {
         vel: &mut Vec3s,
         h: f32,
         room: Room,
+        moved: f32,
     ) -> (Vec<u32>, f32) {
         let cand = candidates.list();
         let n = cand.len();
@@ -372,32 +401,55 @@ impl ContactSolver {
             return (Vec::new(), 0.0);
         }
         let k = ContactConstants::new(contacts, lattice, h);
-        self.build(lattice, cand, state, pos, k.inv_cell);
-        self.find_partners(lattice, cand, pos, &k);
-        let start: Vec<Vec3> = cand.iter().map(|&i| pos.get(i as usize)).collect();
-        let mut touched = vec![false; n];
+        // Two particles each within s/2 of where they were when the lists were made are
+        // still listed if they are within d now: the lists reach d + s.
+        self.drift += moved;
+        let current = Some((candidates.generation(), k.reach));
+        if self.built != current || 2.0 * self.drift >= k.reach - k.distance {
+            self.build(lattice, cand, state, pos, k.inv_cell);
+            self.find_partners(lattice, cand, pos, &k);
+            self.built = current;
+            self.drift = 0.0;
+        }
+        // Only candidates with a partner can move; most bodies most of the time have none.
+        let active: Vec<u32> = (0..n as u32)
+            .filter(|&a| self.partners[a as usize] > 0)
+            .collect();
+        if active.is_empty() {
+            return (Vec::new(), 0.0);
+        }
+        let start: Vec<Vec3> = active
+            .iter()
+            .map(|&a| pos.get(cand[a as usize] as usize))
+            .collect();
+        self.count.clear();
+        self.count.resize(n, 0);
+        let mut touched = vec![false; active.len()];
         for _ in 0..contacts.iterations.max(1) {
-            if !self.iterate(cand, state, pos, vel, &k, room, &mut touched) {
+            if !self.iterate(cand, &active, state, pos, vel, &k, room, &mut touched) {
                 break;
             }
         }
-        let mut moved = Vec::new();
+        let mut pushed = Vec::new();
         let mut largest = 0.0f32;
-        for (a, &t) in touched.iter().enumerate() {
-            if t {
-                let i = cand[a];
-                largest = largest.max(pos.get(i as usize).distance(start[a]));
-                moved.push(i);
+        for (t, &a) in active.iter().enumerate() {
+            if touched[t] {
+                let i = cand[a as usize];
+                largest = largest.max(pos.get(i as usize).distance(start[t]));
+                pushed.push(i);
             }
         }
-        (moved, largest)
+        self.drift += largest;
+        (pushed, largest)
     }
 
-    /// One Jacobi pass over every candidate's partners; false if nothing overlapped.
+    /// One Jacobi pass over the partners of the `active` candidates (those with any);
+    /// false if nothing overlapped.
     #[allow(clippy::too_many_arguments)]
     fn iterate(
         &mut self,
         cand: &[u32],
+        active: &[u32],
         state: &State,
         pos: &mut Vec3s,
         vel: &mut Vec3s,
@@ -405,20 +457,23 @@ impl ContactSolver {
         room: Room,
         touched: &mut [bool],
     ) -> bool {
-        let n = cand.len();
         let this = &*self;
         let overlapping = |a: usize, p: &Partner| {
             let (i, j) = (cand[a] as usize, cand[p.slot as usize] as usize);
             pos.get(i).distance_squared(pos.get(j)) < p.limit * p.limit
         };
-        let counts: Vec<u32> = (0..n)
-            .into_par_iter()
-            .map(|a| this.partners_of(a).iter().filter(|p| overlapping(a, p)).count() as u32)
-            .collect();
+        let counts: Vec<u32> = map_slots(active, |a| {
+            this.partners_of(a)
+                .iter()
+                .filter(|p| overlapping(a, p))
+                .count() as u32
+        });
         if counts.iter().all(|&c| c == 0) {
             return false;
         }
-        self.count = counts;
+        for (&a, &c) in active.iter().zip(&counts) {
+            self.count[a as usize] = c;
+        }
         let this = &*self;
         // A pinned particle does not give way.
         let inv_mass = |i: usize| {
@@ -428,59 +483,46 @@ impl ContactSolver {
                 state.inv_mass()[i]
             }
         };
-        let deltas: Vec<Correction> = (0..n)
-            .into_par_iter()
-            .map(|a| {
-                let mut sum = Correction::default();
-                if this.count[a] == 0 {
-                    return sum;
+        let deltas: Vec<Correction> = map_slots(active, |a| {
+            let mut sum = Correction::default();
+            if this.count[a] == 0 {
+                return sum;
+            }
+            let i = cand[a] as usize;
+            let (xi, xi0, wi) = (pos.get(i), state.pos.get(i), inv_mass(i));
+            for p in this.partners_of(a) {
+                let s = p.slot as usize;
+                let j = cand[s] as usize;
+                let (xj, xj0) = (pos.get(j), state.pos.get(j));
+                let dx = xi - xj;
+                let dist2 = dx.length_squared();
+                if dist2 >= p.limit * p.limit {
+                    continue;
                 }
-                let i = cand[a] as usize;
-                let (xi, xi0, wi) = (pos.get(i), state.pos.get(i), inv_mass(i));
-                for p in this.partners_of(a) {
-                    let s = p.slot as usize;
-                    let j = cand[s] as usize;
-                    let (xj, xj0) = (pos.get(j), state.pos.get(j));
-                    let dx = xi - xj;
-                    let dist2 = dx.length_squared();
-                    if dist2 >= p.limit * p.limit {
-                        continue;
-                    }
-                    let dist = dist2.sqrt();
-                    if dist <= 1e-6 * p.limit {
-                        continue;
-                    }
-                    let rel = (xi - xi0) - (xj - xj0);
-                    let before = xi0.distance(xj0);
-                    let scale = 1.0 / this.count[a].max(this.count[s]) as f32;
-                    let c = pair_correction(
-                        k,
-                        dx,
-                        dist,
-                        before,
-                        p.limit,
-                        rel,
-                        wi,
-                        inv_mass(j),
-                        scale,
-                    );
-                    sum.position += c.position;
-                    sum.velocity += c.velocity;
+                let dist = dist2.sqrt();
+                if dist <= 1e-6 * p.limit {
+                    continue;
                 }
-                sum
-            })
-            .collect();
-        for (a, d) in deltas.iter().enumerate() {
+                let rel = (xi - xi0) - (xj - xj0);
+                let before = xi0.distance(xj0);
+                let scale = 1.0 / this.count[a].max(this.count[s]) as f32;
+                let c = pair_correction(k, dx, dist, before, p.limit, rel, wi, inv_mass(j), scale);
+                sum.position += c.position;
+                sum.velocity += c.velocity;
+            }
+            sum
+        });
+        for (t, (&a, d)) in active.iter().zip(&deltas).enumerate() {
             if d.position == Vec3::ZERO {
                 continue;
             }
-            let i = cand[a] as usize;
+            let i = cand[a as usize] as usize;
             let wanted = pos.get(i) + d.position;
             let x = wanted.clamp(room.min, room.max);
             // What a wall took back of the push, it takes back of the kick too.
             pos.set(i, x);
             vel.set(i, vel.get(i) + (d.velocity + (x - wanted)) / k.h);
-            touched[a] = true;
+            touched[t] = true;
         }
         true
     }
@@ -495,10 +537,15 @@ impl ContactSolver {
         let n = cand.len();
         let size = table_size(n);
         let mask = (size - 1) as u32;
-        self.cells = cand
-            .par_iter()
-            .map(|&i| cell_of(pos.get(i as usize), inv))
-            .collect();
+        self.cells = if n < PARALLEL_MIN {
+            cand.iter()
+                .map(|&i| cell_of(pos.get(i as usize), inv))
+                .collect()
+        } else {
+            cand.par_iter()
+                .map(|&i| cell_of(pos.get(i as usize), inv))
+                .collect()
+        };
         self.body = cand
             .iter()
             .map(|&i| lattice.body_of_slab(lattice.coords(i as usize)[0]) as u8)
@@ -525,16 +572,31 @@ impl ContactSolver {
 
     /// Every candidate's partners: the candidates closer than the distance they touch at,
     /// in the fixed order of the 27 cells around it and of their buckets.
-    fn find_partners(&mut self, lattice: &Lattice, cand: &[u32], pos: &Vec3s, k: &ContactConstants) {
+    fn find_partners(
+        &mut self,
+        lattice: &Lattice,
+        cand: &[u32],
+        pos: &Vec3s,
+        k: &ContactConstants,
+    ) {
         let n = cand.len();
         let mut partner = std::mem::take(&mut self.partner);
         partner.resize(n * MAX_PARTNERS, Partner::default());
         let this = &*self;
-        let counts: Vec<u32> = partner
-            .par_chunks_mut(MAX_PARTNERS)
-            .enumerate()
-            .map(|(a, out)| this.search(lattice, cand, pos, k, a, out))
-            .collect();
+        let search = |(a, out): (usize, &mut [Partner])| this.search(lattice, cand, pos, k, a, out);
+        let counts: Vec<u32> = if n < PARALLEL_MIN {
+            partner
+                .chunks_mut(MAX_PARTNERS)
+                .enumerate()
+                .map(search)
+                .collect()
+        } else {
+            partner
+                .par_chunks_mut(MAX_PARTNERS)
+                .enumerate()
+                .map(search)
+                .collect()
+        };
         self.partner = partner;
         self.partners = counts;
     }
@@ -553,7 +615,7 @@ impl ContactSolver {
         let i = cand[a] as usize;
         let xi = pos.get(i);
         let home = self.cells[a];
-        let d2 = k.distance * k.distance;
+        let d2 = k.reach * k.reach;
         let ci = IVec3::from_array(lattice.coords(i).map(|v| v as i32));
         let mut found = 0;
         for dx in -1..=1 {
@@ -621,7 +683,8 @@ mod tests {
     fn a_pair_gets_equal_and_opposite_corrections() {
         let k = ContactConstants {
             distance: 0.1,
-            inv_cell: 10.0,
+            reach: 0.15,
+            inv_cell: 1.0 / 0.15,
             alpha_tilde: 0.0,
             gamma: 0.0,
             friction: 0.3,

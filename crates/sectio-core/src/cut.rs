@@ -177,6 +177,10 @@ pub struct SideLabels {
     side: Vec<i8>,
     /// The particles labelled, in the order the blade passed them.
     passed: Vec<u32>,
+    /// The crack front: unlabelled particles across the plane from a labelled neighbour
+    /// they are still joined to, ahead of the edge when that neighbour was labelled
+    /// ([`label_and_break`]).
+    pending: Vec<u32>,
 }
 
 impl SideLabels {
@@ -189,6 +193,7 @@ impl SideLabels {
             self.side.clear();
             self.side.resize(n, 0);
             self.passed.clear();
+            self.pending.clear();
         }
     }
 
@@ -221,6 +226,7 @@ impl SideLabels {
     pub fn clear(&mut self) {
         self.side.iter_mut().for_each(|s| *s = 0);
         self.passed.clear();
+        self.pending.clear();
         self.generation = next_generation();
     }
 
@@ -387,7 +393,7 @@ pub const MIN_PIECE: usize = 8;
 
 /// Undo the breaks of this move that would leave a piece smaller than [`MIN_PIECE`]
 /// (found by a flood fill from each broken spring's ends that stops at `MIN_PIECE`
-/// particles), and relabel the sliver's particles with the side they stay joined to.
+/// particles), and label all the sliver's particles with the side they stay joined to.
 fn keep_slivers(
     offsets: &[isize; BITS],
     state: &mut State,
@@ -418,12 +424,16 @@ fn keep_slivers(
                 true
             }
         });
-        // The sliver stays with the body it was joined to, and takes that body's side.
+        // The sliver stays with the body it was joined to, and takes that body's side:
+        // its particles the blade has not passed yet too, or one of them, left without a
+        // label, would keep its springs to both sides when the blade labels its other
+        // neighbours (found by the random strokes of tests/clean_cuts.rs).
         if outside != 0 {
             for &k in &sliver {
-                if sides.side[k] != 0 {
-                    sides.side[k] = outside;
+                if sides.side[k] == 0 {
+                    sides.passed.push(k as u32);
                 }
+                sides.side[k] = outside;
             }
         }
     }
@@ -473,6 +483,22 @@ pub fn label_and_break(
             fresh.push(i as usize);
         }
     }
+    // The crack front the edge has passed by now takes the side it lies on, however far
+    // from the plane it was carried meanwhile (the searches look only near the plane).
+    let front = std::mem::take(&mut sides.pending);
+    for j in front {
+        let j = j as usize;
+        if sides.side[j] != 0 {
+            continue;
+        }
+        let f = blade.frame(state.pos.get(j));
+        if f.y <= blade.travel() && (0.0..=blade.length()).contains(&f.x) {
+            sides.side[j] = side_of(f.z);
+            fresh.push(j);
+        } else {
+            sides.pending.push(j as u32);
+        }
+    }
     sides.passed.extend(fresh.iter().map(|&i| i as u32));
     let offsets: [isize; BITS] = std::array::from_fn(|b| lattice.index_offset(b));
     let mut report = CutReport {
@@ -489,9 +515,13 @@ pub fn label_and_break(
             let j = (i as isize + offsets[b as usize]) as usize;
             if sides.side[j] == -side && break_spring(&mut state.alive, i, j, b) {
                 broken.push((i, j, b));
+            } else if sides.side[j] == 0 && side_of(blade.side(state.pos.get(j))) == -side {
+                sides.pending.push(j as u32);
             }
         }
     }
+    sides.pending.sort_unstable();
+    sides.pending.dedup();
     keep_slivers(&offsets, state, sides, &mut broken);
     for (i, j, _) in broken {
         report.springs_cut += 1;

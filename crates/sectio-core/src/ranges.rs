@@ -268,10 +268,9 @@ pub const CONTACTS_DAMPING: FieldRange =
     FieldRange::real("contacts.damping", 0.0, false, f64::INFINITY)
         .unit("N·s/m")
         .doc("of a compliant contact; default 0");
-pub const CONTACTS_FRICTION: FieldRange =
-    FieldRange::real("contacts.friction", 0.0, false, 100.0)
-        .typical(0.0, 1.0)
-        .doc("Coulomb coefficient between particles; default 0.3");
+pub const CONTACTS_FRICTION: FieldRange = FieldRange::real("contacts.friction", 0.0, false, 100.0)
+    .typical(0.0, 1.0)
+    .doc("Coulomb coefficient between particles; default 0.3");
 pub const CONTACTS_ITERATIONS: FieldRange = FieldRange::int("contacts.iterations", 1.0, 100.0)
     .typical(1.0, 10.0)
     .doc("Jacobi passes over the contacts per integration; default 4");

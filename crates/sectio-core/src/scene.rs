@@ -352,9 +352,8 @@ fn object_box(
     }
     let (lo, hi) = (origin, origin + size);
     // Within f32 rounding of the room counts as inside (the walls hold it there).
-    let slack = Vec3::splat(
-        1e-6 * (world.room.min.abs().max(world.room.max.abs()).max_element() + 1.0),
-    );
+    let slack =
+        Vec3::splat(1e-6 * (world.room.min.abs().max(world.room.max.abs()).max_element() + 1.0));
     let inside =
         |p: Vec3| p.cmpge(world.room.min - slack).all() && p.cmple(world.room.max + slack).all();
     if !(inside(lo) && inside(hi)) {
@@ -649,7 +648,9 @@ impl Scene {
                 .map_err(|m| {
                     ctx.err(
                         &mass_field,
-                        format!("gives the particles masses whose {m}; choose a value that does not"),
+                        format!(
+                            "gives the particles masses whose {m}; choose a value that does not"
+                        ),
                     )
                 })?;
             let particle_mass = particle_mass as f32;
@@ -902,7 +903,9 @@ fn contacts(c: &RawContacts, ctx: &Ctx<'_>, lattice: &Lattice) -> Result<Contact
         Some(RawDt::Word(w)) => {
             return Err(ctx.err(
                 "contacts.radius",
-                format!("value \"{w}\" is not a radius: allowed a number of metres or \"auto\" (p/2)"),
+                format!(
+                    "value \"{w}\" is not a radius: allowed a number of metres or \"auto\" (p/2)"
+                ),
             ));
         }
         Some(RawDt::Seconds(r)) => {
@@ -918,7 +921,12 @@ fn contacts(c: &RawContacts, ctx: &Ctx<'_>, lattice: &Lattice) -> Result<Contact
             d.compliance,
             &ranges::CONTACTS_COMPLIANCE,
         )?,
-        damping: ctx.within_or("contacts.damping", c.damping, d.damping, &ranges::CONTACTS_DAMPING)?,
+        damping: ctx.within_or(
+            "contacts.damping",
+            c.damping,
+            d.damping,
+            &ranges::CONTACTS_DAMPING,
+        )?,
         friction: ctx.within_or(
             "contacts.friction",
             c.friction,
@@ -926,7 +934,11 @@ fn contacts(c: &RawContacts, ctx: &Ctx<'_>, lattice: &Lattice) -> Result<Contact
             &ranges::CONTACTS_FRICTION,
         )?,
         iterations: ctx
-            .int_within_opt("contacts.iterations", c.iterations, &ranges::CONTACTS_ITERATIONS)?
+            .int_within_opt(
+                "contacts.iterations",
+                c.iterations,
+                &ranges::CONTACTS_ITERATIONS,
+            )?
             .map_or(d.iterations, |v| v as u32),
     };
     // Beyond p·√3/2 the nearest pairs of a body at rest that are not lattice neighbours
@@ -964,11 +976,7 @@ fn material(
             ));
         }
         (None, Some(e)) => {
-            let e = ctx.within(
-                &key("youngs_modulus"),
-                e,
-                &ranges::MATERIAL_YOUNGS_MODULUS,
-            )?;
+            let e = ctx.within(&key("youngs_modulus"), e, &ranges::MATERIAL_YOUNGS_MODULUS)?;
             let nu = match m.poisson_ratio {
                 None => f64::from(DEFAULT_POISSON_RATIO),
                 Some(nu) => ctx
@@ -1037,11 +1045,8 @@ fn material(
             )? as f32;
         }
         if let Some(c) = raw.damping {
-            target.damping = ctx.within(
-                &key(&format!("{kind}.damping")),
-                c,
-                &ranges::SPRING_DAMPING,
-            )? as f32;
+            target.damping =
+                ctx.within(&key(&format!("{kind}.damping")), c, &ranges::SPRING_DAMPING)? as f32;
         }
     }
     Ok((mat, preset))

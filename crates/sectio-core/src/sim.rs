@@ -29,8 +29,8 @@ use std::sync::Arc;
 
 use glam::Vec3;
 
-use crate::contact::Candidates;
 use crate::blade::{Blade, BladeError};
+use crate::contact::Candidates;
 use crate::cut::{BladeMove, CutAlgorithm, CutReport, SideLabels};
 use crate::engine::{Backend, CpuEngine, Engine, EngineError, install, thread_pool, threads_of};
 use crate::lattice::{Lattice, SpringCounts};
@@ -275,7 +275,9 @@ impl Simulation {
         let pool = thread_pool(threads)?;
         actions.sort_by(|a, b| a.at.total_cmp(&b.at));
         let pieces = install(pool.as_deref(), || PieceTracker::new(&lattice, &mut state));
-        let candidates = install(pool.as_deref(), || Candidates::of_state(&lattice, &params, &state));
+        let candidates = install(pool.as_deref(), || {
+            Candidates::of_state(&lattice, &params, &state)
+        });
         Ok(Simulation {
             lattice,
             params,
@@ -631,8 +633,9 @@ impl Simulation {
         self.pieces = install(self.pool.as_deref(), || PieceTracker::new(lattice, state));
         let generation = self.candidates.generation();
         let (params, state) = (&self.params, &self.state);
-        self.candidates =
-            install(self.pool.as_deref(), || Candidates::of_state(lattice, params, state));
+        self.candidates = install(self.pool.as_deref(), || {
+            Candidates::of_state(lattice, params, state)
+        });
         self.candidates.set_generation_after(generation);
     }
 

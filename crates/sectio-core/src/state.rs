@@ -199,7 +199,11 @@ impl State {
 
     /// [`State::at_rest`] with each body's own interior mass ρ·p³ (one per body).
     pub fn of_bodies(lattice: &Lattice, interior_masses: &[f32]) -> Self {
-        assert_eq!(interior_masses.len(), lattice.bodies().len(), "one mass per body");
+        assert_eq!(
+            interior_masses.len(),
+            lattice.bodies().len(),
+            "one mass per body"
+        );
         let mut s = Self::uniform(lattice, interior_masses[0]);
         s.set_masses(
             (0..lattice.len())
@@ -222,7 +226,13 @@ impl State {
             vel: Vec3s::zeros(n),
             alive: (0..n).map(|i| lattice.full_mask(i)).collect(),
             flags: (0..n)
-                .map(|i| if lattice.is_absent(i) { flags::ABSENT } else { 0 })
+                .map(|i| {
+                    if lattice.is_absent(i) {
+                        flags::ABSENT
+                    } else {
+                        0
+                    }
+                })
                 .collect(),
             piece: vec![0; n],
             time: 0.0,

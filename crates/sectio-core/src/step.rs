@@ -644,7 +644,8 @@ impl Stepper {
         state: &State,
         h: f32,
     ) -> f32 {
-        let (moved, largest) = self.contacts.solve(
+        let moved = self.extremes().largest_move;
+        let (pushed, largest) = self.contacts.solve(
             lattice,
             &params.contacts,
             candidates,
@@ -653,8 +654,9 @@ impl Stepper {
             &mut self.next_vel,
             h,
             params.world.room,
+            moved,
         );
-        self.grow_bounds(lattice, &moved);
+        self.grow_bounds(lattice, &pushed);
         largest
     }
 
@@ -722,6 +724,8 @@ impl Stepper {
             );
         run(&self.collisions, &mut self.next_pos, &mut self.next_vel);
         if let Some(c) = contacts {
+            // The moves so far: the walls and the stages only take particles back.
+            let moved = travel_so_far(&state.pos, &self.next_pos);
             self.contacts.solve(
                 lattice,
                 &params.contacts,
@@ -731,6 +735,7 @@ impl Stepper {
                 &mut self.next_vel,
                 motion.h,
                 params.world.room,
+                moved,
             );
         }
         apply_obstacles(
@@ -789,6 +794,15 @@ impl Stepper {
         self.stats.clear();
         self.stats.extend(stats.into_iter().flatten());
     }
+}
+
+/// The farthest any particle lies from where it was (the unfused order's contacts have no
+/// row statistics yet).
+fn travel_so_far(from: &Vec3s, to: &Vec3s) -> f32 {
+    (0..from.len())
+        .into_par_iter()
+        .map(|i| from.get(i).distance(to.get(i)))
+        .reduce(|| 0.0, f32::max)
 }
 
 /// Pinned particles and external forces, sorted by particle.
@@ -1203,19 +1217,35 @@ fn integrate_axis(
 /// Stage 4 (the walls) for one row: clamp into the room, reflect the normal velocity, then friction.
 /// A particle that started the integration (`old`) on a wall rests on it: it does not
 /// bounce off it, nor does a hit slower than [`resting_speed`].
-fn collide_walls(
-    m: &Motion,
-    out: &mut RowOut<'_>,
-    old: [&[f32]; 3],
-    impulse: &mut [Vec<f32>; 3],
-) {
+fn collide_walls(m: &Motion, out: &mut RowOut<'_>, old: [&[f32]; 3], impulse: &mut [Vec<f32>; 3]) {
     let (e, resting) = (m.restitution, m.resting_speed);
     let [ix, iy, iz] = impulse;
     let [ox, oy, oz] = old;
     let axes = [
-        (&mut *out.x, &mut *out.vx, ix, ox, m.room.min.x, m.room.max.x),
-        (&mut *out.y, &mut *out.vy, iy, oy, m.room.min.y, m.room.max.y),
-        (&mut *out.z, &mut *out.vz, iz, oz, m.room.min.z, m.room.max.z),
+        (
+            &mut *out.x,
+            &mut *out.vx,
+            ix,
+            ox,
+            m.room.min.x,
+            m.room.max.x,
+        ),
+        (
+            &mut *out.y,
+            &mut *out.vy,
+            iy,
+            oy,
+            m.room.min.y,
+            m.room.max.y,
+        ),
+        (
+            &mut *out.z,
+            &mut *out.vz,
+            iz,
+            oz,
+            m.room.min.z,
+            m.room.max.z,
+        ),
     ];
     // Normal impulse (per unit mass) of each axis' bounce, for the friction below.
     for (x, v, impulse, x0, lo, hi) in axes {
@@ -1226,7 +1256,11 @@ fn collide_walls(
             let hit = (p < lo && v[t] < 0.0) || (p > hi && v[t] > 0.0);
             x[t] = p.max(lo).min(hi);
             let was_off = x0[t] > lo && x0[t] < hi;
-            let e = if v[t].abs() > resting && was_off { e } else { 0.0 };
+            let e = if v[t].abs() > resting && was_off {
+                e
+            } else {
+                0.0
+            };
             impulse[t] = if hit { (1.0 + e) * v[t].abs() } else { 0.0 };
             v[t] = if hit { -e * v[t] } else { v[t] };
         }

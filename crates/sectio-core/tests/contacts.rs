@@ -8,10 +8,10 @@
 use std::path::{Path, PathBuf};
 
 use glam::{DVec3, IVec3, Vec3};
-use sectio_core::sim::Simulation;
 use sectio_core::contact::rest_neighbours;
 use sectio_core::pieces::NO_PIECE;
 use sectio_core::scene::Scene;
+use sectio_core::sim::Simulation;
 
 fn scenes_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenes")
@@ -103,8 +103,14 @@ fn the_stack_scene_lists_its_objects_and_keeps_them_apart() {
         kinetic / fall
     );
     assert!(fall > 0.0);
-    assert!(closest > 0.8 * d, "objects came within {closest} m (d = {d} m)");
-    assert!(kinetic < 1e-6 * fall, "the stack still moves: {kinetic} J of {fall} J");
+    assert!(
+        closest > 0.8 * d,
+        "objects came within {closest} m (d = {d} m)"
+    );
+    assert!(
+        kinetic < 1e-6 * fall,
+        "the stack still moves: {kinetic} J of {fall} J"
+    );
 }
 
 /// Cut a paper box after it settled; the halves never come closer than 0.8·d, and no two
@@ -132,7 +138,10 @@ fn cut_after_settling(name: &str, within: f32) {
     );
     assert!(sim.pieces().len() >= 2, "{name} was not cut through");
     assert!(apart > 0.8 * d, "{name}: the halves came within {apart} m");
-    assert!(inside > within, "{name}: a piece folded into itself ({inside} p)");
+    assert!(
+        inside > within,
+        "{name}: a piece folded into itself ({inside} p)"
+    );
 }
 
 #[test]
@@ -225,7 +234,8 @@ fn a_fall_onto_a_box_conserves_momentum_through_the_impact() {
     let steps = (0.25 / sim.params.solver.dt) as usize;
     for _ in 0..steps {
         sim.step().expect("stable");
-        touched |= closest_between_pieces(&sim) < 1.01 * 2.0 * sim.params.contacts.radius_on(&sim.lattice);
+        touched |=
+            closest_between_pieces(&sim) < 1.01 * 2.0 * sim.params.contacts.radius_on(&sim.lattice);
     }
     let after = momentum(&sim);
     let error = (after - before).length() / before.length();
@@ -242,7 +252,11 @@ fn a_stack_with_contacts_is_bit_identical_on_one_and_two_threads() {
         for _ in 0..600 {
             sim.step().expect("stable");
         }
-        (sim.state.pos.x.clone(), sim.state.pos.y.clone(), sim.state.vel.z.clone())
+        (
+            sim.state.pos.x.clone(),
+            sim.state.pos.y.clone(),
+            sim.state.vel.z.clone(),
+        )
     };
     assert!(run(1) == run(2), "one and two threads differ");
 }

@@ -1,6 +1,7 @@
 //! Switching engines never loses the simulation: an engine that refuses the state leaves
 //! the old one running with everything as it was.
 
+use sectio_core::contact::Candidates;
 use sectio_core::cut::{BladeMove, CutAlgorithm, CutReport, SideLabels};
 use sectio_core::engine::{Backend, CpuEngine, Engine, EngineError, thread_pool};
 use sectio_core::obstacle::Obstacle;
@@ -25,6 +26,7 @@ impl Engine for Refuses {
         _: &mut State,
         _: &[ExternalForce],
         _: &[Obstacle<'_>],
+        _: Option<&Candidates>,
     ) -> Result<(), EngineError> {
         Err(EngineError::Device("full".into()))
     }

@@ -288,7 +288,7 @@ fn auto_dt_is_stable_on_every_preset_dropped_and_cut() {
         let s = Scene::parse(&text, std::path::Path::new("auto.toml"), "auto")
             .unwrap_or_else(|e| panic!("{e}"));
         assert!(s.params.solver.auto_dt);
-        assert!(s.params.inside_stability_estimate());
+        assert!(s.params.inside_stability_estimate(&s.lattice));
         let mut sim = s.simulation(None).expect("pool");
         println!(
             "{}: auto dt = {:.3e} s",

@@ -38,6 +38,7 @@ fn params(material: Material, world: World, integrator: Integrator, dt: f32) -> 
             auto_dt: false,
             integrations: 1,
         },
+        contacts: Default::default(),
     }
 }
 
@@ -298,6 +299,7 @@ fn a_dropped_box_settles_on_the_floor() {
             auto_dt: false,
             integrations: 2,
         },
+        contacts: Default::default(),
     };
     let mut state = State::at_rest(&lattice, p.interior_mass);
     let mut stepper = Stepper::new();

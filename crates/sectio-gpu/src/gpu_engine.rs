@@ -42,10 +42,10 @@
 
 use std::sync::{Arc, Mutex};
 
+use sectio_core::contact::Candidates;
 use sectio_core::cut::{
     BladeMove, CutAlgorithm, CutReport, Passed, SideLabels, label_and_break, moves_cut, reach_bound,
 };
-use sectio_core::contact::Candidates;
 use sectio_core::engine::{Backend, Engine, EngineError};
 use sectio_core::lattice::Lattice;
 use sectio_core::obstacle::Obstacle;
@@ -54,6 +54,7 @@ use sectio_core::state::{State, flags};
 use sectio_core::step::{BlowUp, ExternalForce, Instability};
 
 use crate::GpuError;
+use crate::contacts::{ContactDispatch, ContactPipelines, DeviceContacts, StepBuffers};
 use crate::uniforms::{
     CutParams, FLAG_PINNED, MAX_GROUPS, ObstacleParams, StepParams, UNSTABLE_NON_FINITE,
     UNSTABLE_RUNAWAY, UNSTABLE_TOO_FAST, WORKGROUP,
@@ -136,6 +137,8 @@ struct Pipelines {
     obstacle_layout: wgpu::BindGroupLayout,
     /// A blade holding the material back (obstacle.wgsl).
     hold_back: wgpu::ComputePipeline,
+    /// The particle contacts (contact.wgsl).
+    contact: Arc<ContactPipelines>,
 }
 
 /// The GPU backend of [`Engine`]; see the module docs.
@@ -174,6 +177,10 @@ pub struct GpuEngine {
     cut_staging: Option<wgpu::Buffer>,
     /// Device copies of the obstacles' side labels, one per obstacle of the last step.
     obstacles: Vec<ObstacleSlot>,
+    /// The particle contacts' buffers, once a step has had contacts.
+    contacts: Option<DeviceContacts>,
+    /// Changes whenever the flags (pins) are uploaded: the contacts' list holds them.
+    pins_version: u64,
     errors: Arc<Mutex<Vec<String>>>,
 }
 
@@ -299,7 +306,11 @@ impl Pipelines {
                     cache: None,
                 })
             };
+        let contact = Arc::new(ContactPipelines::new(device, |layout, m, entry| {
+            pipeline(&[Some(layout)], m, entry)
+        }));
         Pipelines {
+            contact,
             integrate: pipeline(&[Some(&step_layout)], &step_module, "integrate"),
             integrate_free: pipeline(&[Some(&step_layout)], &step_module, "integrate_free"),
             collide: pipeline(&[Some(&step_layout)], &step_module, "collide"),
@@ -388,6 +399,8 @@ impl GpuEngine {
             synced: None,
             cut_staging: None,
             obstacles: Vec::new(),
+            contacts: None,
+            pins_version: 0,
             errors,
         };
         engine.check_errors()?;
@@ -721,6 +734,52 @@ impl GpuEngine {
     /// Make obstacle slot `k` hold `o`: buffers for this lattice, the labels as the cut
     /// left them, the blade where it is now. A changed parameter or label set waits for
     /// the steps already recorded (a queue write takes effect at the next submission).
+    /// The contacts' buffers for `candidates`, their list and constants up to date.
+    fn prepare_contacts(
+        &mut self,
+        lattice: &Lattice,
+        params: &Params,
+        state: &State,
+        candidates: &Candidates,
+    ) -> Result<ContactDispatch, EngineError> {
+        let fits = self
+            .contacts
+            .as_ref()
+            .is_some_and(|c| c.fits(candidates.len()));
+        if !fits {
+            self.flush()?;
+            let b = self.buffers()?;
+            let step = StepBuffers {
+                pos: &b.pos,
+                vel: &b.vel,
+                inv_mass: &b.inv_mass,
+                stats: &b.stats,
+            };
+            let made = DeviceContacts::new(
+                &self.device,
+                &self.pipelines.contact,
+                &step,
+                candidates.len(),
+            );
+            self.contacts = Some(made);
+        }
+        let pins = self.pins_version;
+        // A buffer write lands before every dispatch still unsubmitted: submit the steps
+        // recorded with the old list or constants first.
+        if self
+            .contacts
+            .as_ref()
+            .is_some_and(|c| c.stale(lattice, params, candidates, pins))
+        {
+            self.flush()?;
+        }
+        let (queue, contacts) = (&self.queue, &mut self.contacts);
+        let c = contacts
+            .as_mut()
+            .ok_or_else(|| EngineError::Device("no contact buffers".into()))?;
+        Ok(c.prepare(queue, lattice, params, state, candidates, pins))
+    }
+
     fn prepare_obstacle(&mut self, k: usize, o: &Obstacle<'_>, h: f32) -> Result<(), EngineError> {
         let n = self.buffers()?.n;
         if self.obstacles.len() <= k {
@@ -960,6 +1019,11 @@ impl Engine for GpuEngine {
             .iter()
             .map(|o| (o.groups.clone(), o.dispatch))
             .collect();
+        let touching = match contacts {
+            Some(c) if c.len() >= 2 => Some(self.prepare_contacts(lattice, params, state, c)?),
+            _ => None,
+        };
+        let contact_pipelines = self.pipelines.contact.clone();
         let mut front = self.front;
         {
             let b = self
@@ -995,6 +1059,10 @@ impl Engine for GpuEngine {
                     // Stage 3 (constraints, contacts) records its dispatches here.
                     pass.set_pipeline(&collide);
                     pass.dispatch_workgroups(groups, 1, 1);
+                    // The particle contacts, after the walls (the CPU's order).
+                    if let Some(t) = &touching {
+                        t.record(&mut pass, &contact_pipelines, front);
+                    }
                     // Tools record theirs here, before the statistics: the blades.
                     for (groups_of, dispatch) in &obstacle_groups {
                         pass.set_bind_group(0, &groups_of[front], &[]);
@@ -1007,6 +1075,10 @@ impl Engine for GpuEngine {
                 } else {
                     pass.set_pipeline(&fused);
                     pass.dispatch_workgroups(groups, 1, 1);
+                    // The particle contacts: they add their moves to the statistics.
+                    if let Some(t) = &touching {
+                        t.record(&mut pass, &contact_pipelines, front);
+                    }
                     // The blades after the fused pass: a correction never lengthens a
                     // particle's move, so the pass's statistics stay bounds.
                     for (groups_of, dispatch) in &obstacle_groups {
@@ -1172,6 +1244,9 @@ impl Engine for GpuEngine {
     fn upload(&mut self, state: &State) -> Result<(), EngineError> {
         self.synced = None;
         self.flush()?;
+        // New buffers may come: the contacts' bind groups would point at the old ones.
+        self.contacts = None;
+        self.pins_version += 1;
         let n = state.len();
         let limits = self.device.limits();
         let needed = (12 * n) as u64;
@@ -1228,6 +1303,7 @@ impl Engine for GpuEngine {
 
     fn upload_flags(&mut self, state: &State) -> Result<(), EngineError> {
         self.flush()?;
+        self.pins_version += 1;
         for (i, f) in state.flags.iter().enumerate() {
             let slot = self.forced.iter().position(|w| w.0 as usize == i);
             self.device_flags[i] = Self::flag_word(f & flags::HELD != 0, slot);

@@ -8,11 +8,14 @@
 //!   never silently a software rasterizer).
 //! - The kernels are in `src/shaders/`: `step.wgsl` (one integration) and `cut.wgsl`
 //!   (the particles a blade move passes, the new masks), `obstacle.wgsl` (the blade
-//!   holding the material back). [`SHADERS`] lists them so that the
+//!   holding the material back), `contact.wgsl` (particle contacts: the spatial hash by
+//!   counting sort and prefix sum, the partners, the Jacobi passes). [`SHADERS`] lists
+//!   them so that the
 //!   tests validate each with naga; [`shader_source`] is what the device compiles: the
 //!   module behind the prelude of constants that `uniforms.rs` writes from the core's
 //!   definitions.
 
+mod contacts;
 mod gpu_engine;
 pub mod uniforms;
 
@@ -21,10 +24,11 @@ use sectio_core::engine::{Backend, Engine};
 pub use gpu_engine::{GpuEngine, PositionFeed, vec3s_bytes};
 
 /// The WGSL modules, by file name, as written (without the prelude).
-pub const SHADERS: [(&str, &str); 3] = [
+pub const SHADERS: [(&str, &str); 4] = [
     ("step.wgsl", include_str!("shaders/step.wgsl")),
     ("cut.wgsl", include_str!("shaders/cut.wgsl")),
     ("obstacle.wgsl", include_str!("shaders/obstacle.wgsl")),
+    ("contact.wgsl", include_str!("shaders/contact.wgsl")),
 ];
 
 /// The source the device compiles for `file`: [`uniforms::prelude`], then the module.

@@ -109,6 +109,9 @@ fn positions_agree_with_the_cpu_after_k_steps() {
         let sim = scene(name).simulation(None).expect("sim");
         cases.push((name.into(), sim, 60));
     }
+    // Three objects falling onto each other: the particle contacts from about step 250.
+    let stack = scene("stack.toml").simulation(None).expect("sim");
+    cases.push(("stack (contacts)".into(), stack, 600));
     let (lattice, params, state) = peer_setup(12, 7);
     let peers = plain_sim(&lattice, params, state, vec![]);
     cases.push(("peers n = 12".into(), peers, 200));
@@ -224,7 +227,7 @@ fn one_blade_move_breaks_the_same_springs() {
     let mut cpu = CpuEngine::new(None);
     let mut state = state;
     for _ in 0..20 {
-        cpu.step(&lattice, &params, &mut state, &[], &[])
+        cpu.step(&lattice, &params, &mut state, &[], &[], None)
             .expect("step");
     }
     let blades = blades(&lattice);
@@ -484,4 +487,57 @@ fn the_blade_holds_the_material_back_on_the_gpu_too() {
     let gap = relative_gap(&cpu.state, &g.state, 0.2);
     assert!(gap < 1e-3, "positions differ by {gap}");
     eprintln!("obstacle on the GPU: relative gap {gap:.2e}, no crossing in {steps} steps");
+}
+
+/// The contacts on the GPU do what they are for: the stacked objects never come closer
+/// than 0.8 of the contact distance, where without contacts they pass into each other.
+#[test]
+fn the_gpu_keeps_stacked_objects_apart() {
+    let Some(engine) = gpu() else { return };
+    let closest = |sim: &Simulation| {
+        let s = &sim.state;
+        let mut best = f32::INFINITY;
+        for i in 0..s.len() {
+            for j in i + 1..s.len() {
+                let (a, b) = (s.piece[i], s.piece[j]);
+                if a != b
+                    && a != sectio_core::pieces::NO_PIECE
+                    && b != sectio_core::pieces::NO_PIECE
+                {
+                    best = best.min(s.pos.get(i).distance(s.pos.get(j)));
+                }
+            }
+        }
+        best
+    };
+    let run = |contacts: bool, engine: GpuEngine| {
+        let mut sc = scene("stack.toml");
+        sc.params.contacts.enabled = contacts;
+        let mut sim = sc
+            .simulation(None)
+            .expect("sim")
+            .with_engine(Box::new(engine))
+            .expect("upload");
+        let mut best = f32::INFINITY;
+        for k in 0..1200 {
+            sim.step().expect("step");
+            if k % 100 == 99 {
+                sim.sync().expect("read-back");
+                best = best.min(closest(&sim));
+            }
+        }
+        (best, 2.0 * sim.params.contacts.radius_on(&sim.lattice))
+    };
+    let (with, d) = run(true, engine);
+    let (without, _) = run(false, gpu().expect("adapter"));
+    eprintln!(
+        "stack on the GPU: closest objects {:.3} d with contacts, {:.3} d without",
+        with / d,
+        without / d
+    );
+    assert!(with > 0.8 * d, "{with} m");
+    assert!(
+        without < 0.5 * d,
+        "without contacts the boxes should meet: {without} m"
+    );
 }
