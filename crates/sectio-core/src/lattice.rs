@@ -355,17 +355,15 @@ impl Lattice {
     }
 
     /// Rest position of particle `i` (its body's undeformed grid; an absent particle sits
-    /// where the first body's grid would put it).
+    /// at the origin of the body whose slabs hold it, inside the room and inside that
+    /// body's bounds, where it changes no bound anything takes).
     pub fn rest_position(&self, i: usize) -> Vec3 {
         match self.body_coords(i) {
             Some((k, [x, y, z])) => {
                 let b = &self.bodies[k];
                 b.origin + Vec3::new(x as f32, y as f32, z as f32) * b.spacing
             }
-            None => {
-                let [x, y, z] = self.coords(i);
-                self.origin + Vec3::new(x as f32, y as f32, z as f32) * self.spacing
-            }
+            None => self.bodies[self.body_of_slab(self.coords(i)[0])].origin,
         }
     }
 

@@ -1158,17 +1158,25 @@ fn pins(
 /// by and keeps the halves joined. So the plane is moved sideways by half the spacing of
 /// the lattice lines parallel to it, g·p / (2·√(cx² + cz²)) with g = gcd(cx, cz), which
 /// puts it as far as possible from every particle.
+///
+/// With several objects it goes over the one whose top is highest (the top of a stack).
 pub fn above_diagonal(lattice: &Lattice) -> (Vec3, Vec3, Vec3) {
-    let lo = lattice.origin;
-    let hi = lo + lattice.size();
-    let y = hi.y + 0.5 * lattice.spacing;
+    let top = |b: &crate::lattice::Body| b.origin.y + b.size().y;
+    let body = lattice
+        .bodies()
+        .iter()
+        .reduce(|best, b| if top(b) > top(best) { b } else { best })
+        .expect("a lattice has a body");
+    let lo = body.origin;
+    let hi = lo + body.size();
+    let y = hi.y + 0.5 * body.spacing;
     let (c0, c1) = (Vec3::new(lo.x, y, lo.z), Vec3::new(hi.x, y, hi.z));
     let ext = (c1 - c0) * 0.25;
-    let (cx, cz) = (lattice.dims[0] - 1, lattice.dims[2] - 1);
+    let (cx, cz) = (body.dims[0] - 1, body.dims[2] - 1);
     let g = gcd(cx, cz).max(1) as f32;
     let diagonal = ((cx * cx + cz * cz) as f32).sqrt().max(1.0);
     let along = (c1 - c0).normalize_or(Vec3::X);
-    let side = along.cross(Vec3::Y).normalize_or(Vec3::Z) * (0.5 * g * lattice.spacing / diagonal);
+    let side = along.cross(Vec3::Y).normalize_or(Vec3::Z) * (0.5 * g * body.spacing / diagonal);
     let (a, b) = (c0 - ext + side, c1 + ext + side);
     (a, b, a + Vec3::Y)
 }

@@ -83,9 +83,10 @@ impl Camera {
         }
     }
 
-    /// A camera that shows a lattice at rest whole.
+    /// A camera that shows a lattice at rest whole (every object of it).
     pub fn framing_lattice(lattice: &sectio_core::Lattice) -> Self {
-        Camera::framing(lattice.origin, lattice.origin + lattice.size())
+        let (lo, hi) = lattice.rest_bounds();
+        Camera::framing(lo, hi)
     }
 
     /// Unit vector from the target to the eye.

@@ -12,6 +12,7 @@
 //! passes through, and the faces of the solid cells beside them appear: the cut shows.
 
 use sectio_core::Lattice;
+use sectio_core::pieces::NO_PIECE;
 
 /// Structural bits toward +x, +y, +z (see `lattice::OFFSETS`).
 const PLUS: [u32; 3] = [0, 2, 4];
@@ -149,6 +150,8 @@ pub const CODE_DRAGGED: u32 = 1 << 26;
 /// A particle of a piece too small to have a cell, hence no faces: drawn as a sphere
 /// even when particles are off, so that no piece is invisible.
 pub const CODE_LONE: u32 = 1 << 27;
+/// A grid position with no particle (an absent particle: `pieces::NO_PIECE`): never drawn.
+pub const CODE_ABSENT: u32 = 1 << 28;
 /// Pieces of fewer particles than this have no whole cell (`cut::MIN_PIECE`).
 pub const LONE_PIECE: u32 = 8;
 /// The piece id's bits.
@@ -156,7 +159,7 @@ pub const CODE_PIECE: u32 = CODE_SELECTED - 1;
 
 /// Colour code of each particle for the shaders: piece id in the low 24 bits, then
 /// [`CODE_SELECTED`], [`CODE_HOVERED`] (under the cursor), [`CODE_DRAGGED`] and
-/// [`CODE_LONE`].
+/// [`CODE_LONE`]; an absent particle is [`CODE_ABSENT`].
 pub fn colour_codes(
     pieces: &[u32],
     selected: &[u32],
@@ -164,14 +167,18 @@ pub fn colour_codes(
     dragged: Option<usize>,
 ) -> Vec<u32> {
     // Piece sizes by id (ids are small: one per piece ever made).
-    let top = pieces.iter().map(|&p| p & CODE_PIECE).max().unwrap_or(0) as usize;
+    let present = || pieces.iter().filter(|&&p| p != NO_PIECE);
+    let top = present().map(|&p| p & CODE_PIECE).max().unwrap_or(0) as usize;
     let mut sizes = vec![0u32; top + 1];
-    for &p in pieces {
+    for &p in present() {
         sizes[(p & CODE_PIECE) as usize] += 1;
     }
     let mut out: Vec<u32> = pieces
         .iter()
         .map(|&p| {
+            if p == NO_PIECE {
+                return CODE_ABSENT;
+            }
             let id = p & CODE_PIECE;
             if sizes[id as usize] < LONE_PIECE {
                 id | CODE_LONE

@@ -123,8 +123,11 @@ impl<'a> ArrayWriter<'a> {
     }
 
     /// A vector array as VTK interleaves it: x, y, z of each point.
-    fn push_vec3s(&mut self, v: &sectio_core::Vec3s) -> std::io::Result<()> {
-        for i in 0..v.len() {
+    /// The vectors of the particles `present` (those that exist: absent grid positions
+    /// are not written).
+    fn push_vec3s(&mut self, v: &sectio_core::Vec3s, present: &[u32]) -> std::io::Result<()> {
+        for &i in present {
+            let i = i as usize;
             let mut point = [0u8; 12];
             for (k, c) in v.get(i).to_array().iter().enumerate() {
                 point[4 * k..4 * k + 4].copy_from_slice(&c.to_le_bytes());
@@ -243,7 +246,16 @@ fn frame_arrays(n: u64, cells: u64) -> [ArraySpec; 7] {
 /// compressed, streamed (memory: a few compression blocks, whatever the lattice).
 pub fn write_vtu(path: &Path, sim: &Simulation) -> std::io::Result<()> {
     let (lat, s) = (&sim.lattice, &sim.state);
-    let n = s.len() as u64;
+    // Points are the particles that exist, numbered in order (a scene of several objects
+    // has grid positions with none: `flags::ABSENT`).
+    let present: Vec<u32> = (0..s.len() as u32)
+        .filter(|&i| !s.is_absent(i as usize))
+        .collect();
+    let mut point_of = vec![u32::MAX; s.len()];
+    for (k, &i) in present.iter().enumerate() {
+        point_of[i as usize] = k as u32;
+    }
+    let n = present.len() as u64;
     let cells: u64 = s
         .alive
         .iter()
@@ -297,11 +309,11 @@ pub fn write_vtu(path: &Path, sim: &Simulation) -> std::io::Result<()> {
         offsets.push(f.stream_position()? - data_start);
         let mut w = ArrayWriter::start(&mut f, a.bytes)?;
         match a.name {
-            "velocity" => w.push_vec3s(&s.vel)?,
-            "Points" => w.push_vec3s(&s.pos)?,
+            "velocity" => w.push_vec3s(&s.vel, &present)?,
+            "Points" => w.push_vec3s(&s.pos, &present)?,
             "piece" => {
-                for &p in &s.piece {
-                    w.push(&(p as i32).to_le_bytes())?;
+                for &i in &present {
+                    w.push(&(s.piece[i as usize] as i32).to_le_bytes())?;
                 }
             }
             "kind" => {
@@ -311,8 +323,8 @@ pub fn write_vtu(path: &Path, sim: &Simulation) -> std::io::Result<()> {
             }
             "connectivity" => {
                 for (i, j, _) in springs(lat, s) {
-                    w.push(&(i as i32).to_le_bytes())?;
-                    w.push(&(j as i32).to_le_bytes())?;
+                    w.push(&(point_of[i as usize] as i32).to_le_bytes())?;
+                    w.push(&(point_of[j as usize] as i32).to_le_bytes())?;
                 }
             }
             "offsets" => {

@@ -11,7 +11,7 @@ use sectio_core::engine::Backend;
 use sectio_core::lattice::{Lattice, SpringKind};
 use sectio_core::params::{AUTO_DT_SAFETY, MaterialPreset};
 use sectio_core::ranges::{self, FieldRange};
-use sectio_core::scene::Scene;
+use sectio_core::scene::{Scene, SceneObject};
 use sectio_core::sim::Simulation;
 
 use crate::output::{FrameLog, Summary, write_json, write_vtu};
@@ -413,51 +413,23 @@ pub fn adapters() -> CliResult {
     Ok(ExitCode::SUCCESS)
 }
 
-pub fn info(path: &Path) -> CliResult {
-    let scene = Scene::load(path)?;
-    let l = &scene.lattice;
-    let p = &scene.params;
-    let counts = sectio_core::SpringCounts::of_masks(&scene.initial_state().alive);
-    let size = l.size();
-    say!("scene        {}", scene.name);
-    say!(
-        "box          L = {} m, h = {} m, l = {} m, spacing p = {} m",
-        size.x,
-        size.y,
-        size.z,
-        l.spacing
-    );
-    say!(
-        "particles    N = {} × {} × {} = {}",
-        l.dims[0],
-        l.dims[1],
-        l.dims[2],
-        l.len()
-    );
-    say!(
-        "springs      {} structural, {} shear, {} bend ({} in all)",
-        counts.structural,
-        counts.shear,
-        counts.bend,
-        counts.total()
-    );
+/// The lines of `sectio info` about one object's springs and mass.
+fn info_material(p: &sectio_core::Params, spacing: f32, object: &SceneObject, volume: f64) {
     say!(
         "rest length  structural {:.6} m, shear {:.6} m, bend {:.6} m",
-        l.spacing,
-        l.spacing * 2f32.sqrt(),
-        2.0 * l.spacing
+        spacing,
+        spacing * 2f32.sqrt(),
+        2.0 * spacing
     );
-    let volume = l.volume();
-    let total = scene.initial_state().total_mass();
     say!(
-        "mass         {:.4} kg in all (ρ = {:.3} kg/m³ over V = {:.6} m³); {:.6} kg per interior particle, a share of it on faces, edges and corners",
-        total,
-        total / volume,
+        "mass         {:.4} kg (ρ = {:.3} kg/m³ over V = {:.6} m³); {:.6} kg per interior particle, a share of it on faces, edges and corners",
+        object.density * volume,
+        object.density,
         volume,
         p.interior_mass
     );
-    let elastic = p.material.elastic(l.spacing);
-    match &scene.preset {
+    let elastic = p.material.elastic(spacing);
+    match &object.preset {
         Some(name) => {
             let label = MaterialPreset::from_name(name).map_or(name.clone(), |m| m.label());
             say!("material     preset {label}");
@@ -479,8 +451,101 @@ pub fn info(path: &Path) -> CliResult {
             s.damping
         );
     }
+}
+
+pub fn info(path: &Path) -> CliResult {
+    let scene = Scene::load(path)?;
+    let l = &scene.lattice;
+    let p = &scene.params;
+    let state = scene.initial_state();
+    let counts = sectio_core::SpringCounts::of_masks(&state.alive);
+    say!("scene        {}", scene.name);
+    let bodies = l.bodies();
+    for (k, (body, object)) in bodies.iter().zip(&scene.objects).enumerate() {
+        let size = body.size();
+        let o = body.origin;
+        if bodies.len() > 1 {
+            say!("object {k}     \"{}\"", object.name);
+        }
+        say!(
+            "box          L = {} m, h = {} m, l = {} m, spacing p = {} m, from ({}, {}, {})",
+            size.x,
+            size.y,
+            size.z,
+            body.spacing,
+            o.x,
+            o.y,
+            o.z
+        );
+        say!(
+            "particles    N = {} × {} × {} = {}",
+            body.dims[0],
+            body.dims[1],
+            body.dims[2],
+            body.len()
+        );
+        info_material(&l.body_params(k, p), body.spacing, object, body.volume());
+    }
+    if bodies.len() > 1 {
+        say!(
+            "grid         {} × {} × {} = {} places (objects side by side along x, padded to the largest in y and z): {} particles, {} places empty",
+            l.dims[0],
+            l.dims[1],
+            l.dims[2],
+            l.len(),
+            l.present(),
+            l.len() - l.present()
+        );
+    }
+    say!(
+        "springs      {} structural, {} shear, {} bend ({} in all)",
+        counts.structural,
+        counts.shear,
+        counts.bend,
+        counts.total()
+    );
+    let volume = l.volume();
+    let total = state.total_mass();
+    say!(
+        "mass         {:.4} kg in all (ρ = {:.3} kg/m³ over V = {:.6} m³)",
+        total,
+        total / volume,
+        volume
+    );
+    let c = &p.contacts;
+    if c.enabled {
+        let candidates = sectio_core::Candidates::of_state(l, p, &state);
+        let crushable: Vec<String> = (0..bodies.len())
+            .filter(|&k| sectio_core::contact::crushable(l, k, p))
+            .map(|k| scene.objects[k].name.clone())
+            .collect();
+        say!(
+            "contacts     radius {} m{} (touching at {} m), friction {}, compliance {} m/N, damping {} N·s/m, {} pass(es); {} particles can touch{}",
+            c.radius_on(l),
+            if c.radius.is_none() { " (auto: p/2)" } else { "" },
+            c.distance(l),
+            c.friction,
+            c.compliance,
+            c.damping,
+            c.iterations,
+            candidates.len(),
+            if crushable.is_empty() {
+                String::new()
+            } else {
+                format!(
+                    " (every particle of {}: soft enough for its height to fold inside)",
+                    crushable.join(", ")
+                )
+            }
+        );
+    } else {
+        say!("contacts     off: particles pass through each other");
+    }
     say!("pinned       {} particles", scene.pinned.len());
-    let est = p.stability();
+    let omega_max = (0..bodies.len())
+        .map(|k| l.body_params(k, p).stability().omega_max)
+        .fold(0.0f32, f32::max);
+    let max_h = l.stable_h(p);
     let h = p.solver.h();
     say!(
         "solver       {}, dt = {} s{}, {} substep(s): h = {:.3e} s",
@@ -496,8 +561,8 @@ pub fn info(path: &Path) -> CliResult {
     );
     say!(
         "stability    ω_max ≈ {:.1} rad/s; stable h ≲ {:.3e} s for {} ({})",
-        est.omega_max,
-        est.max_h,
+        omega_max,
+        max_h,
         p.solver.integrator.name(),
         if p.inside_stability_estimate(l) {
             "this scene is inside it"

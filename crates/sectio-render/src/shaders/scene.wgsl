@@ -91,6 +91,10 @@ fn sphere(vid: u32, only_marked: bool, marks_pass: bool) -> Sphere {
         // ones are drawn.
         grow = 0.0;
     }
+    // No particle here (a grid position outside every object).
+    if (c & (1u << 28u)) != 0u {
+        grow = 0.0;
+    }
     let p = position(i) + (V.right.xyz * uv.x + V.up.xyz * uv.y) * r * grow;
     var out: Sphere;
     out.clip = V.view_proj * vec4<f32>(p, 1.0);

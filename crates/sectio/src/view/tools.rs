@@ -9,9 +9,13 @@ use sectio_core::step::ExternalForce;
 use sectio_render::{Camera, Ray};
 
 /// The particle whose sphere (radius `radius`) the ray meets first, and the hit point.
-pub fn pick(ray: &Ray, pos: &Vec3s, radius: f32) -> Option<(usize, Vec3)> {
+pub fn pick(ray: &Ray, pos: &Vec3s, pieces: &[u32], radius: f32) -> Option<(usize, Vec3)> {
     let mut best: Option<(usize, f32)> = None;
     for i in 0..pos.len() {
+        // A grid position with no particle is not there to pick.
+        if pieces.get(i) == Some(&sectio_core::pieces::NO_PIECE) {
+            continue;
+        }
         let c = pos.get(i);
         // Cheap reject: distance from the line.
         let oc = c - ray.origin;
@@ -43,10 +47,11 @@ pub fn point_under_cursor(
     camera: &Camera,
     ray: &Ray,
     pos: &Vec3s,
+    pieces: &[u32],
     radius: f32,
     offset: f32,
 ) -> Option<Vec3> {
-    if let Some((_, hit)) = pick(ray, pos, radius) {
+    if let Some((_, hit)) = pick(ray, pos, pieces, radius) {
         return Some(hit);
     }
     let (_, _, forward) = camera.basis();
@@ -61,11 +66,12 @@ pub fn d_point_under_cursor(
     camera: &Camera,
     ray: &Ray,
     pos: &Vec3s,
+    pieces: &[u32],
     radius: f32,
     a: Vec3,
     b: Vec3,
 ) -> Option<Vec3> {
-    if let Some((_, hit)) = pick(ray, pos, radius) {
+    if let Some((_, hit)) = pick(ray, pos, pieces, radius) {
         return Some(hit);
     }
     let (_, _, forward) = camera.basis();
@@ -193,6 +199,7 @@ impl BladeDraft {
 /// The scene text with a new object size and spacing (`object.step`): each side snapped
 /// to a whole number of spacings (at least one), in decimals without f32 noise, so the
 /// scene's own validation accepts it. Everything else in the text is kept.
+/// With several objects (`[[objects]]`), the first one.
 pub fn resized_scene(text: &str, size: [f32; 3], spacing: f32) -> Result<String, String> {
     if !(spacing.is_finite() && spacing > 0.0) {
         return Err(format!("spacing p = {spacing}: must be a number > 0"));
@@ -209,9 +216,15 @@ pub fn resized_scene(text: &str, size: [f32; 3], spacing: f32) -> Result<String,
             toml::Value::Float(decimal(n * p))
         })
         .collect();
-    let object = table
-        .entry("object")
-        .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+    // A scene of several objects has the first one resized.
+    let object = match table.get_mut("objects") {
+        Some(toml::Value::Array(list)) => list
+            .first_mut()
+            .ok_or("the scene's [[objects]] list is empty")?,
+        _ => table
+            .entry("object")
+            .or_insert_with(|| toml::Value::Table(toml::Table::new())),
+    };
     let o = object
         .as_table_mut()
         .ok_or("the scene's object is not a table")?;
@@ -246,14 +259,14 @@ mod tests {
             origin: p + Vec3::new(0.0, 0.0, 2.0),
             dir: -Vec3::Z,
         };
-        let (i, hit) = pick(&ray, &s.pos, 0.03).expect("hit");
+        let (i, hit) = pick(&ray, &s.pos, &s.piece, 0.03).expect("hit");
         assert_eq!(i, target, "the particle nearest the eye");
         assert!((hit.z - (p.z + 0.03)).abs() < 1e-5);
         let miss = Ray {
             origin: Vec3::new(5.0, 5.0, 5.0),
             dir: Vec3::X,
         };
-        assert!(pick(&miss, &s.pos, 0.03).is_none());
+        assert!(pick(&miss, &s.pos, &s.piece, 0.03).is_none());
     }
 
     #[test]
@@ -263,7 +276,7 @@ mod tests {
         let size = Vec2::new(900.0, 700.0);
         for i in [0, 17, 59] {
             let px = cam.project(s.pos.get(i), size).expect("visible");
-            let (j, _) = pick(&cam.ray(px, size), &s.pos, 0.03).expect("hit");
+            let (j, _) = pick(&cam.ray(px, size), &s.pos, &s.piece, 0.03).expect("hit");
             // The pick is i or a particle in front of it along that ray.
             let eye = cam.eye();
             assert!(s.pos.get(j).distance(eye) <= s.pos.get(i).distance(eye) + 1e-4);
@@ -305,7 +318,7 @@ mod tests {
         let size = Vec2::new(800.0, 600.0);
         let (a, b) = (Vec3::new(-0.1, 0.3, 0.05), Vec3::new(0.1, 0.3, 0.05));
         let ray = cam.ray(Vec2::new(400.0, 100.0), size);
-        let d = d_point_under_cursor(&cam, &ray, &Vec3s::zeros(0), 0.01, a, b).expect("hit");
+        let d = d_point_under_cursor(&cam, &ray, &Vec3s::zeros(0), &[], 0.01, a, b).expect("hit");
         let (_, _, forward) = cam.basis();
         let u = (b - a).normalize();
         let n = (forward - u * forward.dot(u)).normalize();
@@ -391,7 +404,7 @@ mod tests {
         let cam = Camera::framing(Vec3::new(-0.2, 0.0, -0.1), Vec3::new(0.2, 0.3, 0.1));
         let size = Vec2::new(800.0, 600.0);
         let ray = cam.ray(Vec2::new(5.0, 5.0), size);
-        let p = point_under_cursor(&cam, &ray, &s.pos, 0.03, 0.025).expect("plane");
+        let p = point_under_cursor(&cam, &ray, &s.pos, &s.piece, 0.03, 0.025).expect("plane");
         let (_, _, forward) = cam.basis();
         assert!(((p - centre(&s.pos)).dot(forward) - 0.025).abs() < 1e-4);
     }

@@ -111,7 +111,7 @@ impl ViewerApp {
         let radius = self.radius();
         match self.input.tool {
             Tool::Select => {
-                if let Some((i, _)) = tools::pick(&ray, &self.snap.pos, radius) {
+                if let Some((i, _)) = tools::pick(&ray, &self.snap.pos, &self.snap.piece, radius) {
                     let selected = self.toggle_selection(i);
                     let px = tools::view_pixel(
                         Vec2::new(p.x, p.y),
@@ -209,6 +209,7 @@ impl ViewerApp {
                 &self.viewport.camera,
                 ray,
                 &self.snap.pos,
+                &self.snap.piece,
                 self.radius(),
                 a,
                 b,
@@ -222,6 +223,7 @@ impl ViewerApp {
                 &self.viewport.camera,
                 ray,
                 &self.snap.pos,
+                &self.snap.piece,
                 self.radius(),
                 bl.a(),
                 bl.b(),
@@ -232,6 +234,7 @@ impl ViewerApp {
             &self.viewport.camera,
             ray,
             &self.snap.pos,
+            &self.snap.piece,
             self.radius(),
             spacing / 4.0,
         )

@@ -315,7 +315,13 @@ impl ViewerApp {
     }
 
     fn object_panel(&mut self, ui: &mut egui::Ui) {
-        egui::CollapsingHeader::new("Object").show(ui, |ui| {
+        let objects = self.scene.objects.len();
+        let title = if objects > 1 {
+            format!("Object (the first of {objects})")
+        } else {
+            "Object".to_string()
+        };
+        egui::CollapsingHeader::new(title).show(ui, |ui| {
             for (k, axis) in ["L (x)", "h (y)", "l (z)"].iter().enumerate() {
                 ranged(
                     ui,
@@ -360,7 +366,12 @@ impl ViewerApp {
     }
 
     fn material_panel(&mut self, ui: &mut egui::Ui) {
-        egui::CollapsingHeader::new("Material").show(ui, |ui| {
+        let title = if self.scene.objects.len() > 1 {
+            "Material (the first object's)"
+        } else {
+            "Material"
+        };
+        egui::CollapsingHeader::new(title).show(ui, |ui| {
             let Some(mut p) = self.snap.params else {
                 return;
             };
@@ -484,13 +495,48 @@ impl ViewerApp {
                 "friction μ",
                 false,
             );
+            ui.separator();
+            let c = &mut p.contacts;
+            changed |= ui
+                .checkbox(&mut c.enabled, "contacts between particles")
+                .on_hover_text("pieces and objects collide, a body does not pass through itself")
+                .changed();
+            ui.add_enabled_ui(c.enabled, |ui| {
+                changed |= ranged(
+                    ui,
+                    &mut c.friction,
+                    &ranges::CONTACTS_FRICTION,
+                    "contact friction μ",
+                    false,
+                );
+                changed |= ranged(
+                    ui,
+                    &mut c.compliance,
+                    &ranges::CONTACTS_COMPLIANCE,
+                    "contact compliance [m/N]",
+                    false,
+                );
+                changed |= ranged(
+                    ui,
+                    &mut c.iterations,
+                    &ranges::CONTACTS_ITERATIONS,
+                    "contact passes",
+                    false,
+                );
+                ui.label(format!(
+                    "radius {:.4} m: particles touch at {:.4} m",
+                    c.radius_on(&self.scene.lattice),
+                    c.distance(&self.scene.lattice)
+                ));
+            });
             if changed {
                 // Gravity sets the landing speed `dt = "auto"` provides for.
                 p.follow_auto_dt(&self.scene.lattice);
-                let (world, solver) = (p.world, p.solver);
+                let (world, solver, contacts) = (p.world, p.solver, p.contacts);
                 self.edit_params(|q| {
                     q.world = world;
                     q.solver = solver;
+                    q.contacts = contacts;
                 });
             }
         });

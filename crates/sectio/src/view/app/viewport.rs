@@ -27,7 +27,7 @@ impl ViewerApp {
         let camera = self.viewport.camera;
         let focus = cursor.map_or(camera.target, |p| {
             let ray = self.ray_at(p);
-            match tools::pick(&ray, &self.snap.pos, self.radius()) {
+            match tools::pick(&ray, &self.snap.pos, &self.snap.piece, self.radius()) {
                 Some((i, _)) => self.snap.pos.get(i),
                 None => tools::drag_target(&camera, &ray, camera.target).unwrap_or(camera.target),
             }
@@ -56,7 +56,7 @@ impl ViewerApp {
         self.input.cursor_point = None;
         if let Some(p) = response.hover_pos() {
             let ray = self.ray_at(p);
-            if let Some((i, hit)) = tools::pick(&ray, &self.snap.pos, radius) {
+            if let Some((i, hit)) = tools::pick(&ray, &self.snap.pos, &self.snap.piece, radius) {
                 self.input.hovered = Some(i);
                 self.input.cursor_point = Some(hit);
             } else {
@@ -71,7 +71,7 @@ impl ViewerApp {
         if response.drag_started_by(PointerButton::Primary) && self.input.tool == Tool::Select {
             let origin = ui.input(|i| i.pointer.press_origin()).unwrap_or(Pos2::ZERO);
             let ray = self.ray_at(origin);
-            if let Some((i, hit)) = tools::pick(&ray, &self.snap.pos, radius) {
+            if let Some((i, hit)) = tools::pick(&ray, &self.snap.pos, &self.snap.piece, radius) {
                 let reach = 1.5 * self.scene.lattice.spacing;
                 let members = tools::grab_patch(&self.snap.pos, i, reach)
                     .into_iter()
