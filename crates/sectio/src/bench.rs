@@ -48,6 +48,10 @@ pub struct BenchArgs {
     /// Measure the blade move of each cut algorithm instead of the physics step.
     #[arg(long)]
     pub cut: bool,
+    /// Measure the particle contacts instead: the step of an n³ box cut in two and
+    /// falling, with and without contacts, and their cost as a ratio to the step.
+    #[arg(long, conflicts_with = "cut")]
+    pub contacts: bool,
     /// Measure frames/s of the viewer's renderer drawing offscreen while simulating (one
     /// step per frame) instead; WIDTHxHEIGHT.
     #[arg(long, conflicts_with = "cut")]
@@ -154,6 +158,8 @@ pub fn bench(args: &BenchArgs) -> CliResult {
     for &n in &args.size {
         if args.cut {
             bench_cut(args, n, engine.as_mut())?;
+        } else if args.contacts {
+            bench_contacts(args, n, steps, engine.as_mut())?;
         } else {
             bench_step(args, n, steps, engine.as_mut())?;
         }
@@ -213,6 +219,119 @@ fn bench_step(args: &BenchArgs, n: usize, steps: usize, engine: &mut dyn Engine)
             1e3 * med / steps as f64,
             r.implied_gb_per_s,
             GPU_BYTES_PER_PARTICLE_STEP,
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Serialize)]
+struct ContactBench {
+    bench: &'static str,
+    engine: String,
+    n: usize,
+    particles: usize,
+    /// Particles that can touch (outer layers and cut faces).
+    candidates: usize,
+    steps: usize,
+    step_ms: f64,
+    with_contacts_ms: f64,
+    contacts_ms: f64,
+    /// The contacts' cost over the step's without them.
+    contacts_over_step: f64,
+}
+
+/// The contacts of a falling n³ box cut in two by [`bench_blade`]: the step with and
+/// without them, alternating repetitions from the same state, medians.
+fn bench_contacts(
+    args: &BenchArgs,
+    n: usize,
+    steps: usize,
+    engine: &mut dyn Engine,
+) -> CliResult {
+    // The peers' grid and step, with a material (rigid, ρ = 1000 kg/m³) whose box holds
+    // its shape under its weight, falling at 1 m/s in a room it does not touch.
+    let lattice = Lattice::new([n; 3], PEER_SPACING, Vec3::ZERO);
+    let mut params = sectio_core::bench::peer_params(n);
+    let mass = 1000.0 * PEER_SPACING.powi(3);
+    params.material = sectio_core::MaterialPreset::Rigid.material(PEER_SPACING, mass);
+    params.interior_mass = mass;
+    let reach = 2.0 * lattice.size().max_element() + 1.0;
+    params.world.room = sectio_core::Room {
+        min: Vec3::splat(-reach),
+        max: Vec3::splat(reach),
+    };
+    params.contacts = sectio_core::Contacts::default();
+    let mut state = State::at_rest(&lattice, mass);
+    for i in 0..state.len() {
+        state.vel.set(i, Vec3::new(0.0, -1.0, 0.0));
+    }
+    engine.upload(&state)?;
+    let mut blade = bench_blade(&lattice);
+    let mut sides = SideLabels::default();
+    let total = lattice.size().y + 2.0 * PEER_SPACING;
+    while blade.travel() < total {
+        let (from, to) = blade.advance(blade.ds());
+        let mv = BladeMove {
+            blade: &blade,
+            from,
+            to,
+        };
+        engine.cut(&lattice, &mut state, mv, &mut sides, CutAlgorithm::Swept)?;
+    }
+    engine.sync(&mut state)?;
+    PieceTracker::new(&lattice, &mut state);
+    let candidates = sectio_core::Candidates::of_state(&lattice, &params, &state);
+    // The halves part as they fall: a few steps first, so that the lists exist.
+    for _ in 0..5 {
+        engine.step(&lattice, &params, &mut state, &[], &[], Some(&candidates))?;
+    }
+    engine.sync(&mut state)?;
+    let start = state.clone();
+    let (mut plain, mut with) = (Vec::new(), Vec::new());
+    for _ in 0..args.reps {
+        for touching in [None, Some(&candidates)] {
+            let mut s = start.clone();
+            engine.upload(&s)?;
+            engine.step(&lattice, &params, &mut s, &[], &[], touching)?;
+            engine.finish()?;
+            let t = Instant::now();
+            for _ in 0..steps {
+                engine.step(&lattice, &params, &mut s, &[], &[], touching)?;
+            }
+            engine.finish()?;
+            let ms = 1e3 * t.elapsed().as_secs_f64() / steps as f64;
+            engine.sync(&mut s)?;
+            if touching.is_some() { &mut with } else { &mut plain }.push(ms);
+        }
+    }
+    let (step_ms, with_ms) = (median(&plain), median(&with));
+    let r = ContactBench {
+        bench: "contacts",
+        engine: engine.describe(),
+        n,
+        particles: lattice.len(),
+        candidates: candidates.len(),
+        steps,
+        step_ms,
+        with_contacts_ms: with_ms,
+        contacts_ms: with_ms - step_ms,
+        contacts_over_step: (with_ms - step_ms) / step_ms,
+    };
+    if args.json {
+        say!("{}", serde_json::to_string(&r)?);
+    } else {
+        say!(
+            "contacts  {}³ = {} particles cut in two and falling, {} can touch, on {}: step {:.3} ms, with contacts {:.3} ms: contacts cost {:.3} ms = {:.2} of the step (medians of {} × {} steps)",
+            r.n,
+            r.particles,
+            r.candidates,
+            r.engine,
+            r.step_ms,
+            r.with_contacts_ms,
+            r.contacts_ms,
+            r.contacts_over_step,
+            args.reps,
+            steps
         );
     }
     Ok(ExitCode::SUCCESS)
