@@ -43,6 +43,8 @@ echo "== benchmarks"
 "$sectio" bench --backend cpu --size "${sizes##*,}" --json | tee -a "$out/bench.jsonl"
 "$sectio" bench --backend "$backend" --size "$sizes" --steps "$steps" --reps 5 --json | tee -a "$out/bench.jsonl"
 "$sectio" bench --backend "$backend" --size "$cut_size" --cut --json | tee -a "$out/bench.jsonl"
+# The particle contacts: a box cut in two and falling, the step with and without them.
+"$sectio" bench --backend "$backend" --size "${sizes##*,}" --contacts --steps "$steps" --json | tee -a "$out/bench.jsonl"
 # The viewer's target: frames/s at 1M particles while simulating, offscreen at 1920x1080.
 "$sectio" bench --backend "$backend" --size "${render_size}" --render 1920x1080 --frames 120 --json | tee -a "$out/bench.jsonl"
 
@@ -60,6 +62,9 @@ for r in rows:
         print(f"| step {r['n']}^3 ({r['particles']:,} particles) | {r['engine']} | "
               f"{rate(r['particle_steps_per_s'])} particle-steps/s "
               f"({r['median_s']/r['steps']*1e3:.3f} ms/step, {r['implied_gb_per_s']:.1f} GB/s) |")
+    elif r["bench"] == "contacts":
+        print(f"| contacts {r['n']}^3 cut in two, {r['candidates']:,} can touch | {r['engine']} | "
+              f"{r['contacts_ms']:.3f} ms/step = {r['contacts_over_step']:.2f} of the step ({r['step_ms']:.3f} ms) |")
     elif r["bench"] == "render":
         print(f"| viewer frame {r['n']}^3 ({r['particles']:,} particles), {r['width']}x{r['height']} | {r['engine']} | "
               f"{r['frames_per_s']:.1f} frames/s, one simulation step per frame |")

@@ -15,42 +15,55 @@
 //! Particle i moves by wᵢ·Δλ·n, and Coulomb friction (`[contacts] friction`, μ) takes out
 //! its share wᵢ/(wᵢ + wⱼ) of the relative tangential displacement, at most μ times the
 //! normal correction (Macklin et al. 2014): static below that, sliding above it. The
-//! velocity changes by the same displacement over h, so the approach speed is taken out
-//! and a rigid contact is perfectly inelastic: contacts never add energy.
+//! velocity changes by the correction over h, but only by the part of the overlap that
+//! arose in this integration: an overlap left from before (a particle among several
+//! contacts gets a share of each) is pushed out without a kick, or every push would add
+//! energy. So a rigid contact is perfectly inelastic and contacts never add energy (a
+//! resting stack keeps 1e-7 of its drop's energy, `tests/contacts.rs`).
 //!
-//! All pairs are solved at once (Jacobi) and each pair's correction is scaled by
-//! 1/max(nᵢ, nⱼ), n being the number of contacts of each end: no particle moves further
-//! than its deepest contact asks, and the two ends of a pair get equal and opposite
-//! impulses, so momentum is conserved exactly (up to rounding).
+//! All pairs are solved at once (Jacobi), `[contacts] iterations` times (default 4: one
+//! pass leaves a stack of three boxes buzzing at 1e-3 of its drop's energy, four settle it
+//! below 1e-6), and each pair's correction is scaled by 1/max(nᵢ, nⱼ), n being the
+//! number of contacts of each end: no particle moves further than its deepest contact
+//! asks, and the two ends of a pair get equal and opposite impulses, so momentum is
+//! conserved exactly (up to rounding).
 //!
 //! # Which pairs
 //!
 //! Particles of different objects and of different pieces always collide. Within one
 //! piece (self-contact), a pair of lattice neighbours at rest (the 24 spring offsets) is
 //! exempt, and any other pair collides at min(d, its rest distance), so nothing starts out
-//! pressed together (Ten Minute Physics' self-collision rule). With d ≤ p every pair of a
+//! pressed together (Ten Minute Physics' self-collision rule). With d ≤ p·√3 every pair of a
 //! body at rest is at least d apart, so an uncut body at rest feels no contact.
 //!
-//! # Broad phase: a sorted spatial hash, rebuilt every integration
+//! # Broad phase: a sorted spatial hash and partner lists with a skin
 //!
 //! Only particles that can touch anything are hashed: the *candidates* ([`Candidates`]),
 //! the particles on a body's outer layer and both ends of every spring a blade broke
 //! (kept up to date from the cut's report). A particle inside a body is surrounded by
 //! springs and candidates on every side, so anything that reaches it meets a candidate
-//! first. Each candidate falls in the cubic cell of side d that holds it; cells are hashed
-//! ([`cell_hash`]) into a table of 2ⁿ ≥ 2·candidates buckets, and a counting sort orders
-//! the candidates by (bucket, particle). A candidate looks for partners in the 27 cells
-//! around its own, and checks that an entry of a bucket really lies in the cell asked for
-//! (two cells may share a bucket). The table is rebuilt from the current positions in
-//! every integration: a pair closer than d lies in neighbouring cells, so the search
-//! misses none however fast things move, and the rebuild is a linear pass (cost:
-//! `sectio bench --contacts`).
+//! first; but a mass-spring lattice has no volume term, and a body soft for its height can
+//! have its layers slide through each other far from any surface, so every particle of a
+//! [`crushable`] body is a candidate. Each candidate falls in the cubic cell of side
+//! d·(1 + [`SKIN`]) that holds it; cells are hashed ([`cell_hash`]) into a table of
+//! 2ⁿ ≥ 2·candidates buckets, and a counting sort orders the candidates by (bucket,
+//! particle). A candidate keeps as partners the candidates within d·(1 + SKIN) in the 27
+//! cells around its own (checking that an entry of a bucket really lies in the cell asked
+//! for: two cells may share a bucket), in that fixed order.
+//!
+//! The lists hold every pair closer than d for as long as no particle has moved more than
+//! half the skin since they were made: the CPU remakes them when the sum of each
+//! integration's largest move (the step measures it anyway) and of the contacts' own
+//! largest push reaches that, or when the candidates or the pieces change. A falling box
+//! at 1 m/s with p = 5 cm remakes them every 125 steps; a body at rest almost never. The
+//! GPU, which does not read the moves back, remakes them every integration.
 //!
 //! # Decision: gather, never scatter
 //!
-//! Each candidate sums the corrections of its own contacts, in the fixed order of the
-//! cells and of the sorted buckets, so the result is bit-identical for any number of
-//! threads; the GPU does the same, with integer atomics only to count the buckets.
+//! Each candidate sums the corrections of its own contacts, in the fixed order of its
+//! partner list, so the result is bit-identical for any number of threads; the GPU does
+//! the same, with integer atomics only to count the buckets. The table's size decides
+//! which cells share a bucket, never the order a candidate meets its partners in.
 
 use glam::{IVec3, Vec3};
 use rayon::prelude::*;
@@ -130,7 +143,8 @@ pub fn crushable(lattice: &Lattice, k: usize, params: &Params) -> bool {
     let height = body.size().dot(g.normalize()).abs();
     let density = p.interior_mass / body.spacing.powi(3);
     let e = p.material.elastic(body.spacing).youngs_modulus as f32;
-    !(e > 0.0) || density * g.length() * height / e > CRUSHABLE_SAG
+    // No stiffness at all (or none that is a number) holds nothing up.
+    e.is_nan() || e <= 0.0 || density * g.length() * height / e > CRUSHABLE_SAG
 }
 
 impl Candidates {

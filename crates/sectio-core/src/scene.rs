@@ -716,6 +716,9 @@ impl Scene {
             Some(t) => Some(ctx.int_within("solver.threads", t, &ranges::SOLVER_THREADS)? as usize),
         };
         let contacts = contacts(&raw.contacts, ctx, &lattice)?;
+        if contacts.enabled {
+            objects_apart(&lattice, ctx, &field, contacts.distance(&lattice))?;
+        }
         let mut params = Params {
             material,
             interior_mass: particle_mass,
@@ -895,6 +898,43 @@ fn world(w: &RawWorld, ctx: &Ctx<'_>) -> Result<World, SceneError> {
     })
 }
 
+/// Objects must start at least the contact distance `d` apart: particles that start
+/// closer would be pushed apart at the first step, and overlapping boxes would explode.
+fn objects_apart(
+    lattice: &Lattice,
+    ctx: &Ctx<'_>,
+    field: &dyn Fn(usize) -> String,
+    d: f32,
+) -> Result<(), SceneError> {
+    let bodies = lattice.bodies();
+    for (m, b) in bodies.iter().enumerate() {
+        for (k, a) in bodies[..m].iter().enumerate() {
+            let (alo, ahi) = (a.origin, a.origin + a.size());
+            let (blo, bhi) = (b.origin, b.origin + b.size());
+            let gap = (blo - ahi).max(alo - bhi).max_element();
+            // To the micrometre: the boxes' corners are sums of f32 steps.
+            let metres = |v: f32| ranges::show((f64::from(v) * 1e6).round() / 1e6);
+            if gap < d * (1.0 - 1e-4) {
+                let what = if gap < 0.0 {
+                    "overlaps".to_string()
+                } else {
+                    format!("is only {} m from", metres(gap))
+                };
+                return Err(ctx.err(
+                    &format!("{}.origin", field(m)),
+                    format!(
+                        "{} {what} {}: objects start at least the contact distance d = 2 × contacts.radius = {} m apart, or their particles would be pushed apart at once",
+                        field(m),
+                        field(k),
+                        metres(d)
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
 fn contacts(c: &RawContacts, ctx: &Ctx<'_>, lattice: &Lattice) -> Result<Contacts, SceneError> {
     let d = Contacts::default();
     let radius = match &c.radius {
@@ -943,6 +983,7 @@ fn contacts(c: &RawContacts, ctx: &Ctx<'_>, lattice: &Lattice) -> Result<Contact
     };
     // Beyond p·√3/2 the nearest pairs of a body at rest that are not lattice neighbours
     // would start out touching.
+    let metres = |v: f32| ranges::show((f64::from(v) * 1e6).round() / 1e6);
     let r = contacts.radius_on(lattice);
     let most = lattice.spacing * 3f32.sqrt() * 0.5;
     if r > most * (1.0 + 1e-6) {
@@ -950,9 +991,9 @@ fn contacts(c: &RawContacts, ctx: &Ctx<'_>, lattice: &Lattice) -> Result<Contact
             "contacts.radius",
             format!(
                 "value {} is out of range: allowed > 0 and <= {} (p·√3/2 for the smallest spacing p = {} m); a larger sphere would touch particles that are not neighbours at rest",
-                ranges::show(f64::from(r)),
-                ranges::show(f64::from(most)),
-                ranges::show(f64::from(lattice.spacing))
+                metres(r),
+                metres(most),
+                metres(lattice.spacing)
             ),
         ));
     }

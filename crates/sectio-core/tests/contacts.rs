@@ -260,3 +260,151 @@ fn a_stack_with_contacts_is_bit_identical_on_one_and_two_threads() {
     };
     assert!(run(1) == run(2), "one and two threads differ");
 }
+
+const TWO: &str = r#"
+[[objects]]
+name = "a"
+size = [0.1, 0.1, 0.1]
+step = 0.025
+origin = [-0.2, 0.0, -0.05]
+mass = 2.0
+
+[[objects]]
+name = "b"
+size = [0.2, 0.05, 0.1]
+step = 0.05
+origin = [0.0, 0.0, -0.05]
+density = 500.0
+material = { youngs_modulus = 2e5 }
+pin = [{ face = "bottom" }]
+"#;
+
+fn refused(text: &str, field: &str, words: &[&str]) {
+    let e = Scene::parse(text, Path::new("t.toml"), "t").expect_err(field);
+    let msg = e.to_string();
+    assert_eq!(e.field, field, "{msg}");
+    for w in words {
+        assert!(msg.contains(w), "{msg:?} should say {w:?}");
+    }
+}
+
+#[test]
+fn several_objects_keep_their_own_box_mass_material_and_pins() {
+    let scene = parse(TWO);
+    let l = &scene.lattice;
+    assert_eq!(l.bodies().len(), 2);
+    assert_eq!(l.bodies()[0].dims, [5, 5, 5]);
+    assert_eq!(l.bodies()[1].dims, [5, 2, 3]);
+    assert_eq!(l.present(), 125 + 30);
+    let state = scene.initial_state();
+    let mass_of = |k: usize| -> f64 {
+        (0..state.len())
+            .filter(|&i| l.body_coords(i).is_some_and(|(b, _)| b == k))
+            .map(|i| f64::from(state.mass()[i]))
+            .sum()
+    };
+    assert!((mass_of(0) - 2.0).abs() < 1e-5, "{}", mass_of(0));
+    assert!((mass_of(1) - 500.0 * 0.2 * 0.05 * 0.1).abs() < 1e-5);
+    // Body 1 has its own, softer material at its own spacing.
+    let e1 = l.body_params(1, &scene.params).material.elastic(0.05);
+    assert!((e1.youngs_modulus / 2e5 - 1.0).abs() < 1e-4, "{e1:?}");
+    let e0 = scene.params.material.elastic(0.025);
+    assert!(
+        (e0.youngs_modulus / 8e4 - 1.0).abs() < 1e-4,
+        "the scene's soft: {e0:?}"
+    );
+    // The pins are body 1's bottom face, 5 × 3 particles; no spring joins the bodies.
+    assert_eq!(scene.pinned.len(), 15);
+    assert!(
+        scene
+            .pinned
+            .iter()
+            .all(|&i| l.body_coords(i).is_some_and(|(b, c)| b == 1 && c[1] == 0))
+    );
+    for i in 0..l.len() {
+        for b in 0..sectio_core::lattice::BITS {
+            if let Some(j) = l.neighbour(i, b) {
+                assert_eq!(l.body_coords(i).map(|c| c.0), l.body_coords(j).map(|c| c.0));
+            }
+        }
+    }
+    // Absent places have no mass, no springs and no piece.
+    let mut sim = scene.simulation(Some(1)).expect("pool");
+    assert_eq!(sim.pieces().len(), 2);
+    for i in 0..l.len() {
+        if l.is_absent(i) {
+            assert_eq!(sim.state.alive[i], 0);
+            assert_eq!(sim.state.mass()[i], 0.0);
+            assert_eq!(sim.state.piece[i], NO_PIECE);
+        }
+    }
+    let before: Vec<Vec3> = (0..l.len())
+        .filter(|&i| l.is_absent(i))
+        .map(|i| sim.state.pos.get(i))
+        .collect();
+    for _ in 0..50 {
+        sim.step().expect("stable");
+    }
+    let after: Vec<Vec3> = (0..l.len())
+        .filter(|&i| l.is_absent(i))
+        .map(|i| sim.state.pos.get(i))
+        .collect();
+    assert_eq!(before, after, "absent places never move");
+}
+
+#[test]
+fn bad_object_lists_get_clear_errors() {
+    refused(
+        &format!("[object]\nsize = [0.1, 0.1, 0.1]\nstep = 0.05\n{TWO}"),
+        "objects",
+        &["not both"],
+    );
+    refused("[solver]\ndt = 1e-4\n", "object", &["[[objects]]"]);
+    refused(
+        &TWO.replace("origin = [0.0, 0.0, -0.05]\n", ""),
+        "objects[1]",
+        &["origin is required"],
+    );
+    refused(
+        &TWO.replace("origin = [0.0, 0.0, -0.05]", "origin = [-0.15, 0.0, -0.05]"),
+        "objects[1].origin",
+        &["overlaps objects[0]", "contact distance"],
+    );
+    refused(
+        &TWO.replace("origin = [0.0, 0.0, -0.05]", "origin = [-0.09, 0.0, -0.05]"),
+        "objects[1].origin",
+        &["only 0.01 m from objects[0]"],
+    );
+    refused(
+        &TWO.replace("youngs_modulus = 2e5", "preset = \"jelly\""),
+        "objects[1].material.preset",
+        &["jelly", "rigid"],
+    );
+    refused(
+        &TWO.replace("density = 500.0", "density = 500.0\nmass = 3.0"),
+        "objects[1].mass",
+        &["not both"],
+    );
+    refused(
+        &format!("{TWO}\n[contacts]\nradius = 0.03\n"),
+        "contacts.radius",
+        &["0.03", "√3"],
+    );
+    refused(
+        &format!("{TWO}\n[contacts]\nradius = \"big\"\n"),
+        "contacts.radius",
+        &["\"big\"", "auto"],
+    );
+    let nine: String = (0..9)
+        .map(|k| {
+            format!(
+                "[[objects]]\nsize = [0.05, 0.05, 0.05]\nstep = 0.05\norigin = [{}, 0.0, 0.0]\n",
+                -0.45 + 0.1 * k as f64
+            )
+        })
+        .collect();
+    refused(&nine, "objects[8]", &["at most 8"]);
+    // Overlapping objects are fine when nothing collides.
+    let apart = TWO.replace("origin = [0.0, 0.0, -0.05]", "origin = [-0.15, 0.0, -0.05]");
+    parse(&format!("{apart}\n[contacts]\nenabled = false\n"));
+}

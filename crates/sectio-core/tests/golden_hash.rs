@@ -12,7 +12,7 @@
 use sectio_core::scene::Scene;
 
 /// The hash of `paper-soft.toml` after `STEPS` steps (it cuts from t = 0.02 s on).
-const GOLDEN: u64 = 0xc303_8b3d_9fc1_af62;
+const GOLDEN: u64 = 0xc046_3854_806a_5417;
 const STEPS: usize = 400;
 
 /// FNV-1a over the bits of positions, velocities, masks and piece ids.

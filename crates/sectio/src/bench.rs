@@ -242,12 +242,7 @@ struct ContactBench {
 
 /// The contacts of a falling n³ box cut in two by [`bench_blade`]: the step with and
 /// without them, alternating repetitions from the same state, medians.
-fn bench_contacts(
-    args: &BenchArgs,
-    n: usize,
-    steps: usize,
-    engine: &mut dyn Engine,
-) -> CliResult {
+fn bench_contacts(args: &BenchArgs, n: usize, steps: usize, engine: &mut dyn Engine) -> CliResult {
     // The peers' grid and step, with a material (rigid, ρ = 1000 kg/m³) whose box holds
     // its shape under its weight, falling at 1 m/s in a room it does not touch.
     let lattice = Lattice::new([n; 3], PEER_SPACING, Vec3::ZERO);
@@ -301,7 +296,12 @@ fn bench_contacts(
             engine.finish()?;
             let ms = 1e3 * t.elapsed().as_secs_f64() / steps as f64;
             engine.sync(&mut s)?;
-            if touching.is_some() { &mut with } else { &mut plain }.push(ms);
+            if touching.is_some() {
+                &mut with
+            } else {
+                &mut plain
+            }
+            .push(ms);
         }
     }
     let (step_ms, with_ms) = (median(&plain), median(&with));

@@ -522,7 +522,11 @@ pub fn info(path: &Path) -> CliResult {
         say!(
             "contacts     radius {} m{} (touching at {} m), friction {}, compliance {} m/N, damping {} N·s/m, {} pass(es); {} particles can touch{}",
             c.radius_on(l),
-            if c.radius.is_none() { " (auto: p/2)" } else { "" },
+            if c.radius.is_none() {
+                " (auto: p/2)"
+            } else {
+                ""
+            },
             c.distance(l),
             c.friction,
             c.compliance,

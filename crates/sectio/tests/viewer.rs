@@ -123,7 +123,9 @@ friction = 0.2
 /// before the drag: on the body at rest that plane lies between two lattice planes,
 /// while a body the drag has turned meets it at an angle, where a soft body's particles
 /// near the plane can be cut loose from both sides (see the closing note of issue 5).
-/// Back in the corner view (key 0), the drag pulls one of the halves to the right.
+/// Back in the corner view (key 0), the drag pulls one of the halves to the right. The cut
+/// gets 5.5 s of wall time: at the blade's 0.1 m/s it needs about 3 s of simulated time,
+/// and a window sharing two cores with other tests may run below real time.
 const SCRIPT: &str = "
 1.0 click 805 450
 1.5 key 1
@@ -132,13 +134,13 @@ const SCRIPT: &str = "
 3.0 click 1200 200
 3.5 click 810 60
 4.0 key C
-6.5 key 0
-7.0 press 805 450
-7.3 move 830 450
-7.5 move 900 450
-7.7 move 1000 450
-9.5 release 1000 450
-10.0 quit
+9.5 key 0
+10.0 press 805 450
+10.3 move 830 450
+10.5 move 900 450
+10.7 move 1000 450
+12.5 release 1000 450
+13.0 quit
 ";
 
 #[test]
