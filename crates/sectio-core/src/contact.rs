@@ -11,7 +11,9 @@
 //!
 //! with n the unit normal from j to i, Δrel the pair's relative displacement in the
 //! integration, w the inverse masses, α the compliance [m/N] and β the damping [N·s/m]
-//! (`[contacts] compliance`, `damping`; α = 0 is a rigid contact and β then does nothing).
+//! (`[contacts] compliance`, `damping`; α = 0 is a rigid contact and β then does nothing),
+//! λ the pair's multiplier accumulated over the passes of one integration (the α/h²·λ
+//! term is left out of the formula above for brevity; [`pair_correction`] has it).
 //! Particle i moves by wᵢ·Δλ·n, and Coulomb friction (`[contacts] friction`, μ) takes out
 //! its share wᵢ/(wᵢ + wⱼ) of the relative tangential displacement, at most μ times the
 //! normal correction (Macklin et al. 2014): static below that, sliding above it. The
@@ -288,22 +290,26 @@ impl ContactConstants {
 }
 
 /// One pair's correction of particle i: `position` moves it, `velocity` (over h)
-/// changes its velocity.
+/// changes its velocity; `lambda` is what the pair's multiplier grew by (times the
+/// pair's scale).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Correction {
     pub position: Vec3,
     pub velocity: Vec3,
+    pub lambda: f32,
 }
 
 /// The correction of particle i by its contact with j (module docs), scaled by `scale`:
 /// `dx` = xᵢ − xⱼ at `dist` apart (`before` apart when the integration began), `rel` =
 /// the pair's relative displacement in the integration, `limit` the distance they touch
-/// at, `wi`, `wj` their inverse masses. The GPU kernel computes the same, in the same
-/// order.
+/// at, `wi`, `wj` their inverse masses, `lambda` the pair's multiplier so far in this
+/// integration (XPBD's α̃·λ term: a compliant contact converges to its compliance over the
+/// passes). The GPU kernel computes the same, in the same order.
 ///
-/// Only the part of the overlap that arose in this integration changes the velocity: an
-/// overlap left from before (a particle held by several contacts gets a share of each)
-/// is pushed out without a kick, or the push would add energy.
+/// A rigid contact changes the velocity only by the part of the overlap that arose in
+/// this integration: an overlap left from before (a particle held by several contacts
+/// gets a share of each) is pushed out without a kick, or the push would add energy. A
+/// compliant one is a spring: all of its push is its force's impulse.
 #[inline]
 #[allow(clippy::too_many_arguments)]
 pub fn pair_correction(
@@ -315,6 +321,7 @@ pub fn pair_correction(
     rel: Vec3,
     wi: f32,
     wj: f32,
+    lambda: f32,
     scale: f32,
 ) -> Correction {
     let w = wi + wj;
@@ -324,13 +331,18 @@ pub fn pair_correction(
     let n = dx / dist;
     let depth = limit - dist;
     let along = n.dot(rel);
-    let dlambda = (depth - k.gamma * along) / ((1.0 + k.gamma) * w + k.alpha_tilde);
+    let dlambda =
+        (depth - k.alpha_tilde * lambda - k.gamma * along) / ((1.0 + k.gamma) * w + k.alpha_tilde);
     if dlambda <= 0.0 {
         return Correction::default();
     }
     let normal = n * (wi * dlambda);
     let old = (limit - before).max(0.0);
-    let fresh = ((depth - old) / depth).clamp(0.0, 1.0);
+    let fresh = if k.alpha_tilde > 0.0 {
+        1.0
+    } else {
+        ((depth - old) / depth).clamp(0.0, 1.0)
+    };
     let tangential = rel - n * along;
     let t = tangential.length();
     let most = k.friction * dlambda * w;
@@ -339,6 +351,7 @@ pub fn pair_correction(
     Correction {
         position: (normal + friction) * scale,
         velocity: (normal * fresh + friction) * scale,
+        lambda: dlambda * scale,
     }
 }
 
@@ -383,6 +396,8 @@ pub struct ContactSolver {
     partner: Vec<Partner>,
     /// Per candidate: its contacts now (those still overlapping).
     count: Vec<u32>,
+    /// Per partner place: the pair's multiplier λ in this integration.
+    lambda: Vec<f32>,
     /// The candidates' generation and the contact reach the lists were made for, and how
     /// far any particle may have moved since (a sum of each integration's largest move).
     built: Option<(u64, f32)>,
@@ -438,6 +453,8 @@ impl ContactSolver {
             .collect();
         self.count.clear();
         self.count.resize(n, 0);
+        self.lambda.clear();
+        self.lambda.resize(n * MAX_PARTNERS, 0.0);
         let mut touched = vec![false; active.len()];
         for _ in 0..contacts.iterations.max(1) {
             if !self.iterate(cand, &active, state, pos, vel, &k, room, &mut touched) {
@@ -488,7 +505,6 @@ impl ContactSolver {
         for (&a, &c) in active.iter().zip(&counts) {
             self.count[a as usize] = c;
         }
-        let this = &*self;
         // A pinned particle does not give way.
         let inv_mass = |i: usize| {
             if state.is_held(i) {
@@ -497,17 +513,28 @@ impl ContactSolver {
                 state.inv_mass()[i]
             }
         };
-        let deltas: Vec<Correction> = map_slots(active, |a| {
+        let ContactSolver {
+            partner,
+            partners,
+            count,
+            lambda,
+            ..
+        } = self;
+        let pos_now: &Vec3s = pos;
+        // Each candidate's own corrections, and its own copy of each pair's λ (the pair's
+        // other end computes the same numbers).
+        let correct = |(a, lam): (usize, &mut [f32])| {
             let mut sum = Correction::default();
-            if this.count[a] == 0 {
+            if count[a] == 0 {
                 return sum;
             }
             let i = cand[a] as usize;
-            let (xi, xi0, wi) = (pos.get(i), state.pos.get(i), inv_mass(i));
-            for p in this.partners_of(a) {
+            let (xi, xi0, wi) = (pos_now.get(i), state.pos.get(i), inv_mass(i));
+            let mine = &partner[a * MAX_PARTNERS..a * MAX_PARTNERS + partners[a] as usize];
+            for (p, l) in mine.iter().zip(lam.iter_mut()) {
                 let s = p.slot as usize;
                 let j = cand[s] as usize;
-                let (xj, xj0) = (pos.get(j), state.pos.get(j));
+                let (xj, xj0) = (pos_now.get(j), state.pos.get(j));
                 let dx = xi - xj;
                 let dist2 = dx.length_squared();
                 if dist2 >= p.limit * p.limit {
@@ -519,14 +546,40 @@ impl ContactSolver {
                 }
                 let rel = (xi - xi0) - (xj - xj0);
                 let before = xi0.distance(xj0);
-                let scale = 1.0 / this.count[a].max(this.count[s]) as f32;
-                let c = pair_correction(k, dx, dist, before, p.limit, rel, wi, inv_mass(j), scale);
+                let scale = 1.0 / count[a].max(count[s]) as f32;
+                let c = pair_correction(
+                    k,
+                    dx,
+                    dist,
+                    before,
+                    p.limit,
+                    rel,
+                    wi,
+                    inv_mass(j),
+                    *l,
+                    scale,
+                );
                 sum.position += c.position;
                 sum.velocity += c.velocity;
+                *l += c.lambda;
             }
             sum
-        });
-        for (t, (&a, d)) in active.iter().zip(&deltas).enumerate() {
+        };
+        let deltas: Vec<Correction> = if active.len() < PARALLEL_MIN {
+            lambda
+                .chunks_mut(MAX_PARTNERS)
+                .enumerate()
+                .map(correct)
+                .collect()
+        } else {
+            lambda
+                .par_chunks_mut(MAX_PARTNERS)
+                .enumerate()
+                .map(correct)
+                .collect()
+        };
+        for (t, &a) in active.iter().enumerate() {
+            let d = &deltas[a as usize];
             if d.position == Vec3::ZERO {
                 continue;
             }
@@ -707,8 +760,8 @@ mod tests {
         let dx = Vec3::new(0.03, 0.05, -0.02);
         let rel = Vec3::new(-0.01, 0.002, 0.004);
         let before = 0.1;
-        let a = pair_correction(&k, dx, dx.length(), before, 0.1, rel, 1.0, 1.0, 1.0);
-        let b = pair_correction(&k, -dx, dx.length(), before, 0.1, -rel, 1.0, 1.0, 1.0);
+        let a = pair_correction(&k, dx, dx.length(), before, 0.1, rel, 1.0, 1.0, 0.0, 1.0);
+        let b = pair_correction(&k, -dx, dx.length(), before, 0.1, -rel, 1.0, 1.0, 0.0, 1.0);
         for (a, b) in [(a.position, b.position), (a.velocity, b.velocity)] {
             assert!((a + b).length() < 1e-7, "{a} {b}");
         }
@@ -716,9 +769,21 @@ mod tests {
         let n = dx.normalize();
         assert!(((a.position - b.position).dot(n) - (0.1 - dx.length())).abs() < 1e-6);
         // An overlap that was there before the integration is pushed out with no kick.
-        let old = pair_correction(&k, dx, dx.length(), dx.length(), 0.1, rel, 1.0, 1.0, 1.0);
+        let old = pair_correction(
+            &k,
+            dx,
+            dx.length(),
+            dx.length(),
+            0.1,
+            rel,
+            1.0,
+            1.0,
+            0.0,
+            1.0,
+        );
         assert_eq!(old.position, a.position);
-        assert!((old.velocity - (a.velocity - a.position + old.velocity)).length() < 1e-7);
+        // A fresh overlap kicks by all of its push.
+        assert_eq!(a.velocity, a.position);
         assert!(old.velocity.dot(n).abs() < 1e-6, "{}", old.velocity);
     }
 }

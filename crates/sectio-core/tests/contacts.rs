@@ -408,3 +408,38 @@ fn bad_object_lists_get_clear_errors() {
     let apart = TWO.replace("origin = [0.0, 0.0, -0.05]", "origin = [-0.15, 0.0, -0.05]");
     parse(&format!("{apart}\n[contacts]\nenabled = false\n"));
 }
+
+/// A compliant contact is a damped spring: a box resting on another sinks into it by
+/// about its weight times the compliance (shared among the particles that carry it),
+/// and comes to rest.
+#[test]
+fn a_compliant_contact_gives_way_and_settles() {
+    let run = |compliance: f32, damping: f32| {
+        let mut scene = parse(&TWO_BOXES.replace("HEIGHT", "0.13"));
+        scene.params.contacts.compliance = compliance;
+        scene.params.contacts.damping = damping;
+        let mut sim = scene.simulation(Some(2)).expect("pool");
+        let start = potential_energy(&sim);
+        let steps = (2.0 / sim.params.solver.dt) as usize;
+        let mut late = 0.0f64;
+        for k in 0..steps {
+            sim.step().expect("stable");
+            if k > 3 * steps / 4 {
+                late = late.max(sim.state.kinetic_energy());
+            }
+        }
+        let d = 2.0 * sim.params.contacts.radius_on(&sim.lattice);
+        (
+            closest_between_pieces(&sim) / d,
+            late / (start - potential_energy(&sim)),
+        )
+    };
+    let (rigid_gap, rigid_ke) = run(0.0, 0.0);
+    let (soft_gap, soft_ke) = run(5e-3, 1.0);
+    println!(
+        "compliant contact: closest objects {soft_gap:.3} d (rigid {rigid_gap:.3} d); kinetic energy in the last half second {soft_ke:.2e} of the settling energy (rigid {rigid_ke:.2e})"
+    );
+    assert!(soft_gap < rigid_gap - 0.02, "a compliant contact gives way");
+    assert!(soft_gap > 0.5, "but holds");
+    assert!(soft_ke < 1e-4, "and settles: {soft_ke}");
+}

@@ -171,7 +171,7 @@ impl DeviceContacts {
         let slot_data = storage("contact: per candidate", 48 * capacity);
         let table_buf = storage("contact: table", 4 * (2 * table + 1 + blocks));
         let order = storage("contact: order, partners, overlaps", 12 * capacity);
-        let partner = storage("contact: partners", 8 * MAX_PARTNERS * capacity);
+        let partner = storage("contact: partners", 16 * MAX_PARTNERS * capacity);
         let group = |f: usize| {
             device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("contact"),

@@ -112,6 +112,11 @@ fn positions_agree_with_the_cpu_after_k_steps() {
     // Three objects falling onto each other: the particle contacts from about step 250.
     let stack = scene("stack.toml").simulation(None).expect("sim");
     cases.push(("stack (contacts)".into(), stack, 600));
+    let mut soft = scene("stack.toml");
+    soft.params.contacts.compliance = 5e-3;
+    soft.params.contacts.damping = 1.0;
+    let soft = soft.simulation(None).expect("sim");
+    cases.push(("stack (compliant contacts)".into(), soft, 600));
     let (lattice, params, state) = peer_setup(12, 7);
     let peers = plain_sim(&lattice, params, state, vec![]);
     cases.push(("peers n = 12".into(), peers, 200));

@@ -57,8 +57,8 @@ struct ContactParams {
 // [0, count): candidates in (bucket, candidate) order; [count, 2 count): partners per
 // candidate; [2 count, 3 count): its contacts still overlapping.
 @group(0) @binding(8) var<storage, read_write> order: array<u32>;
-// MAX_PARTNERS per candidate: partner slot, limit (f32 bits).
-@group(0) @binding(9) var<storage, read_write> partner: array<vec2<u32>>;
+// MAX_PARTNERS per candidate: partner slot, limit and the pair's λ so far (f32 bits).
+@group(0) @binding(9) var<storage, read_write> partner: array<vec4<u32>>;
 // The step's statistics: [1] is the largest squared move of the integration.
 @group(0) @binding(10) var<storage, read_write> stats: array<atomic<u32>, 4>;
 
@@ -285,7 +285,7 @@ fn partners(
                             limit = min(limit, p * length(vec3<f32>(off)));
                         }
                         if found < MAX_PARTNERS {
-                            partner[a * MAX_PARTNERS + found] = vec2<u32>(s, bitcast<u32>(limit));
+                            partner[a * MAX_PARTNERS + found] = vec4<u32>(s, bitcast<u32>(limit), 0u, 0u);
                             found += 1u;
                         }
                     }
@@ -328,23 +328,28 @@ fn pair_correction(
     rel: vec3<f32>,
     wi: f32,
     wj: f32,
+    lambda: f32,
     scale: f32,
     out: ptr<function, array<vec3<f32>, 2>>,
-) {
+) -> f32 {
     let w = wi + wj;
     if w <= 0.0 {
-        return;
+        return 0.0;
     }
     let n = dx / dist;
     let depth = limit - dist;
     let along = dot(n, rel);
-    let dlambda = (depth - C.gamma * along) / ((1.0 + C.gamma) * w + C.alpha_tilde);
+    let dlambda = (depth - C.alpha_tilde * lambda - C.gamma * along)
+        / ((1.0 + C.gamma) * w + C.alpha_tilde);
     if dlambda <= 0.0 {
-        return;
+        return 0.0;
     }
     let normal = n * (wi * dlambda);
     let old = max(limit - before, 0.0);
-    let fresh = clamp((depth - old) / depth, 0.0, 1.0);
+    var fresh = 1.0;
+    if C.alpha_tilde <= 0.0 {
+        fresh = clamp((depth - old) / depth, 0.0, 1.0);
+    }
     let tangential = rel - n * along;
     let t = length(tangential);
     let most = C.friction * dlambda * w;
@@ -355,6 +360,7 @@ fn pair_correction(
     let friction = tangential * (-(wi / w) * keep);
     (*out)[0] += (normal + friction) * scale;
     (*out)[1] += (normal * fresh + friction) * scale;
+    return dlambda * scale;
 }
 
 // One Jacobi pass: each candidate's corrections, gathered from its partners.
@@ -391,7 +397,11 @@ fn solve(
                 let rel = (xi - xi0) - (xj - xj0);
                 let before = distance(xi0, xj0);
                 let scale = 1.0 / f32(max(ca, order[2u * C.count + p.x]));
-                pair_correction(dx, dist, before, limit, rel, wi, inverse_mass(other), scale, &sum);
+                let lambda = bitcast<f32>(p.z);
+                let grew = pair_correction(
+                    dx, dist, before, limit, rel, wi, inverse_mass(other), lambda, scale, &sum,
+                );
+                partner[a * MAX_PARTNERS + k].z = bitcast<u32>(lambda + grew);
             }
         }
         slot_data[3u * a + 1u] = vec4<u32>(bitcast<vec3<u32>>(sum[0]), 0u);
