@@ -631,11 +631,27 @@ impl Simulation {
     pub fn relabel_pieces(&mut self) {
         let (lattice, state) = (&self.lattice, &mut self.state);
         self.pieces = install(self.pool.as_deref(), || PieceTracker::new(lattice, state));
+        self.recount_candidates();
+    }
+
+    /// Take new parameters. A material or gravity change can make a body soft enough
+    /// for its height that its inside takes part in contacts
+    /// ([`crate::contact::crushable`]), so the particles that can touch are recounted
+    /// when either changes.
+    pub fn set_params(&mut self, params: Params) {
+        let before = (self.params.material, self.params.world.gravity);
+        self.params = params;
+        if before != (params.material, params.world.gravity) {
+            self.recount_candidates();
+        }
+    }
+
+    /// The particles that can touch, from scratch (a new list generation).
+    fn recount_candidates(&mut self) {
         let generation = self.candidates.generation();
-        let (params, state) = (&self.params, &self.state);
-        self.candidates = install(self.pool.as_deref(), || {
-            Candidates::of_state(lattice, params, state)
-        });
+        let (lattice, params, state) = (&self.lattice, &self.params, &self.state);
+        self.candidates =
+            install(self.pool.as_deref(), || Candidates::of_state(lattice, params, state));
         self.candidates.set_generation_after(generation);
     }
 

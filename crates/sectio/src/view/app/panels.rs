@@ -361,7 +361,7 @@ impl ViewerApp {
         if let Some(mut p) = self.snap.params {
             f(&mut p);
             self.snap.params = Some(p);
-            self.with_sim(|s| s.sim.params = p);
+            self.with_sim(|s| s.sim.set_params(p));
         }
     }
 
