@@ -650,8 +650,9 @@ impl Simulation {
     fn recount_candidates(&mut self) {
         let generation = self.candidates.generation();
         let (lattice, params, state) = (&self.lattice, &self.params, &self.state);
-        self.candidates =
-            install(self.pool.as_deref(), || Candidates::of_state(lattice, params, state));
+        self.candidates = install(self.pool.as_deref(), || {
+            Candidates::of_state(lattice, params, state)
+        });
         self.candidates.set_generation_after(generation);
     }
 

@@ -14,6 +14,7 @@ use sectio_core::lattice::Lattice;
 use sectio_core::params::Params;
 use sectio_core::state::State;
 
+use crate::gpu_engine::{entry, groups_for, storage, uniform};
 use crate::uniforms::{ContactParams, WORKGROUP};
 
 /// The kernels of contact.wgsl and their bind group layout.
@@ -37,30 +38,10 @@ impl ContactPipelines {
         device: &wgpu::Device,
         pipeline: impl Fn(&wgpu::BindGroupLayout, &wgpu::ShaderModule, &str) -> wgpu::ComputePipeline,
     ) -> Self {
-        let storage = |binding, read_only| wgpu::BindGroupLayoutEntry {
-            binding,
-            visibility: wgpu::ShaderStages::COMPUTE,
-            ty: wgpu::BindingType::Buffer {
-                ty: wgpu::BufferBindingType::Storage { read_only },
-                has_dynamic_offset: false,
-                min_binding_size: None,
-            },
-            count: None,
-        };
-        let uniform = wgpu::BindGroupLayoutEntry {
-            binding: 0,
-            visibility: wgpu::ShaderStages::COMPUTE,
-            ty: wgpu::BindingType::Buffer {
-                ty: wgpu::BufferBindingType::Uniform,
-                has_dynamic_offset: false,
-                min_binding_size: None,
-            },
-            count: None,
-        };
         let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("contact"),
             entries: &[
-                uniform,
+                uniform(0),
                 storage(1, false),
                 storage(2, false),
                 storage(3, true),
@@ -127,19 +108,6 @@ pub(crate) struct StepBuffers<'a> {
     pub vel: &'a [wgpu::Buffer; 2],
     pub inv_mass: &'a wgpu::Buffer,
     pub stats: &'a wgpu::Buffer,
-}
-
-fn groups_for(n: usize) -> u32 {
-    (n as u32)
-        .div_ceil(WORKGROUP)
-        .clamp(1, crate::uniforms::MAX_GROUPS)
-}
-
-fn entry(binding: u32, buffer: &wgpu::Buffer) -> wgpu::BindGroupEntry<'_> {
-    wgpu::BindGroupEntry {
-        binding,
-        resource: buffer.as_entire_binding(),
-    }
 }
 
 impl DeviceContacts {
