@@ -38,6 +38,13 @@
 //! pressed together (Ten Minute Physics' self-collision rule). With d ≤ p·√3 every pair of a
 //! body at rest is at least d apart, so an uncut body at rest feels no contact.
 //!
+//! One radius serves every object, half the smallest spacing by default: an object much
+//! coarser than another (spacing P > √2·p) leaves gaps between its surface spheres that
+//! the finer one's particles can slip into. Within a piece, a pair that was joined at rest
+//! stays exempt after the blade broke its spring, so the two faces of a slit that does not
+//! cut a piece off do not push on each other (the rule: such pairs start closer
+//! than the contact distance).
+//!
 //! # Broad phase: a sorted spatial hash and partner lists with a skin
 //!
 //! Only particles that can touch anything are hashed: the *candidates* ([`Candidates`]),
@@ -118,8 +125,8 @@ impl Contacts {
 }
 
 /// The particles that can touch anything (module docs), in ascending order, with a
-/// generation that changes whenever they or the pieces they belong to change (for an
-/// engine that keeps a copy).
+/// generation, unique in the process, that changes whenever they or the pieces they
+/// belong to change (for an engine or a solver that keeps a copy).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Candidates {
     list: Vec<u32>,
@@ -171,7 +178,7 @@ impl Candidates {
             .collect();
         Candidates {
             list,
-            generation: 1,
+            generation: crate::cut::next_generation(),
         }
     }
 
@@ -189,18 +196,12 @@ impl Candidates {
         new.dedup();
         self.list.extend(new);
         self.list.sort_unstable();
-        self.generation += 1;
-    }
-
-    /// Number this list's generation after `previous` (it replaces a list of that
-    /// generation).
-    pub fn set_generation_after(&mut self, previous: u64) {
-        self.generation = previous + 1;
+        self.generation = crate::cut::next_generation();
     }
 
     /// The pieces changed (a copy of their ids must be refreshed).
     pub fn pieces_changed(&mut self) {
-        self.generation += 1;
+        self.generation = crate::cut::next_generation();
     }
 
     pub fn list(&self) -> &[u32] {
@@ -405,6 +406,12 @@ pub struct ContactSolver {
 }
 
 impl ContactSolver {
+    /// Forget the partner lists (the state was replaced, or contacts were off while
+    /// things moved): the next solve makes them afresh.
+    pub fn forget(&mut self) {
+        self.built = None;
+    }
+
     /// Resolve the contacts among `candidates`: `pos`, `vel` are the positions and
     /// velocities after the integration (and the walls), `state` the ones before it, and
     /// no particle moved farther than `moved` in the integration. The partner lists are
@@ -434,7 +441,10 @@ impl ContactSolver {
         // still listed if they are within d now: the lists reach d + s.
         self.drift += moved;
         let current = Some((candidates.generation(), k.reach));
-        if self.built != current || 2.0 * self.drift >= k.reach - k.distance {
+        if self.built != current
+            || self.partners.len() != n
+            || 2.0 * self.drift >= k.reach - k.distance
+        {
             self.build(lattice, cand, state, pos, k.inv_cell);
             self.find_partners(lattice, cand, pos, &k);
             self.built = current;
@@ -688,7 +698,7 @@ impl ContactSolver {
         for dx in -1..=1 {
             for dy in -1..=1 {
                 for dz in -1..=1 {
-                    let cell = home + IVec3::new(dx, dy, dz);
+                    let cell = home.wrapping_add(IVec3::new(dx, dy, dz));
                     let b = cell_hash(cell, mask) as usize;
                     for e in self.start[b]..self.start[b + 1] {
                         let s = self.sorted[e as usize] as usize;

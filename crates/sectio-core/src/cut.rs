@@ -153,8 +153,8 @@ impl BladeMove<'_> {
     }
 }
 
-/// A new label set's number, unique in this process.
-fn next_generation() -> u64 {
+/// A new label set's (or contact candidates') number, unique in this process.
+pub(crate) fn next_generation() -> u64 {
     use std::sync::atomic::{AtomicU64, Ordering};
     static NEXT: AtomicU64 = AtomicU64::new(1);
     NEXT.fetch_add(1, Ordering::Relaxed)

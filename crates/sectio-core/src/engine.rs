@@ -245,6 +245,8 @@ impl Engine for CpuEngine {
     }
 
     fn upload(&mut self, _state: &State) -> Result<(), EngineError> {
+        // The state is the caller's own; only what the stepper keeps about it goes stale.
+        self.stepper.state_replaced();
         Ok(())
     }
 

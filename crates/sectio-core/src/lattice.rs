@@ -222,6 +222,13 @@ impl Lattice {
         }
     }
 
+    /// The largest spacing of any body [m]: the bounds of a sound step (how long a spring
+    /// may get, how far a particle may travel) are taken in it, so that a coarse body is
+    /// not taken for a blown-up one.
+    pub fn largest_spacing(&self) -> f32 {
+        self.bodies.iter().map(|b| b.spacing).fold(0.0, f32::max)
+    }
+
     /// The objects, in grid order.
     pub fn bodies(&self) -> &[Body] {
         &self.bodies

@@ -151,7 +151,7 @@ pub fn apply_obstacles(
             .par_iter()
             .filter_map(|&i| {
                 let i = i as usize;
-                if state.is_pinned(i) {
+                if state.is_held(i) {
                     return None;
                 }
                 let x0 = state.pos.get(i);

@@ -986,6 +986,18 @@ fn contacts(c: &RawContacts, ctx: &Ctx<'_>, lattice: &Lattice) -> Result<Contact
     let metres = |v: f32| ranges::show((f64::from(v) * 1e6).round() / 1e6);
     let r = contacts.radius_on(lattice);
     let most = lattice.spacing * 3f32.sqrt() * 0.5;
+    let least = lattice.spacing * 1e-3;
+    if r < least {
+        return Err(ctx.err(
+            "contacts.radius",
+            format!(
+                "value {} is out of range: allowed >= {} (a thousandth of the smallest spacing p = {} m); a smaller sphere touches nothing before particles pass through each other",
+                metres(r),
+                metres(least),
+                metres(lattice.spacing)
+            ),
+        ));
+    }
     if r > most * (1.0 + 1e-6) {
         return Err(ctx.err(
             "contacts.radius",

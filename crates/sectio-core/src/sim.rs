@@ -639,21 +639,20 @@ impl Simulation {
     /// ([`crate::contact::crushable`]), so the particles that can touch are recounted
     /// when either changes.
     pub fn set_params(&mut self, params: Params) {
-        let before = (self.params.material, self.params.world.gravity);
+        let key = |p: &Params| (p.material, p.interior_mass, p.world.gravity);
+        let before = key(&self.params);
         self.params = params;
-        if before != (params.material, params.world.gravity) {
+        if before != key(&params) {
             self.recount_candidates();
         }
     }
 
     /// The particles that can touch, from scratch (a new list generation).
     fn recount_candidates(&mut self) {
-        let generation = self.candidates.generation();
         let (lattice, params, state) = (&self.lattice, &self.params, &self.state);
         self.candidates = install(self.pool.as_deref(), || {
             Candidates::of_state(lattice, params, state)
         });
-        self.candidates.set_generation_after(generation);
     }
 
     /// The particles that can touch ([`crate::contact::Candidates`]).

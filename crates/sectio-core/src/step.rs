@@ -490,6 +490,12 @@ impl Stepper {
         Stepper::default()
     }
 
+    /// Forget what is kept between steps about the particles' places (the contacts'
+    /// partner lists): call after replacing the state.
+    pub fn state_replaced(&mut self) {
+        self.contacts.forget();
+    }
+
     /// A stepper that stops only at non-finite values, not at the bounds of
     /// [`Instability`]: for tests of the scheme and the stages themselves, which drive
     /// states on purpose that no scene should reach (particles thrown at walls at 50 m/s,
@@ -596,6 +602,10 @@ impl Stepper {
         let mut last = Extremes::default();
         for _ in 0..params.solver.integrations {
             let mut pushed = 0.0;
+            if contacts.is_none() {
+                // Things may move any distance meanwhile: lists kept now would be stale.
+                self.contacts.forget();
+            }
             if self.is_fused() {
                 self.integrate_once::<true>(lattice, &table, &motion, state, &specials);
                 if let Some(c) = contacts {
@@ -612,7 +622,7 @@ impl Stepper {
             last = self.extremes();
             // A contact moved particles after the fused pass measured the moves.
             last.largest_move += pushed;
-            if let Some(what) = self.instability(&last, lattice.spacing, motion.h) {
+            if let Some(what) = self.instability(&last, lattice.largest_spacing(), motion.h) {
                 return Err(BlowUp {
                     time: state.time,
                     step: state.steps,

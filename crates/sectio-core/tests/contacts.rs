@@ -443,3 +443,33 @@ fn a_compliant_contact_gives_way_and_settles() {
     assert!(soft_gap > 0.5, "but holds");
     assert!(soft_ke < 1e-4, "and settles: {soft_ke}");
 }
+
+/// Contacts switched off while things move, then on again (the viewer's checkbox), find
+/// the pairs that came close meanwhile: the partner lists are not kept across the gap
+/// (the boxes start 0.1 m apart, farther than the lists reach).
+#[test]
+fn contacts_switched_back_on_see_what_moved_meanwhile() {
+    let mut sim = parse(&TWO_BOXES.replace("HEIGHT", "0.2"))
+        .simulation(Some(2))
+        .expect("pool");
+    let d = 2.0 * sim.params.contacts.radius_on(&sim.lattice);
+    for _ in 0..20 {
+        sim.step().expect("stable");
+    }
+    sim.params.contacts.enabled = false;
+    while closest_between_pieces(&sim) > 0.95 * d {
+        sim.step().expect("stable");
+    }
+    sim.params.contacts.enabled = true;
+    let mut closest = f32::INFINITY;
+    for k in 0..(0.5 / sim.params.solver.dt) as usize {
+        sim.step().expect("stable");
+        if k % 10 == 0 {
+            closest = closest.min(closest_between_pieces(&sim));
+        }
+    }
+    assert!(
+        closest > 0.8 * d,
+        "the boxes came within {closest} m (d = {d} m)"
+    );
+}

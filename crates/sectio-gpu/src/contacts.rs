@@ -111,6 +111,31 @@ pub(crate) struct StepBuffers<'a> {
 }
 
 impl DeviceContacts {
+    /// Why the device cannot hold the contacts of `candidates` candidates, if it cannot:
+    /// the partner lists' buffer over the binding limit, or a prefix sum of more
+    /// workgroups than a dispatch may have.
+    pub fn refuse(limits: &wgpu::Limits, candidates: usize) -> Option<String> {
+        let capacity = (2 * candidates).max(1024);
+        let bytes = 16 * MAX_PARTNERS as u64 * capacity as u64;
+        let allowed = limits
+            .max_storage_buffer_binding_size
+            .min(limits.max_buffer_size);
+        let blocks = table_size(capacity).div_ceil(WORKGROUP as usize);
+        if bytes > allowed {
+            Some(format!(
+                "the contacts of {candidates} particles need a {} MB partner buffer; the adapter allows {} MB: use --backend cpu, a coarser spacing or [contacts] enabled = false",
+                bytes >> 20,
+                allowed >> 20
+            ))
+        } else if blocks > crate::uniforms::MAX_GROUPS as usize {
+            Some(format!(
+                "the contacts of {candidates} particles need a prefix sum of {blocks} workgroups, more than one dispatch may have: use --backend cpu or [contacts] enabled = false"
+            ))
+        } else {
+            None
+        }
+    }
+
     /// Buffers for `candidates` candidates (room for twice as many).
     pub fn new(
         device: &wgpu::Device,

@@ -747,6 +747,9 @@ impl GpuEngine {
             .as_ref()
             .is_some_and(|c| c.fits(candidates.len()));
         if !fits {
+            if let Some(why) = DeviceContacts::refuse(&self.device.limits(), candidates.len()) {
+                return Err(EngineError::Device(why));
+            }
             self.flush()?;
             let b = self.buffers()?;
             let step = StepBuffers {
@@ -999,7 +1002,7 @@ impl Engine for GpuEngine {
             )));
         }
         self.synced = None;
-        self.spacing = lattice.spacing;
+        self.spacing = lattice.largest_spacing();
         self.inside_estimate = params.inside_stability_estimate(lattice);
         self.set_external(state, external)?;
         let groups = groups_for(n);

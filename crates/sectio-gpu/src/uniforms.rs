@@ -274,7 +274,7 @@ impl StepParams {
     pub fn new(lattice: &Lattice, params: &Params, stride: u32) -> Self {
         let [nx, ny, nz, n] = dims(lattice);
         let world = &params.world;
-        let (max_move, max_length) = instability_bounds(lattice.spacing);
+        let (max_move, max_length) = instability_bounds(lattice.largest_spacing());
         StepParams {
             nx,
             ny,
@@ -295,7 +295,7 @@ impl StepParams {
             resting_speed: resting_speed(world.gravity, params.solver.h()),
             max_rate: max_move / params.solver.h(),
             max_length,
-            max_travel2: travel_bound(lattice.spacing).powi(2),
+            max_travel2: travel_bound(lattice.largest_spacing()).powi(2),
             bit_offset: bit_offsets(lattice),
             body_end: std::array::from_fn(|q| {
                 std::array::from_fn(|r| {

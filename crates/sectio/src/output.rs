@@ -56,7 +56,7 @@ impl Summary {
         let room = sim.params.world.room;
         Summary {
             scene: scene.to_string(),
-            particles: s.len() as u64,
+            particles: sim.lattice.present() as u64,
             springs: sim.spring_counts(),
             steps: s.steps,
             sim_time_s: s.time,

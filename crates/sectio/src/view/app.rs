@@ -232,7 +232,7 @@ impl ViewerApp {
         thread.lock().speed = settings.speed;
         Ok(ViewerApp {
             edit_size: lat.size().to_array(),
-            edit_spacing: lat.spacing,
+            edit_spacing: lat.bodies()[0].spacing,
             scene,
             thread,
             feed,
@@ -299,13 +299,16 @@ impl ViewerApp {
         match build_sim(&scene, self.backend, &self.render_state, self.opts.threads) {
             Ok((mut sim, feed)) => {
                 if let Some(p) = params {
-                    sim.params.world = p.world;
-                    sim.params.solver = p.solver;
+                    let mut q = sim.params;
+                    q.world = p.world;
+                    q.solver = p.solver;
+                    q.contacts = p.contacts;
                     if keep_material {
-                        sim.params = p;
+                        q = p;
                     }
                     // An automatic step follows the new lattice and material.
-                    sim.params.follow_auto_dt(&scene.lattice);
+                    q.follow_auto_dt(&scene.lattice);
+                    sim.set_params(q);
                 }
                 // Blades the user drew survive a reset, back where they were drawn (the
                 // scene's own come back where the scene puts them).

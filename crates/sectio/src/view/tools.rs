@@ -32,9 +32,21 @@ pub fn pick(ray: &Ray, pos: &Vec3s, pieces: &[u32], radius: f32) -> Option<(usiz
     best.map(|(i, t)| (i, ray.at(t)))
 }
 
+/// The bounds of the particles that exist (an absent grid position, piece
+/// `NO_PIECE`, stays where its body was built and is no part of any object).
+pub fn present_bounds(pos: &Vec3s, pieces: &[u32]) -> Option<(Vec3, Vec3)> {
+    (0..pos.len())
+        .filter(|&i| pieces.get(i) != Some(&sectio_core::pieces::NO_PIECE))
+        .map(|i| pos.get(i))
+        .fold(None, |b, p| match b {
+            None => Some((p, p)),
+            Some((lo, hi)) => Some((lo.min(p), hi.max(p))),
+        })
+}
+
 /// The centre of the particles' bounds.
-pub fn centre(pos: &Vec3s) -> Vec3 {
-    pos.bounds().map_or(Vec3::ZERO, |(lo, hi)| (lo + hi) * 0.5)
+pub fn centre(pos: &Vec3s, pieces: &[u32]) -> Vec3 {
+    present_bounds(pos, pieces).map_or(Vec3::ZERO, |(lo, hi)| (lo + hi) * 0.5)
 }
 
 /// Where a click points in space: the hit on the object, else the working plane through
@@ -55,7 +67,7 @@ pub fn point_under_cursor(
         return Some(hit);
     }
     let (_, _, forward) = camera.basis();
-    ray.hit_plane(centre(pos) + forward * offset, forward)
+    ray.hit_plane(centre(pos, pieces) + forward * offset, forward)
 }
 
 /// Where the click for D points: the hit on the object, else the plane through the edge
@@ -86,8 +98,8 @@ pub fn d_point_under_cursor(
 
 /// Whether a blade cuts away from the particles: their centre lies behind its edge along
 /// its cutting direction −d, so moving it cuts nothing it is not already past.
-pub fn faces_away(blade: &Blade, pos: &Vec3s) -> bool {
-    let c = centre(pos);
+pub fn faces_away(blade: &Blade, pos: &Vec3s, pieces: &[u32]) -> bool {
+    let c = centre(pos, pieces);
     (c - blade.a()).dot(-blade.direction()) < 0.0
 }
 
@@ -108,11 +120,13 @@ pub fn grab_pull(particle: u32, target: Vec3, strength: f32, mass: f32) -> Exter
 }
 
 /// The particles within `reach` of particle `i` (itself first): what one grab pulls.
-pub fn grab_patch(pos: &Vec3s, i: usize, reach: f32) -> Vec<usize> {
+pub fn grab_patch(pos: &Vec3s, pieces: &[u32], i: usize, reach: f32) -> Vec<usize> {
     let c = pos.get(i);
     let mut out = vec![i];
+    let present = |j: usize| pieces.get(j) != Some(&sectio_core::pieces::NO_PIECE);
     out.extend(
-        (0..pos.len()).filter(|&j| j != i && pos.get(j).distance_squared(c) <= reach * reach),
+        (0..pos.len())
+            .filter(|&j| j != i && present(j) && pos.get(j).distance_squared(c) <= reach * reach),
     );
     out
 }
@@ -305,11 +319,11 @@ mod tests {
     fn a_grab_takes_the_neighbours_within_reach() {
         let (l, s) = lattice_state();
         let i = l.index([2, 1, 1]);
-        let patch = grab_patch(&s.pos, i, 0.15);
+        let patch = grab_patch(&s.pos, &s.piece, i, 0.15);
         assert_eq!(patch[0], i);
         // Within 1.5 steps of an interior particle: itself, 6 faces and 12 edges.
         assert_eq!(patch.len(), 19);
-        assert_eq!(grab_patch(&s.pos, i, 0.05), vec![i]);
+        assert_eq!(grab_patch(&s.pos, &s.piece, i, 0.05), vec![i]);
     }
 
     #[test]
@@ -327,7 +341,10 @@ mod tests {
         // A blade drawn upward from an edge above nothing faces away from a body below…
         let pos = Vec3s::from_fn(1, |_| Vec3::new(0.0, 0.0, 0.05));
         let flipped_blade = flipped(&blade).expect("flip");
-        assert_ne!(faces_away(&blade, &pos), faces_away(&flipped_blade, &pos));
+        assert_ne!(
+            faces_away(&blade, &pos, &[]),
+            faces_away(&flipped_blade, &pos, &[])
+        );
         assert!((flipped_blade.direction() + blade.direction()).length() < 1e-5);
     }
 
@@ -406,6 +423,6 @@ mod tests {
         let ray = cam.ray(Vec2::new(5.0, 5.0), size);
         let p = point_under_cursor(&cam, &ray, &s.pos, &s.piece, 0.03, 0.025).expect("plane");
         let (_, _, forward) = cam.basis();
-        assert!(((p - centre(&s.pos)).dot(forward) - 0.025).abs() < 1e-4);
+        assert!(((p - centre(&s.pos, &s.piece)).dot(forward) - 0.025).abs() < 1e-4);
     }
 }

@@ -161,7 +161,9 @@ impl ViewerApp {
                         self.input.tool = Tool::Select;
                         let away = self
                             .with_sim(|s| s.sim.blades.get(blade).map(|b| b.blade))
-                            .is_some_and(|b| tools::faces_away(&b, &self.snap.pos));
+                            .is_some_and(|b| {
+                                tools::faces_away(&b, &self.snap.pos, &self.snap.piece)
+                            });
                         self.say(if away {
                             "re-aimed; it faces away from the object: X flips it"
                         } else {
@@ -267,7 +269,7 @@ impl ViewerApp {
         });
         self.input.drawn.push(named);
         self.input.active_blade = index;
-        if tools::faces_away(&blade, &self.snap.pos) {
+        if tools::faces_away(&blade, &self.snap.pos, &self.snap.piece) {
             self.say(format!(
                 "blade {} faces away from the object: X flips it",
                 index + 1

@@ -375,7 +375,8 @@ impl ViewerApp {
             let Some(mut p) = self.snap.params else {
                 return;
             };
-            let spacing = self.scene.lattice.spacing;
+            // The first object's own spacing: its springs follow from it.
+            let spacing = self.scene.lattice.bodies()[0].spacing;
             let mut changed = false;
             ui.horizontal_wrapped(|ui| {
                 for preset in MaterialPreset::ALL {
@@ -628,7 +629,7 @@ impl ViewerApp {
     }
 
     pub(super) fn frame_object(&mut self) {
-        let Some((lo, hi)) = self.snap.pos.bounds() else {
+        let Some((lo, hi)) = tools::present_bounds(&self.snap.pos, &self.snap.piece) else {
             return;
         };
         let keep = self.viewport.camera;

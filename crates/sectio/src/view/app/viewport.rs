@@ -35,7 +35,7 @@ impl ViewerApp {
         let mut next = camera;
         next.zoom_toward(factor, focus);
         if factor > 1.0
-            && let Some((lo, hi)) = self.snap.pos.bounds()
+            && let Some((lo, hi)) = tools::present_bounds(&self.snap.pos, &self.snap.piece)
         {
             let margin = glam::Vec3::splat(self.scene.lattice.spacing);
             let eye = next.eye();
@@ -73,7 +73,7 @@ impl ViewerApp {
             let ray = self.ray_at(origin);
             if let Some((i, hit)) = tools::pick(&ray, &self.snap.pos, &self.snap.piece, radius) {
                 let reach = 1.5 * self.scene.lattice.spacing;
-                let members = tools::grab_patch(&self.snap.pos, i, reach)
+                let members = tools::grab_patch(&self.snap.pos, &self.snap.piece, i, reach)
                     .into_iter()
                     .map(|j| (j, self.snap.pos.get(j) - self.snap.pos.get(i)))
                     .collect();
