@@ -117,7 +117,13 @@ pub fn room(room: &Room) -> (Vec<PlainVertex>, Vec<PlainVertex>) {
     );
     let mut lines = Vec::new();
     let edge = [0.20, 0.22, 0.26, 1.0];
+    // Each vertical edge a hair inside the corner, in front of both walls that meet there:
+    // on the corner itself it fights them for depth and shows dotted. Still depth-tested,
+    // so it never crosses the object.
+    let inset = 1e-3 * (hi - lo).max_element();
     for (x, z) in [(lo.x, lo.z), (hi.x, lo.z), (hi.x, hi.z), (lo.x, hi.z)] {
+        let x = if x == lo.x { x + inset } else { x - inset };
+        let z = if z == lo.z { z + inset } else { z - inset };
         line(&mut lines, c(x, lo.y, z), c(x, hi.y, z), edge);
     }
     (tris, lines)
