@@ -463,8 +463,12 @@ impl ContactSolver {
             .collect();
         self.count.clear();
         self.count.resize(n, 0);
-        self.lambda.clear();
+        // Each pair's λ starts the integration at 0; only active candidates read theirs.
         self.lambda.resize(n * MAX_PARTNERS, 0.0);
+        for &a in &active {
+            let a = a as usize;
+            self.lambda[a * MAX_PARTNERS..a * MAX_PARTNERS + self.partners[a] as usize].fill(0.0);
+        }
         let mut touched = vec![false; active.len()];
         for _ in 0..contacts.iterations.max(1) {
             if !self.iterate(cand, &active, state, pos, vel, &k, room, &mut touched) {
