@@ -898,6 +898,12 @@ fn world(w: &RawWorld, ctx: &Ctx<'_>) -> Result<World, SceneError> {
     })
 }
 
+/// A length in metres for a message, to the micrometre (lengths computed in f32, such
+/// as a box's corner, carry rounding in their last digits).
+fn metres(v: f32) -> String {
+    ranges::show((f64::from(v) * 1e6).round() / 1e6)
+}
+
 /// Objects must start at least the contact distance `d` apart: particles that start
 /// closer would be pushed apart at the first step, and overlapping boxes would explode.
 fn objects_apart(
@@ -912,8 +918,6 @@ fn objects_apart(
             let (alo, ahi) = (a.origin, a.origin + a.size());
             let (blo, bhi) = (b.origin, b.origin + b.size());
             let gap = (blo - ahi).max(alo - bhi).max_element();
-            // To the micrometre: the boxes' corners are sums of f32 steps.
-            let metres = |v: f32| ranges::show((f64::from(v) * 1e6).round() / 1e6);
             if gap < d * (1.0 - 1e-4) {
                 let what = if gap < 0.0 {
                     "overlaps".to_string()
@@ -983,7 +987,6 @@ fn contacts(c: &RawContacts, ctx: &Ctx<'_>, lattice: &Lattice) -> Result<Contact
     };
     // Beyond p·√3/2 the nearest pairs of a body at rest that are not lattice neighbours
     // would start out touching.
-    let metres = |v: f32| ranges::show((f64::from(v) * 1e6).round() / 1e6);
     let r = contacts.radius_on(lattice);
     let most = lattice.spacing * 3f32.sqrt() * 0.5;
     let least = lattice.spacing * 1e-3;

@@ -415,11 +415,10 @@ impl SpringTable {
     }
 }
 
-/// The spring tables of every body, and which one each x-slab uses (a spring starts and
-/// ends in one body, so the slab it starts in picks its table).
+/// The spring tables of every body (a spring starts and ends in one body, so the slab it
+/// starts in picks its table: [`Lattice::body_of_slab`]).
 struct SpringTables {
     of_body: Vec<SpringTable>,
-    slab_body: Vec<u8>,
 }
 
 impl SpringTables {
@@ -428,14 +427,11 @@ impl SpringTables {
             of_body: (0..lattice.bodies().len())
                 .map(|k| SpringTable::new(lattice, k, params))
                 .collect(),
-            slab_body: (0..lattice.dims[0])
-                .map(|s| lattice.body_of_slab(s) as u8)
-                .collect(),
         }
     }
 
-    fn of_slab(&self, s: usize) -> &SpringTable {
-        &self.of_body[usize::from(self.slab_body[s])]
+    fn of_slab(&self, lattice: &Lattice, s: usize) -> &SpringTable {
+        &self.of_body[lattice.body_of_slab(s)]
     }
 }
 
@@ -601,16 +597,19 @@ impl Stepper {
         let specials = specials(state, external);
         let mut last = Extremes::default();
         for _ in 0..params.solver.integrations {
-            let mut pushed = 0.0;
             if contacts.is_none() {
                 // Things may move any distance meanwhile: lists kept now would be stale.
                 self.contacts.forget();
             }
             if self.is_fused() {
                 self.integrate_once::<true>(lattice, &table, &motion, state, &specials);
+                last = self.extremes();
                 if let Some(c) = contacts {
-                    pushed = self.push_apart(lattice, params, c, state, motion.h);
+                    // The contacts move particles after the fused pass measured the moves.
+                    last.largest_move +=
+                        self.push_apart(lattice, params, c, state, motion.h, last.largest_move);
                 }
+                // The blades only take particles back: the measures stay bounds.
                 if !obstacles.is_empty() {
                     self.hold_back(lattice, obstacles, state, motion.h);
                 }
@@ -618,10 +617,8 @@ impl Stepper {
                 self.integrate_in_stages(
                     lattice, params, &table, &motion, state, &specials, obstacles, contacts,
                 );
+                last = self.extremes();
             }
-            last = self.extremes();
-            // A contact moved particles after the fused pass measured the moves.
-            last.largest_move += pushed;
             if let Some(what) = self.instability(&last, lattice.largest_spacing(), motion.h) {
                 return Err(BlowUp {
                     time: state.time,
@@ -643,9 +640,9 @@ impl Stepper {
         Ok(())
     }
 
-    /// The particle contacts after the fused pass ([`crate::contact`]): the rows of the
-    /// particles they moved have their bounds grown to hold them. Returns the largest
-    /// correction.
+    /// The particle contacts after the fused pass ([`crate::contact`]), no particle having
+    /// moved farther than `moved` in it: the rows of the particles they moved have their
+    /// bounds grown to hold them. Returns the largest correction.
     fn push_apart(
         &mut self,
         lattice: &Lattice,
@@ -653,8 +650,8 @@ impl Stepper {
         candidates: &Candidates,
         state: &State,
         h: f32,
+        moved: f32,
     ) -> f32 {
-        let moved = self.extremes().largest_move;
         let (pushed, largest) = self.contacts.solve(
             lattice,
             &params.contacts,
@@ -666,15 +663,14 @@ impl Stepper {
             params.world.room,
             moved,
         );
-        self.grow_bounds(lattice, &pushed);
+        self.grow_bounds(lattice, pushed.into_iter().map(|i| i as usize));
         largest
     }
 
     /// Grow the bounds of the rows of particles `moved` to hold their new positions.
-    fn grow_bounds(&mut self, lattice: &Lattice, moved: &[u32]) {
+    fn grow_bounds(&mut self, lattice: &Lattice, moved: impl IntoIterator<Item = usize>) {
         let nz = lattice.row_len();
-        for &i in moved {
-            let i = i as usize;
+        for i in moved {
             let b = &mut self.stats[i / nz].bounds;
             let p = self.next_pos.get(i);
             b.min = b.min.min(p);
@@ -688,8 +684,7 @@ impl Stepper {
     fn hold_back(&mut self, lattice: &Lattice, obstacles: &[Obstacle<'_>], state: &State, h: f32) {
         let corrected =
             apply_obstacles(obstacles, state, h, &mut self.next_pos, &mut self.next_vel);
-        let corrected: Vec<u32> = corrected.into_iter().map(|i| i as u32).collect();
-        self.grow_bounds(lattice, &corrected);
+        self.grow_bounds(lattice, corrected);
     }
 
     /// The unfused order: stages 1-2 over every row, then the constraint stages, the walls,
@@ -790,15 +785,7 @@ impl Stepper {
             .map(|(c, out)| {
                 let first = c * chunk_slabs;
                 let last = (first + chunk_slabs).min(nx);
-                integrate_slabs::<FUSED>(
-                    lattice.dims,
-                    first..last,
-                    table,
-                    motion,
-                    state,
-                    out,
-                    specials,
-                )
+                integrate_slabs::<FUSED>(lattice, first..last, table, motion, state, out, specials)
             })
             .collect();
         self.stats.clear();
@@ -897,7 +884,7 @@ const EVEN_BITS: [usize; 12] = [0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22];
 /// buffer `out` which covers exactly those slabs. Returns the stats of their rows, in
 /// order (unfused: only the longest spring is known yet).
 fn integrate_slabs<const FUSED: bool>(
-    dims: [usize; 3],
+    lattice: &Lattice,
     slabs: std::ops::Range<usize>,
     table: &SpringTables,
     motion: &Motion,
@@ -905,11 +892,12 @@ fn integrate_slabs<const FUSED: bool>(
     out: RowOut<'_>,
     specials: &[Special],
 ) -> Vec<RowStats> {
+    let dims = lattice.dims;
     let [_, ny, nz] = dims;
     let mut w = SlabForces::new(ny, nz);
     let mut stats = Vec::with_capacity(slabs.len() * ny);
     for s in slabs.start.saturating_sub(2)..slabs.end {
-        accumulate_springs(dims, s, table.of_slab(s), state, &mut w);
+        accumulate_springs(dims, s, table.of_slab(lattice, s), state, &mut w);
         if s >= slabs.start {
             for iy in 0..ny {
                 let row = s * ny + iy;

@@ -110,12 +110,18 @@ pub(crate) struct StepBuffers<'a> {
     pub stats: &'a wgpu::Buffer,
 }
 
+/// Candidates the buffers for `candidates` hold: twice as many, so that a growing list
+/// reallocates seldom.
+fn capacity_for(candidates: usize) -> usize {
+    (2 * candidates).max(1024)
+}
+
 impl DeviceContacts {
     /// Why the device cannot hold the contacts of `candidates` candidates, if it cannot:
     /// the partner lists' buffer over the binding limit, or a prefix sum of more
     /// workgroups than a dispatch may have.
     pub fn refuse(limits: &wgpu::Limits, candidates: usize) -> Option<String> {
-        let capacity = (2 * candidates).max(1024);
+        let capacity = capacity_for(candidates);
         let bytes = 16 * MAX_PARTNERS as u64 * capacity as u64;
         let allowed = limits
             .max_storage_buffer_binding_size
@@ -143,7 +149,7 @@ impl DeviceContacts {
         step: &StepBuffers<'_>,
         candidates: usize,
     ) -> Self {
-        let capacity = (2 * candidates).max(1024);
+        let capacity = capacity_for(candidates);
         let table = table_size(capacity);
         let blocks = table.div_ceil(WORKGROUP as usize);
         let storage = |label: &str, size: usize| {

@@ -1054,6 +1054,17 @@ impl Engine for GpuEngine {
                 }),
                 timestamp_writes: None,
             });
+            // After the walls, in the CPU's order: the particle contacts, then the blades.
+            let after_walls = |pass: &mut wgpu::ComputePass<'_>, front: usize| {
+                if let Some(t) = &touching {
+                    t.record(pass, &contact_pipelines, front);
+                }
+                for (groups_of, dispatch) in &obstacle_groups {
+                    pass.set_bind_group(0, &groups_of[front], &[]);
+                    pass.set_pipeline(&hold_back);
+                    pass.dispatch_workgroups(*dispatch, 1, 1);
+                }
+            };
             for _ in 0..integrations {
                 pass.set_bind_group(0, &step_groups[front], &[]);
                 if split {
@@ -1062,33 +1073,17 @@ impl Engine for GpuEngine {
                     // Stage 3 (constraints, contacts) records its dispatches here.
                     pass.set_pipeline(&collide);
                     pass.dispatch_workgroups(groups, 1, 1);
-                    // The particle contacts, after the walls (the CPU's order).
-                    if let Some(t) = &touching {
-                        t.record(&mut pass, &contact_pipelines, front);
-                    }
-                    // Tools record theirs here, before the statistics: the blades.
-                    for (groups_of, dispatch) in &obstacle_groups {
-                        pass.set_bind_group(0, &groups_of[front], &[]);
-                        pass.set_pipeline(&hold_back);
-                        pass.dispatch_workgroups(*dispatch, 1, 1);
-                    }
+                    // The contacts and the tools (the blades), before the statistics.
+                    after_walls(&mut pass, front);
                     pass.set_bind_group(0, &step_groups[front], &[]);
                     pass.set_pipeline(&measure);
                     pass.dispatch_workgroups(groups, 1, 1);
                 } else {
                     pass.set_pipeline(&fused);
                     pass.dispatch_workgroups(groups, 1, 1);
-                    // The particle contacts: they add their moves to the statistics.
-                    if let Some(t) = &touching {
-                        t.record(&mut pass, &contact_pipelines, front);
-                    }
-                    // The blades after the fused pass: a correction never lengthens a
-                    // particle's move, so the pass's statistics stay bounds.
-                    for (groups_of, dispatch) in &obstacle_groups {
-                        pass.set_bind_group(0, &groups_of[front], &[]);
-                        pass.set_pipeline(&hold_back);
-                        pass.dispatch_workgroups(*dispatch, 1, 1);
-                    }
+                    // The contacts add their moves to the pass's statistics; a blade's
+                    // correction never lengthens a particle's move, so they stay bounds.
+                    after_walls(&mut pass, front);
                 }
                 front = 1 - front;
             }

@@ -8,12 +8,18 @@ use sectio_core::blade::{Blade, BladeError};
 use sectio_core::step::ExternalForce;
 use sectio_render::{Camera, Ray};
 
+/// Whether grid position `i` holds a particle (an absent one, piece `NO_PIECE`, is in
+/// no object). An empty `pieces` counts every position.
+fn present(pieces: &[u32], i: usize) -> bool {
+    pieces.get(i) != Some(&sectio_core::pieces::NO_PIECE)
+}
+
 /// The particle whose sphere (radius `radius`) the ray meets first, and the hit point.
 pub fn pick(ray: &Ray, pos: &Vec3s, pieces: &[u32], radius: f32) -> Option<(usize, Vec3)> {
     let mut best: Option<(usize, f32)> = None;
     for i in 0..pos.len() {
         // A grid position with no particle is not there to pick.
-        if pieces.get(i) == Some(&sectio_core::pieces::NO_PIECE) {
+        if !present(pieces, i) {
             continue;
         }
         let c = pos.get(i);
@@ -36,7 +42,7 @@ pub fn pick(ray: &Ray, pos: &Vec3s, pieces: &[u32], radius: f32) -> Option<(usiz
 /// `NO_PIECE`, stays where its body was built and is no part of any object).
 pub fn present_bounds(pos: &Vec3s, pieces: &[u32]) -> Option<(Vec3, Vec3)> {
     (0..pos.len())
-        .filter(|&i| pieces.get(i) != Some(&sectio_core::pieces::NO_PIECE))
+        .filter(|&i| present(pieces, i))
         .map(|i| pos.get(i))
         .fold(None, |b, p| match b {
             None => Some((p, p)),
@@ -123,11 +129,9 @@ pub fn grab_pull(particle: u32, target: Vec3, strength: f32, mass: f32) -> Exter
 pub fn grab_patch(pos: &Vec3s, pieces: &[u32], i: usize, reach: f32) -> Vec<usize> {
     let c = pos.get(i);
     let mut out = vec![i];
-    let present = |j: usize| pieces.get(j) != Some(&sectio_core::pieces::NO_PIECE);
-    out.extend(
-        (0..pos.len())
-            .filter(|&j| j != i && present(j) && pos.get(j).distance_squared(c) <= reach * reach),
-    );
+    out.extend((0..pos.len()).filter(|&j| {
+        j != i && present(pieces, j) && pos.get(j).distance_squared(c) <= reach * reach
+    }));
     out
 }
 

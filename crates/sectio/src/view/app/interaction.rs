@@ -204,9 +204,17 @@ impl ViewerApp {
     /// Where a click of the blade tools points: the hit on the object, else the working
     /// plane a quarter spacing past its centre (see `tools::point_under_cursor`).
     pub(super) fn point_at(&self, ray: &sectio_render::Ray) -> Option<Vec3> {
-        if self.input.tool == Tool::Blade
-            && let (Some(a), Some(b)) = (self.input.draft.a, self.input.draft.b)
-        {
+        // D, of a blade being drawn or re-aimed, goes on a plane through its edge A B.
+        let edge = match self.input.tool {
+            Tool::Blade => self.input.draft.a.zip(self.input.draft.b),
+            Tool::Aim => self
+                .snap
+                .blades
+                .get(self.input.active_blade)
+                .map(|nb| (nb.blade.a(), nb.blade.b())),
+            _ => None,
+        };
+        if let Some((a, b)) = edge {
             return tools::d_point_under_cursor(
                 &self.viewport.camera,
                 ray,
@@ -215,20 +223,6 @@ impl ViewerApp {
                 self.radius(),
                 a,
                 b,
-            );
-        }
-        if self.input.tool == Tool::Aim
-            && let Some(nb) = self.snap.blades.get(self.input.active_blade)
-        {
-            let bl = &nb.blade;
-            return tools::d_point_under_cursor(
-                &self.viewport.camera,
-                ray,
-                &self.snap.pos,
-                &self.snap.piece,
-                self.radius(),
-                bl.a(),
-                bl.b(),
             );
         }
         let spacing = self.scene.lattice.spacing;
