@@ -69,6 +69,7 @@ pub fn peer_params(n: usize) -> Params {
             dt: PEER_DT,
             auto_dt: false,
             integrations: 1,
+            ..Solver::default()
         },
         // The peers' model has no particle contacts.
         contacts: crate::contact::Contacts {

@@ -305,16 +305,27 @@ pub enum Integrator {
     /// Semi-implicit (symplectic) Euler: v += a·dt, x += v·dt. Energy stays bounded for
     /// ω·dt < 2. The default.
     SymplecticEuler,
+    /// Vertex Block Descent (Chen et al. 2024; `step/vbd.rs`): implicit Euler solved by
+    /// per-particle 3×3 Newton steps in Gauss-Seidel order over 27 colours of the
+    /// lattice, `solver.iterations` sweeps per integration. Stable at any step (1/60 s
+    /// and more, any stiffness); it damps (implicit Euler does) and an unconverged sweep
+    /// makes a stiff body look softer while it moves, never at rest.
+    Vbd,
 }
 
 impl Integrator {
-    pub const NAMES: [&'static str; 2] = ["paper", "symplectic-euler"];
-    pub const ALL: [Integrator; 2] = [Integrator::Paper, Integrator::SymplecticEuler];
+    pub const NAMES: [&'static str; 3] = ["paper", "symplectic-euler", "vbd"];
+    pub const ALL: [Integrator; 3] = [
+        Integrator::Paper,
+        Integrator::SymplecticEuler,
+        Integrator::Vbd,
+    ];
 
     pub fn from_name(s: &str) -> Option<Self> {
         match s {
             "paper" => Some(Self::Paper),
             "symplectic-euler" => Some(Self::SymplecticEuler),
+            "vbd" => Some(Self::Vbd),
             _ => None,
         }
     }
@@ -323,7 +334,13 @@ impl Integrator {
         match self {
             Self::Paper => "paper",
             Self::SymplecticEuler => "symplectic-euler",
+            Self::Vbd => "vbd",
         }
+    }
+
+    /// Whether the scheme is explicit (its step is bounded by the stability estimate).
+    pub fn is_explicit(self) -> bool {
+        self != Self::Vbd
     }
 
     /// The number the GPU kernels know this scheme by (`INTEGRATOR_*` in the WGSL
@@ -332,6 +349,7 @@ impl Integrator {
         match self {
             Self::SymplecticEuler => 0,
             Self::Paper => 1,
+            Self::Vbd => 2,
         }
     }
 }
@@ -351,7 +369,18 @@ pub struct Solver {
     /// Scenes call them `substeps`; the code says *integration* so that "step" means only
     /// a simulation step.
     pub integrations: u32,
+    /// Gauss-Seidel sweeps per integration of [`Integrator::Vbd`], in [1, 1000]. Default
+    /// [`DEFAULT_VBD_ITERATIONS`]. The explicit schemes ignore it.
+    pub iterations: u32,
 }
+
+/// Sweeps per integration of [`Integrator::Vbd`] when a scene gives none (`step/vbd.rs`
+/// says how it was chosen).
+pub const DEFAULT_VBD_ITERATIONS: u32 = 10;
+
+/// The step `dt = "auto"` gives [`Integrator::Vbd`]: a display frame at 60 Hz. The scheme
+/// is stable at any step; one frame per step is what real time needs.
+pub const VBD_AUTO_DT: f32 = 1.0 / 60.0;
 
 impl Default for Solver {
     fn default() -> Self {
@@ -360,6 +389,7 @@ impl Default for Solver {
             dt: 2e-4,
             auto_dt: false,
             integrations: 1,
+            iterations: DEFAULT_VBD_ITERATIONS,
         }
     }
 }
@@ -428,6 +458,9 @@ impl Params {
     /// room's ceiling to its floor, √(2·|g|·height), and at least
     /// [`AUTO_DT_MIN_IMPACT_SPEED`].
     pub fn auto_dt(&self, spacing: f32) -> f32 {
+        if !self.solver.integrator.is_explicit() {
+            return VBD_AUTO_DT;
+        }
         let by_stability = AUTO_DT_SAFETY * self.stability().max_h;
         let height = (self.world.room.max - self.world.room.min).y;
         let impact = (2.0 * self.world.gravity.length() * height)
@@ -458,10 +491,17 @@ impl Params {
     /// Paper: the same, and more: it multiplies an undamped mode's amplitude by
     /// ≈ 1 + ¼ω²h² per step, while damping γ ≈ Σc/m takes ≈ ½γh out, so the highest mode
     /// stays bounded only for h < 2γ/ω² = 2Σc/(m·ω²).
+    /// The implicit scheme ([`Integrator::Vbd`]) has no bound: `max_h` is infinite.
     pub fn stability(&self) -> StabilityEstimate {
         let (k, c) = self.material.per_particle_sums();
         let m = self.interior_mass;
         let omega = (2.0 * k / m).sqrt();
+        if !self.solver.integrator.is_explicit() {
+            return StabilityEstimate {
+                omega_max: omega,
+                max_h: f32::INFINITY,
+            };
+        }
         let by_stiffness = if omega > 0.0 {
             2.0 / omega
         } else {

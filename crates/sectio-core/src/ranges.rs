@@ -229,6 +229,9 @@ pub const SOLVER_DT: FieldRange = FieldRange::real("solver.dt", 0.0, true, 0.1)
 pub const SOLVER_SUBSTEPS: FieldRange = FieldRange::int("solver.substeps", 1.0, 1000.0)
     .typical(1.0, 64.0)
     .doc("integrations per step; default 1");
+pub const SOLVER_ITERATIONS: FieldRange = FieldRange::int("solver.iterations", 1.0, 1000.0)
+    .typical(1.0, 100.0)
+    .doc("Gauss-Seidel sweeps per integration of the \"vbd\" integrator; default 10");
 pub const SOLVER_THREADS: FieldRange = FieldRange::int("solver.threads", 1.0, 1024.0)
     .doc("CPU worker threads (`--threads`); 0 or absent in a scene: one per core");
 pub const OUTPUT_DURATION: FieldRange = FieldRange::real("output.duration", 0.0, true, 1e6)
@@ -292,7 +295,7 @@ pub const VIEWER_BLADE_PACE: FieldRange = FieldRange::real("viewer blade pace", 
     .doc("how fast C and V drive the active blade; default 0.1");
 
 /// Every range, in the order of the README's table.
-pub const ALL: [FieldRange; 31] = [
+pub const ALL: [FieldRange; 32] = [
     OBJECT_STEP,
     OBJECT_SIZE,
     OBJECT_MASS,
@@ -309,6 +312,7 @@ pub const ALL: [FieldRange; 31] = [
     WORLD_FRICTION,
     SOLVER_DT,
     SOLVER_SUBSTEPS,
+    SOLVER_ITERATIONS,
     SOLVER_THREADS,
     OUTPUT_DURATION,
     OUTPUT_STEPS,

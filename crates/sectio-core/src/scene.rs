@@ -147,6 +147,7 @@ struct RawSolver {
     integrator: Option<String>,
     dt: Option<RawDt>,
     substeps: Option<i64>,
+    iterations: Option<i64>,
     cut: Option<String>,
     threads: Option<i64>,
     backend: Option<String>,
@@ -1146,6 +1147,13 @@ fn solver(s: &RawSolver, ctx: &Ctx<'_>) -> Result<Solver, SceneError> {
         integrations: ctx
             .int_within_opt("solver.substeps", s.substeps, &ranges::SOLVER_SUBSTEPS)?
             .map_or(d.integrations, |v| v as u32),
+        iterations: ctx
+            .int_within_opt(
+                "solver.iterations",
+                s.iterations,
+                &ranges::SOLVER_ITERATIONS,
+            )?
+            .map_or(d.iterations, |v| v as u32),
     })
 }
 

@@ -72,6 +72,9 @@ use crate::obstacle::{Obstacle, apply_obstacles};
 use crate::params::{Integrator, Params, Room};
 use crate::state::{RowBounds, SpringShares, State, Vec3s, flags};
 
+mod vbd;
+pub use vbd::{VBD_MAX_SPEED, vbd_travel_bound};
+
 /// A force on one particle during the next step: a constant part plus, for the grab tool,
 /// a damped spring to a target, evaluated at every integration from the particle's own
 /// position and velocity (so a stiff pull stays stable however seldom the target moves):
@@ -199,6 +202,8 @@ pub struct Stepper {
     collisions: Vec<Box<dyn PositionStage>>,
     /// Scratch of the particle contacts ([`crate::contact`]).
     contacts: ContactSolver,
+    /// Scratch of the VBD sweeps (`step/vbd.rs`).
+    vbd: vbd::Scratch,
     /// Stop at the bounds of [`Instability`] (always, except in [`Stepper::unchecked`]).
     unchecked: bool,
 }
@@ -450,6 +455,8 @@ impl SpringTables {
 #[derive(Clone, Copy)]
 struct Motion {
     integrator: Integrator,
+    /// Sweeps per integration of [`Integrator::Vbd`].
+    iterations: u32,
     h: f32,
     gravity: Vec3,
     wind: Vec3,
@@ -472,6 +479,7 @@ impl Motion {
     fn new(params: &Params) -> Self {
         Motion {
             integrator: params.solver.integrator,
+            iterations: params.solver.iterations,
             h: params.solver.h(),
             gravity: params.world.gravity,
             wind: params.world.wind,
@@ -535,7 +543,13 @@ impl Stepper {
     }
 
     /// What, if anything, makes the integration just done unphysical.
-    fn instability(&self, e: &Extremes, spacing: f32, h: f32) -> Option<Instability> {
+    fn instability(
+        &self,
+        e: &Extremes,
+        spacing: f32,
+        h: f32,
+        integrator: Integrator,
+    ) -> Option<Instability> {
         if !e.finite {
             return Some(Instability::NonFinite);
         }
@@ -543,7 +557,11 @@ impl Stepper {
             return None;
         }
         // First what the new state shows, so that the state kept is the one before.
-        let travel = travel_bound(spacing);
+        let travel = if integrator.is_explicit() {
+            travel_bound(spacing)
+        } else {
+            vbd_travel_bound(spacing, h)
+        };
         if e.largest_move > travel {
             return Some(Instability::Runaway {
                 moved: Some(e.largest_move),
@@ -552,7 +570,8 @@ impl Stepper {
         }
         let (max_move, max_length) = instability_bounds(spacing);
         // The same comparison as the GPU kernel's: the rate against the bound over h.
-        if e.fastest > max_move / h {
+        // (VBD measures no rates: an implicit step is not outrun by its springs.)
+        if integrator.is_explicit() && e.fastest > max_move / h {
             return Some(Instability::TooFast {
                 moved: Some(e.fastest * h),
                 bound: max_move,
@@ -630,7 +649,8 @@ impl Stepper {
                 );
                 last = self.extremes();
             }
-            if let Some(what) = self.instability(&last, lattice.largest_spacing(), motion.h) {
+            let spacing = lattice.largest_spacing();
+            if let Some(what) = self.instability(&last, spacing, motion.h, motion.integrator) {
                 return Err(BlowUp {
                     time: state.time,
                     step: state.steps,
@@ -783,6 +803,20 @@ impl Stepper {
         state: &State,
         specials: &[Special],
     ) {
+        if motion.integrator == Integrator::Vbd {
+            self.stats = vbd::integrate::<FUSED>(
+                lattice,
+                table,
+                motion,
+                state,
+                specials,
+                motion.iterations,
+                &mut self.vbd,
+                &mut self.next_pos,
+                &mut self.next_vel,
+            );
+            return;
+        }
         let [nx, ny, nz] = lattice.dims;
         let slab = ny * nz;
         // Chunks of whole slabs; each recomputes the springs of the two slabs before it.
@@ -1212,6 +1246,7 @@ fn integrate_axis(
                 x1[t] = x[t] + vn * h;
             }
         }
+        Integrator::Vbd => unreachable!("VBD integrates in step/vbd.rs"),
         Integrator::Paper => {
             let half_h2 = 0.5 * h * h;
             for t in 0..n {
@@ -1262,7 +1297,8 @@ fn collide_walls(m: &Motion, out: &mut RowOut<'_>, old: [&[f32]; 3], impulse: &m
         let (v, impulse, x0) = (&mut v[..n], &mut impulse[..n], &x0[..n]);
         for t in 0..n {
             let p = x[t];
-            let hit = (p < lo && v[t] < 0.0) || (p > hi && v[t] > 0.0);
+            // On the wall counts (VBD clamps its particles onto the walls as it solves).
+            let hit = (p <= lo && v[t] < 0.0) || (p >= hi && v[t] > 0.0);
             x[t] = p.max(lo).min(hi);
             let was_off = x0[t] > lo && x0[t] < hi;
             let e = if v[t].abs() > resting && was_off {

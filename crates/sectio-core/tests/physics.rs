@@ -37,6 +37,7 @@ fn params(material: Material, world: World, integrator: Integrator, dt: f32) -> 
             dt,
             auto_dt: false,
             integrations: 1,
+            ..Solver::default()
         },
         contacts: Default::default(),
     }
@@ -81,6 +82,7 @@ fn free_fall_follows_each_integrator_exactly() {
                         x[k] = x[k] + v[k] * h + a * (0.5 * h * h);
                         v[k] += a * h;
                     }
+                    Integrator::Vbd => unreachable!("tests/vbd.rs has its free fall"),
                 }
             }
             assert_eq!(state.pos.get(0), x, "{integrator:?}");
@@ -92,6 +94,7 @@ fn free_fall_follows_each_integrator_exactly() {
         let drift = match integrator {
             Integrator::SymplecticEuler => 0.5 * g * h * t, // x_n = closed + ½ g h t
             Integrator::Paper => Vec3::ZERO,
+            Integrator::Vbd => unreachable!(),
         };
         assert!(
             (state.pos.get(0) - (closed + drift)).length() < 1e-2,
@@ -298,6 +301,7 @@ fn a_dropped_box_settles_on_the_floor() {
             dt: 1e-4,
             auto_dt: false,
             integrations: 2,
+            ..Solver::default()
         },
         contacts: Default::default(),
     };

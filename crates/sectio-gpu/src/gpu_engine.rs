@@ -995,6 +995,9 @@ impl Engine for GpuEngine {
         obstacles: &[Obstacle<'_>],
         contacts: Option<&Candidates>,
     ) -> Result<(), EngineError> {
+        if !params.solver.integrator.is_explicit() {
+            return Err(EngineError::Device(crate::NO_VBD_ON_GPU.into()));
+        }
         let n = self.buffers()?.n;
         if n != lattice.len() {
             return Err(EngineError::Device(format!(

@@ -1,0 +1,462 @@
+//! The large-step solver: Vertex Block Descent (Chen, Macklin, Zhou and Kaufman, "Vertex
+//! Block Descent", SIGGRAPH 2024) on the lattice, [`Integrator::Vbd`].
+//!
+//! # Method
+//!
+//! One integration of length h is a step of implicit Euler, written as the minimum of the
+//! incremental potential
+//!
+//! ```text
+//! G(x) = Σ_i m_i/(2h²)·|x_i − y_i|² + Σ_springs ½·k·(|x_j − x_i| − L₀)² − Σ_i m_i·g·x_i,
+//! y_i = x_i(t) + h·v_i(t)
+//! ```
+//!
+//! (plus the damping and pull terms below). Instead of one global Newton solve, VBD
+//! descends G one particle at a time: with its neighbours held, particle i takes the
+//! Newton step Δx = H_i⁻¹·f_i of its own 3×3 problem, where f_i = −∂G/∂x_i (inertia,
+//! springs, gravity, drag, pulls) and H_i is the 3×3 Hessian block:
+//!
+//! ```text
+//! H_i = m_i/h²·I + Σ_springs [ (k + c/h)·n·nᵀ + k·max(0, 1 − L₀/l)·(I − n·nᵀ) ]
+//!       + (drag/h)·I + (k_pull + c_pull/h)·I
+//! ```
+//!
+//! (a spring's transverse term is dropped when it is compressed, which keeps H_i positive
+//! definite: the step always goes downhill). The damping of a spring, c·((v_j − v_i)·n)·n
+//! with v = (x − x(t))/h, is the implicit form of the explicit schemes' damping, the
+//! same constants. Particles are swept in Gauss-Seidel order, each seeing its
+//! neighbours' newest positions, `solver.iterations` sweeps per integration; at the end
+//! v = (x − x(t))/h, and the walls, contacts and blades act as they do after an explicit
+//! integration.
+//!
+//! # Colours, parallelism and determinism
+//!
+//! A spring joins particles at most 2 apart on each axis, so particles whose coordinates
+//! agree mod 3 on every axis never share one: the 27 colours (ix mod 3, iy mod 3, iz mod
+//! 3) are updated one after another, each colour's particles all at once (on the GPU:
+//! one dispatch per colour). On the CPU the rows (ix, iy) of one class (ix mod 3, iy mod
+//! 3) are independent for the same reason, so a thread takes whole rows and sweeps the
+//! row's three z-colours in order: 9 parallel phases per sweep instead of 27, in exactly
+//! the GPU's colour order. A particle's update depends only on values fixed before its
+//! colour's turn, so the result does not depend on the number of threads (bit-identical,
+//! tested) and CPU and GPU compute the same sweeps.
+//!
+//! # Walls, pins, pulls
+//!
+//! The room is a box, so a particle's Newton step is followed by a clamp into it (the
+//! projection onto the wall constraint); pinned and absent particles are skipped. A pull
+//! ([`super::ExternalForce`]) is a damped spring to its target, implicit too, so a stiff
+//! grab is stable at any step. The walls' restitution and friction then act on v as
+//! after the explicit schemes (a particle clamped onto a wall and moving into it has hit
+//! it).
+//!
+//! # Decision: VBD rather than XPBD, and the default iterations
+//!
+//! Both are stable at large steps. VBD was chosen because it minimises the same energy
+//! as the explicit schemes with the same constants (E, ν, the damping coefficients), so
+//! a converged VBD step is implicit Euler of *this* model, and its static equilibria are
+//! the explicit solver's (tested: the cantilever's tip within 1 %); XPBD's compliance
+//! reaches that only in the limit of many substeps, and its damping is a separate
+//! parameter. The lattice also suits VBD: a fixed 27-colouring with no graph colouring
+//! step, one thread per particle, no constraint lists. XPBD was not built, so the choice
+//! was not measured against it. The default of [`crate::params::DEFAULT_VBD_ITERATIONS`]
+//! sweeps was measured (`tests/vbd.rs`): at dt = 1/60 s it keeps the cantilever and the
+//! resting presets within their tolerances, while each sweep costs about as much as two
+//! explicit integrations.
+//!
+//! # Damping
+//!
+//! Implicit Euler damps: a mode of frequency ω loses a factor 1/√(1 + ω²h²) of its
+//! amplitude per step besides the material's damping. At 1/60 s the lattice's highest
+//! modes vanish within a step and a body's slow bending modes (a few Hz) lose a few per
+//! cent per period; `tests/vbd.rs` measures the free vibration of a cantilever and the
+//! README reports it.
+
+use std::sync::atomic::AtomicU32;
+use std::sync::atomic::Ordering::Relaxed;
+
+use glam::Vec3;
+use rayon::prelude::*;
+
+use super::{Motion, RowOut, RowStats, Special, SpringExtremes, SpringTables, collide_walls};
+use super::{SlabForces, row_stats};
+use crate::lattice::{BITS, Lattice};
+use crate::state::{SpringShares, State, Vec3s, flags};
+
+/// The fastest a particle may move under VBD before the step counts as a blow-up [m/s].
+///
+/// The explicit schemes bound a particle's travel per integration by two spacings; at
+/// VBD's long steps that is a few metres per second, which a falling body passes. So VBD
+/// bounds the speed itself: 100 m/s is far beyond anything in a room (a fall of 500 m),
+/// and a diverging solve passes it at once.
+pub const VBD_MAX_SPEED: f32 = 100.0;
+
+/// The farthest a particle may travel in one VBD integration of length `h` on a lattice
+/// of spacing `spacing` [m]: the explicit bound or [`VBD_MAX_SPEED`]·h, the larger.
+pub fn vbd_travel_bound(spacing: f32, h: f32) -> f32 {
+    super::travel_bound(spacing).max(VBD_MAX_SPEED * h)
+}
+
+/// The positions as the sweeps update them in place from many threads: relaxed atomic
+/// words (plain loads and stores on the machines we run on), so that the colouring, not
+/// `unsafe`, is what keeps threads apart. Within one colour class's phase a thread
+/// writes the particles of its own rows only and reads its own rows and rows of other
+/// classes, which nobody writes meanwhile (no spring joins two rows of one class), so
+/// every value read is the one the Gauss-Seidel order prescribes.
+#[derive(Default)]
+pub(super) struct Scratch {
+    x: Vec<AtomicU32>,
+    y: Vec<AtomicU32>,
+    z: Vec<AtomicU32>,
+}
+
+impl Scratch {
+    fn resize(&mut self, n: usize) {
+        if self.x.len() != n {
+            let words = || (0..n).map(|_| AtomicU32::new(0)).collect();
+            (self.x, self.y, self.z) = (words(), words(), words());
+        }
+    }
+
+    #[inline(always)]
+    fn get(&self, i: usize) -> Vec3 {
+        let f = |a: &[AtomicU32]| f32::from_bits(a[i].load(Relaxed));
+        Vec3::new(f(&self.x), f(&self.y), f(&self.z))
+    }
+
+    #[inline(always)]
+    fn set(&self, i: usize, v: Vec3) {
+        self.x[i].store(v.x.to_bits(), Relaxed);
+        self.y[i].store(v.y.to_bits(), Relaxed);
+        self.z[i].store(v.z.to_bits(), Relaxed);
+    }
+}
+
+/// A symmetric 3×3 matrix: xx, yy, zz, xy, xz, yz.
+#[derive(Clone, Copy)]
+struct Sym3([f32; 6]);
+
+impl Sym3 {
+    fn diagonal(d: f32) -> Self {
+        Sym3([d, d, d, 0.0, 0.0, 0.0])
+    }
+
+    /// self += a·n·nᵀ + t·I
+    #[inline(always)]
+    fn add_spring(&mut self, n: Vec3, a: f32, t: f32) {
+        let m = &mut self.0;
+        m[0] += a * n.x * n.x + t;
+        m[1] += a * n.y * n.y + t;
+        m[2] += a * n.z * n.z + t;
+        m[3] += a * n.x * n.y;
+        m[4] += a * n.x * n.z;
+        m[5] += a * n.y * n.z;
+    }
+
+    /// H⁻¹·f by the adjugate (H is positive definite: its diagonal holds m/h² > 0).
+    #[inline(always)]
+    fn solve(&self, f: Vec3) -> Vec3 {
+        let [a, d, g, b, c, e] = self.0; // [[a b c] [b d e] [c e g]]
+        let ca = d * g - e * e;
+        let cb = c * e - b * g;
+        let cc = b * e - c * d;
+        let det = a * ca + b * cb + c * cc;
+        let cd = a * g - c * c;
+        let ce = b * c - a * e;
+        let cg = a * d - b * b;
+        let inv = 1.0 / det;
+        Vec3::new(
+            ca * f.x + cb * f.y + cc * f.z,
+            cb * f.x + cd * f.y + ce * f.z,
+            cc * f.x + ce * f.y + cg * f.z,
+        ) * inv
+    }
+}
+
+/// What every particle's update reads.
+struct Sweep<'a> {
+    lattice: &'a Lattice,
+    tables: &'a SpringTables,
+    motion: &'a Motion,
+    state: &'a State,
+    specials: &'a [Special],
+    index_offset: [isize; BITS],
+}
+
+impl Sweep<'_> {
+    /// The Newton step of particle `i` (not held), at its place in `x`, clamped into the
+    /// room (module docs). Only inside a colour phase, on a particle of the row this
+    /// thread sweeps.
+    #[inline]
+    fn update(&self, x: &Scratch, i: usize, ix: usize) {
+        let m = self.motion;
+        let s = self.state;
+        let (h, inv_h) = (m.h, 1.0 / m.h);
+        let mass = s.mass()[i];
+        let xt = s.pos.get(i);
+        let di = x.get(i);
+        let xi = xt + di;
+        let vi = di * inv_h;
+        let inertia = mass * inv_h * inv_h;
+        // −∂G/∂x_i: inertia toward y = x(t) + h·v(t), gravity, drag.
+        let mut f = inertia * (s.vel.get(i) * h - di) + mass * m.gravity - m.drag * (vi - m.wind);
+        let mut hess = Sym3::diagonal(inertia + m.drag * inv_h);
+        let table = self.tables.of_slab(self.lattice, ix);
+        let mut bits = s.alive[i];
+        while bits != 0 {
+            let b = bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            let j = (i as isize + self.index_offset[b]) as usize;
+            let dj = x.get(j);
+            let d = (s.pos.get(j) - xt) + (dj - di);
+            let len = d.length();
+            if len <= 0.0 {
+                continue;
+            }
+            let inv_len = 1.0 / len;
+            let n = d * inv_len;
+            let share = if b.is_multiple_of(2) {
+                s.shares.of_bit(b)[i]
+            } else {
+                s.shares.of_bit(b ^ 1)[j]
+            };
+            let share = SpringShares::factor(share);
+            let (k, c) = (table.stiffness[b] * share, table.damping[b] * share);
+            let vj = dj * inv_h;
+            let along = k * (len - table.rest[b]) + c * (vj - vi).dot(n);
+            f += along * n;
+            let transverse = k * (1.0 - table.rest[b] * inv_len).max(0.0);
+            hess.add_spring(n, k + c * inv_h - transverse, transverse);
+        }
+        if !self.specials.is_empty() {
+            let lo = self.specials.partition_point(|p| p.particle < i);
+            for p in self.specials[lo..].iter().take_while(|p| p.particle == i) {
+                let e = &p.force;
+                f += e.at(xi, vi);
+                let stiff = e.stiffness + e.damping * inv_h;
+                hess.0[0] += stiff;
+                hess.0[1] += stiff;
+                hess.0[2] += stiff;
+            }
+        }
+        x.set(i, in_room(m, xt, di + hess.solve(f)));
+    }
+}
+
+/// The displacement `d` from `xt`, shortened on each axis where xt + d would leave the
+/// room so that it ends on the wall.
+#[inline(always)]
+fn in_room(m: &Motion, xt: Vec3, d: Vec3) -> Vec3 {
+    let x = xt + d;
+    let clamped = x.clamp(m.room.min, m.room.max);
+    Vec3::select(x.cmpeq(clamped), d, clamped - xt)
+}
+
+/// The rows (ix, iy) of each class (ix mod 3, iy mod 3), class 3·(ix mod 3) + iy mod 3.
+fn row_classes(dims: [usize; 3]) -> [Vec<usize>; 9] {
+    let [nx, ny, _] = dims;
+    std::array::from_fn(|class| {
+        let (ax, ay) = (class / 3, class % 3);
+        (ax..nx)
+            .step_by(3)
+            .flat_map(|ix| (ay..ny).step_by(3).map(move |iy| ix * ny + iy))
+            .collect()
+    })
+}
+
+/// One VBD integration (module docs): the initial guess, `iterations` sweeps, then the
+/// velocities, (`FUSED`) the walls and each row's statistics, into the back buffers.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn integrate<const FUSED: bool>(
+    lattice: &Lattice,
+    tables: &SpringTables,
+    motion: &Motion,
+    state: &State,
+    specials: &[Special],
+    iterations: u32,
+    x: &mut Scratch,
+    next_pos: &mut Vec3s,
+    next_vel: &mut Vec3s,
+) -> Vec<RowStats> {
+    let [_, ny, nz] = lattice.dims;
+    x.resize(lattice.len());
+    initial_guess(motion, state, x);
+    let sweep = Sweep {
+        lattice,
+        tables,
+        motion,
+        state,
+        specials,
+        index_offset: std::array::from_fn(|b| lattice.index_offset(b)),
+    };
+    let classes = row_classes(lattice.dims);
+    let x = &*x;
+    let held = |i: usize| state.flags[i] & flags::HELD != 0;
+    for _ in 0..iterations {
+        for rows in &classes {
+            rows.par_iter().for_each(|&row| {
+                let ix = row / ny;
+                for az in 0..3 {
+                    for iz in (az..nz).step_by(3) {
+                        let i = row * nz + iz;
+                        if !held(i) {
+                            sweep.update(x, i, ix);
+                        }
+                    }
+                }
+            });
+        }
+    }
+    finish::<FUSED>(lattice, motion, state, specials, x, next_pos, next_vel)
+}
+
+/// The start of the sweeps: the inertial guess d = h·v(t) (x(t) + h·v(t), on the walls
+/// where it would leave the room), none for a held particle.
+///
+/// Chen et al. start from the inertia plus an adaptive part of gravity (the particle's
+/// last acceleration along g, clamped to [0, |g|]). Measured on a stiff cantilever at
+/// 1/60 s (`tests/vbd.rs`'s history), that pumps energy into slow modes whenever the
+/// sweeps have not converged: the beam flapped to the floor. A start with the whole
+/// h²·g makes the resting state a fixed point only of fully converged sweeps (the
+/// cantilever rested at 6× its deflection). From the inertia alone, the resting state
+/// is a fixed point of any number of sweeps, and a free particle falls exactly (its
+/// Newton step is exact), so this start is kept.
+fn initial_guess(m: &Motion, state: &State, x: &Scratch) {
+    let h = m.h;
+    let (pos, vel) = (&state.pos, &state.vel);
+    (0..state.len()).into_par_iter().for_each(|i| {
+        let d = if state.flags[i] & flags::HELD != 0 {
+            Vec3::ZERO
+        } else {
+            in_room(m, pos.get(i), vel.get(i) * h)
+        };
+        x.set(i, d);
+    });
+}
+
+/// The velocities (x − x(t))/h, pinned particles at rest where they were, then
+/// (`FUSED`) the walls and the statistics of every row (unfused: only the springs').
+fn finish<const FUSED: bool>(
+    lattice: &Lattice,
+    motion: &Motion,
+    state: &State,
+    specials: &[Special],
+    x: &Scratch,
+    next_pos: &mut Vec3s,
+    next_vel: &mut Vec3s,
+) -> Vec<RowStats> {
+    let nz = lattice.row_len();
+    let inv_h = 1.0 / motion.h;
+    let longest = longest_springs(lattice, state, x);
+    let pos = &state.pos;
+    super::chunks_of(next_pos, next_vel, nz)
+        .enumerate()
+        .map_init(
+            || SlabForces::impulse_scratch(nz),
+            |impulse, (row, mut out)| {
+                let base = row * nz;
+                for t in 0..nz {
+                    let i = base + t;
+                    let d = x.get(i);
+                    let p = pos.get(i) + d;
+                    let v = d * inv_h;
+                    (out.x[t], out.y[t], out.z[t]) = (p.x, p.y, p.z);
+                    (out.vx[t], out.vy[t], out.vz[t]) = (v.x, v.y, v.z);
+                }
+                let lo = specials.partition_point(|p| p.particle < base);
+                for p in specials[lo..].iter().take_while(|p| p.particle < base + nz) {
+                    if p.pinned {
+                        pin(&mut out, p.particle - base, pos.get(p.particle));
+                    }
+                }
+                let springs = SpringExtremes {
+                    longest: longest[row],
+                    fastest: 0.0,
+                };
+                if !FUSED {
+                    return RowStats::springs_only(springs);
+                }
+                let r = base..base + nz;
+                let old = [&pos.x[r.clone()], &pos.y[r.clone()], &pos.z[r]];
+                collide_walls(motion, &mut out, old, impulse);
+                row_stats(&out, old, springs)
+            },
+        )
+        .collect()
+}
+
+fn pin(out: &mut RowOut<'_>, k: usize, at: Vec3) {
+    out.x[k] = at.x;
+    out.y[k] = at.y;
+    out.z[k] = at.z;
+    out.vx[k] = 0.0;
+    out.vy[k] = 0.0;
+    out.vz[k] = 0.0;
+}
+
+/// The longest alive spring of each row at the new positions (the cut's reach and the
+/// overstretch check; the springs of a row's even bits, each spring once).
+fn longest_springs(lattice: &Lattice, state: &State, x: &Scratch) -> Vec<f32> {
+    let nz = lattice.row_len();
+    let offset: [isize; BITS] = std::array::from_fn(|b| lattice.index_offset(b));
+    (0..lattice.rows())
+        .into_par_iter()
+        .map(|row| {
+            let mut longest = 0.0f32;
+            for i in row * nz..(row + 1) * nz {
+                let mut bits = state.alive[i] & EVEN;
+                while bits != 0 {
+                    let b = bits.trailing_zeros() as usize;
+                    bits &= bits - 1;
+                    let j = (i as isize + offset[b]) as usize;
+                    let d = (state.pos.get(j) - state.pos.get(i)) + (x.get(j) - x.get(i));
+                    longest = longest.max(d.length());
+                }
+            }
+            longest
+        })
+        .collect()
+}
+
+/// The even bits: each spring once.
+const EVEN: u32 = 0x0055_5555;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    use crate::lattice::OFFSETS;
+
+    #[test]
+    fn same_class_rows_share_no_spring() {
+        let classes = row_classes([7, 8, 5]);
+        let ny = 8;
+        for rows in &classes {
+            for &a in rows {
+                for &b in rows {
+                    let (ax, ay) = ((a / ny) as i32, (a % ny) as i32);
+                    let (bx, by) = ((b / ny) as i32, (b % ny) as i32);
+                    let touch = OFFSETS.iter().any(|o| o[0] == bx - ax && o[1] == by - ay);
+                    assert!(a == b || !touch, "rows {a} and {b} of one class touch");
+                }
+            }
+        }
+        let all: usize = classes.iter().map(Vec::len).sum();
+        assert_eq!(all, 7 * 8);
+    }
+
+    #[test]
+    fn the_symmetric_solve_inverts() {
+        let mut h = Sym3::diagonal(2.0);
+        h.add_spring(Vec3::new(0.6, 0.8, 0.0), 3.0, 0.5);
+        let f = Vec3::new(1.0, -2.0, 0.5);
+        let x = h.solve(f);
+        let [a, d, g, b, c, e] = h.0;
+        let back = Vec3::new(
+            a * x.x + b * x.y + c * x.z,
+            b * x.x + d * x.y + e * x.z,
+            c * x.x + e * x.y + g * x.z,
+        );
+        assert!((back - f).length() < 1e-5, "{back} != {f}");
+    }
+}
