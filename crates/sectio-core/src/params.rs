@@ -307,9 +307,9 @@ pub enum Integrator {
     SymplecticEuler,
     /// Vertex Block Descent (Chen et al. 2024; `step/vbd.rs`): implicit Euler solved by
     /// per-particle 3×3 Newton steps in Gauss-Seidel order over 27 colours of the
-    /// lattice, `solver.iterations` sweeps per integration. Stable at any step (1/60 s
-    /// and more, any stiffness); it damps (implicit Euler does) and an unconverged sweep
-    /// makes a stiff body look softer while it moves, never at rest.
+    /// lattice, `solver.iterations` sweeps per integration. Stable at large steps (1/60 s
+    /// on every preset and at 100× rigid, tested); unconverged sweeps make a stiff body
+    /// softer while it moves (its resting shape is the explicit one's). CPU only.
     Vbd,
 }
 

@@ -55,22 +55,38 @@
 //! Both are stable at large steps. VBD was chosen because it minimises the same energy
 //! as the explicit schemes with the same constants (E, ν, the damping coefficients), so
 //! a converged VBD step is implicit Euler of *this* model, and its static equilibria are
-//! the explicit solver's (tested: the cantilever's tip within 1 %); XPBD's compliance
-//! reaches that only in the limit of many substeps, and its damping is a separate
-//! parameter. The lattice also suits VBD: a fixed 27-colouring with no graph colouring
-//! step, one thread per particle, no constraint lists. XPBD was not built, so the choice
-//! was not measured against it. The default of [`crate::params::DEFAULT_VBD_ITERATIONS`]
-//! sweeps was measured (`tests/vbd.rs`): at dt = 1/60 s it keeps the cantilever and the
-//! resting presets within their tolerances, while each sweep costs about as much as two
-//! explicit integrations.
+//! the explicit solver's; XPBD's compliance reaches that only in the limit of many
+//! substeps, and its damping is a separate parameter. The lattice also suits VBD: a
+//! fixed 27-colouring with no graph colouring step, one thread per particle, no
+//! constraint lists. XPBD was not built, so the choice was not measured against it.
+//!
+//! The default of [`crate::params::DEFAULT_VBD_ITERATIONS`] = 10 sweeps, measured in
+//! `tests/vbd.rs` at dt = 1/60 s: the rigid preset's cantilever (L = 0.2 m, p = 1.25 cm)
+//! rests within 0.1 % of the explicit solver's tip; at 10× the rigid modulus the tip
+//! is 13 % off with 10 sweeps and 0.3 % with 20 (Gauss-Seidel carries a correction
+//! only a few particles per sweep, so a stiff body needs more sweeps to feel its pins).
+//! With 20 the sweeps cost twice as much, so 10 is the default and a stiff scene raises
+//! `iterations`.
+//!
+//! # What it does not do yet
+//!
+//! - It is not faster than the explicit step on this machine: a sweep is scalar (24
+//!   springs from both ends and a 3×3 solve per particle) and costs about 13 explicit
+//!   integrations; at 88k particles, 10 sweeps per 1/60 s step give 0.060× real time
+//!   against the explicit step's 0.092× at dt = 2·10⁻⁴ s (`sectio run`, 2 cores). A
+//!   colour-major layout in which each colour's particles and their neighbours are
+//!   contiguous runs would let the sweep vectorise as the explicit loop does.
+//! - Unconverged sweeps leave slow motion undamped: a dropped and cut box still moves at
+//!   0.17-0.56 m/s after 3 s where the explicit step has it at rest (`tests/vbd.rs`
+//!   prints both).
+//! - It runs on the CPU only; the GPU engine refuses it with a clear error.
 //!
 //! # Damping
 //!
 //! Implicit Euler damps: a mode of frequency ω loses a factor 1/√(1 + ω²h²) of its
-//! amplitude per step besides the material's damping. At 1/60 s the lattice's highest
-//! modes vanish within a step and a body's slow bending modes (a few Hz) lose a few per
-//! cent per period; `tests/vbd.rs` measures the free vibration of a cantilever and the
-//! README reports it.
+//! amplitude per step besides the material's damping. Measured on the rigid cantilever
+//! released straight with no air (period 0.175 s, 11 steps of 1/60 s): a period keeps
+//! 0.86 of the swing under VBD, against 0.994 under the explicit step at 10⁻⁴ s.
 
 use std::sync::atomic::AtomicU32;
 use std::sync::atomic::Ordering::Relaxed;
