@@ -1297,8 +1297,7 @@ fn collide_walls(m: &Motion, out: &mut RowOut<'_>, old: [&[f32]; 3], impulse: &m
         let (v, impulse, x0) = (&mut v[..n], &mut impulse[..n], &x0[..n]);
         for t in 0..n {
             let p = x[t];
-            // On the wall counts (VBD clamps its particles onto the walls as it solves).
-            let hit = (p <= lo && v[t] < 0.0) || (p >= hi && v[t] > 0.0);
+            let hit = (p < lo && v[t] < 0.0) || (p > hi && v[t] > 0.0);
             x[t] = p.max(lo).min(hi);
             let was_off = x0[t] > lo && x0[t] < hi;
             let e = if v[t].abs() > resting && was_off {

@@ -202,9 +202,61 @@ fn every_preset_and_a_material_100x_rigid_are_stable_at_a_60th_of_a_second() {
         );
         assert!(sim.state.is_finite(), "{material}");
         assert!(sim.totals.springs_cut > 0, "{material}: nothing cut");
-        // assert!(sim.state.max_speed() < 0.5, "{material}: still moving at 3 s");
+        assert!(
+            sim.state.max_speed() < 0.5,
+            "{material}: still moving at 3 s"
+        );
         assert!(hi.y - lo.y > 0.02, "{material}: flattened");
     }
+}
+
+/// A soft box resting on the floor, pushed along x at `speed`, run `seconds` under
+/// `solver`: how far its centre of mass slid and its fastest particle at the end.
+fn slide(solver: &str, speed: f32, seconds: f64) -> (f64, f64) {
+    let text = format!(
+        "[object]\nsize = [0.1, 0.1, 0.1]\nstep = 0.025\norigin = [-0.3, 0.0, -0.05]\n[material]\npreset = \"soft\"\n[world]\nfriction = 0.5\n[solver]\n{solver}\n"
+    );
+    let mut sim = parse(&text).simulation(None).expect("pool");
+    run(&mut sim, 0.5); // settle on the floor
+    let centre = |sim: &Simulation| {
+        sim.state.pos.x.iter().map(|&x| f64::from(x)).sum::<f64>() / sim.state.len() as f64
+    };
+    let start = centre(&sim);
+    for v in &mut sim.state.vel.x {
+        *v += speed;
+    }
+    sim.state_changed().expect("state");
+    run(&mut sim, seconds);
+    (centre(&sim) - start, sim.state.max_speed())
+}
+
+#[test]
+fn a_box_pushed_along_the_floor_slides_and_stops() {
+    // Coulomb friction μ = 0.5 stops a box sliding at 1 m/s after v²/(2μg) ≈ 0.10 m. The
+    // floor's friction reaches the bulk through the springs, which unconverged sweeps
+    // carry only in part: at 1/60 s the box slides further with 10 sweeps than with 50,
+    // and with 50 it comes near the explicit step.
+    let (explicit, explicit_speed) = slide("dt = \"auto\"", 1.0, 2.0);
+    let (ten, ten_speed) = slide(VBD_60, 1.0, 2.0);
+    let (fifty, fifty_speed) = slide(&format!("{VBD_60}\niterations = 50"), 1.0, 2.0);
+    println!(
+        "slide at 1 m/s, μ = 0.5, 2 s: explicit {explicit:.4} m (then {explicit_speed:.4} m/s), vbd 10 sweeps {ten:.4} m ({ten_speed:.4} m/s), 50 sweeps {fifty:.4} m ({fifty_speed:.4} m/s); Coulomb 0.102 m"
+    );
+    for (name, speed) in [
+        ("explicit", explicit_speed),
+        ("10", ten_speed),
+        ("50", fifty_speed),
+    ] {
+        assert!(speed < 0.05, "{name}: still sliding at {speed} m/s");
+    }
+    assert!(
+        fifty < ten,
+        "more sweeps, no less sliding: {fifty} against {ten}"
+    );
+    assert!(
+        (fifty / explicit - 1.0).abs() < 0.6,
+        "50 sweeps slid {fifty} m, explicit {explicit} m"
+    );
 }
 
 #[test]
@@ -285,4 +337,12 @@ fn a_gpu_engine_is_not_asked_to_run_vbd() {
     let bad = Scene::parse("[object]\nsize = [0.1, 0.1, 0.1]\nstep = 0.025\n[solver]\nintegrator = \"vbd\"\niterations = 0\n", std::path::Path::new("bad.toml"), "bad")
         .expect_err("0 sweeps");
     assert!(bad.to_string().contains("solver.iterations"), "{bad}");
+    use sectio_core::Integrator;
+    use sectio_core::engine::Backend;
+    assert_eq!(Backend::Auto.for_integrator(Integrator::Vbd), Backend::Cpu);
+    assert_eq!(Backend::Gpu.for_integrator(Integrator::Vbd), Backend::Gpu);
+    assert_eq!(
+        Backend::Auto.for_integrator(Integrator::Paper),
+        Backend::Auto
+    );
 }

@@ -559,3 +559,15 @@ fn the_gpu_keeps_stacked_objects_apart() {
         "without contacts the boxes should meet: {without} m"
     );
 }
+
+#[test]
+fn a_gpu_engine_refuses_the_cpu_only_integrator_with_a_clear_error() {
+    let Some(engine) = gpu() else { return };
+    let text = "[object]\nsize = [0.1, 0.1, 0.1]\nstep = 0.025\n[solver]\nintegrator = \"vbd\"\ndt = \"auto\"\n";
+    let s = Scene::parse(text, std::path::Path::new("vbd.toml"), "vbd").expect("scene");
+    let mut sim = s.simulation(None).expect("pool");
+    let err = sectio_gpu::install_engine(&mut sim, Some(engine)).expect_err("refused");
+    assert!(err.to_string().contains("CPU only"), "{err}");
+    // The simulation keeps its CPU engine and steps.
+    sim.step().expect("the CPU steps it");
+}

@@ -311,6 +311,7 @@ pub fn simulate(
     )?;
     check_memory(scene)?;
     let mut sim = scene.simulation(args.threads)?;
+    let backend = backend.for_integrator(sim.params.solver.integrator);
     sectio_gpu::install_engine(&mut sim, sectio_gpu::engine_for(backend)?)?;
     if !args.quiet {
         eprintln!("sectio: {} on {}", scene.name, sim.engine_description());
@@ -499,6 +500,7 @@ pub fn export(args: &ExportArgs) -> CliResult {
     };
     check_memory(&scene)?;
     let mut sim = scene.simulation(args.threads)?;
+    let backend = backend.for_integrator(sim.params.solver.integrator);
     sectio_gpu::install_engine(&mut sim, sectio_gpu::engine_for(backend)?)?;
     let steps = (args.at / f64::from(sim.params.solver.dt)).round() as u64;
     for _ in 0..steps {
@@ -698,7 +700,9 @@ pub fn info(path: &Path) -> CliResult {
         "solver       {}, dt = {} s{}, {} substep(s): h = {:.3e} s",
         p.solver.integrator.name(),
         p.solver.dt,
-        if p.solver.auto_dt {
+        if p.solver.auto_dt && !p.solver.integrator.is_explicit() {
+            " (\"auto\": one frame at 60 Hz)".to_string()
+        } else if p.solver.auto_dt {
             format!(" (\"auto\": {AUTO_DT_SAFETY} of the stable estimate)")
         } else {
             format!("; \"auto\" would give {:.3e} s", l.auto_dt(p))
@@ -706,17 +710,24 @@ pub fn info(path: &Path) -> CliResult {
         p.solver.integrations,
         h
     );
-    say!(
-        "stability    ω_max ≈ {:.1} rad/s; stable h ≲ {:.3e} s for {} ({})",
-        omega_max,
-        max_h,
-        p.solver.integrator.name(),
-        if p.inside_stability_estimate(l) {
-            "this scene is inside it"
-        } else {
-            "this scene is OUTSIDE it: lower dt or raise substeps"
-        }
-    );
+    if !p.solver.integrator.is_explicit() {
+        say!(
+            "stability    ω_max ≈ {omega_max:.1} rad/s; implicit ({} sweeps per integration): no bound on h",
+            p.solver.iterations
+        );
+    } else {
+        say!(
+            "stability    ω_max ≈ {:.1} rad/s; stable h ≲ {:.3e} s for {} ({})",
+            omega_max,
+            max_h,
+            p.solver.integrator.name(),
+            if p.inside_stability_estimate(l) {
+                "this scene is inside it"
+            } else {
+                "this scene is OUTSIDE it: lower dt or raise substeps"
+            }
+        );
+    }
     say!(
         "cut          {}; {} blade(s), {} action(s); backend {}",
         scene.cut_algorithm.name(),

@@ -33,22 +33,26 @@
 //!
 //! A spring joins particles at most 2 apart on each axis, so particles whose coordinates
 //! agree mod 3 on every axis never share one: the 27 colours (ix mod 3, iy mod 3, iz mod
-//! 3) are updated one after another, each colour's particles all at once (on the GPU:
-//! one dispatch per colour). On the CPU the rows (ix, iy) of one class (ix mod 3, iy mod
-//! 3) are independent for the same reason, so a thread takes whole rows and sweeps the
-//! row's three z-colours in order: 9 parallel phases per sweep instead of 27, in exactly
-//! the GPU's colour order. A particle's update depends only on values fixed before its
-//! colour's turn, so the result does not depend on the number of threads (bit-identical,
-//! tested) and CPU and GPU compute the same sweeps.
+//! 3) are updated one after another, each colour's particles all at once (a GPU kernel
+//! would take one dispatch per colour; none is written yet). On the CPU the rows (ix, iy)
+//! of one class (ix mod 3, iy mod 3) are independent for the same reason, so a thread
+//! takes whole rows and sweeps the row's three z-colours in order: 9 parallel phases per
+//! sweep instead of 27, in exactly the 27 colours' order. A particle's update depends
+//! only on values fixed before its colour's turn, so the result does not depend on the
+//! number of threads (bit-identical, tested).
 //!
 //! # Walls, pins, pulls
 //!
-//! The room is a box, so a particle's Newton step is followed by a clamp into it (the
-//! projection onto the wall constraint); pinned and absent particles are skipped. A pull
+//! The room's walls are constraints of each particle's solve: where the free Newton
+//! step would leave the room, that axis ends on the wall and the other axes solve the
+//! 3×3 system with it held (`step_within_walls`; a clamp alone would let the held axis'
+//! coupling push a particle on the floor sideways, so a resting body would never be
+//! exactly still). The wall's reaction force from the last sweep gives the bounce
+//! (restitution of the incoming speed for an impact, none for a resting contact) and the
+//! Coulomb friction's impulse, as the explicit schemes' walls do with the bounce's
+//! impulse (`walls`). Pinned and absent particles are skipped. A pull
 //! ([`super::ExternalForce`]) is a damped spring to its target, implicit too, so a stiff
-//! grab is stable at any step. The walls' restitution and friction then act on v as
-//! after the explicit schemes (a particle clamped onto a wall and moving into it has hit
-//! it).
+//! grab is stable at any step.
 //!
 //! # Decision: VBD rather than XPBD, and the default iterations
 //!
@@ -76,9 +80,15 @@
 //!   against the explicit step's 0.092× at dt = 2·10⁻⁴ s (`sectio run`, 2 cores). A
 //!   colour-major layout in which each colour's particles and their neighbours are
 //!   contiguous runs would let the sweep vectorise as the explicit loop does.
-//! - Unconverged sweeps leave slow motion undamped: a dropped and cut box still moves at
-//!   0.17-0.56 m/s after 3 s where the explicit step has it at rest (`tests/vbd.rs`
-//!   prints both).
+//! - Bodies do not come to rest as under the explicit step: a dropped and cut box still
+//!   moves at 0.17-0.56 m/s after 3 s where the explicit step has it at rest
+//!   (`tests/vbd.rs` prints both). Two known causes (a review's reading, not yet
+//!   measured apart): a particle resting or sliding on a wall ends each sweep exactly on
+//!   it, so its normal velocity is 0 and the walls' Coulomb friction, which acts on the
+//!   bounce's impulse, never acts after the impact; and the clamp onto a wall is not a
+//!   constrained solve (the Newton step's coupling to the clamped axis still moves the
+//!   free ones), so a body on the floor is not exactly a fixed point. The fix is the
+//!   constrained 3×3 solve, with the wall's reaction as the friction's normal impulse.
 //! - It runs on the CPU only; the GPU engine refuses it with a clear error.
 //!
 //! # Damping
@@ -94,8 +104,8 @@ use std::sync::atomic::Ordering::Relaxed;
 use glam::Vec3;
 use rayon::prelude::*;
 
-use super::{Motion, RowOut, RowStats, Special, SpringExtremes, SpringTables, collide_walls};
-use super::{SlabForces, row_stats};
+use super::row_stats;
+use super::{Motion, RowOut, RowStats, Special, SpringExtremes, SpringTables};
 use crate::lattice::{BITS, Lattice};
 use crate::state::{SpringShares, State, Vec3s, flags};
 
@@ -124,6 +134,9 @@ pub(super) struct Scratch {
     x: Vec<AtomicU32>,
     y: Vec<AtomicU32>,
     z: Vec<AtomicU32>,
+    /// The walls' reaction force on each particle in its last update, per axis (zero
+    /// off the walls).
+    reaction: [Vec<AtomicU32>; 3],
 }
 
 impl Scratch {
@@ -131,6 +144,7 @@ impl Scratch {
         if self.x.len() != n {
             let words = || (0..n).map(|_| AtomicU32::new(0)).collect();
             (self.x, self.y, self.z) = (words(), words(), words());
+            self.reaction = [words(), words(), words()];
         }
     }
 
@@ -138,6 +152,23 @@ impl Scratch {
     fn get(&self, i: usize) -> Vec3 {
         let f = |a: &[AtomicU32]| f32::from_bits(a[i].load(Relaxed));
         Vec3::new(f(&self.x), f(&self.y), f(&self.z))
+    }
+
+    #[inline(always)]
+    fn reaction(&self, i: usize) -> Vec3 {
+        let f = |a: &[AtomicU32]| f32::from_bits(a[i].load(Relaxed));
+        Vec3::new(
+            f(&self.reaction[0]),
+            f(&self.reaction[1]),
+            f(&self.reaction[2]),
+        )
+    }
+
+    #[inline(always)]
+    fn set_reaction(&self, i: usize, r: Vec3) {
+        for (a, v) in self.reaction.iter().zip(r.to_array()) {
+            a[i].store(v.to_bits(), Relaxed);
+        }
     }
 
     #[inline(always)]
@@ -169,10 +200,37 @@ impl Sym3 {
         m[5] += a * n.y * n.z;
     }
 
-    /// H⁻¹·f by the adjugate (H is positive definite: its diagonal holds m/h² > 0).
+    /// H·v
+    #[inline(always)]
+    fn mul(&self, v: Vec3) -> Vec3 {
+        let [a, d, g, b, c, e] = self.0;
+        Vec3::new(
+            a * v.x + b * v.y + c * v.z,
+            b * v.x + d * v.y + e * v.z,
+            c * v.x + e * v.y + g * v.z,
+        )
+    }
+
+    /// The same matrix with axis `k`'s row and column replaced by the identity's.
+    #[inline(always)]
+    fn fixing(mut self, k: usize) -> Self {
+        let m = &mut self.0;
+        m[k] = 1.0;
+        match k {
+            0 => (m[3], m[4]) = (0.0, 0.0),
+            1 => (m[3], m[5]) = (0.0, 0.0),
+            _ => (m[4], m[5]) = (0.0, 0.0),
+        }
+        self
+    }
+
+    /// H⁻¹·f by the adjugate (H is positive definite: its diagonal holds m/h² > 0), in
+    /// f64: the determinant is cubic in H's entries, which reach 10¹⁴ for the stiffest
+    /// materials scenes allow, past f32's range.
     #[inline(always)]
     fn solve(&self, f: Vec3) -> Vec3 {
-        let [a, d, g, b, c, e] = self.0; // [[a b c] [b d e] [c e g]]
+        let [a, d, g, b, c, e] = self.0.map(f64::from); // [[a b c] [b d e] [c e g]]
+        let f = f.as_dvec3();
         let ca = d * g - e * e;
         let cb = c * e - b * g;
         let cc = b * e - c * d;
@@ -181,11 +239,12 @@ impl Sym3 {
         let ce = b * c - a * e;
         let cg = a * d - b * b;
         let inv = 1.0 / det;
-        Vec3::new(
+        (glam::DVec3::new(
             ca * f.x + cb * f.y + cc * f.z,
             cb * f.x + cd * f.y + ce * f.z,
             cc * f.x + ce * f.y + cg * f.z,
-        ) * inv
+        ) * inv)
+            .as_vec3()
     }
 }
 
@@ -255,14 +314,120 @@ impl Sweep<'_> {
                 hess.0[2] += stiff;
             }
         }
-        x.set(i, in_room(m, xt, di + hess.solve(f)));
+        let (d, reaction) = step_within_walls(m, xt, di, hess, f, x.reaction(i));
+        x.set(i, d);
+        x.set_reaction(i, reaction);
     }
+}
+
+/// The Newton step from displacement `di` with the room's walls as constraints: where
+/// the free step would leave the room, that axis ends on the wall and the others solve
+/// the 3×3 system with it held (so a particle on the floor is not pushed sideways by
+/// its coupling to the axis the floor holds), with the wall's Coulomb friction on them:
+/// a force −μ·N·u/max(|u|, ε_v·h) against the tangential displacement u, N the normal
+/// force of the particle's last update (`last_reaction`: the previous sweep's, or the
+/// previous step's on the first), linearised like every other force (a lagged,
+/// regularised friction as implicit solvers use: full μ·N while sliding faster than
+/// [`FRICTION_STICK_SPEED`], a stiff damper holding it below). Returns the new
+/// displacement and the walls' reaction force on the particle (zero on free axes).
+#[inline(always)]
+fn step_within_walls(
+    m: &Motion,
+    xt: Vec3,
+    di: Vec3,
+    mut hess: Sym3,
+    mut f: Vec3,
+    last_reaction: Vec3,
+) -> (Vec3, Vec3) {
+    let mut d = di + hess.solve(f);
+    if !d.is_finite() {
+        // A diverging solve stays non-finite, so the step reports it.
+        return (d, Vec3::ZERO);
+    }
+    let mut held = [false; 3];
+    let mut on_wall = d;
+    let mut rubbed = [false; 3];
+    for _ in 0..3 {
+        let target = in_room(m, xt, d);
+        let mut more = false;
+        for k in 0..3 {
+            if target[k] != d[k] && !held[k] {
+                held[k] = true;
+                on_wall[k] = target[k];
+                more = true;
+            }
+        }
+        if !more {
+            break;
+        }
+        for k in 0..3 {
+            if !held[k] || rubbed[k] {
+                continue;
+            }
+            rubbed[k] = true;
+            add_friction(m, k, last_reaction[k].abs(), di, &mut hess, &mut f);
+        }
+        // Δ with the held axes prescribed: H_ff·Δ_f = f_f − H_fc·Δ_c.
+        let mut fixed = Vec3::ZERO;
+        for k in (0..3).filter(|&k| held[k]) {
+            fixed[k] = on_wall[k] - di[k];
+        }
+        let mut rest = f - hess.mul(fixed);
+        let mut reduced = hess;
+        for k in (0..3).filter(|&k| held[k]) {
+            reduced = reduced.fixing(k);
+            rest[k] = fixed[k];
+        }
+        d = di + reduced.solve(rest);
+        for k in (0..3).filter(|&k| held[k]) {
+            d[k] = on_wall[k];
+        }
+    }
+    let d = in_room(m, xt, d);
+    if !held.contains(&true) {
+        return (d, Vec3::ZERO);
+    }
+    // The force the walls supply: H·Δ − f on the held axes.
+    let reaction = hess.mul(d - di) - f;
+    let mask = Vec3::new(
+        f32::from(u8::from(held[0])),
+        f32::from(u8::from(held[1])),
+        f32::from(u8::from(held[2])),
+    );
+    (d, reaction * mask)
+}
+
+/// Below this tangential speed the walls' friction holds a particle as a stiff damper
+/// instead of the full Coulomb force μ·N (the regularisation of [`step_within_walls`])
+/// [m/s].
+pub const FRICTION_STICK_SPEED: f32 = 1e-3;
+
+/// The friction of a wall normal to axis `k` pressing with force `normal`, on the other
+/// two axes, added to the particle's force and Hessian at displacement `di`.
+#[inline(always)]
+fn add_friction(m: &Motion, k: usize, normal: f32, di: Vec3, hess: &mut Sym3, f: &mut Vec3) {
+    if m.friction <= 0.0 || normal <= 0.0 {
+        return;
+    }
+    let (a, b) = ((k + 1) % 3, (k + 2) % 3);
+    let slip = (di[a] * di[a] + di[b] * di[b]).sqrt();
+    // The force per unit displacement: μ·N/|u| sliding, μ·N/(ε_v·h) sticking.
+    let kappa = m.friction * normal / slip.max(FRICTION_STICK_SPEED * m.h);
+    f[a] -= kappa * di[a];
+    f[b] -= kappa * di[b];
+    hess.0[a] += kappa;
+    hess.0[b] += kappa;
 }
 
 /// The displacement `d` from `xt`, shortened on each axis where xt + d would leave the
 /// room so that it ends on the wall.
 #[inline(always)]
 fn in_room(m: &Motion, xt: Vec3, d: Vec3) -> Vec3 {
+    if !d.is_finite() {
+        // A diverging solve stays non-finite, so the step reports it (a clamp would
+        // put NaN on a wall).
+        return d;
+    }
     let x = xt + d;
     let clamped = x.clamp(m.room.min, m.room.max);
     Vec3::select(x.cmpeq(clamped), d, clamped - xt)
@@ -335,7 +500,7 @@ pub(super) fn integrate<const FUSED: bool>(
 /// sweeps have not converged: the beam flapped to the floor. A start with the whole
 /// h²·g makes the resting state a fixed point only of fully converged sweeps (the
 /// cantilever rested at 6× its deflection). From the inertia alone, the resting state
-/// is a fixed point of any number of sweeps, and a free particle falls exactly (its
+/// is a fixed point of any number of sweeps away from the walls, and a free particle falls exactly (its
 /// Newton step is exact), so this start is kept.
 fn initial_guess(m: &Motion, state: &State, x: &Scratch) {
     let h = m.h;
@@ -367,38 +532,64 @@ fn finish<const FUSED: bool>(
     let pos = &state.pos;
     super::chunks_of(next_pos, next_vel, nz)
         .enumerate()
-        .map_init(
-            || SlabForces::impulse_scratch(nz),
-            |impulse, (row, mut out)| {
-                let base = row * nz;
-                for t in 0..nz {
-                    let i = base + t;
-                    let d = x.get(i);
-                    let p = pos.get(i) + d;
-                    let v = d * inv_h;
-                    (out.x[t], out.y[t], out.z[t]) = (p.x, p.y, p.z);
-                    (out.vx[t], out.vy[t], out.vz[t]) = (v.x, v.y, v.z);
+        .map(|(row, mut out)| {
+            let base = row * nz;
+            for t in 0..nz {
+                let i = base + t;
+                let d = x.get(i);
+                let p = pos.get(i) + d;
+                let v = d * inv_h;
+                (out.x[t], out.y[t], out.z[t]) = (p.x, p.y, p.z);
+                (out.vx[t], out.vy[t], out.vz[t]) = (v.x, v.y, v.z);
+            }
+            walls(motion, state, x, base, &mut out);
+            let lo = specials.partition_point(|p| p.particle < base);
+            for p in specials[lo..].iter().take_while(|p| p.particle < base + nz) {
+                if p.pinned {
+                    pin(&mut out, p.particle - base, pos.get(p.particle));
                 }
-                let lo = specials.partition_point(|p| p.particle < base);
-                for p in specials[lo..].iter().take_while(|p| p.particle < base + nz) {
-                    if p.pinned {
-                        pin(&mut out, p.particle - base, pos.get(p.particle));
-                    }
-                }
-                let springs = SpringExtremes {
-                    longest: longest[row],
-                    fastest: 0.0,
-                };
-                if !FUSED {
-                    return RowStats::springs_only(springs);
-                }
-                let r = base..base + nz;
-                let old = [&pos.x[r.clone()], &pos.y[r.clone()], &pos.z[r]];
-                collide_walls(motion, &mut out, old, impulse);
-                row_stats(&out, old, springs)
-            },
-        )
+            }
+            let springs = SpringExtremes {
+                longest: longest[row],
+                fastest: 0.0,
+            };
+            if !FUSED {
+                return RowStats::springs_only(springs);
+            }
+            let r = base..base + nz;
+            let old = [&pos.x[r.clone()], &pos.y[r.clone()], &pos.z[r]];
+            row_stats(&out, old, springs)
+        })
         .collect()
+}
+
+/// The walls on one row's new velocities, from the reactions of the particles' last
+/// updates: on an axis a wall held, the normal velocity is the bounce of the incoming
+/// one, −e·v(t), for an impact (the particle started off the wall, moving into it
+/// faster than [`super::resting_speed`]) and 0 for a resting contact. (The friction
+/// acted inside the solve: [`step_within_walls`].)
+fn walls(m: &Motion, state: &State, x: &Scratch, base: usize, out: &mut RowOut<'_>) {
+    let (lo, hi) = (m.room.min, m.room.max);
+    for t in 0..out.x.len() {
+        let i = base + t;
+        let reaction = x.reaction(i);
+        if reaction == Vec3::ZERO {
+            continue;
+        }
+        let (xt, vt) = (state.pos.get(i), state.vel.get(i));
+        let mut v = Vec3::new(out.vx[t], out.vy[t], out.vz[t]);
+        for k in (0..3).filter(|&k| reaction[k] != 0.0) {
+            let r = reaction[k];
+            let into = (r > 0.0 && vt[k] < 0.0) || (r < 0.0 && vt[k] > 0.0);
+            let was_off = xt[k] > lo[k] && xt[k] < hi[k];
+            v[k] = if into && was_off && vt[k].abs() > m.resting_speed {
+                -m.restitution * vt[k]
+            } else {
+                0.0
+            };
+        }
+        (out.vx[t], out.vy[t], out.vz[t]) = (v.x, v.y, v.z);
+    }
 }
 
 fn pin(out: &mut RowOut<'_>, k: usize, at: Vec3) {

@@ -224,7 +224,7 @@ fn collide_walls(m: Moved, x0: vec3<f32>) -> Moved {
     var impulse = vec3<f32>(0.0);
     for (var k = 0u; k < 3u; k++) {
         let p = x1[k];
-        let hit = (p <= lo[k] && v1[k] < 0.0) || (p >= hi[k] && v1[k] > 0.0);
+        let hit = (p < lo[k] && v1[k] < 0.0) || (p > hi[k] && v1[k] > 0.0);
         x1[k] = min(max(p, lo[k]), hi[k]);
         if hit {
             var ek = e;
