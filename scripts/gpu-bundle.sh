@@ -9,7 +9,8 @@
 #   scripts/gpu-bundle.sh [DIR]          (default target/gpu-bundle; at most 60 MiB)
 #   DIR/run.sh                           (on the GPU machine; OUT=dir keeps the JSON lines)
 # A dry run here, on lavapipe and small sizes:
-#   SOFTWARE_OK=1 SIZES=16,24 CUT_SIZE=24 RENDER_SIZE=20 STEPS=20 target/gpu-bundle/run.sh
+#   SOFTWARE_OK=1 SIZES=16,24 CUT_SIZE=24 RENDER_SIZE=20 STEPS=20 REALTIME_PARTICLES=2000 \
+#     REALTIME_SECONDS=0.05 target/gpu-bundle/run.sh
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"

@@ -4,15 +4,19 @@
 # benchmarks, and a short table to paste into a closing note.
 #   scripts/gpu-check.sh            (OUT=dir keeps the JSON lines; default /tmp/sectio-gpu)
 # A dry run on a machine without one, on lavapipe and small sizes:
-#   SOFTWARE_OK=1 SIZES=16,24 CUT_SIZE=24 RENDER_SIZE=20 STEPS=20 scripts/gpu-check.sh
+#   SOFTWARE_OK=1 SIZES=16,24 CUT_SIZE=24 RENDER_SIZE=20 STEPS=20 REALTIME_PARTICLES=2000 \
+#     REALTIME_SECONDS=0.05 scripts/gpu-check.sh
 set -euo pipefail
 sizes=${SIZES:-64,100,160}
 cut_size=${CUT_SIZE:-160}
 steps=${STEPS:-500}
 render_size=${RENDER_SIZE:-100}
+realtime_particles=${REALTIME_PARTICLES:-100000,1000000}
+realtime_seconds=${REALTIME_SECONDS:-0.5}
 backend=auto
 [ "${SOFTWARE_OK:-0}" = 1 ] && backend=gpu
 root=$(cd "$(dirname "$0")/.." && pwd)
+scenes=${SECTIO_SCENES:-$root/scenes}
 [ -z "${SECTIO_BIN:-}" ] && cd "$root"
 out=${OUT:-/tmp/sectio-gpu}
 mkdir -p "$out"
@@ -59,6 +63,12 @@ echo "== benchmarks"
 "$sectio" bench --backend "$backend" --size "${sizes##*,}" --contacts --steps "$steps" --json | tee -a "$out/bench.jsonl"
 # The viewer's target: frames/s at 1M particles while simulating, offscreen at 1920x1080.
 "$sectio" bench --backend "$backend" --size "${render_size}" --render 1920x1080 --frames 120 --json | tee -a "$out/bench.jsonl"
+# The real-time factor of paper-soft scaled up, the whole loop (a read-back per frame):
+# the explicit step on the GPU, and both solvers on the CPU of the same machine.
+"$sectio" bench --backend "$backend" --realtime "$scenes/paper-soft.toml" --particles "$realtime_particles" \
+  --integrators symplectic-euler --seconds "$realtime_seconds" --json | tee -a "$out/bench.jsonl"
+"$sectio" bench --backend cpu --realtime "$scenes/paper-soft.toml" --particles "${realtime_particles%%,*}" \
+  --seconds "$realtime_seconds" --json | tee -a "$out/bench.jsonl"
 
 echo "== table ($(( $(date +%s) - start )) s so far)"
 python3 - "$out/bench.jsonl" <<'PY'
@@ -77,6 +87,9 @@ for r in rows:
     elif r["bench"] == "contacts":
         print(f"| contacts {r['n']}^3 cut in two, {r['candidates']:,} can touch | {r['engine']} | "
               f"{r['contacts_ms']:.3f} ms/step = {r['contacts_over_step']:.2f} of the step ({r['step_ms']:.3f} ms) |")
+    elif r["bench"] == "realtime":
+        print(f"| real time, {r['scene']} at {r['particles']:,} particles, {r['integrator']} (dt {r['dt_s']:.2e} s) | {r['engine']} | "
+              f"{r['realtime_factor']:.3f}x real time ({r['steps_per_s']:.1f} steps/s) |")
     elif r["bench"] == "render":
         print(f"| viewer frame {r['n']}^3 ({r['particles']:,} particles), {r['width']}x{r['height']} | {r['engine']} | "
               f"{r['frames_per_s']:.1f} frames/s, one simulation step per frame |")

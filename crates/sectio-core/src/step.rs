@@ -12,6 +12,8 @@
 //!    gravity, air drag −drag·(v − wind) and [`ExternalForce`]s. **A new force goes here.**
 //! 2. [`Stage::Integrate`] (`integrate_axis`): the paper's scheme or symplectic Euler
 //!    ([`Integrator`]) with each particle's own mass; pinned particles keep their place.
+//!    [`Integrator::Vbd`] replaces stages 1, 2 and the walls by its implicit solve
+//!    (`step/vbd.rs`); the stages after them run as they do here.
 //! 3. [`Stage::Constraints`]: position-level constraints, as
 //!    [`PositionStage`]s in [`Slot::Constraints`] (none are built in yet).
 //! 4. [`Stage::Collisions`] (`collide_walls`, then the [`PositionStage`]s in

@@ -20,7 +20,8 @@ use sectio_core::cut::{BladeMove, CutAlgorithm, SideLabels};
 use sectio_core::engine::{Backend, Engine};
 use sectio_core::obstacle::{BladeContact, Obstacle};
 use sectio_core::pieces::PieceTracker;
-use sectio_core::{Lattice, State};
+use sectio_core::scene::Scene;
+use sectio_core::{Integrator, Lattice, State};
 use serde::Serialize;
 
 use crate::run::CliResult;
@@ -64,6 +65,23 @@ pub struct BenchArgs {
     /// Frames per repetition with --render.
     #[arg(long, default_value_t = 60)]
     pub frames: usize,
+    /// Measure the real-time factor of a scene instead (simulated seconds per wall
+    /// second, the whole loop as the viewer runs it: steps, scripted cuts, a position
+    /// read-back per 1/60 s frame), per integrator in --integrators, at each count in
+    /// --particles.
+    #[arg(long, value_name = "SCENE", conflicts_with_all = ["cut", "contacts", "surface", "render"])]
+    pub realtime: Option<std::path::PathBuf>,
+    /// With --realtime: particle counts to scale the scene's objects to (their spacing
+    /// scaled, sizes rounded to whole cells), comma-separated; default the scene's own.
+    #[arg(long, value_delimiter = ',')]
+    pub particles: Vec<usize>,
+    /// With --realtime: the integrators to compare; an explicit one runs at dt = "auto"
+    /// (its stability estimate), "vbd" at 1/60 s.
+    #[arg(long, value_delimiter = ',', default_value = "symplectic-euler,vbd")]
+    pub integrators: Vec<String>,
+    /// With --realtime: simulated seconds per measurement.
+    #[arg(long, default_value_t = 1.0)]
+    pub seconds: f64,
 }
 
 /// Bytes a GPU step moves per particle when neighbours come from cache: position and
@@ -143,6 +161,9 @@ pub fn bench(args: &BenchArgs) -> CliResult {
     let backend = crate::run::parse_backend(&args.backend)?;
     if let Some(&n) = args.size.iter().max() {
         crate::run::check_memory_for(n * n * n, "a smaller --size")?;
+    }
+    if let Some(scene) = &args.realtime {
+        return bench_realtime(args, scene, backend);
     }
     if let Some(size) = &args.render {
         let size = crate::run::parse_size(size, "--render")?;
@@ -719,4 +740,198 @@ fn bench_render(args: &BenchArgs, n: usize, size: [u32; 2], backend: Backend) ->
         );
     }
     Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Serialize)]
+struct RealtimeBench {
+    bench: &'static str,
+    scene: String,
+    integrator: String,
+    engine: String,
+    particles: usize,
+    spacing_m: f32,
+    dt_s: f32,
+    iterations: u32,
+    steps: u64,
+    simulated_s: f64,
+    wall_s: f64,
+    /// Simulated seconds per wall second (1: real time).
+    realtime_factor: f64,
+    steps_per_s: f64,
+}
+
+/// The scene's TOML with every object's spacing scaled by `factor` (sizes rounded to
+/// whole cells, at least one) and the solver set to `integrator` at its real-time step.
+fn scaled_scene(text: &str, factor: f64, integrator: Integrator) -> Result<String, String> {
+    let mut doc: toml::Table = text.parse().map_err(|e| format!("{e}"))?;
+    let scale = |object: &mut toml::Table| {
+        let Some(step) = object.get("step").and_then(toml::Value::as_float) else {
+            return;
+        };
+        let p = step * factor;
+        object.insert("step".into(), toml::Value::Float(p));
+        if let Some(size) = object.get_mut("size").and_then(toml::Value::as_array_mut) {
+            for v in size.iter_mut() {
+                if let Some(l) = v.as_float() {
+                    *v = toml::Value::Float((l / p).round().max(1.0) * p);
+                }
+            }
+        }
+    };
+    if factor != 1.0 {
+        if let Some(o) = doc.get_mut("object").and_then(toml::Value::as_table_mut) {
+            scale(o);
+        }
+        if let Some(list) = doc.get_mut("objects").and_then(toml::Value::as_array_mut) {
+            for o in list.iter_mut().filter_map(toml::Value::as_table_mut) {
+                scale(o);
+            }
+        }
+    }
+    let solver = doc
+        .entry("solver")
+        .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+        .as_table_mut()
+        .ok_or("solver is not a table")?;
+    solver.insert(
+        "integrator".into(),
+        toml::Value::String(integrator.name().into()),
+    );
+    solver.insert("dt".into(), toml::Value::String("auto".into()));
+    toml::to_string(&doc).map_err(|e| e.to_string())
+}
+
+/// The spacing factor that brings the scene's `own` particles nearest to `target`: the
+/// cube root of their ratio, corrected twice for the sizes' rounding to whole cells.
+fn spacing_factor_for(
+    text: &str,
+    path: &std::path::Path,
+    name: &str,
+    own: usize,
+    target: usize,
+) -> Result<f64, Box<dyn std::error::Error + Send + Sync>> {
+    let mut factor = (own as f64 / target as f64).cbrt();
+    for _ in 0..2 {
+        let scene = Scene::parse(
+            &scaled_scene(text, factor, Integrator::SymplecticEuler)?,
+            path,
+            name,
+        )?;
+        let got = scene.lattice.present();
+        factor *= (got as f64 / target as f64).cbrt();
+    }
+    Ok(factor)
+}
+
+/// `sectio bench --realtime SCENE`: the real-time factor of the whole loop.
+fn bench_realtime(args: &BenchArgs, path: &std::path::Path, backend: Backend) -> CliResult {
+    if !(args.seconds > 0.0 && args.seconds <= 3600.0) {
+        return Err(format!("--seconds {}: allowed > 0 and <= 3600", args.seconds).into());
+    }
+    let integrators = args
+        .integrators
+        .iter()
+        .map(|name| {
+            Integrator::from_name(name).ok_or_else(|| {
+                format!(
+                    "--integrators: \"{name}\" is not an integrator: allowed {:?}",
+                    Integrator::NAMES
+                )
+            })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let name = path
+        .file_stem()
+        .map_or("scene".into(), |s| s.to_string_lossy().into_owned());
+    let base = Scene::parse(&text, path, &name)?;
+    let own = base.lattice.present();
+    let counts: Vec<Option<usize>> = if args.particles.is_empty() {
+        vec![None]
+    } else {
+        args.particles.iter().map(|&n| Some(n)).collect()
+    };
+    for count in counts {
+        if let Some(n) = count
+            && !(1..=50_000_000).contains(&n)
+        {
+            return Err(format!("--particles {n}: allowed 1 to 50000000").into());
+        }
+        let factor = match count {
+            None => 1.0,
+            Some(n) => spacing_factor_for(&text, path, &name, own, n)?,
+        };
+        for &integrator in &integrators {
+            let scaled = scaled_scene(&text, factor, integrator)?;
+            let scene = Scene::parse(&scaled, path, &name)?;
+            crate::run::check_memory(&scene)?;
+            let mut sim = scene.simulation(args.threads)?;
+            let backend = backend.for_integrator(integrator);
+            sectio_gpu::install_engine(&mut sim, sectio_gpu::engine_for(backend)?)?;
+            let row = realtime_run(args, &name, &mut sim)?;
+            if args.json {
+                println!("{}", serde_json::to_string(&row)?);
+            } else {
+                println!(
+                    "realtime {}: {} particles (p = {:.4} m), {} on {}, dt = {:.3e} s{}: {} steps, {:.3} s simulated in {:.3} s: {:.3}× real time ({:.1} steps/s)",
+                    row.scene,
+                    row.particles,
+                    row.spacing_m,
+                    row.integrator,
+                    row.engine,
+                    row.dt_s,
+                    if integrator.is_explicit() {
+                        String::new()
+                    } else {
+                        format!(", {} sweeps", row.iterations)
+                    },
+                    row.steps,
+                    row.simulated_s,
+                    row.wall_s,
+                    row.realtime_factor,
+                    row.steps_per_s
+                );
+            }
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `args.seconds` of `sim` as the viewer runs it: every step with the scene's actions,
+/// and the positions made current once per 1/60 s of simulated time (a frame).
+fn realtime_run(
+    args: &BenchArgs,
+    name: &str,
+    sim: &mut sectio_core::sim::Simulation,
+) -> Result<RealtimeBench, sectio_core::engine::EngineError> {
+    const FRAME: f64 = 1.0 / 60.0;
+    let dt = sim.params.solver.dt;
+    let steps = (args.seconds / f64::from(dt)).ceil().max(1.0) as u64;
+    let start = Instant::now();
+    let (t0, mut next_frame) = (sim.state.time, sim.state.time + FRAME);
+    for _ in 0..steps {
+        sim.step()?;
+        if sim.state.time >= next_frame {
+            sim.sync()?;
+            next_frame += FRAME;
+        }
+    }
+    sim.sync()?;
+    let wall = start.elapsed().as_secs_f64();
+    let simulated = sim.state.time - t0;
+    Ok(RealtimeBench {
+        bench: "realtime",
+        scene: name.to_string(),
+        integrator: sim.params.solver.integrator.name().to_string(),
+        engine: sim.engine_description(),
+        particles: sim.lattice.present(),
+        spacing_m: sim.lattice.largest_spacing(),
+        dt_s: dt,
+        iterations: sim.params.solver.iterations,
+        steps,
+        simulated_s: simulated,
+        wall_s: wall,
+        realtime_factor: simulated / wall,
+        steps_per_s: steps as f64 / wall,
+    })
 }

@@ -706,3 +706,47 @@ fn issue_14_surfaces_go_out_as_vtp_series_and_meshes() {
     }
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn the_realtime_bench_scales_a_scene_and_compares_the_solvers() {
+    let o = sectio()
+        .args(["bench", "--realtime"])
+        .arg(scene("paper-soft.toml"))
+        .args(["--particles", "3000", "--seconds", "0.05", "--json"])
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rows: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("json"))
+        .collect();
+    assert_eq!(rows.len(), 2, "one row per integrator");
+    for (row, integrator) in rows.iter().zip(["symplectic-euler", "vbd"]) {
+        assert_eq!(row["bench"], "realtime");
+        assert_eq!(row["integrator"], integrator);
+        let particles = row["particles"].as_u64().expect("particles");
+        assert!(
+            (2400..=3600).contains(&particles),
+            "{particles} particles for 3000"
+        );
+        let simulated = row["simulated_s"].as_f64().expect("simulated");
+        let wall = row["wall_s"].as_f64().expect("wall");
+        let factor = row["realtime_factor"].as_f64().expect("factor");
+        assert!(simulated >= 0.05 && (factor - simulated / wall).abs() < 1e-9 * factor.max(1.0));
+        assert!(row["engine"].as_str().expect("engine").starts_with("cpu"));
+    }
+    assert!((rows[1]["dt_s"].as_f64().expect("dt") - 1.0 / 60.0).abs() < 1e-6);
+    // Bad input is named.
+    let o = sectio()
+        .args(["bench", "--realtime"])
+        .arg(scene("paper-soft.toml"))
+        .args(["--integrators", "rk4"])
+        .output()
+        .expect("runs");
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("--integrators") && err.contains("rk4"),
+        "{err}"
+    );
+}

@@ -74,23 +74,19 @@
 //!
 //! # What it does not do yet
 //!
-//! - It is not faster than the explicit step on this machine: a sweep is scalar (24
-//!   springs from both ends and a 3×3 solve per particle) and costs about 13 explicit
-//!   integrations; at 88k particles, 10 sweeps per 1/60 s step give 0.060× real time
-//!   against the explicit step's 0.092× at dt = 2·10⁻⁴ s (`sectio run`, 2 cores). A
-//!   colour-major layout in which each colour's particles and their neighbours are
-//!   contiguous runs would let the sweep vectorise as the explicit loop does.
-//! - Bodies do not come to rest as under the explicit step: a dropped and cut box still
-//!   moves at 0.17-0.56 m/s after 3 s where the explicit step has it at rest
-//!   (`tests/vbd.rs` prints both). Two known causes (a review's reading, not yet
-//!   measured apart): a particle resting or sliding on a wall ends each sweep exactly on
-//!   it, so its normal velocity is 0 and the walls' Coulomb friction, which acts on the
-//!   bounce's impulse, never acts after the impact; and the clamp onto a wall is not a
-//!   constrained solve (the Newton step's coupling to the clamped axis still moves the
-//!   free ones), so a body on the floor is not exactly a fixed point. The fix is the
-//!   constrained 3×3 solve, with the wall's reaction as the friction's normal impulse.
-//! - It runs on the CPU only; the GPU engine refuses it with a clear error.
-//!
+//! - It is not faster than the explicit step on this machine below a million particles:
+//!   a sweep is scalar (24 springs from both ends and a 3×3 solve per particle) and costs
+//!   about 13 explicit integrations. `sectio bench --realtime scenes/paper-soft.toml`
+//!   (2 cores): at 99k particles VBD (10 sweeps, 1/60 s) runs 0.058× real time, the
+//!   explicit step at its auto dt 0.141×; at 1M both about 0.005×. A colour-major layout
+//!   in which each colour's particles and their neighbours are contiguous runs would let
+//!   the sweep vectorise as the explicit loop does.
+//! - With few sweeps, boundary forces reach the bulk late: a box pushed along the floor
+//!   at 1 m/s slides 0.38 m with 10 sweeps, 0.11 m with 50, 0.088 m under the explicit
+//!   step (`tests/vbd.rs`).
+//! - It runs on the CPU only; the GPU engine refuses it with a clear error, and
+//!   `backend = "auto"` picks the CPU for it.
+
 //! # Damping
 //!
 //! Implicit Euler damps: a mode of frequency ω loses a factor 1/√(1 + ω²h²) of its
