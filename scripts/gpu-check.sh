@@ -64,9 +64,9 @@ echo "== benchmarks"
 # The viewer's target: frames/s at 1M particles while simulating, offscreen at 1920x1080.
 "$sectio" bench --backend "$backend" --size "${render_size}" --render 1920x1080 --frames 120 --json | tee -a "$out/bench.jsonl"
 # The real-time factor of paper-soft scaled up, the whole loop (a read-back per frame):
-# the explicit step on the GPU, and both solvers on the CPU of the same machine.
+# both solvers on the GPU, and on the CPU of the same machine as the baseline.
 "$sectio" bench --backend "$backend" --realtime "$scenes/paper-soft.toml" --particles "$realtime_particles" \
-  --integrators symplectic-euler --seconds "$realtime_seconds" --json | tee -a "$out/bench.jsonl"
+  --seconds "$realtime_seconds" --json | tee -a "$out/bench.jsonl"
 "$sectio" bench --backend cpu --realtime "$scenes/paper-soft.toml" --particles "${realtime_particles%%,*}" \
   --seconds "$realtime_seconds" --json | tee -a "$out/bench.jsonl"
 

@@ -727,7 +727,6 @@ impl PySimulation {
         let sim = py.detach(|| -> Result<Simulation, String> {
             sectio::run::check_memory(scene)?;
             let mut sim = scene.simulation(threads).map_err(|e| e.to_string())?;
-            let backend = backend.for_integrator(sim.params.solver.integrator);
             let engine = sectio_gpu::engine_for(backend).map_err(|e| e.to_string())?;
             sectio_gpu::install_engine(&mut sim, engine).map_err(|e| e.to_string())?;
             Ok(sim)

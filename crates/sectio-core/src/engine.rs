@@ -59,16 +59,6 @@ impl Backend {
     pub fn name(self) -> &'static str {
         Self::NAMES[self as usize]
     }
-
-    /// The backend to run `integrator` on: `auto` takes the CPU for an integrator the GPU
-    /// kernels do not have ([`crate::Integrator::Vbd`]); `gpu` stays `gpu`, and the GPU
-    /// engine refuses it with an error that says why.
-    pub fn for_integrator(self, integrator: crate::Integrator) -> Backend {
-        match self {
-            Backend::Auto if !integrator.is_explicit() => Backend::Cpu,
-            b => b,
-        }
-    }
 }
 
 /// The worker threads of a simulation: `threads` of them, or rayon's global pool (one per

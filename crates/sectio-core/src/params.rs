@@ -309,7 +309,7 @@ pub enum Integrator {
     /// per-particle 3×3 Newton steps in Gauss-Seidel order over 27 colours of the
     /// lattice, `solver.iterations` sweeps per integration. Stable at large steps (1/60 s
     /// on every preset and at 100× rigid, tested); unconverged sweeps make a stiff body
-    /// softer while it moves (its resting shape is the explicit one's). CPU only.
+    /// softer while it moves (its resting shape is the explicit one's).
     Vbd,
 }
 

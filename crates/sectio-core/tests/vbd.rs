@@ -327,7 +327,7 @@ fn pins_hold_and_the_grab_pull_is_stable_at_a_60th_of_a_second() {
 }
 
 #[test]
-fn a_gpu_engine_is_not_asked_to_run_vbd() {
+fn vbd_has_no_step_bound_and_its_sweeps_are_checked() {
     // The explicit schemes' stability estimate does not bound VBD; auto dt is one frame.
     let s = parse(
         "[object]\nsize = [0.1, 0.1, 0.1]\nstep = 0.025\n[solver]\nintegrator = \"vbd\"\ndt = \"auto\"\n",
@@ -337,12 +337,4 @@ fn a_gpu_engine_is_not_asked_to_run_vbd() {
     let bad = Scene::parse("[object]\nsize = [0.1, 0.1, 0.1]\nstep = 0.025\n[solver]\nintegrator = \"vbd\"\niterations = 0\n", std::path::Path::new("bad.toml"), "bad")
         .expect_err("0 sweeps");
     assert!(bad.to_string().contains("solver.iterations"), "{bad}");
-    use sectio_core::Integrator;
-    use sectio_core::engine::Backend;
-    assert_eq!(Backend::Auto.for_integrator(Integrator::Vbd), Backend::Cpu);
-    assert_eq!(Backend::Gpu.for_integrator(Integrator::Vbd), Backend::Gpu);
-    assert_eq!(
-        Backend::Auto.for_integrator(Integrator::Paper),
-        Backend::Auto
-    );
 }

@@ -140,7 +140,17 @@ struct Pipelines {
     hold_back: wgpu::ComputePipeline,
     /// The particle contacts (contact.wgsl).
     contact: Arc<ContactPipelines>,
+    /// The colour of a VBD sweep (step.wgsl's group 1: a uniform at a dynamic offset).
+    colour_layout: wgpu::BindGroupLayout,
+    /// VBD (step.wgsl): the start, one colour's sweep, the springs' bound, the finish.
+    vbd_begin: wgpu::ComputePipeline,
+    vbd_sweep: wgpu::ComputePipeline,
+    vbd_springs: wgpu::ComputePipeline,
+    vbd_finish: wgpu::ComputePipeline,
 }
+
+/// Bytes between the colours of [`GpuEngine::colours`]: WebGPU's uniform offset alignment.
+const COLOUR_STRIDE: u64 = 256;
 
 /// The GPU backend of [`Engine`]; see the module docs.
 pub struct GpuEngine {
@@ -149,6 +159,9 @@ pub struct GpuEngine {
     adapter: wgpu::AdapterInfo,
     pipelines: Pipelines,
     step_params: wgpu::Buffer,
+    /// The 27 colours of a VBD sweep, (ix, iy, iz) mod 3, [`COLOUR_STRIDE`] apart, and
+    /// their bind group.
+    colours: wgpu::BindGroup,
     cut_params: wgpu::Buffer,
     buffers: Option<Buffers>,
     /// Which position/velocity pair is current.
@@ -183,6 +196,16 @@ pub struct GpuEngine {
     /// Changes whenever the flags (pins) are uploaded: the contacts' list holds them.
     pins_version: u64,
     errors: Arc<Mutex<Vec<String>>>,
+}
+
+/// Workgroups of each VBD colour's dispatch on a lattice of `dims`, in the sweep's order
+/// (colour 9·(ix mod 3) + 3·(iy mod 3) + iz mod 3).
+fn colour_groups(dims: [usize; 3]) -> [u32; 27] {
+    std::array::from_fn(|c| {
+        let count = |n: usize, a: usize| (n + 2 - a) / 3;
+        let particles = count(dims[0], c / 9) * count(dims[1], c / 3 % 3) * count(dims[2], c % 3);
+        groups_for(particles)
+    })
 }
 
 /// Storage buffers of the step's bind group (bindings 1 to 10).
@@ -310,7 +333,32 @@ impl Pipelines {
         let contact = Arc::new(ContactPipelines::new(device, |layout, m, entry| {
             pipeline(&[Some(layout)], m, entry)
         }));
+        let colour_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("vbd colour"),
+            entries: &[wgpu::BindGroupLayoutEntry {
+                binding: 0,
+                visibility: wgpu::ShaderStages::COMPUTE,
+                ty: wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Uniform,
+                    has_dynamic_offset: true,
+                    min_binding_size: wgpu::BufferSize::new(16),
+                },
+                count: None,
+            }],
+        });
+        let vbd = |entry: &str| {
+            pipeline(
+                &[Some(&step_layout), Some(&colour_layout)],
+                &step_module,
+                entry,
+            )
+        };
         Pipelines {
+            vbd_begin: vbd("vbd_begin"),
+            vbd_sweep: vbd("vbd_sweep"),
+            vbd_springs: vbd("vbd_springs"),
+            vbd_finish: vbd("vbd_finish"),
+            colour_layout,
             contact,
             integrate: pipeline(&[Some(&step_layout)], &step_module, "integrate"),
             integrate_free: pipeline(&[Some(&step_layout)], &step_module, "integrate_free"),
@@ -376,7 +424,27 @@ impl GpuEngine {
         };
         let step_params = uniform_buffer("step params", std::mem::size_of::<StepParams>());
         let cut_params = uniform_buffer("cut params", std::mem::size_of::<CutParams>());
+        let colour_buffer = uniform_buffer("vbd colours", 27 * COLOUR_STRIDE as usize);
+        let mut words = vec![0u32; 27 * COLOUR_STRIDE as usize / 4];
+        for c in 0..27 {
+            let at = c * COLOUR_STRIDE as usize / 4;
+            words[at..at + 3].copy_from_slice(&[c as u32 / 9, c as u32 / 3 % 3, c as u32 % 3]);
+        }
+        queue.write_buffer(&colour_buffer, 0, bytes(&words));
+        let colours = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("vbd colours"),
+            layout: &pipelines.colour_layout,
+            entries: &[wgpu::BindGroupEntry {
+                binding: 0,
+                resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                    buffer: &colour_buffer,
+                    offset: 0,
+                    size: wgpu::BufferSize::new(16),
+                }),
+            }],
+        });
         let engine = GpuEngine {
+            colours,
             device,
             queue,
             adapter: info,
@@ -995,9 +1063,6 @@ impl Engine for GpuEngine {
         obstacles: &[Obstacle<'_>],
         contacts: Option<&Candidates>,
     ) -> Result<(), EngineError> {
-        if !params.solver.integrator.is_explicit() {
-            return Err(EngineError::Device(crate::NO_VBD_ON_GPU.into()));
-        }
         let n = self.buffers()?.n;
         if n != lattice.len() {
             return Err(EngineError::Device(format!(
@@ -1047,6 +1112,19 @@ impl Engine for GpuEngine {
                 p.measure.clone(),
             );
             let split = self.split;
+            let vbd = (!params.solver.integrator.is_explicit()).then(|| {
+                (
+                    [
+                        p.vbd_begin.clone(),
+                        p.vbd_sweep.clone(),
+                        p.vbd_springs.clone(),
+                        p.vbd_finish.clone(),
+                    ],
+                    self.colours.clone(),
+                    params.solver.iterations,
+                    colour_groups(lattice.dims),
+                )
+            });
             let hold_back = p.hold_back.clone();
             let enc = self.encoder();
             enc.clear_buffer(&stats, 0, Some(8));
@@ -1071,7 +1149,24 @@ impl Engine for GpuEngine {
             };
             for _ in 0..integrations {
                 pass.set_bind_group(0, &step_groups[front], &[]);
-                if split {
+                if let Some(([begin, sweep, springs, finish], colours, iterations, per)) = &vbd {
+                    // The walls act inside the solve and in the finish.
+                    pass.set_bind_group(1, colours, &[0]);
+                    pass.set_pipeline(begin);
+                    pass.dispatch_workgroups(groups, 1, 1);
+                    pass.set_pipeline(sweep);
+                    for _ in 0..*iterations {
+                        for (c, &g) in per.iter().enumerate() {
+                            pass.set_bind_group(1, colours, &[c as u32 * COLOUR_STRIDE as u32]);
+                            pass.dispatch_workgroups(g, 1, 1);
+                        }
+                    }
+                    pass.set_pipeline(springs);
+                    pass.dispatch_workgroups(groups, 1, 1);
+                    pass.set_pipeline(finish);
+                    pass.dispatch_workgroups(groups, 1, 1);
+                    after_walls(&mut pass, front);
+                } else if split {
                     pass.set_pipeline(&free);
                     pass.dispatch_workgroups(groups, 1, 1);
                     // Stage 3 (constraints, contacts) records its dispatches here.

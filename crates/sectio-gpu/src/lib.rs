@@ -265,19 +265,11 @@ pub fn install_engine(
     sim: &mut sectio_core::sim::Simulation,
     engine: Option<GpuEngine>,
 ) -> Result<(), sectio_core::engine::EngineError> {
-    if engine.is_some() && !sim.params.solver.integrator.is_explicit() {
-        return Err(sectio_core::engine::EngineError::Device(
-            NO_VBD_ON_GPU.to_string(),
-        ));
-    }
     match engine {
         Some(e) => sim.set_engine(Box::new(e) as Box<dyn Engine>),
         None => Ok(()),
     }
 }
-
-/// Why a GPU engine refuses `integrator = "vbd"`.
-pub const NO_VBD_ON_GPU: &str = "solver.integrator = \"vbd\" runs on the CPU only for now (the GPU kernels have the explicit schemes): use backend = \"cpu\" (--backend cpu) or an explicit integrator";
 
 /// The first adapter that runs compute, software included, for tests: `None` when there
 /// is none, unless `SECTIO_REQUIRE_GPU=1`, which makes that an error.

@@ -21,7 +21,7 @@ use sectio_core::lattice::{
 };
 use sectio_core::obstacle::Obstacle;
 use sectio_core::params::{Integrator, Params};
-use sectio_core::step::{instability_bounds, resting_speed, travel_bound};
+use sectio_core::step::{instability_bounds, resting_speed, travel_bound, vbd_travel_bound};
 
 /// Invocations per workgroup of every kernel.
 pub const WORKGROUP: u32 = 256;
@@ -295,7 +295,12 @@ impl StepParams {
             resting_speed: resting_speed(world.gravity, params.solver.h()),
             max_rate: max_move / params.solver.h(),
             max_length,
-            max_travel2: travel_bound(lattice.largest_spacing()).powi(2),
+            max_travel2: if params.solver.integrator.is_explicit() {
+                travel_bound(lattice.largest_spacing())
+            } else {
+                vbd_travel_bound(lattice.largest_spacing(), params.solver.h())
+            }
+            .powi(2),
             bit_offset: bit_offsets(lattice),
             body_end: std::array::from_fn(|q| {
                 std::array::from_fn(|r| {

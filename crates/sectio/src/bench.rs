@@ -866,7 +866,6 @@ fn bench_realtime(args: &BenchArgs, path: &std::path::Path, backend: Backend) ->
             let scene = Scene::parse(&scaled, path, &name)?;
             crate::run::check_memory(&scene)?;
             let mut sim = scene.simulation(args.threads)?;
-            let backend = backend.for_integrator(integrator);
             sectio_gpu::install_engine(&mut sim, sectio_gpu::engine_for(backend)?)?;
             let row = realtime_run(args, &name, &mut sim)?;
             if args.json {

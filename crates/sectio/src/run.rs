@@ -311,7 +311,6 @@ pub fn simulate(
     )?;
     check_memory(scene)?;
     let mut sim = scene.simulation(args.threads)?;
-    let backend = backend.for_integrator(sim.params.solver.integrator);
     sectio_gpu::install_engine(&mut sim, sectio_gpu::engine_for(backend)?)?;
     if !args.quiet {
         eprintln!("sectio: {} on {}", scene.name, sim.engine_description());
@@ -500,7 +499,6 @@ pub fn export(args: &ExportArgs) -> CliResult {
     };
     check_memory(&scene)?;
     let mut sim = scene.simulation(args.threads)?;
-    let backend = backend.for_integrator(sim.params.solver.integrator);
     sectio_gpu::install_engine(&mut sim, sectio_gpu::engine_for(backend)?)?;
     let steps = (args.at / f64::from(sim.params.solver.dt)).round() as u64;
     for _ in 0..steps {

@@ -33,13 +33,14 @@
 //!
 //! A spring joins particles at most 2 apart on each axis, so particles whose coordinates
 //! agree mod 3 on every axis never share one: the 27 colours (ix mod 3, iy mod 3, iz mod
-//! 3) are updated one after another, each colour's particles all at once (a GPU kernel
-//! would take one dispatch per colour; none is written yet). On the CPU the rows (ix, iy)
+//! 3) are updated one after another, each colour's particles all at once (on the GPU,
+//! step.wgsl's `vbd_sweep`: one dispatch per colour). On the CPU the rows (ix, iy)
 //! of one class (ix mod 3, iy mod 3) are independent for the same reason, so a thread
 //! takes whole rows and sweeps the row's three z-colours in order: 9 parallel phases per
 //! sweep instead of 27, in exactly the 27 colours' order. A particle's update depends
 //! only on values fixed before its colour's turn, so the result does not depend on the
-//! number of threads (bit-identical, tested).
+//! number of threads (bit-identical, tested), and the GPU runs the same sweeps in the
+//! same order (it solves each 3×3 system in f32, scaled, where the CPU uses f64).
 //!
 //! # Walls, pins, pulls
 //!
@@ -82,10 +83,8 @@
 //!   in which each colour's particles and their neighbours are contiguous runs would let
 //!   the sweep vectorise as the explicit loop does.
 //! - With few sweeps, boundary forces reach the bulk late: a box pushed along the floor
-//!   at 1 m/s slides 0.38 m with 10 sweeps, 0.11 m with 50, 0.088 m under the explicit
+//!   at 1 m/s slides 0.42 m with 10 sweeps, 0.11 m with 50, 0.088 m under the explicit
 //!   step (`tests/vbd.rs`).
-//! - It runs on the CPU only; the GPU engine refuses it with a clear error, and
-//!   `backend = "auto"` picks the CPU for it.
 
 //! # Damping
 //!
@@ -130,8 +129,8 @@ pub(super) struct Scratch {
     x: Vec<AtomicU32>,
     y: Vec<AtomicU32>,
     z: Vec<AtomicU32>,
-    /// The walls' reaction force on each particle in its last update, per axis (zero
-    /// off the walls).
+    /// The walls' reaction force on each particle in its last update of this integration,
+    /// per axis (zero off the walls, and before the first sweep).
     reaction: [Vec<AtomicU32>; 3],
 }
 
@@ -321,8 +320,8 @@ impl Sweep<'_> {
 /// the 3×3 system with it held (so a particle on the floor is not pushed sideways by
 /// its coupling to the axis the floor holds), with the wall's Coulomb friction on them:
 /// a force −μ·N·u/max(|u|, ε_v·h) against the tangential displacement u, N the normal
-/// force of the particle's last update (`last_reaction`: the previous sweep's, or the
-/// previous step's on the first), linearised like every other force (a lagged,
+/// force of the particle's last update (`last_reaction`: the previous sweep's; none in
+/// an integration's first sweep), linearised like every other force (a lagged,
 /// regularised friction as implicit solvers use: full μ·N while sliding faster than
 /// [`FRICTION_STICK_SPEED`], a stiff damper holding it below). Returns the new
 /// displacement and the walls' reaction force on the particle (zero on free axes).
@@ -508,6 +507,7 @@ fn initial_guess(m: &Motion, state: &State, x: &Scratch) {
             in_room(m, pos.get(i), vel.get(i) * h)
         };
         x.set(i, d);
+        x.set_reaction(i, Vec3::ZERO);
     });
 }
 

@@ -381,3 +381,326 @@ fn measure(
     }
     end_stats(local, 0u, moved, bad);
 }
+
+// ---------------------------------------------------------------------------------------
+// The large-step solver, `integrator = "vbd"` (sectio-core's step/vbd.rs, which has the
+// method): one integration is `vbd_begin`, `solver.iterations` sweeps of 27 `vbd_sweep`
+// dispatches (one per colour (ix, iy, iz) mod 3, in the CPU's order), `vbd_springs` and
+// `vbd_finish`. During the sweeps the back position buffer holds each particle's
+// displacement d from x(t) (the front buffer) and the back velocity buffer the walls'
+// reaction on it in its last update (the friction's lagged normal force, zero at the
+// start of each integration, as on the CPU); `vbd_finish` turns them into x(t) + d and
+// v = d/h with the walls' bounce.
+
+struct Colour {
+    // ix, iy, iz mod 3 of this dispatch's particles
+    a: vec3<u32>,
+    _pad: u32,
+}
+
+@group(1) @binding(0) var<uniform> colour: Colour;
+
+const VBD_STICK_SPEED: f32 = 1e-3;
+
+fn load_d(i: u32, n: u32) -> vec3<f32> {
+    return vec3<f32>(pos_out[i], pos_out[n + i], pos_out[2u * n + i]);
+}
+
+fn store_d(i: u32, n: u32, d: vec3<f32>) {
+    pos_out[i] = d.x;
+    pos_out[n + i] = d.y;
+    pos_out[2u * n + i] = d.z;
+}
+
+fn load_reaction(i: u32, n: u32) -> vec3<f32> {
+    return vec3<f32>(vel_out[i], vel_out[n + i], vel_out[2u * n + i]);
+}
+
+fn store_reaction(i: u32, n: u32, r: vec3<f32>) {
+    vel_out[i] = r.x;
+    vel_out[n + i] = r.y;
+    vel_out[2u * n + i] = r.z;
+}
+
+fn is_finite3(v: vec3<f32>) -> bool {
+    return !(non_finite(v.x) || non_finite(v.y) || non_finite(v.z));
+}
+
+// d shortened on each axis where x(t) + d would leave the room, so that it ends on the wall.
+fn vbd_in_room(xt: vec3<f32>, d: vec3<f32>) -> vec3<f32> {
+    if !is_finite3(d) {
+        return d;
+    }
+    let x = xt + d;
+    let c = clamp(x, P.room_min, P.room_max);
+    return select(c - xt, d, x == c);
+}
+
+// A symmetric 3x3 matrix as (xx, yy, zz) and (xy, xz, yz).
+struct Sym3 {
+    d: vec3<f32>,
+    o: vec3<f32>,
+}
+
+fn sym_mul(h: Sym3, v: vec3<f32>) -> vec3<f32> {
+    return vec3<f32>(
+        h.d.x * v.x + h.o.x * v.y + h.o.y * v.z,
+        h.o.x * v.x + h.d.y * v.y + h.o.z * v.z,
+        h.o.y * v.x + h.o.z * v.y + h.d.z * v.z,
+    );
+}
+
+// H⁻¹ f by the adjugate, H scaled by its largest diagonal entry first (its determinant is
+// cubic in the entries, which f32 could not hold for the stiffest materials).
+fn sym_solve(h: Sym3, f: vec3<f32>) -> vec3<f32> {
+    let s = 1.0 / max(max(h.d.x, h.d.y), h.d.z);
+    let a = h.d.x * s;
+    let d = h.d.y * s;
+    let g = h.d.z * s;
+    let b = h.o.x * s;
+    let c = h.o.y * s;
+    let e = h.o.z * s;
+    let fs = f * s;
+    let ca = d * g - e * e;
+    let cb = c * e - b * g;
+    let cc = b * e - c * d;
+    let det = a * ca + b * cb + c * cc;
+    let cd = a * g - c * c;
+    let ce = b * c - a * e;
+    let cg = a * d - b * b;
+    return vec3<f32>(
+        ca * fs.x + cb * fs.y + cc * fs.z,
+        cb * fs.x + cd * fs.y + ce * fs.z,
+        cc * fs.x + ce * fs.y + cg * fs.z,
+    ) / det;
+}
+
+// The matrix with axis k's row and column replaced by the identity's.
+fn sym_fixing(h: Sym3, k: u32) -> Sym3 {
+    var r = h;
+    r.d[k] = 1.0;
+    if k == 0u {
+        r.o.x = 0.0;
+        r.o.y = 0.0;
+    } else if k == 1u {
+        r.o.x = 0.0;
+        r.o.z = 0.0;
+    } else {
+        r.o.y = 0.0;
+        r.o.z = 0.0;
+    }
+    return r;
+}
+
+// step/vbd.rs `add_friction`.
+fn vbd_friction(k: u32, normal: f32, di: vec3<f32>, h: ptr<function, Sym3>, f: ptr<function, vec3<f32>>) {
+    if P.friction <= 0.0 || normal <= 0.0 {
+        return;
+    }
+    let a = (k + 1u) % 3u;
+    let b = (k + 2u) % 3u;
+    let slip = sqrt(di[a] * di[a] + di[b] * di[b]);
+    let kappa = P.friction * normal / max(slip, VBD_STICK_SPEED * P.h);
+    (*f)[a] -= kappa * di[a];
+    (*f)[b] -= kappa * di[b];
+    (*h).d[a] += kappa;
+    (*h).d[b] += kappa;
+}
+
+// The Newton step of particle i (step/vbd.rs `Sweep::update` and `step_within_walls`).
+fn vbd_update(i: u32, n: u32) {
+    let h = P.h;
+    let inv_h = 1.0 / h;
+    let im = inv_mass[i];
+    let mass = 1.0 / im;
+    let xt = load_pos(i, n);
+    let di = load_d(i, n);
+    let xi = xt + di;
+    let vi = di * inv_h;
+    let inertia = mass * inv_h * inv_h;
+    var f = inertia * (load_vel(i, n) * h - di) + mass * P.gravity - P.drag * (vi - P.wind);
+    var hess = Sym3(vec3<f32>(inertia + P.drag * inv_h), vec3<f32>(0.0));
+    var bits = alive[i];
+    let table = body_of(i) * BITS;
+    while bits != 0u {
+        let b = firstTrailingBit(bits);
+        bits = bits & (bits - 1u);
+        let j = u32(i32(i) + P.bit_offset[b].w);
+        let dj = load_d(j, n);
+        let d = (load_pos(j, n) - xt) + (dj - di);
+        let len = sqrt(d.x * d.x + d.y * d.y + d.z * d.z);
+        if len <= 0.0 {
+            continue;
+        }
+        let inv_len = 1.0 / len;
+        let nn = d * inv_len;
+        let share = spring_share(i, j, b);
+        let s = P.bit_spring[table + b];
+        let k = s.x * share;
+        let c = s.y * share;
+        let vj = dj * inv_h;
+        let along = k * (len - s.z) + c * dot(vj - vi, nn);
+        f += along * nn;
+        let transverse = k * max(1.0 - s.z * inv_len, 0.0);
+        let a = k + c * inv_h - transverse;
+        hess.d += a * nn * nn + vec3<f32>(transverse);
+        hess.o += a * vec3<f32>(nn.x * nn.y, nn.x * nn.z, nn.y * nn.z);
+    }
+    let slot = flags[i] >> 8u;
+    if slot != 0u {
+        let fa = forces_in[2u * (slot - 1u)];
+        let fb = forces_in[2u * (slot - 1u) + 1u];
+        f += fa.xyz + (fb.xyz - fa.w * xi) - fb.w * vi;
+        hess.d += vec3<f32>(fa.w + fb.w * inv_h);
+    }
+    // The walls as constraints, with friction on the held axes.
+    let last = load_reaction(i, n);
+    var d = di + sym_solve(hess, f);
+    var held = vec3<bool>(false);
+    var on_wall = d;
+    var rubbed = vec3<bool>(false);
+    if is_finite3(d) {
+        for (var pass_no = 0u; pass_no < 3u; pass_no++) {
+            let clamped = vbd_in_room(xt, d);
+            var more = false;
+            for (var k = 0u; k < 3u; k++) {
+                if clamped[k] != d[k] && !held[k] {
+                    held[k] = true;
+                    on_wall[k] = clamped[k];
+                    more = true;
+                }
+            }
+            if !more {
+                break;
+            }
+            for (var k = 0u; k < 3u; k++) {
+                if held[k] && !rubbed[k] {
+                    rubbed[k] = true;
+                    vbd_friction(k, abs(last[k]), di, &hess, &f);
+                }
+            }
+            var prescribed = vec3<f32>(0.0);
+            for (var k = 0u; k < 3u; k++) {
+                if held[k] {
+                    prescribed[k] = on_wall[k] - di[k];
+                }
+            }
+            var rest = f - sym_mul(hess, prescribed);
+            var reduced = hess;
+            for (var k = 0u; k < 3u; k++) {
+                if held[k] {
+                    reduced = sym_fixing(reduced, k);
+                    rest[k] = prescribed[k];
+                }
+            }
+            d = di + sym_solve(reduced, rest);
+            for (var k = 0u; k < 3u; k++) {
+                if held[k] {
+                    d[k] = on_wall[k];
+                }
+            }
+        }
+        d = vbd_in_room(xt, d);
+    }
+    let r = sym_mul(hess, d - di) - f;
+    store_d(i, n, d);
+    store_reaction(i, n, select(vec3<f32>(0.0), r, held));
+}
+
+// The start of the sweeps: d = h·v(t), on the walls where it would leave the room; none
+// for a held particle.
+@compute @workgroup_size(WORKGROUP)
+fn vbd_begin(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let n = P.n;
+    for (var i = gid.x; i < n; i += P.stride) {
+        var d = vec3<f32>(0.0);
+        if (flags[i] & FLAG_PINNED) == 0u {
+            d = vbd_in_room(load_pos(i, n), load_vel(i, n) * P.h);
+        }
+        store_d(i, n, d);
+        store_reaction(i, n, vec3<f32>(0.0));
+    }
+}
+
+// One colour's Newton steps: the particles with (ix, iy, iz) = colour.a mod 3.
+@compute @workgroup_size(WORKGROUP)
+fn vbd_sweep(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let n = P.n;
+    let a = colour.a;
+    let cx = (P.nx + 2u - a.x) / 3u;
+    let cy = (P.ny + 2u - a.y) / 3u;
+    let cz = (P.nz + 2u - a.z) / 3u;
+    let count = cx * cy * cz;
+    for (var t = gid.x; t < count; t += P.stride) {
+        let ez = t % cz;
+        let ey = (t / cz) % cy;
+        let ex = t / (cz * cy);
+        let i = ((a.x + 3u * ex) * P.ny + (a.y + 3u * ey)) * P.nz + (a.z + 3u * ez);
+        if (flags[i] & FLAG_PINNED) == 0u {
+            vbd_update(i, n);
+        }
+    }
+}
+
+// The longest alive spring at the new positions (each spring once, from its even bit).
+@compute @workgroup_size(WORKGROUP)
+fn vbd_springs(
+    @builtin(global_invocation_id) gid: vec3<u32>,
+    @builtin(local_invocation_index) local: u32,
+) {
+    begin_stats(local);
+    let n = P.n;
+    var longest = 0.0;
+    for (var i = gid.x; i < n; i += P.stride) {
+        var bits = alive[i] & 0x555555u;
+        let xi = load_pos(i, n) + load_d(i, n);
+        while bits != 0u {
+            let b = firstTrailingBit(bits);
+            bits = bits & (bits - 1u);
+            let j = u32(i32(i) + P.bit_offset[b].w);
+            let d = load_pos(j, n) + load_d(j, n) - xi;
+            longest = max(longest, sqrt(d.x * d.x + d.y * d.y + d.z * d.z));
+        }
+    }
+    let bad = select(0u, UNSTABLE_OVERSTRETCHED, longest > P.max_length);
+    end_stats(local, bitcast<u32>(longest), 0u, bad);
+}
+
+// x = x(t) + d, v = d/h; on an axis a wall held, the bounce of the incoming velocity for
+// an impact and 0 for a resting contact; pinned particles stay, at rest.
+@compute @workgroup_size(WORKGROUP)
+fn vbd_finish(
+    @builtin(global_invocation_id) gid: vec3<u32>,
+    @builtin(local_invocation_index) local: u32,
+) {
+    begin_stats(local);
+    let n = P.n;
+    var moved = 0u;
+    var bad = 0u;
+    for (var i = gid.x; i < n; i += P.stride) {
+        let xt = load_pos(i, n);
+        let vt = load_vel(i, n);
+        let d = load_d(i, n);
+        var m = Moved(xt + d, d / P.h);
+        let r = load_reaction(i, n);
+        for (var k = 0u; k < 3u; k++) {
+            if r[k] != 0.0 {
+                let into = (r[k] > 0.0 && vt[k] < 0.0) || (r[k] < 0.0 && vt[k] > 0.0);
+                let was_off = xt[k] > P.room_min[k] && xt[k] < P.room_max[k];
+                if into && was_off && abs(vt[k]) > P.resting_speed {
+                    m.v[k] = -P.restitution * vt[k];
+                } else {
+                    m.v[k] = 0.0;
+                }
+            }
+        }
+        if (flags[i] & FLAG_PINNED) != 0u {
+            m = Moved(xt, vec3<f32>(0.0));
+        }
+        store(i, n, m);
+        let mb = moved_bits(xt, m);
+        moved = max(moved, mb.x);
+        bad |= mb.y;
+    }
+    end_stats(local, 0u, moved, bad);
+}

@@ -196,7 +196,7 @@ fn build_sim(
 ) -> Result<(Simulation, Option<PositionFeed>), String> {
     sectio::run::check_memory(scene)?;
     let mut sim = scene.simulation(threads).map_err(|e| e.to_string())?;
-    let engine = gpu_engine_for(backend.for_integrator(sim.params.solver.integrator), rs)?;
+    let engine = gpu_engine_for(backend, rs)?;
     let feed = engine.as_ref().map(GpuEngine::position_feed);
     sectio_gpu::install_engine(&mut sim, engine).map_err(|e| e.to_string())?;
     Ok((sim, feed))

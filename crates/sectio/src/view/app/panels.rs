@@ -573,12 +573,33 @@ impl ViewerApp {
             egui::ComboBox::from_label("integrator")
                 .selected_text(p.solver.integrator.name())
                 .show_ui(ui, |ui| {
-                    for i in [Integrator::SymplecticEuler, Integrator::Paper] {
-                        changed |= ui
+                    for i in [
+                        Integrator::SymplecticEuler,
+                        Integrator::Paper,
+                        Integrator::Vbd,
+                    ] {
+                        if ui
                             .selectable_value(&mut p.solver.integrator, i, i.name())
-                            .changed();
+                            .on_hover_text(
+                                "dt follows the scheme (auto): its stable step, or 1/60 s for vbd",
+                            )
+                            .changed()
+                        {
+                            // A step fit for one scheme can be far outside another's.
+                            p.solver.auto_dt = true;
+                            changed = true;
+                        }
                     }
                 });
+            if p.solver.integrator == Integrator::Vbd {
+                changed |= ranged(
+                    ui,
+                    &mut p.solver.iterations,
+                    &ranges::SOLVER_ITERATIONS,
+                    "sweeps per integration (vbd)",
+                    false,
+                );
+            }
             ui.horizontal(|ui| {
                 changed |= ui
                     .checkbox(&mut p.solver.auto_dt, "auto dt")
