@@ -1273,6 +1273,11 @@ impl Engine for GpuEngine {
             .map(|w| (w[0], f32::from_bits(w[1])))
             .collect();
         passed.sort_unstable_by_key(|p| p.0);
+        // The labels of the crack front and of the passed particles' neighbours come from
+        // the mirror's positions: make them current (nothing is read when they are).
+        // Measured without this: a box dropped and then cut on the GPU was labelled where
+        // it hung before the drop, and ended 4 % of its size from the CPU's run.
+        self.sync(state)?;
         let report = label_and_break(lattice, state, blade_move.blade, sides, &passed);
         if report.springs_cut > 0 {
             // The new masks of the particles that lost springs, each once.

@@ -613,16 +613,9 @@ fn vbd_agrees_with_the_cpu_after_k_steps() {
             .with_engine(Box::new(engine))
             .expect("upload");
         g.external = cpu.external.clone();
-        for k in 0..steps {
+        for _ in 0..steps {
             cpu.step().expect("cpu step");
             g.step().expect("gpu step");
-            // A read-back every few steps, as the viewer's frames do. Without one between
-            // the stroke's start and the blade reaching the body, the GPU run ends 4 % of
-            // the size away from the CPU's after the cut (the same springs cut): some
-            // part of the stroke reads the mirror's stale positions (not found yet).
-            if k % 5 == 4 {
-                g.sync().expect("read-back");
-            }
         }
         g.sync().expect("read-back");
         let gap = relative_gap(&cpu.state, &g.state, size);
