@@ -31,7 +31,9 @@
 //! crossed it); they come back (one read-back, or two when more than [`FIRST_READ`]
 //! did), sorted the way the CPU finds them, and the CPU's own decision
 //! (`cut::label_and_break`) labels them and breaks the springs in the CPU's mirror of the
-//! masks, from which the pieces follow. The new masks of the particles that lost springs
+//! masks, from which the pieces follow. That decision also labels the crack front from
+//! the mirror's positions, so a blade move first makes them current (`sync`; nothing is
+//! read when they are). The new masks of the particles that lost springs
 //! go back to the device in one small write and one dispatch. So both engines break the
 //! same springs by construction; the device does the O(N) search.
 //!
