@@ -50,7 +50,15 @@
 //! root and the division are most of the cost, so this halves it (measured with `sectio
 //! bench --threads 1` at 100³: 25 M particle-steps/s gathering all 24 springs per
 //! particle, 34 M evaluating each once, 43 M with slab-long runs and the own end added
-//! inside the spring loop).
+//! inside the spring loop). Springs to a later slab (half of them) add to both ends in the
+//! one loop, as the two ends' slots never overlap; the others keep the separate subtracting
+//! pass. Measured on a 2-core AMD EPYC (Zen 2), `sectio bench --size 100`, alternating
+//! binaries: that fusion and the walls' loop written with `&`/`|` (its `&&` had compiled
+//! to masked loads and stores, microcoded on Zen 2) took 2 threads from 30 to 37.5 M
+//! particle-steps/s. Tried and dropped there: tiling the slab runs to fit L1/L2 (no change:
+//! 30³ runs as fast per particle as 100³, so the loop is not bound by memory) and 1/√x by
+//! Newton steps in place of the square root and the division (13 % slower; removing the
+//! square root altogether changed nothing, so the loop is bound by its loads and stores).
 //! Work is split into chunks of whole x-slabs. A chunk walks its slabs in order with the
 //! forces of three slabs in a ring: the springs of slab s finish slab s's forces and
 //! start those of s + 1 and s + 2, so slab s is integrated and written out (to the back
@@ -1003,9 +1011,9 @@ fn accumulate_springs(
         if s + ox >= nx {
             continue;
         }
-        // One run over the whole slab: the neighbour of slab index q through b is q + shift
-        // in slab s + ox. Pairs that wrap across a row edge are not neighbours, but their
-        // bit is never set, so they add zero.
+        // One run over the whole slab: the neighbour of slab index q through b is
+        // q + shift in slab s + ox. Pairs that wrap across a row edge are not
+        // neighbours, but their bit is never set, so they add zero.
         let shift = table.index_offset[b] - (ox * w.slab) as isize;
         let (lo, hi) = ((-shift).max(0), (slab - shift).min(slab));
         if lo >= hi {
@@ -1025,29 +1033,57 @@ fn accumulate_springs(
         };
         let own = w.at(s, lo, n);
         let other = w.at(s + ox, (lo as isize + shift) as usize, n);
-        let [rx, ry, rz] = &mut w.run;
-        let [fx, fy, fz] = &mut w.f;
         let constants = (table.stiffness[b], table.damping[b], table.rest[b]);
-        let own = [&mut fx[own.clone()], &mut fy[own.clone()], &mut fz[own]];
-        let out = [&mut rx[..n], &mut ry[..n], &mut rz[..n]];
-        // The closing rate is watched on the structural springs, the nearest neighbours
-        // (an unstable mode shows there first); the others skip that work.
-        let (l, v) = if kind_of_bit(b) == SpringKind::Structural {
-            spring_run::<true>(&run, b as u32, constants, own, out)
+        // The closing rate is watched on the structural springs, the nearest
+        // neighbours (an unstable mode shows there first); the others skip that work.
+        let rate = kind_of_bit(b) == SpringKind::Structural;
+        let (l, v) = if ox > 0 {
+            // The other ends lie in another slab's slot: both ends in one pass.
+            let [fx, fy, fz] = &mut w.f;
+            let [(ox_, ex), (oy, ey), (oz, ez)] =
+                [fx, fy, fz].map(|f| two_mut(f, own.clone(), other.clone()));
+            let (own, other) = ([ox_, oy, oz], [ex, ey, ez]);
+            match rate {
+                true => spring_run::<true, true>(&run, b as u32, constants, own, other),
+                false => spring_run::<false, true>(&run, b as u32, constants, own, other),
+            }
         } else {
-            spring_run::<false>(&run, b as u32, constants, own, out)
+            let [rx, ry, rz] = &mut w.run;
+            let [fx, fy, fz] = &mut w.f;
+            let own = [&mut fx[own.clone()], &mut fy[own.clone()], &mut fz[own]];
+            let out = [&mut rx[..n], &mut ry[..n], &mut rz[..n]];
+            let lv = match rate {
+                true => spring_run::<true, false>(&run, b as u32, constants, own, out),
+                false => spring_run::<false, false>(&run, b as u32, constants, own, out),
+            };
+            // A pass of its own: along z and y both ends can lie in the same stretch.
+            for (f, r) in w.f.iter_mut().zip(&w.run) {
+                subtract(&mut f[other.clone()], &r[..n]);
+            }
+            lv
         };
         longest = longest.max(l);
         fastest = fastest.max(v);
-        // A pass of its own: along z (and y) both ends can lie in the same stretch.
-        for (f, r) in w.f.iter_mut().zip(&w.run) {
-            subtract(&mut f[other.clone()], &r[..n]);
-        }
     }
     w.slab_springs = SpringExtremes {
         longest: f32::from_bits(longest),
         fastest: f32::from_bits(fastest),
     };
+}
+
+/// Two disjoint ranges of one slice, mutably.
+fn two_mut(
+    v: &mut [f32],
+    a: std::ops::Range<usize>,
+    b: std::ops::Range<usize>,
+) -> (&mut [f32], &mut [f32]) {
+    if a.start < b.start {
+        let (lo, hi) = v.split_at_mut(b.start);
+        (&mut lo[a], &mut hi[..b.len()])
+    } else {
+        let (lo, hi) = v.split_at_mut(a.start);
+        (&mut hi[..a.len()], &mut lo[b])
+    }
 }
 
 fn subtract(into: &mut [f32], v: &[f32]) {
@@ -1174,12 +1210,14 @@ struct SpringRun<'a> {
 
 /// The innermost loop: the force on `i` of each spring of one direction over a run (the
 /// material's constants times the spring's share of its cells), added
-/// to `own` and kept in `run` for the other end (which gets its negation); returns the
+/// to `own` and, for the other end, subtracted from `run` (`SUBTRACT`: the other ends lie
+/// in another slab, so both ends are done in this one pass) or stored in it (the caller
+/// subtracts it, as both ends can lie in the same stretch of one slab); returns the
 /// bits of the longest alive spring and (`RATE`) of the fastest rate at which one's ends
 /// close in or separate (non-negative floats order like their bits, and an integer maximum
 /// vectorizes). Written branch-free over equal length slices so that it vectorizes.
 #[inline(always)]
-fn spring_run<const RATE: bool>(
+fn spring_run<const RATE: bool, const SUBTRACT: bool>(
     r: &SpringRun<'_>,
     bit: u32,
     (k, c, rest): (f32, f32, f32),
@@ -1211,9 +1249,15 @@ fn spring_run<const RATE: bool>(
         fx[t] += gx;
         fy[t] += gy;
         fz[t] += gz;
-        rx[t] = gx;
-        ry[t] = gy;
-        rz[t] = gz;
+        if SUBTRACT {
+            rx[t] -= gx;
+            ry[t] -= gy;
+            rz[t] -= gz;
+        } else {
+            rx[t] = gx;
+            ry[t] = gy;
+            rz[t] = gz;
+        }
         longest = longest.max(if alive { len.to_bits() } else { 0 });
         if RATE {
             fastest = fastest.max(rate.abs().to_bits());
@@ -1299,16 +1343,26 @@ fn collide_walls(m: &Motion, out: &mut RowOut<'_>, old: [&[f32]; 3], impulse: &m
         let (v, impulse, x0) = (&mut v[..n], &mut impulse[..n], &x0[..n]);
         for t in 0..n {
             let p = x[t];
-            let hit = (p < lo && v[t] < 0.0) || (p > hi && v[t] > 0.0);
-            x[t] = p.max(lo).min(hi);
-            let was_off = x0[t] > lo && x0[t] < hi;
-            let e = if v[t].abs() > resting && was_off {
+            // `&` and `|`, not `&&` and `||`: every operand is evaluated, so the loop
+            // compiles to selects, not masked loads and stores (microcoded on AMD Zen 2,
+            // where they made this stage 16 % of the step).
+            let vt = v[t];
+            let hit = ((p < lo) & (vt < 0.0)) | ((p > hi) & (vt > 0.0));
+            x[t] = if p < lo {
+                lo
+            } else if p > hi {
+                hi
+            } else {
+                p
+            };
+            let was_off = (x0[t] > lo) & (x0[t] < hi);
+            let e = if (vt.abs() > resting) & was_off {
                 e
             } else {
                 0.0
             };
-            impulse[t] = if hit { (1.0 + e) * v[t].abs() } else { 0.0 };
-            v[t] = if hit { -e * v[t] } else { v[t] };
+            impulse[t] = if hit { (1.0 + e) * vt.abs() } else { 0.0 };
+            v[t] = if hit { -e * vt } else { vt };
         }
     }
     if m.friction > 0.0 {
@@ -1371,26 +1425,38 @@ fn row_stats(out: &RowOut<'_>, old: [&[f32]; 3], springs: SpringExtremes) -> Row
     }
 }
 
-/// Smallest and largest value, eight lanes at a time.
+/// Smallest and largest value, eight lanes at a time, on integer keys that order like the
+/// floats ([`ordered_key`]): an integer minimum is one instruction with no NaN handling,
+/// where `f32::min` compiled to compares, packs and blends (5 % of the step at 100³).
 fn min_max(v: &[f32]) -> (f32, f32) {
     const L: usize = 8;
-    let mut lo = [f32::INFINITY; L];
-    let mut hi = [f32::NEG_INFINITY; L];
+    let mut lo = [ordered_key(f32::INFINITY); L];
+    let mut hi = [ordered_key(f32::NEG_INFINITY); L];
     let chunks = v.chunks_exact(L);
     let rest = chunks.remainder();
     for c in chunks {
         for l in 0..L {
-            lo[l] = lo[l].min(c[l]);
-            hi[l] = hi[l].max(c[l]);
+            let key = ordered_key(c[l]);
+            lo[l] = lo[l].min(key);
+            hi[l] = hi[l].max(key);
         }
     }
-    let fold = |init: f32, lanes: &[f32], f: fn(f32, f32) -> f32| {
-        lanes.iter().chain(rest).copied().fold(init, f)
-    };
-    (
-        fold(f32::INFINITY, &lo, f32::min),
-        fold(f32::NEG_INFINITY, &hi, f32::max),
-    )
+    let keys = || rest.iter().map(|&x| ordered_key(x));
+    let lo = lo.into_iter().chain(keys()).min().unwrap_or_default();
+    let hi = hi.into_iter().chain(keys()).max().unwrap_or_default();
+    (from_ordered_key(lo), from_ordered_key(hi))
+}
+
+/// An integer that orders like the float (−0 just below +0; NaN above +∞), and back.
+#[inline(always)]
+fn ordered_key(x: f32) -> i32 {
+    let b = x.to_bits() as i32;
+    b ^ (((b >> 31) as u32) >> 1) as i32
+}
+
+#[inline(always)]
+fn from_ordered_key(k: i32) -> f32 {
+    f32::from_bits(ordered_key(f32::from_bits(k as u32)) as u32)
 }
 
 #[cfg(test)]
@@ -1413,5 +1479,25 @@ mod tests {
             max_x = max_x.max(x.x);
         }
         assert!((x.x - 1.0).abs() < 1e-3 && max_x < 1.0 + 1e-3);
+    }
+
+    #[test]
+    fn min_max_agrees_with_a_plain_fold_on_random_rows() {
+        let mut seed = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            ((seed >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 7.0
+        };
+        for len in [1, 3, 8, 9, 100, 257] {
+            let mut v: Vec<f32> = (0..len).map(|_| next()).collect();
+            v[len / 2] = if len % 2 == 0 { -0.0 } else { 0.0 };
+            let lo = v.iter().copied().fold(f32::INFINITY, f32::min);
+            let hi = v.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            assert_eq!(min_max(&v), (lo, hi), "len {len}");
+        }
+        assert_eq!(min_max(&[]), (f32::INFINITY, f32::NEG_INFINITY));
+        assert_eq!(min_max(&[-2.5, f32::INFINITY]), (-2.5, f32::INFINITY));
     }
 }
