@@ -380,6 +380,9 @@ pub struct BlowUp {
     /// Whether the integration step lies inside the stability estimate (then dt is not
     /// the first suspect).
     pub inside_estimate: bool,
+    /// Whether the large-step solver ([`Integrator::Vbd`]) ran: no bound on dt, but its
+    /// sweeps may not have converged.
+    pub implicit: bool,
 }
 
 impl std::fmt::Display for BlowUp {
@@ -396,7 +399,13 @@ impl std::fmt::Display for BlowUp {
                 self.time, self.step
             )?,
         }
-        if self.inside_estimate {
+        if self.implicit {
+            write!(
+                f,
+                ": {}; the large-step solver has no bound on dt, so look for an extreme value (a force or pull, gravity, wind, a mass or a material far from the rest), then raise solver.iterations or lower dt",
+                self.what
+            )
+        } else if self.inside_estimate {
             write!(
                 f,
                 ": {}; the step is inside the stability estimate, so look for an extreme value (a force or pull, gravity, wind, a mass or a material far from the rest), then lower dt",
@@ -486,6 +495,22 @@ pub fn resting_speed(gravity: Vec3, h: f32) -> f32 {
 }
 
 impl Motion {
+    /// The restitution of a hit on a wall of axis bounds `lo`..`hi` by a particle that
+    /// arrives with normal velocity `v` and started the integration at `start`: the
+    /// scene's for an impact (it started off the wall and hits faster than
+    /// [`resting_speed`]), none for a resting contact. The one rule of both solvers' walls
+    /// (`collide_walls`, `vbd.rs`'s `walls`; step.wgsl's `walls` and `vbd_finish` write it
+    /// again in WGSL).
+    #[inline(always)]
+    fn restitution_of_hit(&self, v: f32, start: f32, lo: f32, hi: f32) -> f32 {
+        let was_off = (start > lo) & (start < hi);
+        if (v.abs() > self.resting_speed) & was_off {
+            self.restitution
+        } else {
+            0.0
+        }
+    }
+
     fn new(params: &Params) -> Self {
         Motion {
             integrator: params.solver.integrator,
@@ -667,6 +692,7 @@ impl Stepper {
                     what,
                     since: None,
                     inside_estimate: params.inside_stability_estimate(lattice),
+                    implicit: !motion.integrator.is_explicit(),
                 });
             }
             std::mem::swap(&mut state.pos, &mut self.next_pos);
@@ -1308,7 +1334,6 @@ fn integrate_axis(
 /// A particle that started the integration (`old`) on a wall rests on it: it does not
 /// bounce off it, nor does a hit slower than [`resting_speed`].
 fn collide_walls(m: &Motion, out: &mut RowOut<'_>, old: [&[f32]; 3], impulse: &mut [Vec<f32>; 3]) {
-    let (e, resting) = (m.restitution, m.resting_speed);
     let [ix, iy, iz] = impulse;
     let [ox, oy, oz] = old;
     let axes = [
@@ -1355,12 +1380,7 @@ fn collide_walls(m: &Motion, out: &mut RowOut<'_>, old: [&[f32]; 3], impulse: &m
             } else {
                 p
             };
-            let was_off = (x0[t] > lo) & (x0[t] < hi);
-            let e = if (vt.abs() > resting) & was_off {
-                e
-            } else {
-                0.0
-            };
+            let e = m.restitution_of_hit(vt, x0[t], lo, hi);
             impulse[t] = if hit { (1.0 + e) * vt.abs() } else { 0.0 };
             v[t] = if hit { -e * vt } else { vt };
         }
@@ -1499,5 +1519,22 @@ mod tests {
         }
         assert_eq!(min_max(&[]), (f32::INFINITY, f32::NEG_INFINITY));
         assert_eq!(min_max(&[-2.5, f32::INFINITY]), (-2.5, f32::INFINITY));
+    }
+
+    #[test]
+    fn a_blow_up_of_the_large_step_solver_points_at_its_sweeps() {
+        let what = Instability::NonFinite;
+        let blow_up = |implicit| BlowUp {
+            time: 0.5,
+            step: 30,
+            what,
+            since: None,
+            inside_estimate: true,
+            implicit,
+        };
+        let vbd = blow_up(true).to_string();
+        assert!(vbd.contains("raise solver.iterations"), "{vbd}");
+        let explicit = blow_up(false).to_string();
+        assert!(!explicit.contains("iterations"), "{explicit}");
     }
 }

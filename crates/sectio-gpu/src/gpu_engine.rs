@@ -186,6 +186,8 @@ pub struct GpuEngine {
     /// last step's parameters were inside the stability estimate.
     spacing: f32,
     inside_estimate: bool,
+    /// Whether the last step ran the large-step solver (for the messages).
+    implicit: bool,
     /// What the last `sync` found, while the device state has not changed since: a
     /// second sync (a frame and a summary at the same step) reads nothing back.
     synced: Option<Result<(), EngineError>>,
@@ -467,6 +469,7 @@ impl GpuEngine {
             checkpoint_reach: 0.0,
             spacing: 0.0,
             inside_estimate: false,
+            implicit: false,
             synced: None,
             cut_staging: None,
             obstacles: Vec::new(),
@@ -1001,6 +1004,7 @@ impl GpuEngine {
             what,
             since,
             inside_estimate: self.inside_estimate,
+            implicit: self.implicit,
         }
         .into())
     }
@@ -1075,6 +1079,7 @@ impl Engine for GpuEngine {
         self.synced = None;
         self.spacing = lattice.largest_spacing();
         self.inside_estimate = params.inside_stability_estimate(lattice);
+        self.implicit = !params.solver.integrator.is_explicit();
         self.set_external(state, external)?;
         let groups = groups_for(n);
         let uniform = StepParams::new(lattice, params, groups * WORKGROUP);

@@ -40,6 +40,11 @@ pub struct Summary {
     pub finite: bool,
     pub inside_room: bool,
     pub integrator: &'static str,
+    /// The step [s] and its integrations (the scene's `solver.dt` and `substeps`).
+    pub dt_s: f32,
+    pub substeps: u32,
+    /// The large-step solver's sweeps per integration; null for an explicit integrator.
+    pub iterations: Option<u32>,
     pub cut_algorithm: &'static str,
     /// Backend and device that ran it.
     pub engine: String,
@@ -54,6 +59,7 @@ impl Summary {
     pub fn of(sim: &Simulation, scene: &str, wall_time_s: f64, error: Option<String>) -> Summary {
         let s = &sim.state;
         let room = sim.params.world.room;
+        let solver = &sim.params.solver;
         Summary {
             scene: scene.to_string(),
             particles: sim.lattice.present() as u64,
@@ -66,7 +72,10 @@ impl Summary {
             kinetic_energy: s.kinetic_energy(),
             finite: s.is_finite(),
             inside_room: s.pos.iter().all(|p| room.contains(p)),
-            integrator: sim.params.solver.integrator.name(),
+            integrator: solver.integrator.name(),
+            dt_s: solver.dt,
+            substeps: solver.integrations,
+            iterations: (!solver.integrator.is_explicit()).then_some(solver.iterations),
             cut_algorithm: sim.cut_algorithm.name(),
             engine: sim.engine_description(),
             cuts: sim.totals,

@@ -451,6 +451,40 @@ fn variant(tag: &str, base: &str, edits: &[(&str, &str)]) -> PathBuf {
     path
 }
 
+#[test]
+fn the_summary_names_the_solver_and_its_sweeps() {
+    let path = variant(
+        "summary-vbd",
+        "paper-soft.toml",
+        &[(
+            "integrator = \"symplectic-euler\"\ndt = 2e-4",
+            "integrator = \"vbd\"\ndt = 0.01\niterations = 7",
+        )],
+    );
+    let out = path.with_extension("out");
+    let o = sectio()
+        .arg("run")
+        .arg(&path)
+        .args(["--steps", "5", "--backend", "cpu", "--out"])
+        .arg(&out)
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary"))
+            .expect("json");
+    assert_eq!(v["integrator"], "vbd");
+    assert_eq!(v["iterations"], 7);
+    assert_eq!(v["substeps"], 1);
+    assert!((v["dt_s"].as_f64().expect("dt") - 0.01).abs() < 1e-9);
+    let explicit = summary_of(&scene("paper-soft.toml"), "cpu", "3");
+    assert!(
+        explicit["iterations"].is_null(),
+        "{}",
+        explicit["iterations"]
+    );
+}
+
 /// Regression (issue 10): these runs blew up and were reported as successes (exit 0,
 /// `error: null`), some with `max_speed: null`. They must stop with an error that says
 /// what grew, and the summary must hold the last good state's numbers.

@@ -100,7 +100,7 @@ use glam::Vec3;
 use rayon::prelude::*;
 
 use super::row_stats;
-use super::{Motion, RowOut, RowStats, Special, SpringExtremes, SpringTables};
+use super::{Motion, RowOut, RowStats, Special, SpringExtremes, SpringTable, SpringTables};
 use crate::lattice::{BITS, Lattice};
 use crate::state::{SpringShares, State, Vec3s, flags};
 
@@ -245,20 +245,17 @@ impl Sym3 {
 
 /// What every particle's update reads.
 struct Sweep<'a> {
-    lattice: &'a Lattice,
-    tables: &'a SpringTables,
     motion: &'a Motion,
     state: &'a State,
-    specials: &'a [Special],
     index_offset: [isize; BITS],
 }
 
 impl Sweep<'_> {
     /// The Newton step of particle `i` (not held), at its place in `x`, clamped into the
     /// room (module docs). Only inside a colour phase, on a particle of the row this
-    /// thread sweeps.
+    /// thread sweeps; `table` is its slab's springs and `specials` its row's.
     #[inline]
-    fn update(&self, x: &Scratch, i: usize, ix: usize) {
+    fn update(&self, x: &Scratch, i: usize, table: &SpringTable, specials: &[Special]) {
         let m = self.motion;
         let s = self.state;
         let (h, inv_h) = (m.h, 1.0 / m.h);
@@ -271,7 +268,6 @@ impl Sweep<'_> {
         // −∂G/∂x_i: inertia toward y = x(t) + h·v(t), gravity, drag.
         let mut f = inertia * (s.vel.get(i) * h - di) + mass * m.gravity - m.drag * (vi - m.wind);
         let mut hess = Sym3::diagonal(inertia + m.drag * inv_h);
-        let table = self.tables.of_slab(self.lattice, ix);
         let mut bits = s.alive[i];
         while bits != 0 {
             let b = bits.trailing_zeros() as usize;
@@ -298,9 +294,9 @@ impl Sweep<'_> {
             let transverse = k * (1.0 - table.rest[b] * inv_len).max(0.0);
             hess.add_spring(n, k + c * inv_h - transverse, transverse);
         }
-        if !self.specials.is_empty() {
-            let lo = self.specials.partition_point(|p| p.particle < i);
-            for p in self.specials[lo..].iter().take_while(|p| p.particle == i) {
+        if !specials.is_empty() {
+            let lo = specials.partition_point(|p| p.particle < i);
+            for p in specials[lo..].iter().take_while(|p| p.particle == i) {
                 let e = &p.force;
                 f += e.at(xi, vi);
                 let stiff = e.stiffness + e.damping * inv_h;
@@ -458,11 +454,8 @@ pub(super) fn integrate<const FUSED: bool>(
     x.resize(lattice.len());
     initial_guess(motion, state, x);
     let sweep = Sweep {
-        lattice,
-        tables,
         motion,
         state,
-        specials,
         index_offset: std::array::from_fn(|b| lattice.index_offset(b)),
     };
     let classes = row_classes(lattice.dims);
@@ -471,12 +464,15 @@ pub(super) fn integrate<const FUSED: bool>(
     for _ in 0..iterations {
         for rows in &classes {
             rows.par_iter().for_each(|&row| {
-                let ix = row / ny;
+                let table = tables.of_slab(lattice, row / ny);
+                let base = row * nz;
+                let lo = specials.partition_point(|p| p.particle < base);
+                let hi = specials.partition_point(|p| p.particle < base + nz);
                 for az in 0..3 {
                     for iz in (az..nz).step_by(3) {
-                        let i = row * nz + iz;
+                        let i = base + iz;
                         if !held(i) {
-                            sweep.update(x, i, ix);
+                            sweep.update(x, i, table, &specials[lo..hi]);
                         }
                     }
                 }
@@ -577,12 +573,8 @@ fn walls(m: &Motion, state: &State, x: &Scratch, base: usize, out: &mut RowOut<'
         for k in (0..3).filter(|&k| reaction[k] != 0.0) {
             let r = reaction[k];
             let into = (r > 0.0 && vt[k] < 0.0) || (r < 0.0 && vt[k] > 0.0);
-            let was_off = xt[k] > lo[k] && xt[k] < hi[k];
-            v[k] = if into && was_off && vt[k].abs() > m.resting_speed {
-                -m.restitution * vt[k]
-            } else {
-                0.0
-            };
+            let e = m.restitution_of_hit(vt[k], xt[k], lo[k], hi[k]);
+            v[k] = if into && e > 0.0 { -e * vt[k] } else { 0.0 };
         }
         (out.vx[t], out.vy[t], out.vz[t]) = (v.x, v.y, v.z);
     }
