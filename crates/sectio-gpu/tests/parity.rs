@@ -141,36 +141,48 @@ fn positions_agree_with_the_cpu_after_k_steps() {
     ));
     for (name, cpu, steps) in cases {
         let external = cpu.external.clone();
-        let size = cpu.lattice.size().max_element();
         let engine = gpu().expect("adapter");
         let mut g = cpu_clone(&cpu)
             .with_engine(Box::new(engine))
             .expect("upload");
         g.external = external;
         let mut cpu = cpu;
-        for _ in 0..steps {
-            cpu.step().expect("cpu step");
-            g.step().expect("gpu step");
-        }
-        g.sync().expect("read-back");
-        let gap = relative_gap(&cpu.state, &g.state, size);
-        let moved = relative_gap(&cpu.state, &State::at_rest(&cpu.lattice, 1.0), size);
-        eprintln!(
-            "{name}: after {steps} steps the engines differ by {gap:.2e} of the size (the body moved {moved:.2e})"
+        step_side_by_side(&name, &mut cpu, &mut g, steps, POSITION_TOLERANCE);
+    }
+}
+
+/// Steps both simulations `steps` times, then checks that the body moved, that their
+/// positions agree within `tolerance` of the body's size, that they count the same steps
+/// and time, and that pinned particles are exactly where they were pinned on both.
+fn step_side_by_side(
+    name: &str,
+    cpu: &mut Simulation,
+    g: &mut Simulation,
+    steps: usize,
+    tolerance: f32,
+) {
+    let size = cpu.lattice.size().max_element();
+    for _ in 0..steps {
+        cpu.step().expect("cpu step");
+        g.step().expect("gpu step");
+    }
+    g.sync().expect("read-back");
+    let gap = relative_gap(&cpu.state, &g.state, size);
+    let moved = relative_gap(&cpu.state, &State::at_rest(&cpu.lattice, 1.0), size);
+    eprintln!(
+        "{name}: after {steps} steps of {:.2e} s the engines differ by {gap:.2e} of the size (the body moved {moved:.2e}); springs cut {} / {}",
+        cpu.params.solver.dt, cpu.totals.springs_cut, g.totals.springs_cut
+    );
+    assert!(moved > 1e-3, "{name}: the body should move");
+    assert!(gap <= tolerance, "{name}: gap {gap:e}");
+    assert_eq!(cpu.state.steps, g.state.steps);
+    assert!((cpu.state.time - g.state.time).abs() < 1e-12);
+    for i in (0..cpu.state.len()).filter(|&i| cpu.state.is_pinned(i)) {
+        assert_eq!(
+            cpu.state.pos.get(i),
+            g.state.pos.get(i),
+            "{name}: pinned {i}"
         );
-        assert!(moved > 1e-3, "{name}: the body should move");
-        assert!(gap <= POSITION_TOLERANCE, "{name}: gap {gap:e}");
-        assert_eq!(cpu.state.steps, g.state.steps);
-        assert!((cpu.state.time - g.state.time).abs() < 1e-12);
-        for i in 0..cpu.state.len() {
-            if cpu.state.is_pinned(i) {
-                assert_eq!(
-                    cpu.state.pos.get(i),
-                    g.state.pos.get(i),
-                    "{name}: pinned {i}"
-                );
-            }
-        }
     }
 }
 
@@ -605,7 +617,6 @@ fn vbd_agrees_with_the_cpu_after_k_steps() {
             let mass = cpu.state.mass()[last as usize];
             cpu.external = vec![ExternalForce::grab(last, target, 2000.0, mass)];
         }
-        let size = cpu.lattice.size().max_element();
         let engine = gpu().expect("adapter");
         let mut g = scene
             .simulation(None)
@@ -613,27 +624,9 @@ fn vbd_agrees_with_the_cpu_after_k_steps() {
             .with_engine(Box::new(engine))
             .expect("upload");
         g.external = cpu.external.clone();
-        for _ in 0..steps {
-            cpu.step().expect("cpu step");
-            g.step().expect("gpu step");
-        }
-        g.sync().expect("read-back");
-        let gap = relative_gap(&cpu.state, &g.state, size);
-        let moved = relative_gap(&cpu.state, &State::at_rest(&cpu.lattice, 1.0), size);
-        eprintln!(
-            "vbd {name}: after {steps} steps of 1/60 s the engines differ by {gap:.2e} of the size (the body moved {moved:.2e}); springs cut {} / {}",
-            cpu.totals.springs_cut, g.totals.springs_cut
-        );
-        assert!(moved > 1e-3, "{name}: the body should move");
-        assert!(gap <= VBD_POSITION_TOLERANCE, "{name}: gap {gap:e}");
+        let label = format!("vbd {name}");
+        step_side_by_side(&label, &mut cpu, &mut g, steps, VBD_POSITION_TOLERANCE);
         assert_eq!(cpu.state.alive, g.state.alive, "{name}: the cut differs");
         assert_eq!(cpu.totals.springs_cut, g.totals.springs_cut, "{name}");
-        for i in (0..cpu.state.len()).filter(|&i| cpu.state.is_pinned(i)) {
-            assert_eq!(
-                cpu.state.pos.get(i),
-                g.state.pos.get(i),
-                "{name}: pinned {i}"
-            );
-        }
     }
 }
