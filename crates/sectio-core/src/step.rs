@@ -59,6 +59,11 @@
 //! 30³ runs as fast per particle as 100³, so the loop is not bound by memory) and 1/√x by
 //! Newton steps in place of the square root and the division (13 % slower; removing the
 //! square root altogether changed nothing, so the loop is bound by its loads and stores).
+//! Also dropped: a particle-major pass (eight particles at a time, their own ends loaded
+//! once and summed in registers over all 12 directions, the other ends updated in place:
+//! half the loads and stores per spring, yet 14.5 against 18.5 M/s on one thread, and
+//! slower still with the z-neighbours' terms moved between lanes in registers), and the
+//! in-slab directions fused in blocks of `shift` particles (no change).
 //! Work is split into chunks of whole x-slabs. A chunk walks its slabs in order with the
 //! forces of three slabs in a ring: the springs of slab s finish slab s's forces and
 //! start those of s + 1 and s + 2, so slab s is integrated and written out (to the back
