@@ -751,7 +751,8 @@ struct RealtimeBench {
     particles: usize,
     spacing_m: f32,
     dt_s: f32,
-    iterations: u32,
+    /// The large-step solver's sweeps per integration; null for an explicit integrator.
+    iterations: Option<u32>,
     steps: u64,
     simulated_s: f64,
     wall_s: f64,
@@ -879,11 +880,8 @@ fn bench_realtime(args: &BenchArgs, path: &std::path::Path, backend: Backend) ->
                     row.integrator,
                     row.engine,
                     row.dt_s,
-                    if integrator.is_explicit() {
-                        String::new()
-                    } else {
-                        format!(", {} sweeps", row.iterations)
-                    },
+                    row.iterations
+                        .map_or(String::new(), |n| format!(", {n} sweeps")),
                     row.steps,
                     row.simulated_s,
                     row.wall_s,
@@ -926,7 +924,8 @@ fn realtime_run(
         particles: sim.lattice.present(),
         spacing_m: sim.lattice.largest_spacing(),
         dt_s: dt,
-        iterations: sim.params.solver.iterations,
+        iterations: (!sim.params.solver.integrator.is_explicit())
+            .then_some(sim.params.solver.iterations),
         steps,
         simulated_s: simulated,
         wall_s: wall,

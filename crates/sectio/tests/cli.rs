@@ -758,6 +758,8 @@ fn the_realtime_bench_scales_a_scene_and_compares_the_solvers() {
     for (row, integrator) in rows.iter().zip(["symplectic-euler", "vbd"]) {
         assert_eq!(row["bench"], "realtime");
         assert_eq!(row["integrator"], integrator);
+        let sweeps = (integrator == "vbd").then_some(10);
+        assert_eq!(row["iterations"].as_u64(), sweeps, "{integrator}");
         let particles = row["particles"].as_u64().expect("particles");
         assert!(
             (2400..=3600).contains(&particles),
