@@ -53,15 +53,17 @@
 //! inside the spring loop). Springs to a later slab (half of them) add to both ends in the
 //! one loop, as the two ends' slots never overlap; the others keep the separate subtracting
 //! pass. Measured on a 2-core AMD EPYC (Zen 2), `sectio bench --size 100`, alternating
-//! binaries: that fusion and the walls' loop written with `&`/`|` (its `&&` had compiled
-//! to masked loads and stores, microcoded on Zen 2) took 2 threads from 30 to 37.5 M
+//! binaries (4 rounds, README "Speed"): that fusion, the walls' loop written with `&`/`|`
+//! (its `&&` had compiled to masked loads and stores, microcoded on Zen 2) and the row
+//! bounds on integer keys (`min_max`) took 2 threads from a median of 30.9 to 38.4 M
 //! particle-steps/s. Tried and dropped there: tiling the slab runs to fit L1/L2 (no change:
 //! 30³ runs as fast per particle as 100³, so the loop is not bound by memory) and 1/√x by
 //! Newton steps in place of the square root and the division (13 % slower; removing the
 //! square root altogether changed nothing, so the loop is bound by its loads and stores).
 //! Also dropped: a particle-major pass (eight particles at a time, their own ends loaded
 //! once and summed in registers over all 12 directions, the other ends updated in place:
-//! half the loads and stores per spring, yet 14.5 against 18.5 M/s on one thread, and
+//! half the loads and stores per spring, yet 14.5 against 18.5 M/s on one thread, the two
+//! binaries alternating in one run, and
 //! slower still with the z-neighbours' terms moved between lanes in registers), and the
 //! in-slab directions fused in blocks of `shift` particles (no change).
 //! Work is split into chunks of whole x-slabs. A chunk walks its slabs in order with the
@@ -500,16 +502,22 @@ pub fn resting_speed(gravity: Vec3, h: f32) -> f32 {
 }
 
 impl Motion {
-    /// The restitution of a hit on a wall of axis bounds `lo`..`hi` by a particle that
-    /// arrives with normal velocity `v` and started the integration at `start`: the
-    /// scene's for an impact (it started off the wall and hits faster than
-    /// [`resting_speed`]), none for a resting contact. The one rule of both solvers' walls
-    /// (`collide_walls`, `vbd.rs`'s `walls`; step.wgsl's `walls` and `vbd_finish` write it
-    /// again in WGSL).
+    /// Whether a hit on a wall of axis bounds `lo`..`hi` by a particle that arrives with
+    /// normal velocity `v` and started the integration at `start` is an impact (it started
+    /// off the wall and hits faster than [`resting_speed`]: it bounces with the scene's
+    /// restitution) rather than a resting contact (no bounce). The one rule of both
+    /// solvers' walls (`collide_walls`, `vbd.rs`'s `walls`; step.wgsl's `collide_walls`
+    /// and `vbd_finish` write it again in WGSL).
+    #[inline(always)]
+    fn is_impact(&self, v: f32, start: f32, lo: f32, hi: f32) -> bool {
+        let was_off = (start > lo) & (start < hi);
+        (v.abs() > self.resting_speed) & was_off
+    }
+
+    /// The restitution of that hit: the scene's for an impact, none for a resting contact.
     #[inline(always)]
     fn restitution_of_hit(&self, v: f32, start: f32, lo: f32, hi: f32) -> f32 {
-        let was_off = (start > lo) & (start < hi);
-        if (v.abs() > self.resting_speed) & was_off {
+        if self.is_impact(v, start, lo, hi) {
             self.restitution
         } else {
             0.0
@@ -674,13 +682,15 @@ impl Stepper {
             if self.is_fused() {
                 self.integrate_once::<true>(lattice, &table, &motion, state, &specials);
                 last = self.extremes();
-                if let Some(c) = contacts {
-                    // The contacts move particles after the fused pass measured the moves.
+                if let Some(c) = contacts.filter(|_| last.finite) {
+                    // The contacts move particles after the fused pass measured the moves
+                    // (not after a pass that blew up: its NaN move would poison the
+                    // contacts' drift; the step reports the blow-up below).
                     last.largest_move +=
                         self.push_apart(lattice, params, c, state, motion.h, last.largest_move);
                 }
                 // The blades only take particles back: the measures stay bounds.
-                if !obstacles.is_empty() {
+                if !obstacles.is_empty() && last.finite {
                     self.hold_back(lattice, obstacles, state, motion.h);
                 }
             } else {
@@ -1071,9 +1081,9 @@ fn accumulate_springs(
         let (l, v) = if ox > 0 {
             // The other ends lie in another slab's slot: both ends in one pass.
             let [fx, fy, fz] = &mut w.f;
-            let [(ox_, ex), (oy, ey), (oz, ez)] =
+            let [(own_x, other_x), (own_y, other_y), (own_z, other_z)] =
                 [fx, fy, fz].map(|f| two_mut(f, own.clone(), other.clone()));
-            let (own, other) = ([ox_, oy, oz], [ex, ey, ez]);
+            let (own, other) = ([own_x, own_y, own_z], [other_x, other_y, other_z]);
             match rate {
                 true => spring_run::<true, true>(&run, b as u32, constants, own, other),
                 false => spring_run::<false, true>(&run, b as u32, constants, own, other),
@@ -1108,6 +1118,10 @@ fn two_mut(
     a: std::ops::Range<usize>,
     b: std::ops::Range<usize>,
 ) -> (&mut [f32], &mut [f32]) {
+    debug_assert!(
+        a.end <= b.start || b.end <= a.start,
+        "{a:?} and {b:?} overlap"
+    );
     if a.start < b.start {
         let (lo, hi) = v.split_at_mut(b.start);
         (&mut lo[a], &mut hi[..b.len()])
@@ -1241,14 +1255,14 @@ struct SpringRun<'a> {
 
 /// The innermost loop: the force on `i` of each spring of one direction over a run (the
 /// material's constants times the spring's share of its cells), added
-/// to `own` and, for the other end, subtracted from `run` (`SUBTRACT`: the other ends lie
+/// to `own` and, for the other end, subtracted from `run` (`BOTH_ENDS`: the other ends lie
 /// in another slab, so both ends are done in this one pass) or stored in it (the caller
 /// subtracts it, as both ends can lie in the same stretch of one slab); returns the
 /// bits of the longest alive spring and (`RATE`) of the fastest rate at which one's ends
 /// close in or separate (non-negative floats order like their bits, and an integer maximum
 /// vectorizes). Written branch-free over equal length slices so that it vectorizes.
 #[inline(always)]
-fn spring_run<const RATE: bool, const SUBTRACT: bool>(
+fn spring_run<const RATE: bool, const BOTH_ENDS: bool>(
     r: &SpringRun<'_>,
     bit: u32,
     (k, c, rest): (f32, f32, f32),
@@ -1280,7 +1294,7 @@ fn spring_run<const RATE: bool, const SUBTRACT: bool>(
         fx[t] += gx;
         fy[t] += gy;
         fz[t] += gz;
-        if SUBTRACT {
+        if BOTH_ENDS {
             rx[t] -= gx;
             ry[t] -= gy;
             rz[t] -= gz;
@@ -1472,16 +1486,23 @@ fn min_max(v: &[f32]) -> (f32, f32) {
     (from_ordered_key(lo), from_ordered_key(hi))
 }
 
-/// An integer that orders like the float (−0 just below +0; NaN above +∞), and back.
+/// An integer that orders like the float (−0 just below +0; a NaN above +∞, or below −∞
+/// with its sign bit set: rows with one are not finite and fail the step anyway).
 #[inline(always)]
 fn ordered_key(x: f32) -> i32 {
-    let b = x.to_bits() as i32;
-    b ^ (((b >> 31) as u32) >> 1) as i32
+    flip_below_zero(x.to_bits() as i32)
 }
 
+/// [`ordered_key`]'s inverse.
 #[inline(always)]
 fn from_ordered_key(k: i32) -> f32 {
-    f32::from_bits(ordered_key(f32::from_bits(k as u32)) as u32)
+    f32::from_bits(flip_below_zero(k) as u32)
+}
+
+/// Negative values' bits but the sign flipped, so that they count down: its own inverse.
+#[inline(always)]
+fn flip_below_zero(b: i32) -> i32 {
+    b ^ (((b >> 31) as u32) >> 1) as i32
 }
 
 #[cfg(test)]
@@ -1523,6 +1544,11 @@ mod tests {
             assert_eq!(min_max(&v), (lo, hi), "len {len}");
         }
         assert_eq!(min_max(&[]), (f32::INFINITY, f32::NEG_INFINITY));
+        let bits = |(lo, hi): (f32, f32)| (lo.to_bits(), hi.to_bits());
+        for zeros in [[-0.0, 0.0], [0.0, -0.0]] {
+            assert_eq!(bits(min_max(&zeros)), bits((-0.0, 0.0)), "{zeros:?}");
+        }
+        assert_eq!(bits(min_max(&[-0.0; 11])), bits((-0.0, -0.0)));
         assert_eq!(min_max(&[-2.5, f32::INFINITY]), (-2.5, f32::INFINITY));
     }
 

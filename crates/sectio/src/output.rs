@@ -40,8 +40,10 @@ pub struct Summary {
     pub finite: bool,
     pub inside_room: bool,
     pub integrator: &'static str,
-    /// The step [s] and its integrations (the scene's `solver.dt` and `substeps`).
-    pub dt_s: f32,
+    /// The step [s] and its integrations (the scene's `solver.dt` and `substeps`); the
+    /// step as the f32's shortest decimal (2e-4, not 0.000199999995), so that JSON and
+    /// Python read the same number.
+    pub dt_s: f64,
     pub substeps: u32,
     /// The large-step solver's sweeps per integration; null for an explicit integrator.
     pub iterations: Option<u32>,
@@ -73,7 +75,11 @@ impl Summary {
             finite: s.is_finite(),
             inside_room: s.pos.iter().all(|p| room.contains(p)),
             integrator: solver.integrator.name(),
-            dt_s: solver.dt,
+            dt_s: solver
+                .dt
+                .to_string()
+                .parse()
+                .unwrap_or(f64::from(solver.dt)),
             substeps: solver.integrations,
             iterations: (!solver.integrator.is_explicit()).then_some(solver.iterations),
             cut_algorithm: sim.cut_algorithm.name(),

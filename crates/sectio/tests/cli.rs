@@ -437,7 +437,7 @@ fn issue_9_flags_have_the_ranges_of_their_scene_fields() {
     }
 }
 
-/// A copy of a shipped scene with some lines replaced, for runs that must fail.
+/// A copy of a shipped scene with some lines replaced.
 fn variant(tag: &str, base: &str, edits: &[(&str, &str)]) -> PathBuf {
     let mut text = std::fs::read_to_string(scene(base)).expect("scene");
     for (from, to) in edits {

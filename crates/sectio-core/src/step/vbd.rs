@@ -458,21 +458,27 @@ pub(super) fn integrate<const FUSED: bool>(
         state,
         index_offset: std::array::from_fn(|b| lattice.index_offset(b)),
     };
-    let classes = row_classes(lattice.dims);
+    // Each row with its spring table and its specials, found once for all the sweeps.
+    let classes = row_classes(lattice.dims).map(|rows| {
+        rows.into_iter()
+            .map(|row| {
+                let base = row * nz;
+                let lo = specials.partition_point(|p| p.particle < base);
+                let hi = specials.partition_point(|p| p.particle < base + nz);
+                (base, tables.of_slab(lattice, row / ny), &specials[lo..hi])
+            })
+            .collect::<Vec<_>>()
+    });
     let x = &*x;
     let held = |i: usize| state.flags[i] & flags::HELD != 0;
     for _ in 0..iterations {
         for rows in &classes {
-            rows.par_iter().for_each(|&row| {
-                let table = tables.of_slab(lattice, row / ny);
-                let base = row * nz;
-                let lo = specials.partition_point(|p| p.particle < base);
-                let hi = specials.partition_point(|p| p.particle < base + nz);
+            rows.par_iter().for_each(|&(base, table, specials)| {
                 for az in 0..3 {
                     for iz in (az..nz).step_by(3) {
                         let i = base + iz;
                         if !held(i) {
-                            sweep.update(x, i, table, &specials[lo..hi]);
+                            sweep.update(x, i, table, specials);
                         }
                     }
                 }
@@ -573,8 +579,11 @@ fn walls(m: &Motion, state: &State, x: &Scratch, base: usize, out: &mut RowOut<'
         for k in (0..3).filter(|&k| reaction[k] != 0.0) {
             let r = reaction[k];
             let into = (r > 0.0 && vt[k] < 0.0) || (r < 0.0 && vt[k] > 0.0);
-            let e = m.restitution_of_hit(vt[k], xt[k], lo[k], hi[k]);
-            v[k] = if into && e > 0.0 { -e * vt[k] } else { 0.0 };
+            v[k] = if into && m.is_impact(vt[k], xt[k], lo[k], hi[k]) {
+                -m.restitution * vt[k]
+            } else {
+                0.0
+            };
         }
         (out.vx[t], out.vy[t], out.vz[t]) = (v.x, v.y, v.z);
     }
