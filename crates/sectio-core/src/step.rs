@@ -506,8 +506,8 @@ impl Motion {
     /// normal velocity `v` and started the integration at `start` is an impact (it started
     /// off the wall and hits faster than [`resting_speed`]: it bounces with the scene's
     /// restitution) rather than a resting contact (no bounce). The one rule of both
-    /// solvers' walls (`collide_walls`, `vbd.rs`'s `walls`; step.wgsl's `collide_walls`
-    /// and `vbd_finish` write it again in WGSL).
+    /// solvers' walls (`collide_walls`, `vbd.rs`'s `walls`; step.wgsl's `is_impact` is its
+    /// WGSL twin, for both of its walls).
     #[inline(always)]
     fn is_impact(&self, v: f32, start: f32, lo: f32, hi: f32) -> bool {
         let was_off = (start > lo) & (start < hi);

@@ -212,6 +212,15 @@ fn integrate_particle(i: u32, x: vec3<f32>, v: vec3<f32>, f: vec3<f32>) -> Moved
 
 // Stage 4: clamp into the room, reflect the normal velocity, then friction from the
 // bounce's normal impulse.
+// Whether a hit on axis k's wall, arriving with normal velocity v from `start` (where the
+// integration began), is an impact (off the wall before, faster than the resting speed:
+// it bounces) rather than a resting contact: step.rs's `Motion::is_impact`, the one rule
+// of both solvers' walls.
+fn is_impact(v: f32, start: f32, k: u32) -> bool {
+    let was_off = start > P.room_min[k] && start < P.room_max[k];
+    return was_off && abs(v) > P.resting_speed;
+}
+
 // `x0`: where the particle started the integration; one already on a wall rests on it
 // and does not bounce off it.
 fn collide_walls(m: Moved, x0: vec3<f32>) -> Moved {
@@ -227,11 +236,7 @@ fn collide_walls(m: Moved, x0: vec3<f32>) -> Moved {
         let hit = (p < lo[k] && v1[k] < 0.0) || (p > hi[k] && v1[k] > 0.0);
         x1[k] = min(max(p, lo[k]), hi[k]);
         if hit {
-            var ek = e;
-            let was_off = x0[k] > lo[k] && x0[k] < hi[k];
-            if abs(v1[k]) <= P.resting_speed || !was_off {
-                ek = 0.0;
-            }
+            let ek = select(0.0, e, is_impact(v1[k], x0[k], k));
             impulse[k] = (1.0 + ek) * abs(v1[k]);
             v1[k] = -ek * v1[k];
         }
@@ -686,8 +691,7 @@ fn vbd_finish(
         for (var k = 0u; k < 3u; k++) {
             if r[k] != 0.0 {
                 let into = (r[k] > 0.0 && vt[k] < 0.0) || (r[k] < 0.0 && vt[k] > 0.0);
-                let was_off = xt[k] > P.room_min[k] && xt[k] < P.room_max[k];
-                if into && was_off && abs(vt[k]) > P.resting_speed {
+                if into && is_impact(vt[k], xt[k], k) {
                     m.v[k] = -P.restitution * vt[k];
                 } else {
                     m.v[k] = 0.0;
