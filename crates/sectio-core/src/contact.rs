@@ -168,10 +168,8 @@ impl Candidates {
             .into_par_iter()
             .filter(|&i| match lattice.body_coords(i) {
                 None => false,
-                Some((k, c)) => {
-                    let dims = lattice.bodies()[k].dims;
-                    let outer = (0..3).any(|a| c[a] == 0 || c[a] + 1 == dims[a]);
-                    whole[k] || outer || state.alive[i] != lattice.full_mask(i)
+                Some((k, _)) => {
+                    whole[k] || lattice.on_outside(i) || state.alive[i] != lattice.full_mask(i)
                 }
             })
             .map(|i| i as u32)

@@ -6,10 +6,14 @@
 //! `OFFSETS[b]`; bit `b ^ 1` is the opposite direction, so spring `(i, b)` is also spring
 //! `(i + offset(b), b ^ 1)`, and the two bits are always set and cleared together.
 
+use std::sync::Arc;
+
 use glam::{IVec3, Vec3};
 use serde::Serialize;
 
+use crate::cut::Crossing;
 use crate::params::{Material, Params};
+use crate::shape::Shape;
 
 /// The three kinds of spring (SPEC §1), each with its own stiffness and damping.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize)]
@@ -111,7 +115,8 @@ pub fn rest_factor(b: usize) -> f32 {
 pub const MAX_BODIES: usize = 8;
 
 /// One object of a lattice: a box of `dims` particles at spacing `spacing` from `origin`,
-/// stored in the x-slabs `slabs` of the lattice's grid.
+/// stored in the x-slabs `slabs` of the lattice's grid; with a [`Shape`], only the grid
+/// points of the shape are particles (`crate::shape`).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Body {
     /// The lattice's x-slabs (first, end) that hold this body.
@@ -125,6 +130,8 @@ pub struct Body {
     /// The body's own springs and interior mass ρ·p³, where they differ from the scene's
     /// ([`Params::material`], [`Params::interior_mass`]); None: the scene's.
     pub own: Option<(Material, f32)>,
+    /// The mesh voxelised into the box; None: the whole box.
+    pub shape: Option<Arc<Shape>>,
 }
 
 impl Body {
@@ -137,9 +144,13 @@ impl Body {
         ) * self.spacing
     }
 
-    /// The box's volume [m³]: its cells times p³, an axis one particle thick counted as
-    /// one spacing (the thickness its particles' shares stand for).
+    /// The body's volume [m³]: its cells times p³, an axis one particle thick counted as
+    /// one spacing (the thickness its particles' shares stand for); a shape's cells count
+    /// by their inside fractions.
     pub fn volume(&self) -> f64 {
+        if let Some(shape) = &self.shape {
+            return shape.volume();
+        }
         let p = f64::from(self.spacing);
         self.dims
             .iter()
@@ -147,12 +158,28 @@ impl Body {
             .product()
     }
 
+    /// Its particles (the grid points of its shape).
     pub fn len(&self) -> usize {
-        self.dims.iter().product()
+        match &self.shape {
+            Some(shape) => shape.particles(),
+            None => self.dims.iter().product(),
+        }
     }
 
     pub fn is_empty(&self) -> bool {
         self.len() == 0
+    }
+
+    /// The fraction of the body's cell with lowest corner `c` (body coordinates) that
+    /// holds material: 1 in a box, the inside fraction in a shape, 0 beyond the grid.
+    pub fn cell_fraction(&self, c: [i64; 3]) -> f32 {
+        match &self.shape {
+            Some(shape) => shape.fraction(c),
+            None => {
+                let inside = (0..3).all(|a| c[a] >= 0 && c[a] + 1 < self.dims[a] as i64);
+                if inside { 1.0 } else { 0.0 }
+            }
+        }
     }
 }
 
@@ -193,6 +220,7 @@ impl Lattice {
                 spacing,
                 origin,
                 own: None,
+                shape: None,
             }],
         }
     }
@@ -213,6 +241,7 @@ impl Lattice {
                 spacing,
                 origin,
                 own: None,
+                shape: None,
             });
             slab += dims[0];
         }
@@ -237,6 +266,13 @@ impl Lattice {
     /// The objects, in grid order.
     pub fn bodies(&self) -> &[Body] {
         &self.bodies
+    }
+
+    /// Make body `k` the shape `shape` (its grid: the same dims, spacing and origin).
+    pub fn set_shape(&mut self, k: usize, shape: Arc<Shape>) {
+        let b = &self.bodies[k];
+        assert_eq!(b.dims, shape.dims, "a shape fills its body's grid");
+        self.bodies[k].shape = Some(shape);
     }
 
     /// Give body `k` its own springs and interior mass ρ·p³ (see [`Body::own`]).
@@ -290,7 +326,59 @@ impl Lattice {
         let [x, y, z] = self.coords(i);
         let k = self.body_of_slab(x);
         let b = &self.bodies[k];
-        (y < b.dims[1] && z < b.dims[2]).then_some((k, [x - b.slabs.start, y, z]))
+        let c = [x - b.slabs.start, y, z];
+        let present =
+            y < b.dims[1] && z < b.dims[2] && b.shape.as_ref().is_none_or(|s| s.is_present(c));
+        present.then_some((k, c))
+    }
+
+    /// Whether particle `i` is material inside its body's surface: every particle of a
+    /// box, those of a shape inside its mesh (the others are corners of the cells the
+    /// mesh's surface crosses: material, but outside the surface drawn).
+    pub fn is_inside(&self, i: usize) -> bool {
+        self.body_coords(i)
+            .is_some_and(|(k, c)| self.bodies[k].shape.as_ref().is_none_or(|s| s.is_inside(c)))
+    }
+
+    /// Whether particle `i` lies on its body's outer layer at rest: on a face of a box,
+    /// outside a shape's mesh or next to such a particle or to no particle.
+    pub fn on_outside(&self, i: usize) -> bool {
+        let Some((k, c)) = self.body_coords(i) else {
+            return false;
+        };
+        let b = &self.bodies[k];
+        if (0..3).any(|a| c[a] == 0 || c[a] + 1 == b.dims[a]) {
+            return true;
+        }
+        match &b.shape {
+            None => false,
+            Some(s) => {
+                !s.is_inside(c)
+                    || (0..6).any(|bit| {
+                        let mut n = c;
+                        for a in 0..3 {
+                            n[a] = (n[a] as i32 + OFFSETS[bit][a]) as usize;
+                        }
+                        !s.is_inside(n)
+                    })
+            }
+        }
+    }
+
+    /// Where a shape's surface crosses the diagonal from corner 0 to corner 7 of the cell
+    /// whose lowest corner is particle `i` (from corner 0), if it runs from inside to
+    /// outside (`crate::shape`).
+    pub fn outer_diagonal(&self, i: usize) -> Option<f32> {
+        let (k, c) = self.body_coords(i)?;
+        self.bodies[k].shape.as_ref()?.diagonal(c)
+    }
+
+    /// Where the shape's surface crosses the spring from particle `lo` along bit `bit`
+    /// (toward a higher index), for a spring from a particle inside a shape's mesh to one
+    /// outside it (`crate::shape`).
+    pub fn outer_crossing(&self, lo: usize, bit: usize) -> Option<&Crossing> {
+        let (k, c) = self.body_coords(lo)?;
+        self.bodies[k].shape.as_ref()?.crossing(c, bit)
     }
 
     /// True where the grid position holds no particle of any body.
@@ -393,7 +481,18 @@ impl Lattice {
         let Some((k, c)) = self.body_coords(i) else {
             return 0.0;
         };
-        let dims = self.bodies[k].dims;
+        let body = &self.bodies[k];
+        if body.shape.is_some() {
+            let c = c.map(|v| v as i64);
+            let cells: f32 = (0..8)
+                .map(|n| {
+                    let cell = std::array::from_fn(|a| c[a] - ((n >> a) & 1) as i64);
+                    body.cell_fraction(cell)
+                })
+                .sum();
+            return cells / 8.0;
+        }
+        let dims = body.dims;
         (0..3).map(|a| axis_cover(c[a], dims[a])).product()
     }
 
@@ -410,7 +509,11 @@ impl Lattice {
         let Some((k, c)) = self.body_coords(i) else {
             return 0.0;
         };
-        let dims = self.bodies[k].dims;
+        let body = &self.bodies[k];
+        if body.shape.is_some() {
+            return shape_spring_share(body, c, b);
+        }
+        let dims = body.dims;
         (0..3)
             .filter(|&a| OFFSETS[b][a] == 0)
             .map(|a| axis_cover(c[a], dims[a]))
@@ -422,16 +525,49 @@ impl Lattice {
         self.bodies.iter().map(Body::volume).sum()
     }
 
-    /// Mask with every spring whose neighbour exists (the uncut lattice).
+    /// Mask with every spring whose neighbour exists (the uncut lattice); in a shape,
+    /// every spring that borders a cell with material.
     pub fn full_mask(&self, i: usize) -> u32 {
+        let shaped = self
+            .body_coords(i)
+            .is_some_and(|(k, _)| self.bodies[k].shape.is_some());
         (0..BITS).fold(0u32, |m, b| {
-            if self.neighbour(i, b).is_some() {
+            if self.neighbour(i, b).is_some() && (!shaped || self.spring_share(i, b) > 0.0) {
                 m | (1 << b)
             } else {
                 m
             }
         })
     }
+}
+
+/// Spring (`c`, `b`)'s share in a shape: the mean fraction of the cells along its unit
+/// edges (4 around a structural edge, 2 beside a shear diagonal); for a bend spring the
+/// smaller of its two edges' means, so that it is never stiffer than the cells at either
+/// end can carry (in a box the two are equal).
+fn shape_spring_share(body: &Body, c: [usize; 3], b: usize) -> f32 {
+    let o = IVec3::from_array(OFFSETS[b]);
+    let steps = o.abs().max_element();
+    let unit = o / steps;
+    let free: Vec<usize> = (0..3).filter(|&a| OFFSETS[b][a] == 0).collect();
+    let mut least = f32::INFINITY;
+    for s in 0..steps {
+        let from = IVec3::from_array(c.map(|v| v as i32)) + unit * s;
+        // The cells holding both ends of the unit edge: the edge's lower corner on its
+        // axes, either side on the free ones.
+        let low = from.min(from + unit);
+        let (mut sum, mut count) = (0.0, 0);
+        for n in 0..(1 << free.len()) {
+            let mut cell = low;
+            for (q, &a) in free.iter().enumerate() {
+                cell[a] -= ((n >> q) & 1) as i32;
+            }
+            sum += body.cell_fraction(cell.to_array().map(i64::from));
+            count += 1;
+        }
+        least = least.min(sum / count as f32);
+    }
+    least
 }
 
 /// The fraction of the cells on both sides of coordinate `c` (of `n` along one axis)

@@ -16,6 +16,7 @@ pub mod params;
 pub mod pieces;
 pub mod ranges;
 pub mod scene;
+pub mod shape;
 pub mod sim;
 pub mod state;
 pub mod step;

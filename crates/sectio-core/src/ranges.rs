@@ -180,6 +180,12 @@ pub const OBJECT_SIZE: FieldRange = FieldRange::real("object.size", 0.0, false, 
     .unit("m")
     .typical(0.01, 1.0)
     .doc("each of L, h, l; a whole number of spacings");
+pub const OBJECT_SCALE: FieldRange = FieldRange::real("object.scale", 0.0, true, 1e6)
+    .typical(1e-3, 10.0)
+    .doc("factor on a mesh's coordinates (default 1)");
+pub const OBJECT_ROTATION: FieldRange = FieldRange::real("object.rotation", -360.0, false, 360.0)
+    .unit("°")
+    .doc("a mesh's turn about x, then y, then z (default 0)");
 pub const OBJECT_MASS: FieldRange = FieldRange::real("object.mass", 0.0, true, f64::INFINITY)
     .unit("kg")
     .doc("total mass (or give object.density)");
@@ -295,9 +301,11 @@ pub const VIEWER_BLADE_PACE: FieldRange = FieldRange::real("viewer blade pace", 
     .doc("how fast C and V drive the active blade; default 0.1");
 
 /// Every range, in the order of the README's table.
-pub const ALL: [FieldRange; 32] = [
+pub const ALL: [FieldRange; 34] = [
     OBJECT_STEP,
     OBJECT_SIZE,
+    OBJECT_SCALE,
+    OBJECT_ROTATION,
     OBJECT_MASS,
     OBJECT_DENSITY,
     MATERIAL_YOUNGS_MODULUS,

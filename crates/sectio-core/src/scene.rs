@@ -9,8 +9,9 @@
 
 use std::io::Read;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
-use glam::Vec3;
+use glam::{DVec3, Vec3};
 use serde::Deserialize;
 use toml::de::DeValue;
 
@@ -25,6 +26,8 @@ use crate::params::{
     Room, Solver, SpringParams, World,
 };
 use crate::ranges::{self, FieldRange};
+use crate::shape::Shape;
+use crate::shape::mesh::TriMesh;
 use crate::sim::{Action, ActionKind, NamedBlade, Simulation};
 use crate::state::{State, flags};
 
@@ -85,7 +88,11 @@ struct RawContacts {
 #[serde(deny_unknown_fields)]
 struct RawObject {
     name: Option<String>,
-    size: [f64; 3],
+    /// A box: its size [m]; or a shape: a mesh file, its scale and turn.
+    size: Option<[f64; 3]>,
+    mesh: Option<String>,
+    scale: Option<f64>,
+    rotation: Option<[f64; 3]>,
     step: f64,
     origin: Option<[f64; 3]>,
     density: Option<f64>,
@@ -260,28 +267,91 @@ pub struct SceneObject {
     pub preset: Option<String>,
     /// ρ [kg/m³].
     pub density: f64,
+    /// The mesh file of a shape (as the scene names it), None for a box.
+    pub mesh: Option<String>,
 }
 
-/// The box of one object, read and checked.
+/// The box of one object, read and checked, and its shape if it has one.
 struct ObjectBox {
     dims: [usize; 3],
     step: f64,
     origin: Vec3,
+    shape: Option<Arc<Shape>>,
 }
 
-/// Read `{field}.size`, `.step` and `.origin` (required when the scene has `several`
-/// objects; one object stands on the floor in the middle of the room by default).
-fn object_box(
+/// A mesh object's mesh: read, scaled and turned (its box's corner still at 0).
+struct PlacedMesh {
+    mesh: TriMesh,
+    dims: [usize; 3],
+}
+
+/// Read `{field}.mesh` (relative to the scene file's folder), `.scale` and `.rotation`,
+/// and the grid the mesh needs at spacing `step`.
+fn object_mesh(
     o: &RawObject,
+    path: &str,
     field: &str,
     ctx: &Ctx<'_>,
-    world: &World,
-    several: bool,
-) -> Result<ObjectBox, SceneError> {
+    step: f64,
+) -> Result<PlacedMesh, SceneError> {
     let key = |k: &str| format!("{field}.{k}");
-    let step = ctx.within(&key("step"), o.step, &ranges::OBJECT_STEP)?;
+    let scale = o.scale.map_or(Ok(1.0), |v| {
+        ctx.within(&key("scale"), v, &ranges::OBJECT_SCALE)
+    })?;
+    let mut degrees = [0.0; 3];
+    for (a, &v) in o.rotation.unwrap_or_default().iter().enumerate() {
+        degrees[a] = ctx.within(&key("rotation"), v, &ranges::OBJECT_ROTATION)?;
+    }
+    let file = Path::new(path);
+    let file = if file.is_relative() {
+        ctx.file.parent().unwrap_or(Path::new("")).join(file)
+    } else {
+        file.to_path_buf()
+    };
+    let mesh = TriMesh::read(&file).map_err(|e| ctx.err(&key("mesh"), e.to_string()))?;
+    let mesh = mesh.placed(scale, DVec3::from_array(degrees), DVec3::ZERO);
+    let (lo, hi) = mesh.bounds();
+    let extent = hi - lo;
+    if extent.max_element() / step > MAX_PARTICLES as f64 {
+        return Err(ctx.err(
+            &key("step"),
+            format!(
+                "the mesh spans {:?} m, {} spacings at {} = {} m: more than the {MAX_PARTICLES} particles allowed",
+                extent.to_array(),
+                ranges::show(extent.max_element() / step),
+                key("step"),
+                ranges::show(step)
+            ),
+        ));
+    }
+    let (_, dims) = Shape::grid_of(lo, hi, step);
+    let grid = dims.iter().product::<usize>();
+    if grid > MAX_PARTICLES {
+        return Err(ctx.err(
+            &key("step"),
+            format!(
+                "the mesh's box at a spacing of {} = {} m is a grid of {} × {} × {} = {grid} particles; at most {MAX_PARTICLES} are allowed: use a larger spacing or a smaller scale",
+                key("step"),
+                ranges::show(step),
+                dims[0],
+                dims[1],
+                dims[2]
+            ),
+        ));
+    }
+    Ok(PlacedMesh { mesh, dims })
+}
+
+/// The particles along each axis of a box of `size` at spacing `step`.
+fn box_dims(
+    size: &[f64; 3],
+    field: &str,
+    ctx: &Ctx<'_>,
+    step: f64,
+) -> Result<[usize; 3], SceneError> {
+    let key = |k: &str| format!("{field}.{k}");
     let mut dims = [0usize; 3];
-    for (axis, (&len, label)) in o.size.iter().zip(["L (x)", "h (y)", "l (z)"]).enumerate() {
+    for (axis, (&len, label)) in size.iter().zip(["L (x)", "h (y)", "l (z)"]).enumerate() {
         let len = ctx.within(&key("size"), len, &ranges::OBJECT_SIZE)?;
         let cells = len / step;
         if cells > MAX_PARTICLES as f64 {
@@ -309,6 +379,52 @@ fn object_box(
         }
         dims[axis] = whole as usize + 1;
     }
+    Ok(dims)
+}
+
+/// Read `{field}.size`, `.step` and `.origin` (required when the scene has `several`
+/// objects; one object stands on the floor in the middle of the room by default).
+fn object_box(
+    o: &RawObject,
+    field: &str,
+    ctx: &Ctx<'_>,
+    world: &World,
+    several: bool,
+) -> Result<ObjectBox, SceneError> {
+    let key = |k: &str| format!("{field}.{k}");
+    let step = ctx.within(&key("step"), o.step, &ranges::OBJECT_STEP)?;
+    let (dims, mesh) = match (&o.size, &o.mesh) {
+        (Some(size), None) => {
+            for (k, given) in [
+                ("scale", o.scale.is_some()),
+                ("rotation", o.rotation.is_some()),
+            ] {
+                if given {
+                    return Err(ctx.err(
+                        &key(k),
+                        format!("{} belongs to a mesh object (`mesh = \"FILE\"`); a box is placed by its size and origin", key(k)),
+                    ));
+                }
+            }
+            (box_dims(size, field, ctx, step)?, None)
+        }
+        (None, Some(path)) => {
+            let placed = object_mesh(o, path, field, ctx, step)?;
+            (placed.dims, Some(placed.mesh))
+        }
+        (Some(_), Some(_)) => {
+            return Err(ctx.err(
+                &key("mesh"),
+                format!("give either {field}.size (a box) or {field}.mesh (a shape from a mesh file), not both"),
+            ));
+        }
+        (None, None) => {
+            return Err(ctx.err(
+                field,
+                format!("{field} needs size = [L, h, l] (a box) or mesh = \"FILE\" (an OBJ, STL or PLY mesh)"),
+            ));
+        }
+    };
     dims.iter()
         .try_fold(1usize, |n, &d| n.checked_mul(d))
         .filter(|&n| n <= MAX_PARTICLES)
@@ -331,7 +447,7 @@ fn object_box(
         None if several => {
             return Err(ctx.err(
                 field,
-                format!("{field}.origin is required when a scene has several objects (the corner of the box with the smallest x, y, z) [m]"),
+                format!("{field}.origin is required when a scene has several objects (the corner of the box, or of the box around the mesh, with the smallest x, y, z) [m]"),
             ));
         }
         None => {
@@ -369,7 +485,30 @@ fn object_box(
             ),
         ));
     }
-    Ok(ObjectBox { dims, step, origin })
+    let shape = match mesh {
+        None => None,
+        Some(mesh) => {
+            let placed = mesh.placed(1.0, DVec3::ZERO, origin.as_dvec3());
+            let shape = Shape::of_mesh(&placed, step);
+            if shape.particles() == 0 {
+                return Err(ctx.err(
+                    &key("mesh"),
+                    format!(
+                        "no cell of the grid at a spacing of {} = {} m holds any of the mesh: use a smaller spacing or a larger scale",
+                        key("step"),
+                        ranges::show(step)
+                    ),
+                ));
+            }
+            Some(Arc::new(shape))
+        }
+    };
+    Ok(ObjectBox {
+        dims,
+        step,
+        origin,
+        shape,
+    })
 }
 
 /// Builds errors that point into the text.
@@ -594,13 +733,18 @@ impl Scene {
         for (k, o) in list.iter().enumerate() {
             boxes.push(object_box(o, &field(k), ctx, &world, several)?);
         }
-        let present: usize = boxes.iter().map(|b| b.dims.iter().product::<usize>()).sum();
         let mut lattice = Lattice::of_bodies(
             &boxes
                 .iter()
                 .map(|b| (b.dims, b.step as f32, b.origin))
                 .collect::<Vec<_>>(),
         );
+        for (k, b) in boxes.iter().enumerate() {
+            if let Some(shape) = &b.shape {
+                lattice.set_shape(k, shape.clone());
+            }
+        }
+        let present = lattice.present();
         if present > MAX_PARTICLES || lattice.len() > MAX_PARTICLES {
             return Err(ctx.err(
                 &field(0),
@@ -684,6 +828,7 @@ impl Scene {
                 name: o.name.clone().unwrap_or_else(|| format!("object {k}")),
                 preset,
                 density,
+                mesh: o.mesh.clone(),
             });
         }
         let (material, particle_mass, preset) = first.expect("at least one object");

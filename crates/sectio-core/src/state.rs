@@ -50,14 +50,16 @@ impl SpringShares {
         }
     }
 
-    /// The shares of a box lattice ([`Lattice::spring_share`]).
+    /// The shares of a lattice's springs ([`Lattice::spring_share`]).
     pub fn of_lattice(lattice: &Lattice) -> Self {
         let n = lattice.len();
         let mut units = vec![0u8; 12 * n];
         for e in 0..12 {
             for i in 0..n {
                 let share = lattice.spring_share(i, 2 * e);
-                units[e * n + i] = (share * f32::from(Self::ONE)).round() as u8;
+                // A spring that exists keeps at least one unit (a shape's thin cells).
+                let least = if share > 0.0 { 1.0 } else { 0.0 };
+                units[e * n + i] = (share * f32::from(Self::ONE)).round().max(least) as u8;
             }
         }
         SpringShares { n, units }

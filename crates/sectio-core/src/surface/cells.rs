@@ -18,6 +18,9 @@ const TIP: u64 = 4;
 /// the high side), [`CUT`] a cut face. The same point in two groups is two vertices with
 /// one weld: normals do not blend across a corner or between a cut and the outside.
 const CUT: u64 = 6;
+/// The smoothing group of a shape's surface: the mesh's crossings with the lattice's
+/// edges (`crate::shape`).
+const MESH: u64 = 7;
 const GROUP_SHIFT: u32 = 58;
 
 fn key(kind: u64, group: u64, data: u64) -> u64 {
@@ -127,6 +130,13 @@ pub struct SurfaceBuilder {
     cells_dims: [usize; 3],
     expected: Vec<u32>,
     present: Vec<bool>,
+    /// Per particle: inside its body's surface (all of a box; a shape's particles inside
+    /// its mesh). The others are not drawn: an edge from an inside particle to one that
+    /// is not counts as cut, where the mesh crosses it.
+    inside: Vec<bool>,
+    /// Per cell: it holds material (its corners are of one body, and a shape has some
+    /// of its inside in it).
+    holds: Vec<bool>,
     slab_body: Vec<usize>,
     /// Cells with a face on the outside (no cell beyond it).
     outer: Vec<u32>,
@@ -239,9 +249,11 @@ impl SurfaceBuilder {
             self.dims = lattice.dims;
             self.cells_dims = lattice.dims.map(|n| n.saturating_sub(1));
             (self.expected, self.present) = rest_masks(lattice);
+            self.inside = (0..lattice.len()).map(|i| lattice.is_inside(i)).collect();
             self.slab_body = (0..lattice.dims[0])
                 .map(|x| lattice.body_of_slab(x))
                 .collect();
+            self.holds = self.find_cells_with_material(lattice);
             self.outer = self.find_outer_cells();
         }
         self.seen = masks.to_vec();
@@ -280,19 +292,42 @@ impl SurfaceBuilder {
         ((c[0] * ny + c[1]) * nz + c[2]) as u32
     }
 
-    /// Whether cell `c` holds material: its 8 corners are particles of one body.
+    /// Whether cell `c` holds material (see [`SurfaceBuilder::holds`]).
     fn cell_present(&self, c: [isize; 3]) -> bool {
         if (0..3).any(|a| c[a] < 0 || c[a] as usize >= self.cells_dims[a]) {
             return false;
         }
-        let c = c.map(|v| v as usize);
-        if self.slab_body[c[0]] != self.slab_body[c[0] + 1] {
-            return false;
-        }
-        (0..8).all(|k| {
+        self.holds[self.cell_id(c.map(|v| v as usize)) as usize]
+    }
+
+    /// Per cell: its 8 corners are particles of one body, and the body's cell there
+    /// holds material ([`crate::lattice::Body::cell_fraction`]).
+    fn find_cells_with_material(&self, lattice: &Lattice) -> Vec<bool> {
+        let [cx, cy, cz] = self.cells_dims;
+        (0..(cx * cy * cz) as u32)
+            .map(|id| {
+                let c = self.cell_coords(id);
+                if self.slab_body[c[0]] != self.slab_body[c[0] + 1] {
+                    return false;
+                }
+                let corners_present = (0..8).all(|k| {
+                    let p = self.particle([c[0] + (k & 1), c[1] + ((k >> 1) & 1), c[2] + (k >> 2)]);
+                    self.present[p as usize]
+                });
+                let body = &lattice.bodies()[self.slab_body[c[0]]];
+                let local = [c[0] - body.slabs.start, c[1], c[2]].map(|v| v as i64);
+                corners_present && (body.shape.is_none() || body.cell_fraction(local) > 0.0)
+            })
+            .collect()
+    }
+
+    /// Whether the cell has a corner inside its body's surface and one outside it.
+    fn is_mixed(&self, c: [usize; 3]) -> bool {
+        let inside = (0..8).filter(|&k| {
             let p = self.particle([c[0] + (k & 1), c[1] + ((k >> 1) & 1), c[2] + (k >> 2)]);
-            self.present[p as usize]
-        })
+            self.inside[p as usize]
+        });
+        !matches!(inside.count(), 0 | 8)
     }
 
     fn outer_sides(&self, c: [usize; 3]) -> [bool; 6] {
@@ -313,15 +348,17 @@ impl SurfaceBuilder {
             (0..3).all(|a| c[a] >= 0 && (c[a] as usize) < self.cells_dims[a])
                 && present[self.cell_id(c.map(|v| v as usize)) as usize]
         };
+        // A shape's surface runs through its mixed cells.
         (0..present.len() as u32)
             .filter(|&id| {
-                let c = self.cell_coords(id).map(|v| v as isize);
+                let cu = self.cell_coords(id);
+                let c = cu.map(|v| v as isize);
                 present[id as usize]
-                    && (0..6).any(|g| {
+                    && ((0..6).any(|g| {
                         let mut n = c;
                         n[g / 2] += if g % 2 == 1 { 1 } else { -1 };
                         !at(n)
-                    })
+                    }) || self.is_mixed(cu))
             })
             .collect()
     }
@@ -385,12 +422,14 @@ impl SurfaceBuilder {
         });
         let mut alive = [[true; 8]; 8];
         let mut any_cut = false;
+        let inside = corner.map(|p| self.inside[p as usize]);
         for a in 0..8 {
             let mask = masks[corner[a] as usize];
             for b in 0..8 {
                 let bit = CORNER_BITS[a][b];
                 if bit != NO_SPRING {
-                    alive[a][b] = mask & (1 << bit) != 0;
+                    // From inside a shape's surface to outside it counts as cut.
+                    alive[a][b] = mask & (1 << bit) != 0 && inside[a] == inside[b];
                     any_cut |= !alive[a][b];
                 }
             }
@@ -426,11 +465,16 @@ impl SurfaceBuilder {
                 break;
             }
         }
-        let joined = group[0] == group[7];
+        let joined = group[0] == group[7] && inside[0] == inside[7];
         alive[0][7] = joined;
         alive[7][0] = joined;
         let diagonal_t = if joined {
             0.5
+        } else if let Some(t) = lattice
+            .outer_diagonal(corner[0] as usize)
+            .filter(|_| inside[0] != inside[7])
+        {
+            t
         } else {
             self.diagonal_crossing(lattice, crossings, &corner, &alive)
         };
@@ -455,15 +499,22 @@ impl SurfaceBuilder {
     ) -> f32 {
         let x0 = lattice.rest_position(corner[0] as usize);
         let diagonal = lattice.rest_position(corner[7] as usize) - x0;
+        // A diagonal from inside a shape's surface to outside it meets the mesh: the
+        // planes of the mesh's crossings; any other meets the blade's.
+        let inside = |k: usize| self.inside[corner[k] as usize];
+        let through_mesh = inside(0) != inside(7);
         let (mut sum, mut count) = (0.0, 0);
         for a in 0..8 {
             for b in a + 1..8 {
-                if alive[a][b] || CORNER_BITS[a][b] == NO_SPRING {
+                if alive[a][b]
+                    || CORNER_BITS[a][b] == NO_SPRING
+                    || (inside(a) != inside(b)) != through_mesh
+                {
                     continue;
                 }
                 let (low, bit) = spring_of(corner, a, b);
                 let (lo, hi) = (corner[low], corner[a + b - low]);
-                let Some(c) = crossings.of_spring(lo, bit) else {
+                let Some(c) = self.crossing_of(lattice, crossings, lo, hi, bit) else {
                     continue;
                 };
                 let (xl, xh) = (
@@ -483,6 +534,23 @@ impl SurfaceBuilder {
             }
         }
         if count > 0 { sum / count as f32 } else { 0.5 }
+    }
+
+    /// The crossing of the spring from particle `lo` along `bit` to `hi`: the mesh's, on
+    /// an edge from inside a shape's surface to outside it, else the blade's.
+    fn crossing_of<'c>(
+        &self,
+        lattice: &'c Lattice,
+        crossings: &'c Crossings,
+        lo: u32,
+        hi: u32,
+        bit: u32,
+    ) -> Option<&'c crate::cut::Crossing> {
+        if self.inside[lo as usize] != self.inside[hi as usize] {
+            lattice.outer_crossing(lo as usize, bit as usize)
+        } else {
+            crossings.of_spring(lo, bit)
+        }
     }
 
     /// The cell's triangles (vertex slots): in every tetrahedron, the cut polygons, and
@@ -507,7 +575,10 @@ impl SurfaceBuilder {
             // An uncut cell: its outer faces' triangles, nothing inside.
             for tet in tets {
                 for (f, face) in tet.faces.iter().enumerate() {
-                    if let Some(g) = tet.on_cube[f].filter(|&g| cell.outer[g as usize]) {
+                    let drawn = face
+                        .iter()
+                        .all(|&k| ctx.builder.inside[cell.corner[k] as usize]);
+                    if let Some(g) = tet.on_cube[f].filter(|&g| drawn && cell.outer[g as usize]) {
                         let keys = face.map(|k| ctx.particle_vertex(k, g));
                         tris.push(keys.map(|k| ctx.slot(k)));
                     }
@@ -542,7 +613,13 @@ impl SurfaceBuilder {
                 }
                 let local = 192 + (t * 8 + cycle_no.min(7)) as u64;
                 cycle_no += 1;
-                ctx.polygon(&cycle, CUT, local, &mut tris);
+                // On a shape's surface where all of it is; a cut face where a cut is.
+                let group = if cycle.iter().all(|&k| group_of(k) == MESH) {
+                    MESH
+                } else {
+                    CUT
+                };
+                ctx.polygon(&cycle, group, local, &mut tris);
             }
         }
         tris
@@ -556,6 +633,18 @@ fn rest_masks(lattice: &Lattice) -> (Vec<u32>, Vec<bool>) {
     let mut masks = vec![0u32; lattice.len()];
     let mut present = vec![false; lattice.len()];
     for body in lattice.bodies() {
+        if body.shape.is_some() {
+            for x in 0..body.dims[0] {
+                for y in 0..body.dims[1] {
+                    for z in 0..body.dims[2] {
+                        let i = ((body.slabs.start + x) * ny + y) * nz + z;
+                        present[i] = !lattice.is_absent(i);
+                        masks[i] = lattice.full_mask(i);
+                    }
+                }
+            }
+            continue;
+        }
         let d = body.dims.map(|v| v as i32);
         for x in 0..body.dims[0] {
             for y in 0..body.dims[1] {
@@ -620,8 +709,10 @@ impl Ctx<'_> {
     ) {
         let alive: [bool; 3] =
             std::array::from_fn(|e| self.cell.alive[corners[e]][corners[(e + 1) % 3]]);
+        let inside = corners.map(|k| self.builder.inside[self.cell.corner[k] as usize]);
         if alive.iter().all(|&a| a) {
-            if let Some(g) = outer {
+            // Outside a shape's surface nothing is drawn.
+            if let Some(g) = outer.filter(|_| inside.iter().all(|&i| i)) {
                 let keys = corners.map(|k| self.particle_vertex(k, g));
                 tris.push(keys.map(|k| self.slot(k)));
             }
@@ -679,6 +770,15 @@ impl Ctx<'_> {
             );
             s.crossing_vertex(x, y, group)
         };
+        // A cut segment's vertices: on a shape's surface where the edge leaves it.
+        let cut_group = |ev: Event| {
+            let other = if ev.exit { (ev.edge + 1) % 3 } else { ev.edge };
+            if inside[ev.at] != inside[other] {
+                MESH
+            } else {
+                CUT
+            }
+        };
         // A crack that ends in this face (one cut edge, its ends still joined) turns at a
         // tip of the face's own: the crack's two sides meet there, and no edge of the
         // surface is shared by more than this face's two tetrahedra.
@@ -696,10 +796,11 @@ impl Ctx<'_> {
             })
         };
         for (k, ev) in events.iter().enumerate() {
-            if ev.exit && entry_of[k] != usize::MAX {
+            // Outside a shape's surface nothing is drawn.
+            if ev.exit && entry_of[k] != usize::MAX && inside[ev.at] {
                 let en = events[entry_of[k]];
-                let a = crossing(self, *ev, CUT);
-                let b = crossing(self, en, CUT);
+                let a = crossing(self, *ev, cut_group(*ev));
+                let b = crossing(self, en, cut_group(en));
                 match tip(self, *ev, en, CUT) {
                     Some(t) => segments.extend([(a, t), (t, b)]),
                     None => segments.push((a, b)),
@@ -709,7 +810,7 @@ impl Ctx<'_> {
         let Some(g) = outer else { return };
         let mut drawn = [false; 3];
         for s in 0..3 {
-            if drawn[region[s]] {
+            if drawn[region[s]] || !inside[s] {
                 continue;
             }
             drawn[region[s]] = true;
@@ -799,7 +900,11 @@ impl Ctx<'_> {
         } else {
             let (low, bit) = spring_of(&self.cell.corner, x, y);
             let lo = self.cell.corner[low];
-            let t = self.crossings.of_spring(lo, bit).map_or(0.5, |c| c.t);
+            let hi = self.cell.corner[x + y - low];
+            let t = self
+                .builder
+                .crossing_of(self.lattice, self.crossings, lo, hi, bit)
+                .map_or(0.5, |c| c.t);
             let t = if px == lo { t } else { 1.0 - t };
             let data = ((u64::from(lo) * 24 + u64::from(bit)) << 1) | u64::from(px != lo);
             (key(CROSSING, group, data), t)

@@ -1,0 +1,502 @@
+//! Triangle meshes read from OBJ, STL and PLY files, checked, welded and placed.
+//!
+//! The formats are read by well-kept crates (`tobj`, `stl_io`, `ply-rs-bw`); this module
+//! only turns what they give into one indexed list of triangles, and says in words what
+//! is wrong with a file that cannot be used: unreadable, empty, an index past the
+//! vertices, a coordinate that is not a number, or nothing of any extent.
+//!
+//! Vertices at exactly the same point are welded (STL stores every triangle's corners
+//! apart, and OBJ and PLY files often repeat them too), and triangles of no area are
+//! dropped: the closedness test ([`Closure`]) looks at shared edges, which it can only
+//! see between welded corners.
+
+use std::collections::HashMap;
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use glam::{DMat3, DVec3};
+
+/// Most triangles a mesh may have (a limit on what one scene may make the voxeliser read).
+pub const MAX_TRIANGLES: usize = 20_000_000;
+
+/// Why a mesh file cannot be used: the file and the problem, in words.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MeshError {
+    pub path: PathBuf,
+    pub message: String,
+}
+
+impl fmt::Display for MeshError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}: {}", self.path.display(), self.message)
+    }
+}
+
+impl std::error::Error for MeshError {}
+
+/// The file formats, by extension.
+pub const FORMATS: [&str; 3] = ["obj", "stl", "ply"];
+
+/// A triangle mesh: vertices and triangles of vertex indices, counter-clockwise seen from
+/// outside where the file says so (nothing here depends on it: see [`Closure`]).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TriMesh {
+    pub vertices: Vec<DVec3>,
+    pub triangles: Vec<[u32; 3]>,
+}
+
+/// How a mesh's triangles meet, which decides the inside test the voxeliser uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Closure {
+    /// Every edge has exactly two triangles, which run along it in opposite directions:
+    /// a closed, consistently oriented surface. Inside is where the winding number of the
+    /// crossings along a ray is not zero (so overlapping closed parts are their union).
+    Oriented,
+    /// Every edge has an even number of triangles, but their orientations disagree:
+    /// closed, so inside is where a ray crosses the surface an odd number of times.
+    Closed,
+    /// Some edge has one triangle (a hole) or an odd number: inside is where the
+    /// generalized winding number (Jacobson et al. 2013) is at least ½.
+    Open,
+}
+
+impl Closure {
+    pub fn name(self) -> &'static str {
+        match self {
+            Closure::Oriented => "closed and oriented: ray crossings, non-zero winding",
+            Closure::Closed => "closed, orientation mixed: ray crossings, even-odd",
+            Closure::Open => "open (has holes): generalized winding numbers",
+        }
+    }
+}
+
+impl TriMesh {
+    /// Read a mesh from an OBJ, STL or PLY file (chosen by its extension).
+    pub fn read(path: &Path) -> Result<TriMesh, MeshError> {
+        let fail = |message: String| MeshError {
+            path: path.to_path_buf(),
+            message,
+        };
+        let ext = path
+            .extension()
+            .map(|e| e.to_string_lossy().to_ascii_lowercase())
+            .unwrap_or_default();
+        if !FORMATS.contains(&ext.as_str()) {
+            return Err(fail(format!(
+                "the extension \".{ext}\" is not a mesh format: allowed {FORMATS:?}"
+            )));
+        }
+        let file = std::fs::File::open(path).map_err(|e| fail(format!("cannot be read: {e}")))?;
+        let mut reader = std::io::BufReader::new(file);
+        let raw = match ext.as_str() {
+            "obj" => read_obj(&mut reader),
+            "stl" => read_stl(&mut reader),
+            _ => read_ply(&mut reader),
+        }
+        .map_err(|m| fail(format!("is not a valid {} file: {m}", ext.to_uppercase())))?;
+        raw.checked().map_err(fail)
+    }
+
+    /// The mesh after its own checks: indices inside, coordinates finite, exact
+    /// duplicates welded, triangles of no area dropped, something left of some extent.
+    pub fn checked(self) -> Result<TriMesh, String> {
+        if self.triangles.is_empty() {
+            return Err("has no triangles (an empty mesh)".into());
+        }
+        if self.triangles.len() > MAX_TRIANGLES {
+            return Err(format!(
+                "has {} triangles; at most {MAX_TRIANGLES} are allowed",
+                self.triangles.len()
+            ));
+        }
+        if let Some((k, v)) = self
+            .vertices
+            .iter()
+            .enumerate()
+            .find(|(_, v)| !v.is_finite())
+        {
+            return Err(format!(
+                "vertex {k} is at {:?}, which is not a finite point",
+                v.to_array()
+            ));
+        }
+        let n = self.vertices.len();
+        if let Some((k, t)) = self
+            .triangles
+            .iter()
+            .enumerate()
+            .find(|(_, t)| t.iter().any(|&v| v as usize >= n))
+        {
+            return Err(format!(
+                "triangle {k} uses vertex indices {t:?}, but the mesh has only {n} vertices"
+            ));
+        }
+        let welded = self.welded();
+        if welded.triangles.is_empty() {
+            return Err(format!(
+                "all {} triangles have no area (degenerate: their corners coincide or lie on a line)",
+                self.triangles.len()
+            ));
+        }
+        let (lo, hi) = welded.bounds();
+        let extent = hi - lo;
+        if extent.min_element() <= 1e-9 * extent.max_element() {
+            return Err(format!(
+                "is flat: it spans {:?} along x, y, z, and encloses no volume",
+                extent.to_array()
+            ));
+        }
+        Ok(welded)
+    }
+
+    /// Exact duplicate vertices made one, triangles of no area dropped, unused vertices
+    /// removed.
+    fn welded(&self) -> TriMesh {
+        let mut index: HashMap<[u64; 3], u32> = HashMap::new();
+        let mut vertices = Vec::new();
+        let remap: Vec<u32> = self
+            .vertices
+            .iter()
+            .map(|v| {
+                // +0.0 and -0.0 are one point.
+                let key = (*v + DVec3::ZERO).to_array().map(f64::to_bits);
+                *index.entry(key).or_insert_with(|| {
+                    vertices.push(*v);
+                    (vertices.len() - 1) as u32
+                })
+            })
+            .collect();
+        let mut used = vec![false; vertices.len()];
+        let triangles: Vec<[u32; 3]> = self
+            .triangles
+            .iter()
+            .map(|t| t.map(|v| remap[v as usize]))
+            .filter(|&[a, b, c]| {
+                let [pa, pb, pc] = [a, b, c].map(|v| vertices[v as usize]);
+                a != b && b != c && c != a && (pb - pa).cross(pc - pa).length_squared() > 0.0
+            })
+            .inspect(|t| t.iter().for_each(|&v| used[v as usize] = true))
+            .collect();
+        let mut renumber = vec![u32::MAX; vertices.len()];
+        let mut kept = Vec::new();
+        for (k, v) in vertices.iter().enumerate() {
+            if used[k] {
+                renumber[k] = kept.len() as u32;
+                kept.push(*v);
+            }
+        }
+        TriMesh {
+            vertices: kept,
+            triangles: triangles
+                .iter()
+                .map(|t| t.map(|v| renumber[v as usize]))
+                .collect(),
+        }
+    }
+
+    /// The corners of the box around the vertices.
+    pub fn bounds(&self) -> (DVec3, DVec3) {
+        self.vertices.iter().fold(
+            (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
+            |(lo, hi), &v| (lo.min(v), hi.max(v)),
+        )
+    }
+
+    /// Scaled by `scale`, then turned by `degrees` about x, then y, then z (fixed axes),
+    /// then moved so that the box around it has its smallest corner at `corner`.
+    pub fn placed(&self, scale: f64, degrees: DVec3, corner: DVec3) -> TriMesh {
+        let r = rotation(degrees);
+        let turned: Vec<DVec3> = self.vertices.iter().map(|&v| r * (v * scale)).collect();
+        let lo = turned
+            .iter()
+            .fold(DVec3::splat(f64::INFINITY), |lo, &v| lo.min(v));
+        TriMesh {
+            vertices: turned.iter().map(|&v| v - lo + corner).collect(),
+            triangles: self.triangles.clone(),
+        }
+    }
+
+    /// The size of the box around the mesh once scaled and turned ([`TriMesh::placed`]).
+    pub fn placed_size(&self, scale: f64, degrees: DVec3) -> DVec3 {
+        let (lo, hi) = self.placed(scale, degrees, DVec3::ZERO).bounds();
+        hi - lo
+    }
+
+    /// The volume the triangles enclose (divergence theorem; negative when they face
+    /// inward; meaningful for a closed mesh).
+    pub fn signed_volume(&self) -> f64 {
+        let c = self.bounds().0;
+        self.triangles
+            .iter()
+            .map(|t| {
+                let [a, b, d] = t.map(|v| self.vertices[v as usize] - c);
+                a.dot(b.cross(d)) / 6.0
+            })
+            .sum()
+    }
+
+    /// How the triangles meet (see [`Closure`]).
+    pub fn closure(&self) -> Closure {
+        // Per undirected edge: its triangles, and the sum of their directions (+1 when a
+        // triangle runs from the lower vertex to the higher).
+        let mut edges: HashMap<(u32, u32), (u32, i32)> = HashMap::new();
+        for t in &self.triangles {
+            for e in 0..3 {
+                let (a, b) = (t[e], t[(e + 1) % 3]);
+                let entry = edges.entry((a.min(b), a.max(b))).or_default();
+                entry.0 += 1;
+                entry.1 += if a < b { 1 } else { -1 };
+            }
+        }
+        if edges.values().all(|&(n, d)| n == 2 && d == 0) {
+            Closure::Oriented
+        } else if edges.values().all(|&(n, _)| n % 2 == 0) {
+            Closure::Closed
+        } else {
+            Closure::Open
+        }
+    }
+
+    /// The number of connected parts (triangles joined through shared vertices).
+    pub fn parts(&self) -> usize {
+        let mut parent: Vec<u32> = (0..self.vertices.len() as u32).collect();
+        fn root(parent: &mut [u32], mut v: u32) -> u32 {
+            while parent[v as usize] != v {
+                parent[v as usize] = parent[parent[v as usize] as usize];
+                v = parent[v as usize];
+            }
+            v
+        }
+        for t in &self.triangles {
+            let r0 = root(&mut parent, t[0]);
+            for &v in &t[1..] {
+                let r = root(&mut parent, v);
+                parent[r as usize] = r0;
+            }
+        }
+        (0..self.vertices.len() as u32)
+            .filter(|&v| root(&mut parent, v) == v)
+            .count()
+    }
+}
+
+/// The rotation by `degrees` about x, then y, then z (fixed axes).
+pub fn rotation(degrees: DVec3) -> DMat3 {
+    let r = degrees * (std::f64::consts::PI / 180.0);
+    DMat3::from_rotation_z(r.z) * DMat3::from_rotation_y(r.y) * DMat3::from_rotation_x(r.x)
+}
+
+fn read_obj(reader: &mut impl std::io::BufRead) -> Result<TriMesh, String> {
+    let options = tobj::LoadOptions {
+        triangulate: true,
+        single_index: false,
+        ignore_points: true,
+        ignore_lines: true,
+        ..Default::default()
+    };
+    // Materials are not needed: a missing .mtl file is no error.
+    let (models, _) =
+        tobj::load_obj_buf(reader, &options, |_| Ok((Vec::new(), Default::default())))
+            .map_err(|e| e.to_string())?;
+    let mut mesh = TriMesh::default();
+    for m in &models {
+        let base = mesh.vertices.len() as u32;
+        let p = &m.mesh.positions;
+        mesh.vertices.extend(
+            p.chunks_exact(3)
+                .map(|c| DVec3::new(f64::from(c[0]), f64::from(c[1]), f64::from(c[2]))),
+        );
+        mesh.triangles.extend(
+            m.mesh
+                .indices
+                .chunks_exact(3)
+                .map(|t| [t[0] + base, t[1] + base, t[2] + base]),
+        );
+    }
+    Ok(mesh)
+}
+
+fn read_stl(reader: &mut (impl std::io::Read + std::io::Seek)) -> Result<TriMesh, String> {
+    let stl = stl_io::read_stl(reader).map_err(|e| e.to_string())?;
+    Ok(TriMesh {
+        vertices: stl
+            .vertices
+            .iter()
+            .map(|v| DVec3::new(f64::from(v[0]), f64::from(v[1]), f64::from(v[2])))
+            .collect(),
+        triangles: stl
+            .faces
+            .iter()
+            .map(|f| f.vertices.map(|v| v as u32))
+            .collect(),
+    })
+}
+
+fn read_ply(reader: &mut impl std::io::Read) -> Result<TriMesh, String> {
+    use ply_rs_bw::ply::Property;
+    let parser = ply_rs_bw::parser::Parser::<ply_rs_bw::ply::DefaultElement>::new();
+    let ply = parser.read_ply(reader).map_err(|e| e.to_string())?;
+    let number = |p: &Property| -> Option<f64> {
+        Some(match *p {
+            Property::Char(v) => f64::from(v),
+            Property::UChar(v) => f64::from(v),
+            Property::Short(v) => f64::from(v),
+            Property::UShort(v) => f64::from(v),
+            Property::Int(v) => f64::from(v),
+            Property::UInt(v) => f64::from(v),
+            Property::Float(v) => f64::from(v),
+            Property::Double(v) => v,
+            _ => return None,
+        })
+    };
+    let list = |p: &Property| -> Option<Vec<i64>> {
+        Some(match p {
+            Property::ListChar(v) => v.iter().map(|&x| i64::from(x)).collect(),
+            Property::ListUChar(v) => v.iter().map(|&x| i64::from(x)).collect(),
+            Property::ListShort(v) => v.iter().map(|&x| i64::from(x)).collect(),
+            Property::ListUShort(v) => v.iter().map(|&x| i64::from(x)).collect(),
+            Property::ListInt(v) => v.iter().map(|&x| i64::from(x)).collect(),
+            Property::ListUInt(v) => v.iter().map(|&x| i64::from(x)).collect(),
+            _ => return None,
+        })
+    };
+    let vertices = ply
+        .payload
+        .get("vertex")
+        .ok_or("it has no \"vertex\" element")?;
+    let mut mesh = TriMesh::default();
+    for (k, v) in vertices.iter().enumerate() {
+        let coord = |name: &str| {
+            v.get(name)
+                .and_then(number)
+                .ok_or(format!("vertex {k} has no number \"{name}\""))
+        };
+        mesh.vertices
+            .push(DVec3::new(coord("x")?, coord("y")?, coord("z")?));
+    }
+    let faces = ply
+        .payload
+        .get("face")
+        .ok_or("it has no \"face\" element")?;
+    for (k, f) in faces.iter().enumerate() {
+        let corners = f
+            .get("vertex_indices")
+            .or_else(|| f.get("vertex_index"))
+            .and_then(list)
+            .ok_or(format!("face {k} has no list \"vertex_indices\""))?;
+        if corners.len() < 3 {
+            return Err(format!(
+                "face {k} has {} corners; a face needs 3 or more",
+                corners.len()
+            ));
+        }
+        let index = |v: i64| {
+            u32::try_from(v).map_err(|_| {
+                format!("face {k} uses vertex index {v}, which is negative or too large")
+            })
+        };
+        // A polygon as a fan about its first corner.
+        let first = index(corners[0])?;
+        for w in corners[1..].windows(2) {
+            mesh.triangles.push([first, index(w[0])?, index(w[1])?]);
+        }
+    }
+    Ok(mesh)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cube() -> TriMesh {
+        let v = (0..8)
+            .map(|k| DVec3::new((k & 1) as f64, ((k >> 1) & 1) as f64, ((k >> 2) & 1) as f64))
+            .collect();
+        // Two triangles per face, counter-clockwise from outside.
+        let quads = [
+            [0, 2, 3, 1],
+            [4, 5, 7, 6],
+            [0, 1, 5, 4],
+            [2, 6, 7, 3],
+            [0, 4, 6, 2],
+            [1, 3, 7, 5],
+        ];
+        let triangles = quads
+            .iter()
+            .flat_map(|q| [[q[0], q[1], q[2]], [q[0], q[2], q[3]]])
+            .collect();
+        TriMesh {
+            vertices: v,
+            triangles,
+        }
+    }
+
+    #[test]
+    fn a_cube_is_closed_and_has_its_volume() {
+        let c = cube().checked().expect("a cube is a valid mesh");
+        assert_eq!(c.closure(), Closure::Oriented);
+        assert!((c.signed_volume() - 1.0).abs() < 1e-12);
+        assert_eq!(c.parts(), 1);
+        let mut open = c.clone();
+        open.triangles.pop();
+        assert_eq!(open.closure(), Closure::Open);
+        let mut flipped = c.clone();
+        flipped.triangles[0].swap(1, 2);
+        assert_eq!(flipped.closure(), Closure::Closed);
+    }
+
+    #[test]
+    fn placing_scales_turns_and_moves_the_box() {
+        let c = cube();
+        let p = c.placed(2.0, DVec3::new(0.0, 0.0, 90.0), DVec3::new(1.0, 2.0, 3.0));
+        let (lo, hi) = p.bounds();
+        assert!((lo - DVec3::new(1.0, 2.0, 3.0)).length() < 1e-12);
+        assert!((hi - DVec3::new(3.0, 4.0, 5.0)).length() < 1e-12);
+        assert!((p.signed_volume() - 8.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn bad_meshes_say_what_is_wrong() {
+        let empty = TriMesh::default().checked().unwrap_err();
+        assert!(empty.contains("no triangles"), "{empty}");
+        let mut c = cube();
+        c.triangles[3] = [0, 1, 99];
+        let e = c.checked().unwrap_err();
+        assert!(e.contains("triangle 3") && e.contains("99"), "{e}");
+        let mut c = cube();
+        c.vertices[2].x = f64::NAN;
+        let e = c.checked().unwrap_err();
+        assert!(e.contains("vertex 2") && e.contains("finite"), "{e}");
+        let line = TriMesh {
+            vertices: vec![DVec3::ZERO, DVec3::X, DVec3::X * 2.0],
+            triangles: vec![[0, 1, 2]],
+        };
+        let e = line.checked().unwrap_err();
+        assert!(e.contains("no area"), "{e}");
+        let flat = TriMesh {
+            vertices: vec![DVec3::ZERO, DVec3::X, DVec3::Y],
+            triangles: vec![[0, 1, 2]],
+        };
+        let e = flat.checked().unwrap_err();
+        assert!(e.contains("flat"), "{e}");
+    }
+
+    #[test]
+    fn duplicate_corners_are_welded() {
+        let c = cube();
+        // Every triangle with corners of its own, as STL stores them.
+        let apart = TriMesh {
+            vertices: c
+                .triangles
+                .iter()
+                .flat_map(|t| t.map(|v| c.vertices[v as usize]))
+                .collect(),
+            triangles: (0..c.triangles.len() as u32)
+                .map(|k| [3 * k, 3 * k + 1, 3 * k + 2])
+                .collect(),
+        };
+        let w = apart.checked().expect("valid");
+        assert_eq!(w.vertices.len(), 8);
+        assert_eq!(w.closure(), Closure::Oriented);
+    }
+}

@@ -1,0 +1,455 @@
+//! Objects of any shape (issue 18): meshes voxelised into the lattice with their true
+//! volume, mass and surface, cut, in pieces; bad mesh files get clear errors.
+
+use std::path::{Path, PathBuf};
+
+use glam::{DVec3, Vec3};
+use sectio_core::blade::Blade;
+use sectio_core::scene::Scene;
+use sectio_core::shape::mesh::{Closure, TriMesh};
+use sectio_core::sim::{NamedBlade, Simulation};
+use sectio_core::surface::{SurfaceBuilder, SurfaceMesh};
+
+fn meshes() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenes/meshes")
+}
+
+/// The radius the tests scale the meshes to [m].
+const R: f64 = 0.1;
+
+/// A weightless scene of one mesh object, scaled so that its box's largest side is 2R
+/// (`extra`: more keys of the object).
+fn scene_of(mesh: &Path, step: f64, extra: &str) -> Result<Scene, String> {
+    let scale = TriMesh::read(mesh).map_or(1.0, |m| {
+        let (lo, hi) = m.bounds();
+        2.0 * R / (hi - lo).max_element()
+    });
+    let text = format!(
+        "[object]\nmesh = {:?}\nscale = {scale}\nstep = {step}\norigin = [0.0, 0.0, 0.0]\n{extra}\n[world]\ngravity = [0.0, 0.0, 0.0]\nroom = {{ min = [-3.0, -3.0, -3.0], max = [3.0, 3.0, 3.0] }}\n",
+        mesh.to_string_lossy()
+    );
+    Scene::parse(&text, Path::new("shape.toml"), "shape").map_err(|e| e.to_string())
+}
+
+fn must(scene: Result<Scene, String>) -> Scene {
+    scene.unwrap_or_else(|e| panic!("{e}"))
+}
+
+fn sphere_radius() -> f64 {
+    R
+}
+
+fn surface(sim: &Simulation) -> SurfaceBuilder {
+    let mut b = SurfaceBuilder::new();
+    b.update(&sim.lattice, &sim.state.alive, sim.crossings());
+    b
+}
+
+/// The distance from `p` to triangle (a, b, c) (Ericson's closest point).
+fn point_triangle(p: DVec3, a: DVec3, b: DVec3, c: DVec3) -> f64 {
+    let (ab, ac, ap) = (b - a, c - a, p - a);
+    let (d1, d2) = (ab.dot(ap), ac.dot(ap));
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return (p - a).length();
+    }
+    let bp = p - b;
+    let (d3, d4) = (ab.dot(bp), ac.dot(bp));
+    if d3 >= 0.0 && d4 <= d3 {
+        return (p - b).length();
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        return (p - (a + ab * (d1 / (d1 - d3)))).length();
+    }
+    let cp = p - c;
+    let (d5, d6) = (ab.dot(cp), ac.dot(cp));
+    if d6 >= 0.0 && d5 <= d6 {
+        return (p - c).length();
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        return (p - (a + ac * (d2 / (d2 - d6)))).length();
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
+        let w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
+        return (p - (b + (c - b) * w)).length();
+    }
+    let denom = 1.0 / (va + vb + vc);
+    let (v, w) = (vb * denom, vc * denom);
+    (p - (a + ab * v + ac * w)).length()
+}
+
+fn distance_to(p: DVec3, vertices: &[DVec3], triangles: &[[u32; 3]]) -> f64 {
+    triangles
+        .iter()
+        .map(|t| {
+            let [a, b, c] = t.map(|v| vertices[v as usize]);
+            point_triangle(p, a, b, c)
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// Points spread over the triangles: each one's corners, middle and edge midpoints.
+fn samples(vertices: &[DVec3], triangles: &[[u32; 3]]) -> Vec<DVec3> {
+    triangles
+        .iter()
+        .flat_map(|t| {
+            let [a, b, c] = t.map(|v| vertices[v as usize]);
+            [
+                a,
+                (a + b + c) / 3.0,
+                (a + b) * 0.5,
+                (b + c) * 0.5,
+                (c + a) * 0.5,
+            ]
+        })
+        .collect()
+}
+
+/// The Euler characteristic of the surface's welded vertices, edges and triangles.
+fn euler_characteristic(m: &SurfaceMesh) -> i64 {
+    use std::collections::HashSet;
+    let mut edges = HashSet::new();
+    let mut vertices = HashSet::new();
+    let mut triangles = 0;
+    for t in &m.triangles {
+        let w = t.map(|v| m.weld[v as usize]);
+        if w[0] == w[1] || w[1] == w[2] || w[2] == w[0] {
+            continue;
+        }
+        triangles += 1;
+        for e in 0..3 {
+            let (a, b) = (w[e], w[(e + 1) % 3]);
+            edges.insert((a.min(b), a.max(b)));
+            vertices.insert(a);
+        }
+    }
+    vertices.len() as i64 - edges.len() as i64 + triangles
+}
+
+#[test]
+fn a_voxelised_sphere_has_the_meshs_volume_and_mass() {
+    let r = sphere_radius();
+    let step = r / 10.0;
+    let scene = must(scene_of(
+        &meshes().join("sphere.ply"),
+        step,
+        "density = 1000.0",
+    ));
+    let shape = scene.lattice.bodies()[0].shape.clone().expect("a shape");
+    assert_eq!(shape.closure, Closure::Oriented);
+    let volume = scene.lattice.volume();
+    let err = (volume / shape.mesh_volume - 1.0).abs();
+    assert!(
+        err < 0.01,
+        "voxelised {volume} m³ against the mesh's {} m³",
+        shape.mesh_volume
+    );
+    let state = scene.initial_state();
+    let mass: f64 = state.mass().iter().map(|&m| f64::from(m)).sum();
+    let expected = 1000.0 * shape.mesh_volume;
+    assert!(
+        (mass / expected - 1.0).abs() < 0.01,
+        "{mass} kg against ρ·V = {expected} kg"
+    );
+    // About half the grid is outside the sphere: absent, weightless, springless.
+    let absent = (0..scene.lattice.len())
+        .filter(|&i| scene.lattice.is_absent(i))
+        .count();
+    assert!(
+        absent > scene.lattice.len() / 3,
+        "{absent} of {}",
+        scene.lattice.len()
+    );
+    for i in 0..scene.lattice.len() {
+        if scene.lattice.is_absent(i) {
+            assert_eq!((state.mass()[i], state.alive[i]), (0.0, 0), "particle {i}");
+        }
+    }
+    // A given mass is spread over the mesh's volume.
+    let scene = must(scene_of(&meshes().join("sphere.ply"), step, "mass = 2.5"));
+    let mass: f32 = scene.initial_state().mass().iter().sum();
+    assert!((mass / 2.5 - 1.0).abs() < 1e-4, "{mass}");
+}
+
+#[test]
+fn the_surface_is_closed_and_lies_on_the_mesh() {
+    let r = sphere_radius();
+    let step = r / 10.0;
+    let scene = must(scene_of(&meshes().join("sphere.ply"), step, ""));
+    let sim = scene.simulation(Some(1)).expect("pool");
+    let b = surface(&sim);
+    let m = b.mesh();
+    assert!(
+        m.open_edges().is_empty(),
+        "{:?}",
+        &m.open_edges()[..4.min(m.open_edges().len())]
+    );
+    assert_eq!(euler_characteristic(m), 2, "a sphere's surface");
+    let mesh = TriMesh::read(&meshes().join("sphere.ply")).expect("sphere.ply");
+    let (lo, hi) = mesh.bounds();
+    let mesh = mesh.placed(2.0 * R / (hi - lo).max_element(), DVec3::ZERO, DVec3::ZERO);
+    let pos: Vec<DVec3> = m
+        .positions(&sim.state.pos)
+        .iter()
+        .map(|p| p.as_dvec3())
+        .collect();
+    // Sampled Hausdorff distance, both ways, within p/10.
+    let to_mesh = samples(&pos, &m.triangles)
+        .iter()
+        .map(|&p| distance_to(p, &mesh.vertices, &mesh.triangles))
+        .fold(0.0, f64::max);
+    let to_surface = samples(&mesh.vertices, &mesh.triangles)
+        .iter()
+        .map(|&p| distance_to(p, &pos, &m.triangles))
+        .fold(0.0, f64::max);
+    assert!(
+        to_mesh.max(to_surface) < step / 10.0,
+        "surface to mesh {to_mesh} m, mesh to surface {to_surface} m, p = {step} m"
+    );
+    let volume = m.volume(&m.positions(&sim.state.pos), |_| true);
+    let expected = scene.lattice.bodies()[0]
+        .shape
+        .as_ref()
+        .expect("shape")
+        .mesh_volume;
+    assert!(
+        (volume / expected - 1.0).abs() < 0.01,
+        "{volume} against {expected}"
+    );
+    assert!(m.cut.iter().all(|&c| !c), "no cut face before a cut");
+}
+
+#[test]
+fn a_sphere_cut_in_two_has_two_closed_halves() {
+    let r = sphere_radius();
+    let step = r / 8.0;
+    let scene = must(scene_of(&meshes().join("sphere.ply"), step, ""));
+    let mut sim = scene.simulation(Some(1)).expect("pool");
+    let (lo, hi) = sim.lattice.rest_bounds();
+    let c = (lo + hi) * 0.5 + Vec3::new(0.013 * step as f32, 0.0, 0.0);
+    let top = hi.y + 0.3;
+    let blade = Blade::new(
+        Vec3::new(c.x, top, lo.z - 1.0),
+        Vec3::new(c.x, top, hi.z + 1.0),
+        Vec3::new(c.x, top + 0.5, c.z),
+        0.05,
+        (step * 0.2) as f32,
+    )
+    .expect("a blade");
+    sim.blades = vec![NamedBlade::new("knife", blade)];
+    sim.move_blade(0, (hi.y - lo.y) + 1.0).expect("cut");
+    assert_eq!(sim.pieces().len(), 2, "a sphere cut through the middle");
+    let b = surface(&sim);
+    let m = b.mesh();
+    assert!(
+        m.open_edges().is_empty(),
+        "{:?}",
+        &m.open_edges()[..4.min(m.open_edges().len())]
+    );
+    let pos = m.positions(&sim.state.pos);
+    for piece in sim.pieces() {
+        let of_piece =
+            |t: usize| sim.state.piece[m.particle[m.triangles[t][0] as usize] as usize] == piece.id;
+        let v = m.volume(&pos, of_piece);
+        let cut = m.area(&pos, |t| of_piece(t) && m.is_cut(t));
+        // Half a sphere each, and a cut face near the great circle's area.
+        let half = scene.lattice.bodies()[0]
+            .shape
+            .as_ref()
+            .expect("shape")
+            .mesh_volume
+            / 2.0;
+        assert!(
+            (v / half - 1.0).abs() < 0.05,
+            "piece {}: {v} m³ against {half} m³",
+            piece.id
+        );
+        let disc = std::f64::consts::PI * r * r;
+        assert!(
+            (cut / disc - 1.0).abs() < 0.1,
+            "piece {}: cut face {cut} m² against {disc} m²",
+            piece.id
+        );
+    }
+}
+
+#[test]
+fn a_nut_stays_one_piece_with_its_hole() {
+    let scene = must(scene_of(&meshes().join("nut.ply"), 2.0 * R / 24.0, ""));
+    let sim = scene.simulation(Some(1)).expect("pool");
+    assert_eq!(sim.pieces().len(), 1);
+    let b = surface(&sim);
+    let s = b.mesh();
+    assert!(s.open_edges().is_empty());
+    assert_eq!(euler_characteristic(s), 0, "a surface of genus 1 (a torus)");
+}
+
+/// `copies` of the sphere side by side, apart, in one file of the given format.
+fn write_spheres(dir: &Path, copies: usize, ext: &str) -> PathBuf {
+    let one = TriMesh::read(&meshes().join("sphere.ply")).expect("sphere.ply");
+    let mut all = TriMesh::default();
+    for k in 0..copies {
+        let base = all.vertices.len() as u32;
+        all.vertices.extend(
+            one.vertices
+                .iter()
+                .map(|&v| v + DVec3::X * (400.0 * k as f64)),
+        );
+        all.triangles
+            .extend(one.triangles.iter().map(|t| t.map(|v| v + base)));
+    }
+    let path = dir.join(format!("spheres.{ext}"));
+    let mut text = String::new();
+    match ext {
+        "obj" => {
+            for v in &all.vertices {
+                text += &format!("v {} {} {}\n", v.x, v.y, v.z);
+            }
+            for t in &all.triangles {
+                text += &format!("f {} {} {}\n", t[0] + 1, t[1] + 1, t[2] + 1);
+            }
+        }
+        "stl" => {
+            text += "solid spheres\n";
+            for t in &all.triangles {
+                let [a, b, c] = t.map(|v| all.vertices[v as usize]);
+                let n = (b - a).cross(c - a).normalize();
+                text += &format!("facet normal {} {} {}\nouter loop\n", n.x, n.y, n.z);
+                for p in [a, b, c] {
+                    text += &format!("vertex {} {} {}\n", p.x, p.y, p.z);
+                }
+                text += "endloop\nendfacet\n";
+            }
+            text += "endsolid spheres\n";
+        }
+        _ => unreachable!("obj or stl"),
+    }
+    std::fs::write(&path, text).expect("write the mesh");
+    path
+}
+
+#[test]
+fn a_mesh_of_three_parts_gives_three_pieces_in_obj_and_stl() {
+    let dir = std::env::temp_dir().join(format!("sectio-shapes-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    // Three spheres in a row 2R long: each of radius R/3.5 or so.
+    let step = sphere_radius() / 20.0;
+    for ext in ["obj", "stl"] {
+        let path = write_spheres(&dir, 3, ext);
+        let scene = must(scene_of(&path, step, ""));
+        let shape = scene.lattice.bodies()[0].shape.clone().expect("shape");
+        assert_eq!(shape.parts, 3, "{ext}");
+        let sim = scene.simulation(Some(1)).expect("pool");
+        assert_eq!(sim.pieces().len(), 3, "{ext}: one piece per closed part");
+        assert!(surface(&sim).mesh().open_edges().is_empty(), "{ext}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn an_open_mesh_is_filled_by_winding_numbers() {
+    // The sphere with a cap of triangles removed: open, yet the inside is the ball's.
+    let dir = std::env::temp_dir().join(format!("sectio-open-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let sphere = TriMesh::read(&meshes().join("sphere.ply")).expect("sphere.ply");
+    let (lo, hi) = sphere.bounds();
+    let r_file = (hi - lo).max_element() / 2.0;
+    let r = sphere_radius();
+    let mut text = String::new();
+    for v in &sphere.vertices {
+        text += &format!("v {} {} {}\n", v.x, v.y, v.z);
+    }
+    let mut removed = 0;
+    for t in &sphere.triangles {
+        let top = t
+            .iter()
+            .all(|&v| sphere.vertices[v as usize].y > hi.y - 0.15 * r_file);
+        if top {
+            removed += 1;
+            continue;
+        }
+        text += &format!("f {} {} {}\n", t[0] + 1, t[1] + 1, t[2] + 1);
+    }
+    assert!(removed > 4, "a hole of {removed} triangles");
+    let path = dir.join("open.obj");
+    std::fs::write(&path, text).expect("write");
+    let open = must(scene_of(&path, r / 8.0, ""));
+    let closed = must(scene_of(&meshes().join("sphere.ply"), r / 8.0, ""));
+    let shape = open.lattice.bodies()[0].shape.clone().expect("shape");
+    assert_eq!(shape.closure, Closure::Open);
+    let (vo, vc) = (open.lattice.volume(), closed.lattice.volume());
+    assert!((vo / vc - 1.0).abs() < 0.02, "open {vo} m³, closed {vc} m³");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn bad_mesh_files_get_clear_errors() {
+    let dir = std::env::temp_dir().join(format!("sectio-bad-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let write = |name: &str, bytes: &[u8]| {
+        let p = dir.join(name);
+        std::fs::write(&p, bytes).expect("write");
+        p
+    };
+    let cases: Vec<(PathBuf, &str)> = vec![
+        (dir.join("missing.obj"), "cannot be read"),
+        (
+            write("garbage.ply", b"not a ply file at all\n"),
+            "not a valid PLY file",
+        ),
+        (write("garbage.stl", b"\x01\x02"), "not a valid STL file"),
+        (write("empty.obj", b"# nothing\n"), "no triangles"),
+        (write("notes.txt", b"v 0 0 0\n"), "not a mesh format"),
+        (
+            write("line.obj", b"v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n"),
+            "no area",
+        ),
+        (
+            write("flat.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"),
+            "flat",
+        ),
+        (
+            write(
+                "index.obj",
+                b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 9\n",
+            ),
+            "not a valid OBJ",
+        ),
+    ];
+    for (path, expected) in cases {
+        let e = scene_of(&path, 0.1, "").expect_err("a bad mesh is refused");
+        assert!(e.contains(expected), "{}: {e}", path.display());
+        assert!(e.contains("object.mesh"), "names the field: {e}");
+        assert!(
+            e.contains(&*path.file_name().expect("name").to_string_lossy()),
+            "names the file: {e}"
+        );
+    }
+    // Too many particles for the limit, and a mesh smaller than a cell's samples.
+    let sphere = meshes().join("sphere.ply");
+    let e = scene_of(&sphere, 1e-4, "").expect_err("too fine");
+    assert!(e.contains("particles"), "{e}");
+    let e = scene_of(&sphere, 0.1, "size = [1.0, 1.0, 1.0]").expect_err("both");
+    assert!(e.contains("not both"), "{e}");
+    let e = scene_of(&sphere, 0.1, "scale = -2.0").expect_err("negative scale");
+    assert!(e.contains("object.scale"), "{e}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_stiff_shape_steps_stably_at_the_automatic_dt() {
+    let r = sphere_radius();
+    let scene = must(scene_of(
+        &meshes().join("sphere.ply"),
+        r / 6.0,
+        "[object.material]\npreset = \"rigid\"",
+    ));
+    let mut text_scene = scene;
+    text_scene.params.world.gravity = Vec3::new(0.0, -9.81, 0.0);
+    let mut sim = text_scene.simulation(Some(1)).expect("pool");
+    for _ in 0..2000 {
+        sim.step().expect("a stable step");
+    }
+}
