@@ -190,8 +190,9 @@ impl PyScene {
 
     /// A scene from TOML this package wrote (from a dict, or with values set): its lines
     /// are not the user's, so an error names `label` and the field, without line:column.
-    fn parse_generated(text: String, label: String, name: &str) -> PyResult<PyScene> {
-        match Scene::parse(&text, Path::new(&label), name) {
+    /// Mesh files are found relative to `base`.
+    fn parse_generated(text: String, label: String, name: &str, base: &Path) -> PyResult<PyScene> {
+        match Scene::parse_from(&text, Path::new(&label), name, base) {
             Ok(scene) => Ok(PyScene {
                 scene,
                 text,
@@ -321,7 +322,7 @@ impl PyScene {
             unreachable!("a dict becomes a table")
         };
         let text = toml::to_string(&table).map_err(scene_error)?;
-        PyScene::parse_generated(text, "<dict>".to_string(), name)
+        PyScene::parse_generated(text, "<dict>".to_string(), name, Path::new(""))
     }
 
     /// A copy with some fields set, by dotted key: `{"material.youngs_modulus": 5e4,
@@ -344,7 +345,8 @@ impl PyScene {
         }
         let text = toml::to_string(&doc).map_err(scene_error)?;
         let label = format!("{} with {}", self.source.display(), shown.join(", "));
-        PyScene::parse_generated(text, label, name.unwrap_or(&self.scene.name))
+        let base = self.source.parent().unwrap_or(Path::new(""));
+        PyScene::parse_generated(text, label, name.unwrap_or(&self.scene.name), base)
     }
 
     /// The scene as TOML text (what `with_values` and `from_dict` parsed).

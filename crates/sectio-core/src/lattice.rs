@@ -298,6 +298,19 @@ impl Lattice {
             .fold(f32::INFINITY, f32::min)
     }
 
+    /// The largest rate air drag may damp a particle's velocity at [1/s]: drag over the
+    /// mass of the lightest particle a box has (a corner, an eighth of the lightest
+    /// body's interior mass), which the stability estimate allows for. Drag acts per
+    /// particle whatever its mass, so a shape's lighter particles (cells the surface only
+    /// grazes) feel it at this rate, not more: the explicit step stays inside its
+    /// estimate, and every box moves exactly as before.
+    pub fn max_drag_rate(&self, params: &Params) -> f32 {
+        let lightest = (0..self.bodies.len())
+            .map(|k| self.body_params(k, params).interior_mass)
+            .fold(f32::INFINITY, f32::min);
+        8.0 * params.world.drag / lightest
+    }
+
     /// The smallest [`Params::auto_dt`] of all bodies [s].
     pub fn auto_dt(&self, params: &Params) -> f32 {
         self.bodies

@@ -303,11 +303,7 @@ fn object_mesh(
         degrees[a] = ctx.within(&key("rotation"), v, &ranges::OBJECT_ROTATION)?;
     }
     let file = Path::new(path);
-    let file = if file.is_relative() {
-        ctx.file.parent().unwrap_or(Path::new("")).join(file)
-    } else {
-        file.to_path_buf()
-    };
+    let file = ctx.base.join(file);
     let mesh = TriMesh::read(&file).map_err(|e| ctx.err(&key("mesh"), e.to_string()))?;
     let mesh = mesh.placed(scale, DVec3::from_array(degrees), DVec3::ZERO);
     let (lo, hi) = mesh.bounds();
@@ -420,7 +416,7 @@ fn object_box(
         }
         (None, None) => {
             return Err(ctx.err(
-                field,
+                &key("size"),
                 format!("{field} needs size = [L, h, l] (a box) or mesh = \"FILE\" (an OBJ, STL or PLY mesh)"),
             ));
         }
@@ -514,6 +510,8 @@ fn object_box(
 /// Builds errors that point into the text.
 struct Ctx<'a> {
     file: &'a Path,
+    /// The folder relative mesh paths start from.
+    base: &'a Path,
     doc: &'a Doc<'a>,
 }
 
@@ -641,8 +639,21 @@ pub fn read_text(path: &Path) -> Result<String, SceneError> {
 }
 
 impl Scene {
-    /// Parse and validate scene text; `file` only labels errors.
+    /// Parse and validate scene text; `file` labels errors, and mesh files are found
+    /// relative to its folder.
     pub fn parse(text: &str, file: &Path, name: &str) -> Result<Scene, SceneError> {
+        let base = file.parent().unwrap_or(Path::new(""));
+        Scene::parse_from(text, file, name, base)
+    }
+
+    /// [`Scene::parse`] with mesh files found relative to `base` (a scene made from
+    /// text of no file of its own: a label in `file`).
+    pub fn parse_from(
+        text: &str,
+        file: &Path,
+        name: &str,
+        base: &Path,
+    ) -> Result<Scene, SceneError> {
         let doc = Doc::parse(text);
         let error = |span: Option<std::ops::Range<usize>>, field: String, message: String| {
             let (line, column) = span.map_or((1, 1), |s| doc.line_col(s.start));
@@ -690,7 +701,11 @@ impl Scene {
             let (field, message) = serde_error(&doc, path, e.message());
             error(span, field, message)
         })?;
-        let ctx = Ctx { file, doc: &doc };
+        let ctx = Ctx {
+            file,
+            base,
+            doc: &doc,
+        };
         Scene::from_raw(raw, &ctx, name)
     }
 

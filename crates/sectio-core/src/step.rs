@@ -487,6 +487,8 @@ struct Motion {
     gravity: Vec3,
     wind: Vec3,
     drag: f32,
+    /// [`Lattice::max_drag_rate`].
+    max_drag_rate: f32,
     room: Room,
     restitution: f32,
     /// Wall hits slower than this bounce with no restitution ([`resting_speed`]).
@@ -524,8 +526,9 @@ impl Motion {
         }
     }
 
-    fn new(params: &Params) -> Self {
+    fn new(params: &Params, lattice: &Lattice) -> Self {
         Motion {
+            max_drag_rate: lattice.max_drag_rate(params),
             integrator: params.solver.integrator,
             iterations: params.solver.iterations,
             h: params.solver.h(),
@@ -671,7 +674,7 @@ impl Stepper {
             self.next_vel = Vec3s::zeros(n);
         }
         let table = SpringTables::new(lattice, params);
-        let motion = Motion::new(params);
+        let motion = Motion::new(params, lattice);
         let specials = specials(state, external);
         let mut last = Extremes::default();
         for _ in 0..params.solver.integrations {
@@ -1326,12 +1329,12 @@ fn integrate_axis(
     let n = x.len();
     let (v, f, x1, v1) = (&v[..n], &f[..n], &mut x1[..n], &mut v1[..n]);
     let inv_m = &inv_mass[..n];
-    let (g, wind, h, drag) = (m.gravity[axis], m.wind[axis], m.h, m.drag);
+    let (g, wind, h, drag, cap) = (m.gravity[axis], m.wind[axis], m.h, m.drag, m.max_drag_rate);
     // The same expression, in the same order, as the GPU kernel's.
     match m.integrator {
         Integrator::SymplecticEuler => {
             for t in 0..n {
-                let a = f[t] * inv_m[t] + g - drag * inv_m[t] * (v[t] - wind);
+                let a = f[t] * inv_m[t] + g - (drag * inv_m[t]).min(cap) * (v[t] - wind);
                 let vn = v[t] + a * h;
                 v1[t] = vn;
                 x1[t] = x[t] + vn * h;
@@ -1341,7 +1344,7 @@ fn integrate_axis(
         Integrator::Paper => {
             let half_h2 = 0.5 * h * h;
             for t in 0..n {
-                let a = f[t] * inv_m[t] + g - drag * inv_m[t] * (v[t] - wind);
+                let a = f[t] * inv_m[t] + g - (drag * inv_m[t]).min(cap) * (v[t] - wind);
                 x1[t] = x[t] + v[t] * h + a * half_h2;
                 v1[t] = v[t] + a * h;
             }

@@ -70,6 +70,9 @@ pub struct StepParams {
     pub max_length: f32,
     /// The squared farthest a particle may travel in one integration [m²].
     pub max_travel2: f32,
+    /// The largest rate drag damps a velocity at [1/s] (`Lattice::max_drag_rate`).
+    pub max_drag_rate: f32,
+    pub _pad: [u32; 3],
     /// Per bit: offset dx, dy, dz and the index offset.
     pub bit_offset: [[i32; 4]; BITS],
     /// The x-slab each body ends at (its `slabs.end`), four per vector.
@@ -288,6 +291,8 @@ impl StepParams {
             h: params.solver.h(),
             wind: xyz(world.wind),
             drag: world.drag,
+            max_drag_rate: lattice.max_drag_rate(params),
+            _pad: [0; 3],
             room_min: xyz(world.room.min),
             restitution: world.restitution,
             room_max: xyz(world.room.max),
@@ -441,7 +446,8 @@ mod tests {
     fn step_params_match_the_wgsl_struct_member_for_member() {
         let rust = rust_layout!(StepParams; nx, ny, nz, n, stride, integrator, friction_on,
             bodies, gravity, h, wind, drag, room_min, restitution, room_max, friction,
-            resting_speed, max_rate, max_length, max_travel2, bit_offset, body_end, bit_spring);
+            resting_speed, max_rate, max_length, max_travel2, max_drag_rate, bit_offset, body_end,
+            bit_spring);
         let (wgsl, size) = wgsl_layout(&module("step.wgsl"), "StepParams");
         assert_eq!(wgsl, rust);
         assert_eq!(size, std::mem::size_of::<StepParams>());

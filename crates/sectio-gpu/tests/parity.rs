@@ -630,3 +630,47 @@ fn vbd_agrees_with_the_cpu_after_k_steps() {
         assert_eq!(cpu.totals.springs_cut, g.totals.springs_cut, "{name}");
     }
 }
+
+/// A mesh object (issue 18: `scenes/sphere-cut.toml`, a sphere voxelised with absent
+/// particles around it and cells counted by their inside fractions) moves and is cut the
+/// same on the GPU: positions within the tolerance, then identical masks and pieces.
+#[test]
+fn a_voxelised_sphere_moves_and_is_cut_the_same_on_the_gpu() {
+    let Some(_) = gpu() else { return };
+    let s = scene("sphere-cut.toml");
+    assert!(s.lattice.bodies()[0].shape.is_some(), "a mesh object");
+    let mut cpu = s.simulation(None).expect("sim");
+    let mut g = s
+        .simulation(None)
+        .expect("sim")
+        .with_engine(Box::new(gpu().expect("adapter")))
+        .expect("upload");
+    step_side_by_side("sphere-cut.toml", &mut cpu, &mut g, 300, POSITION_TOLERANCE);
+    // Cut early, before the two engines' states drift apart in their last bits.
+    let mut s = s;
+    s.actions[0].at = 0.0;
+    let mut cpu = s.simulation(None).expect("sim");
+    let mut g = s
+        .simulation(None)
+        .expect("sim")
+        .with_engine(Box::new(gpu().expect("adapter")))
+        .expect("upload");
+    let mut steps = 0;
+    while cpu.stroke_in_progress() || steps < 20 {
+        cpu.step().expect("cpu step");
+        g.step().expect("gpu step");
+        steps += 1;
+        assert!(steps < 20_000, "the stroke never ended");
+    }
+    assert!(cpu.totals.springs_cut > 0, "nothing was cut");
+    assert_eq!(cpu.totals, g.totals, "totals");
+    assert!(cpu.state.alive == g.state.alive, "masks differ");
+    assert_eq!(cpu.state.piece, g.state.piece, "pieces differ");
+    assert_eq!(cpu.pieces().len(), 2, "two halves");
+    eprintln!(
+        "sphere-cut.toml: {} springs cut in {} blade moves, {} pieces, identical",
+        cpu.totals.springs_cut,
+        cpu.totals.blade_moves,
+        cpu.pieces().len()
+    );
+}

@@ -58,6 +58,13 @@ pub struct BenchArgs {
     /// particles' positions as the renderer uploads them each frame.
     #[arg(long, conflicts_with_all = ["cut", "contacts"])]
     pub surface: bool,
+    /// Measure shapes instead: voxelising a closed sphere mesh of --triangles triangles
+    /// into an n³ grid, and the step on it per particle against the step on an n³ box.
+    #[arg(long, conflicts_with_all = ["cut", "contacts", "surface"])]
+    pub shapes: bool,
+    /// With --shapes: the sphere mesh's triangles (about).
+    #[arg(long, default_value_t = 100_000)]
+    pub triangles: usize,
     /// Measure frames/s of the viewer's renderer drawing offscreen while simulating (one
     /// step per frame) instead; WIDTHxHEIGHT.
     #[arg(long, conflicts_with = "cut")]
@@ -186,6 +193,8 @@ pub fn bench(args: &BenchArgs) -> CliResult {
             bench_cut(args, n, engine.as_mut())?;
         } else if args.surface {
             bench_surface(args, n, engine.as_mut())?;
+        } else if args.shapes {
+            bench_shapes(args, n, steps, engine.as_mut())?;
         } else if args.contacts {
             bench_contacts(args, n, steps, engine.as_mut())?;
         } else {
@@ -467,6 +476,104 @@ fn bench_surface(args: &BenchArgs, n: usize, engine: &mut dyn Engine) -> CliResu
             r.vertices,
             r.triangles,
             r.evaluate_ms
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Serialize)]
+struct ShapeBench {
+    bench: &'static str,
+    engine: String,
+    n: usize,
+    triangles: usize,
+    grid: [usize; 3],
+    particles: usize,
+    voxelise_ms: Vec<f64>,
+    voxelise_median_ms: f64,
+    steps: usize,
+    /// Particle-steps per second counting only the particles present.
+    box_particle_steps_per_s: f64,
+    shape_particle_steps_per_s: f64,
+    /// The shape's cost per present particle over the box's.
+    shape_over_box: f64,
+}
+
+/// Voxelising a UV sphere of about `--triangles` triangles that fills an n³ grid, and
+/// the step on it (the peers' springs, masses by cell shares) against the step on an n³
+/// box, per present particle, alternating repetitions.
+fn bench_shapes(args: &BenchArgs, n: usize, steps: usize, engine: &mut dyn Engine) -> CliResult {
+    use sectio_core::shape::Shape;
+    use sectio_core::shape::mesh::TriMesh;
+    use std::sync::Arc;
+    let p = f64::from(PEER_SPACING);
+    let radius = 0.5 * (n as f64 - 2.5) * p;
+    let side = ((args.triangles as f64 / 2.0).sqrt().round() as usize).max(4);
+    let centre = glam::DVec3::splat(radius + 0.5 * p);
+    let mesh = TriMesh::uv_sphere(centre, radius, side + 2, side);
+    let mut voxelise = Vec::new();
+    let mut shape = None;
+    for _ in 0..args.reps {
+        let t = Instant::now();
+        shape = Some(Shape::of_mesh(&mesh, p));
+        voxelise.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let shape = Arc::new(shape.ok_or("--reps must be at least 1")?);
+    let mut sphere = Lattice::new(shape.dims, PEER_SPACING, shape.origin);
+    sphere.set_shape(0, shape.clone());
+    let cube = Lattice::new([n; 3], PEER_SPACING, Vec3::ZERO);
+    let params = peer_params(n);
+    let mut states = [State::at_rest(&cube, 1.0), State::at_rest(&sphere, 1.0)];
+    let lattices = [&cube, &sphere];
+    let mut times = [Vec::new(), Vec::new()];
+    for _ in 0..args.reps {
+        for k in 0..2 {
+            engine.upload(&states[k])?;
+            for _ in 0..3 {
+                engine.step(lattices[k], &params, &mut states[k], &[], &[], None)?;
+            }
+            engine.finish()?;
+            let t = Instant::now();
+            for _ in 0..steps {
+                engine.step(lattices[k], &params, &mut states[k], &[], &[], None)?;
+            }
+            engine.finish()?;
+            times[k].push(t.elapsed().as_secs_f64());
+            engine.sync(&mut states[k])?;
+        }
+    }
+    let rate = |k: usize| (lattices[k].present() * steps) as f64 / median(&times[k]);
+    let r = ShapeBench {
+        bench: "shapes",
+        engine: engine.describe(),
+        n,
+        triangles: mesh.triangles.len(),
+        grid: shape.dims,
+        particles: sphere.present(),
+        voxelise_median_ms: median(&voxelise),
+        voxelise_ms: voxelise,
+        steps,
+        box_particle_steps_per_s: rate(0),
+        shape_particle_steps_per_s: rate(1),
+        shape_over_box: rate(0) / rate(1),
+    };
+    if args.json {
+        say!("{}", serde_json::to_string(&r)?);
+    } else {
+        say!(
+            "shapes  a sphere of {} triangles voxelised into {} × {} × {} = {} places, {} particles: {:.0} ms (median of {}); step on {}: box {:.1}, sphere {:.1} M particle-steps/s per present particle: the sphere costs {:.2}× the box per particle",
+            r.triangles,
+            r.grid[0],
+            r.grid[1],
+            r.grid[2],
+            r.grid.iter().product::<usize>(),
+            r.particles,
+            r.voxelise_median_ms,
+            args.reps,
+            r.engine,
+            r.box_particle_steps_per_s / 1e6,
+            r.shape_particle_steps_per_s / 1e6,
+            r.shape_over_box
         );
     }
     Ok(ExitCode::SUCCESS)

@@ -620,13 +620,44 @@ pub fn info(path: &Path) -> CliResult {
             o.y,
             o.z
         );
-        say!(
-            "particles    N = {} × {} × {} = {}",
-            body.dims[0],
-            body.dims[1],
-            body.dims[2],
-            body.len()
-        );
+        match &body.shape {
+            None => say!(
+                "particles    N = {} × {} × {} = {}",
+                body.dims[0],
+                body.dims[1],
+                body.dims[2],
+                body.len()
+            ),
+            Some(shape) => {
+                let grid = body.dims.iter().product::<usize>();
+                say!(
+                    "mesh         {}: {} triangles, {} part{}, {}",
+                    object.mesh.as_deref().unwrap_or("?"),
+                    shape.triangles,
+                    shape.parts,
+                    if shape.parts == 1 { "" } else { "s" },
+                    shape.closure.name()
+                );
+                say!(
+                    "particles    {} of the grid's {} × {} × {} = {} ({:.0} %; the others absent), {} springs cross the surface",
+                    body.len(),
+                    body.dims[0],
+                    body.dims[1],
+                    body.dims[2],
+                    grid,
+                    100.0 * body.len() as f64 / grid as f64,
+                    shape.crossings()
+                );
+                if shape.closure != sectio_core::shape::mesh::Closure::Open {
+                    say!(
+                        "volume       {:.6} m³ of cells inside, the mesh encloses {:.6} m³ ({:+.2} %)",
+                        body.volume(),
+                        shape.mesh_volume,
+                        100.0 * (body.volume() / shape.mesh_volume - 1.0)
+                    );
+                }
+            }
+        }
         info_material(&l.body_params(k, p), body.spacing, object, body.volume());
     }
     if bodies.len() > 1 {

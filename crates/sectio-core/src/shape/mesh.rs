@@ -194,6 +194,49 @@ impl TriMesh {
         }
     }
 
+    /// A closed, outward-facing UV sphere of `rings` latitudes (poles included) and
+    /// `segments` longitudes: 2·segments·(rings − 2) triangles.
+    pub fn uv_sphere(centre: DVec3, radius: f64, rings: usize, segments: usize) -> TriMesh {
+        let (rings, segments) = (rings.max(3), segments.max(3));
+        let mut vertices = vec![centre + DVec3::Y * radius];
+        for r in 1..rings - 1 {
+            let theta = std::f64::consts::PI * r as f64 / (rings - 1) as f64;
+            for s in 0..segments {
+                let phi = std::f64::consts::TAU * s as f64 / segments as f64;
+                let d = DVec3::new(
+                    theta.sin() * phi.cos(),
+                    theta.cos(),
+                    -theta.sin() * phi.sin(),
+                );
+                vertices.push(centre + d * radius);
+            }
+        }
+        vertices.push(centre - DVec3::Y * radius);
+        let ring = |r: usize, s: usize| (1 + (r - 1) * segments + s % segments) as u32;
+        let last = (vertices.len() - 1) as u32;
+        let mut triangles = Vec::new();
+        for s in 0..segments {
+            triangles.push([0, ring(1, s), ring(1, s + 1)]);
+            triangles.push([last, ring(rings - 2, s + 1), ring(rings - 2, s)]);
+        }
+        for r in 1..rings - 2 {
+            for s in 0..segments {
+                let (a, b, c, d) = (
+                    ring(r, s),
+                    ring(r, s + 1),
+                    ring(r + 1, s + 1),
+                    ring(r + 1, s),
+                );
+                triangles.push([a, d, c]);
+                triangles.push([a, c, b]);
+            }
+        }
+        TriMesh {
+            vertices,
+            triangles,
+        }
+    }
+
     /// The corners of the box around the vertices.
     pub fn bounds(&self) -> (DVec3, DVec3) {
         self.vertices.iter().fold(
@@ -443,6 +486,16 @@ mod tests {
         let mut flipped = c.clone();
         flipped.triangles[0].swap(1, 2);
         assert_eq!(flipped.closure(), Closure::Closed);
+    }
+
+    #[test]
+    fn a_uv_sphere_is_closed_outward_and_round() {
+        let s = TriMesh::uv_sphere(DVec3::ONE, 2.0, 40, 60);
+        assert_eq!(s.triangles.len(), 2 * 60 * 38);
+        assert_eq!(s.closure(), Closure::Oriented);
+        let ball = 4.0 / 3.0 * std::f64::consts::PI * 8.0;
+        let v = s.signed_volume();
+        assert!(v > 0.98 * ball && v < ball, "{v} against {ball}");
     }
 
     #[test]

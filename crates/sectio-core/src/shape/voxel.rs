@@ -378,9 +378,12 @@ mod tests {
         m.triangles
             .extend(top.triangles.iter().map(|t| t.map(|v| v + base)));
         let caster = Caster::new(&m, Closure::Open, DVec3::ZERO, 1.0, [3, 3, 3]);
-        // Two parallel squares: ½ + ½ between them at the middle, nearly 0 far away.
+        // Two parallel 2 × 2 squares 0.75 above and below: each subtends the solid angle
+        // 4·atan(ab / (d·√(a² + b² + d²))) with a = b = 1, d = 0.75; nearly 0 far away.
         let mid = caster.winding_number(DVec3::new(1.0, 1.0, 1.0));
-        assert!(mid > 0.5 && mid < 1.0, "{mid}");
+        let each = 4.0 * (1.0f64 / (0.75 * (2.0f64 + 0.5625).sqrt())).atan();
+        let expected = 2.0 * each / (4.0 * std::f64::consts::PI);
+        assert!((mid - expected).abs() < 1e-12, "{mid} against {expected}");
         let far = caster.winding_number(DVec3::new(1.0, 1.0, 40.0));
         assert!(far.abs() < 0.01, "{far}");
     }

@@ -53,6 +53,8 @@ struct StepParams {
     max_length: f32,
     // the squared farthest a particle may travel in one integration
     max_travel2: f32,
+    // the largest rate drag damps a velocity at [1/s] (lattice.rs `max_drag_rate`)
+    max_drag_rate: f32,
     // per bit: offset dx, dy, dz and the index offset
     bit_offset: array<vec4<i32>, BITS>,
     // the x-slab each body ends at, four per vector
@@ -194,7 +196,7 @@ fn forces(i: u32, n: u32, x: vec3<f32>, v: vec3<f32>) -> vec4<f32> {
 fn integrate_particle(i: u32, x: vec3<f32>, v: vec3<f32>, f: vec3<f32>) -> Moved {
     let h = P.h;
     let im = inv_mass[i];
-    let a = f * im + P.gravity - P.drag * im * (v - P.wind);
+    let a = f * im + P.gravity - min(P.drag * im, P.max_drag_rate) * (v - P.wind);
     var out: Moved;
     if P.integrator == INTEGRATOR_SYMPLECTIC_EULER {
         out.v = v + a * h;

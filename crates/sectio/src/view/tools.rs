@@ -237,7 +237,10 @@ pub fn resized_scene(text: &str, size: [f32; 3], spacing: f32) -> Result<String,
     let o = object
         .as_table_mut()
         .ok_or("the scene's object is not a table")?;
-    o.insert("size".into(), toml::Value::Array(sides));
+    // A mesh object keeps its mesh and scale: only its spacing changes.
+    if !o.contains_key("mesh") {
+        o.insert("size".into(), toml::Value::Array(sides));
+    }
     o.insert("step".into(), toml::Value::Float(p));
     toml::to_string(&table).map_err(|e| e.to_string())
 }
