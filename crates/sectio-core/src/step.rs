@@ -543,12 +543,11 @@ impl Motion {
     }
 }
 
-/// A particle that needs more than the plain update: pinned, or pushed by a force.
+/// A particle pushed by an external force (held particles are found by their flags).
 #[derive(Clone, Copy, Debug)]
 struct Special {
     particle: usize,
     force: ExternalForce,
-    pinned: bool,
 }
 
 impl Stepper {
@@ -903,24 +902,15 @@ fn travel_so_far(from: &Vec3s, to: &Vec3s) -> f32 {
 
 /// Pinned particles and external forces, sorted by particle.
 fn specials(state: &State, external: &[ExternalForce]) -> Vec<Special> {
-    let mut list: Vec<Special> = state
-        .flags
-        .iter()
-        .enumerate()
-        .filter(|(_, f)| **f & flags::HELD != 0)
-        .map(|(i, _)| Special {
-            particle: i,
-            force: ExternalForce::constant(i as u32, Vec3::ZERO),
-            pinned: true,
-        })
-        .collect();
+    // Held particles (pinned or absent: a shape's grid is half absent) are put back by
+    // their row's flags (`finish_row`), not listed: a list entry costs a search per row.
+    let mut list: Vec<Special> = Vec::new();
     for e in external {
         let i = e.particle as usize;
         if i < state.len() {
             list.push(Special {
                 particle: i,
                 force: *e,
-                pinned: state.is_held(i),
             });
         }
     }
@@ -1198,14 +1188,20 @@ fn finish_row<const FUSED: bool>(
             v1,
         );
     }
-    for p in specials.iter().filter(|p| p.pinned) {
-        let (k, i) = (p.particle - base, p.particle);
-        out.x[k] = pos.x[i];
-        out.y[k] = pos.y[i];
-        out.z[k] = pos.z[i];
-        out.vx[k] = 0.0;
-        out.vy[k] = 0.0;
-        out.vz[k] = 0.0;
+    // Held particles (pinned, absent) stay where they are, at rest.
+    let row_flags = &state.flags[r.clone()];
+    if row_flags.iter().any(|&f| f & flags::HELD != 0) {
+        for (k, &f) in row_flags.iter().enumerate() {
+            if f & flags::HELD != 0 {
+                let i = base + k;
+                out.x[k] = pos.x[i];
+                out.y[k] = pos.y[i];
+                out.z[k] = pos.z[i];
+                out.vx[k] = 0.0;
+                out.vy[k] = 0.0;
+                out.vz[k] = 0.0;
+            }
+        }
     }
     if !FUSED {
         return RowStats::springs_only(w.slab_springs);

@@ -485,7 +485,7 @@ pub(super) fn integrate<const FUSED: bool>(
             });
         }
     }
-    finish::<FUSED>(lattice, motion, state, specials, x, next_pos, next_vel)
+    finish::<FUSED>(lattice, motion, state, x, next_pos, next_vel)
 }
 
 /// The start of the sweeps: the inertial guess d = h·v(t) (x(t) + h·v(t), on the walls
@@ -519,7 +519,6 @@ fn finish<const FUSED: bool>(
     lattice: &Lattice,
     motion: &Motion,
     state: &State,
-    specials: &[Special],
     x: &Scratch,
     next_pos: &mut Vec3s,
     next_vel: &mut Vec3s,
@@ -541,10 +540,9 @@ fn finish<const FUSED: bool>(
                 (out.vx[t], out.vy[t], out.vz[t]) = (v.x, v.y, v.z);
             }
             walls(motion, state, x, base, &mut out);
-            let lo = specials.partition_point(|p| p.particle < base);
-            for p in specials[lo..].iter().take_while(|p| p.particle < base + nz) {
-                if p.pinned {
-                    pin(&mut out, p.particle - base, pos.get(p.particle));
+            for (t, &f) in state.flags[base..base + nz].iter().enumerate() {
+                if f & flags::HELD != 0 {
+                    pin(&mut out, t, pos.get(base + t));
                 }
             }
             let springs = SpringExtremes {
