@@ -279,3 +279,23 @@ def sectio_scene(name):
     from conftest import SCENES
 
     return SCENES / name
+
+
+def test_a_mesh_object_from_python(scenes, tmp_path):
+    """Issue 18: a scene with a mesh object loads from its file (the mesh found beside
+    it), with values changed, and weighs ρ times the mesh's volume."""
+    scene = sectio.Scene.from_file(scenes / "sphere-cut.toml")
+    coarse = scene.with_values({"object.step": 0.012})
+    assert 0 < coarse.particles < scene.particles
+    sim = sectio.Simulation(coarse, backend="cpu", threads=1)
+    # The sphere of radius 0.06 m (840 flat triangles enclose a little less), ρ = 1000.
+    ball = 1000.0 * 4.0 / 3.0 * np.pi * 0.06**3
+    assert sim.masses().sum() == pytest.approx(ball, rel=0.02)
+    sim.step(10)
+    assert len(sim.pieces()) == 1
+    with pytest.raises(sectio.SceneError, match=r"object.mesh: .*missing.ply: cannot be read"):
+        scene.with_values({"object.mesh": "missing.ply"})
+    with pytest.raises(sectio.SceneError, match=r"object.mesh: .*is not a valid PLY file"):
+        bad = tmp_path / "bad.ply"
+        bad.write_text("ply\nformat ascii 1.0\nelement vertex 1\nend_header\nnonsense\n")
+        scene.with_values({"object.mesh": str(bad)})

@@ -149,6 +149,11 @@ fn a_voxelised_sphere_has_the_meshs_volume_and_mass() {
     let state = scene.initial_state();
     let mass: f64 = state.mass().iter().map(|&m| f64::from(m)).sum();
     let expected = 1000.0 * shape.mesh_volume;
+    eprintln!(
+        "sphere at r = 10 p: cells' volume {:+.3} % of the mesh's, mass {:+.3} % of ρ·V",
+        100.0 * (volume / shape.mesh_volume - 1.0),
+        100.0 * (mass / expected - 1.0)
+    );
     assert!(
         (mass / expected - 1.0).abs() < 0.01,
         "{mass} kg against ρ·V = {expected} kg"
@@ -204,6 +209,11 @@ fn the_surface_is_closed_and_lies_on_the_mesh() {
         .iter()
         .map(|&p| distance_to(p, &pos, &m.triangles))
         .fold(0.0, f64::max);
+    eprintln!(
+        "sphere at r = 10 p: surface to mesh {:.4} p, mesh to surface {:.4} p",
+        to_mesh / step,
+        to_surface / step
+    );
     assert!(
         to_mesh.max(to_surface) < step / 10.0,
         "surface to mesh {to_mesh} m, mesh to surface {to_surface} m, p = {step} m"
@@ -452,4 +462,76 @@ fn a_stiff_shape_steps_stably_at_the_automatic_dt() {
     for _ in 0..2000 {
         sim.step().expect("a stable step");
     }
+}
+
+#[test]
+fn a_turned_nut_is_the_same_nut_at_any_angle() {
+    // Random turns put rows through the mesh at every angle: the watertight test must
+    // neither lose nor double a crossing, so the surface stays a closed torus and the
+    // volume the mesh's.
+    let mut rng = sectio_core::bench::SplitMix64(18);
+    for case in 0..6 {
+        let r = [0, 1, 2].map(|_| rng.uniform(-180.0, 180.0) as f64);
+        let extra = format!("rotation = [{}, {}, {}]", r[0], r[1], r[2]);
+        let scene = must(scene_of(&meshes().join("nut.ply"), 2.0 * R / 20.0, &extra));
+        let shape = scene.lattice.bodies()[0].shape.clone().expect("shape");
+        let v = scene.lattice.volume();
+        assert!(
+            (v / shape.mesh_volume - 1.0).abs() < 0.015,
+            "case {case}, turned {r:?}: {v} m³ against {} m³",
+            shape.mesh_volume
+        );
+        let sim = scene.simulation(Some(1)).expect("pool");
+        assert_eq!(sim.pieces().len(), 1, "case {case}");
+        let b = surface(&sim);
+        assert!(
+            b.mesh().open_edges().is_empty(),
+            "case {case}, turned {r:?}"
+        );
+        assert_eq!(
+            euler_characteristic(b.mesh()),
+            0,
+            "case {case}, turned {r:?}"
+        );
+    }
+}
+
+#[test]
+fn two_spheres_dropped_on_each_other_stay_apart() {
+    let sphere = meshes().join("sphere.ply");
+    let scale = R / 127.0;
+    let p = R / 5.0;
+    let text = format!(
+        "[[objects]]\nname = \"low\"\nmesh = {sphere:?}\nscale = {scale}\nstep = {p}\norigin = [0.0, 0.0, 0.0]\n\
+         [[objects]]\nname = \"high\"\nmesh = {sphere:?}\nscale = {scale}\nstep = {p}\norigin = [0.02, {}, 0.01]\n\
+         [material]\npreset = \"soft\"\n[world]\nroom = {{ min = [-0.5, 0.0, -0.5], max = [0.5, 1.0, 0.5] }}\n",
+        2.0 * R + 3.0 * p
+    );
+    let scene = Scene::parse(&text, Path::new("two.toml"), "two").unwrap_or_else(|e| panic!("{e}"));
+    let mut sim = scene.simulation(Some(2)).expect("pool");
+    let l = sim.lattice.clone();
+    let of = |k: usize| -> Vec<usize> {
+        (0..l.len())
+            .filter(|&i| l.body_coords(i).is_some_and(|(b, _)| b == k))
+            .collect()
+    };
+    let (low, high) = (of(0), of(1));
+    let touch = sim.params.contacts.distance(&l);
+    let mut closest = f32::INFINITY;
+    for step in 0..4000 {
+        sim.step().expect("step");
+        if step % 100 == 99 {
+            for &i in &high {
+                for &j in &low {
+                    closest = closest.min(sim.state.pos.get(i).distance(sim.state.pos.get(j)));
+                }
+            }
+        }
+    }
+    // The top sphere came down onto the bottom one, and no particle went through.
+    assert!(closest < 1.5 * touch, "they never touched: {closest} m");
+    assert!(
+        closest > 0.8 * touch,
+        "{closest} m apart at the closest, contact distance {touch} m"
+    );
 }

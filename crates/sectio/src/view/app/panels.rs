@@ -129,7 +129,14 @@ impl ViewerApp {
                         "time",
                         format!("{:.3} s ({} steps)", self.snap.time, self.snap.steps),
                     );
-                    row(ui, "particles", format!("{}", self.snap.pos.len()));
+                    let present = self.scene.lattice.present();
+                    let places = self.snap.pos.len();
+                    let particles = if present == places {
+                        format!("{present}")
+                    } else {
+                        format!("{present} (of {places} grid places)")
+                    };
+                    row(ui, "particles", particles);
                     if let Some(c) = self.snap.springs {
                         row(
                             ui,
@@ -342,15 +349,32 @@ impl ViewerApp {
         } else {
             "Object".to_string()
         };
+        let mesh = self.scene.objects.first().and_then(|o| o.mesh.clone());
         egui::CollapsingHeader::new(title).show(ui, |ui| {
-            for (k, axis) in ["L (x)", "h (y)", "l (z)"].iter().enumerate() {
-                ranged(
-                    ui,
-                    &mut self.edit_size[k],
-                    &ranges::OBJECT_SIZE,
-                    format!("{axis} [m]"),
-                    false,
-                );
+            match &mesh {
+                // A mesh object keeps its mesh and scale: only its spacing changes.
+                Some(file) => {
+                    ui.label(format!("mesh {file}"));
+                    if let Some(shape) = &self.scene.lattice.bodies()[0].shape {
+                        ui.label(format!(
+                            "{} triangles, {} particles of {} places",
+                            shape.triangles,
+                            shape.particles(),
+                            shape.dims.iter().product::<usize>()
+                        ));
+                    }
+                }
+                None => {
+                    for (k, axis) in ["L (x)", "h (y)", "l (z)"].iter().enumerate() {
+                        ranged(
+                            ui,
+                            &mut self.edit_size[k],
+                            &ranges::OBJECT_SIZE,
+                            format!("{axis} [m]"),
+                            false,
+                        );
+                    }
+                }
             }
             ranged(
                 ui,
@@ -364,7 +388,14 @@ impl ViewerApp {
                 .iter()
                 .map(|s| f64::from((s / self.edit_spacing).round() + 1.0))
                 .product();
-            ui.label(format!("≈ {n:.0} particles"));
+            ui.label(format!(
+                "≈ {n:.0} {}",
+                if mesh.is_some() {
+                    "places"
+                } else {
+                    "particles"
+                }
+            ));
             if n > 4e6 {
                 ui.colored_label(
                     Color32::from_rgb(255, 170, 60),
