@@ -573,7 +573,7 @@ fn shape_spring_share(body: &Body, c: [usize; 3], b: usize) -> f32 {
         for n in 0..(1 << free.len()) {
             let mut cell = low;
             for (q, &a) in free.iter().enumerate() {
-                cell[a] -= ((n >> q) & 1) as i32;
+                cell[a] -= (n >> q) & 1;
             }
             sum += body.cell_fraction(cell.to_array().map(i64::from));
             count += 1;

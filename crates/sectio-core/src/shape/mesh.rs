@@ -335,7 +335,6 @@ fn read_obj(reader: &mut impl std::io::BufRead) -> Result<TriMesh, String> {
         single_index: false,
         ignore_points: true,
         ignore_lines: true,
-        ..Default::default()
     };
     // Materials are not needed: a missing .mtl file is no error.
     let (models, _) =
@@ -510,27 +509,29 @@ mod tests {
 
     #[test]
     fn bad_meshes_say_what_is_wrong() {
-        let empty = TriMesh::default().checked().unwrap_err();
+        let empty = TriMesh::default()
+            .checked()
+            .expect_err("a bad mesh is refused");
         assert!(empty.contains("no triangles"), "{empty}");
         let mut c = cube();
         c.triangles[3] = [0, 1, 99];
-        let e = c.checked().unwrap_err();
+        let e = c.checked().expect_err("a bad mesh is refused");
         assert!(e.contains("triangle 3") && e.contains("99"), "{e}");
         let mut c = cube();
         c.vertices[2].x = f64::NAN;
-        let e = c.checked().unwrap_err();
+        let e = c.checked().expect_err("a bad mesh is refused");
         assert!(e.contains("vertex 2") && e.contains("finite"), "{e}");
         let line = TriMesh {
             vertices: vec![DVec3::ZERO, DVec3::X, DVec3::X * 2.0],
             triangles: vec![[0, 1, 2]],
         };
-        let e = line.checked().unwrap_err();
+        let e = line.checked().expect_err("a bad mesh is refused");
         assert!(e.contains("no area"), "{e}");
         let flat = TriMesh {
             vertices: vec![DVec3::ZERO, DVec3::X, DVec3::Y],
             triangles: vec![[0, 1, 2]],
         };
-        let e = flat.checked().unwrap_err();
+        let e = flat.checked().expect_err("a bad mesh is refused");
         assert!(e.contains("flat"), "{e}");
     }
 
