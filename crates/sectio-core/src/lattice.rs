@@ -308,7 +308,9 @@ impl Lattice {
         let lightest = (0..self.bodies.len())
             .map(|k| self.body_params(k, params).interior_mass)
             .fold(f32::INFINITY, f32::min);
-        8.0 * params.world.drag / lightest
+        // The corner's own expression, drag · (1 / (M / 8)), so that a box's corner gets
+        // exactly its old rate and every other particle no more (rounding is monotone).
+        params.world.drag * (1.0 / (lightest * 0.125))
     }
 
     /// The smallest [`Params::auto_dt`] of all bodies [s].

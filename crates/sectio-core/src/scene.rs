@@ -26,8 +26,12 @@ use crate::params::{
     Room, Solver, SpringParams, World,
 };
 use crate::ranges::{self, FieldRange};
-use crate::shape::Shape;
-use crate::shape::mesh::TriMesh;
+use crate::shape::mesh::{Closure, TriMesh};
+use crate::shape::{SAMPLES, Shape, voxel};
+
+/// Most triangle evaluations the generalized winding numbers of an open mesh may take
+/// (about a minute on two cores).
+const MAX_WINDING_WORK: u64 = 4_000_000_000;
 use crate::sim::{Action, ActionKind, NamedBlade, Simulation};
 use crate::state::{State, flags};
 
@@ -320,13 +324,16 @@ fn object_mesh(
             ),
         ));
     }
-    let (_, dims) = Shape::grid_of(lo, hi, step);
-    let grid = dims.iter().product::<usize>();
-    if grid > MAX_PARTICLES {
+    let (corner, dims) = Shape::grid_of(lo, hi, step);
+    let grid = dims
+        .iter()
+        .try_fold(1usize, |n, &d| n.checked_mul(d))
+        .filter(|&n| n <= MAX_PARTICLES);
+    if grid.is_none() {
         return Err(ctx.err(
             &key("step"),
             format!(
-                "the mesh's box at a spacing of {} = {} m is a grid of {} × {} × {} = {grid} particles; at most {MAX_PARTICLES} are allowed: use a larger spacing or a smaller scale",
+                "the mesh's box at a spacing of {} = {} m is a grid of {} × {} × {} particles; at most {MAX_PARTICLES} are allowed: use a larger spacing or a smaller scale",
                 key("step"),
                 ranges::show(step),
                 dims[0],
@@ -334,6 +341,32 @@ fn object_mesh(
                 dims[2]
             ),
         ));
+    }
+    // What voxelising will take: the columns' lists of triangles, and for a mesh with
+    // holes a winding number per triangle for each stretch of each row cast.
+    let entries = voxel::column_entries(&mesh, corner, step, dims);
+    if entries > voxel::MAX_COLUMN_ENTRIES {
+        return Err(ctx.err(
+            &key("mesh"),
+            format!(
+                "its triangles cover {entries} columns of cells in all at a spacing of {} m (at most {} are allowed): the mesh has many long triangles; use a larger spacing or split them",
+                ranges::show(step),
+                voxel::MAX_COLUMN_ENTRIES
+            ),
+        ));
+    }
+    if mesh.closure() == Closure::Open {
+        let rows = (dims[0] * dims[1]) as u64 * (1 + (SAMPLES * SAMPLES) as u64);
+        let work = rows * 3 * mesh.triangles.len() as u64;
+        if work > MAX_WINDING_WORK {
+            return Err(ctx.err(
+                &key("mesh"),
+                format!(
+                    "is open (it has holes), so its inside takes winding numbers: about {work:.2e} triangle evaluations at a spacing of {} m, more than the {MAX_WINDING_WORK:.0e} allowed; close its holes, use fewer triangles or a larger spacing",
+                    ranges::show(step)
+                ),
+            ));
+        }
     }
     Ok(PlacedMesh { mesh, dims })
 }
@@ -485,7 +518,7 @@ fn object_box(
         None => None,
         Some(mesh) => {
             let placed = mesh.placed(1.0, DVec3::ZERO, origin.as_dvec3());
-            let shape = Shape::of_mesh(&placed, step);
+            let shape = Shape::of_mesh_in(&placed, origin.as_dvec3(), step, dims);
             if shape.particles() == 0 {
                 return Err(ctx.err(
                     &key("mesh"),

@@ -57,9 +57,10 @@ impl SpringShares {
         for e in 0..12 {
             for i in 0..n {
                 let share = lattice.spring_share(i, 2 * e);
-                // A spring that exists keeps at least one unit (a shape's thin cells).
+                // Rounded down, never stiffer than its cells (a box's shares are exact);
+                // a spring that exists keeps at least one unit.
                 let least = if share > 0.0 { 1.0 } else { 0.0 };
-                units[e * n + i] = (share * f32::from(Self::ONE)).round().max(least) as u8;
+                units[e * n + i] = (share * f32::from(Self::ONE)).floor().max(least) as u8;
             }
         }
         SpringShares { n, units }

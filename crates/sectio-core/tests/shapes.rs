@@ -535,3 +535,68 @@ fn two_spheres_dropped_on_each_other_stay_apart() {
         "{closest} m apart at the closest, contact distance {touch} m"
     );
 }
+
+#[test]
+fn a_cube_a_whole_number_of_spacings_wide_at_any_origin() {
+    // Its faces lie on lattice planes: grid points on the mesh, rows along its faces and
+    // through its edges; the origin, as the scene's f32 gives it, must not change the
+    // grid the body gets, and its far faces are where the mesh is.
+    let dir = std::env::temp_dir().join(format!("sectio-cube-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let path = dir.join("cube.obj");
+    let mut text = String::new();
+    for k in 0..8 {
+        text += &format!("v {} {} {}\n", k & 1, (k >> 1) & 1, (k >> 2) & 1);
+    }
+    for q in [
+        [0, 2, 3, 1],
+        [4, 5, 7, 6],
+        [0, 1, 5, 4],
+        [2, 6, 7, 3],
+        [0, 4, 6, 2],
+        [1, 3, 7, 5],
+    ] {
+        text += &format!(
+            "f {} {} {}\nf {} {} {}\n",
+            q[0] + 1,
+            q[1] + 1,
+            q[2] + 1,
+            q[0] + 1,
+            q[2] + 1,
+            q[3] + 1
+        );
+    }
+    std::fs::write(&path, text).expect("write");
+    let mut rng = sectio_core::bench::SplitMix64(7);
+    let p = 0.01;
+    for case in 0..12 {
+        let o = [0, 1, 2].map(|_| rng.uniform(-0.5, 0.5));
+        let text = format!(
+            "[object]\nmesh = {path:?}\nscale = 0.1\nstep = {p}\norigin = [{}, {}, {}]\n[world]\ngravity = [0.0, 0.0, 0.0]\nroom = {{ min = [-1.0, -1.0, -1.0], max = [1.0, 1.0, 1.0] }}\n",
+            o[0], o[1], o[2]
+        );
+        let scene = Scene::parse(&text, Path::new("cube.toml"), "cube")
+            .unwrap_or_else(|e| panic!("case {case}: {e}"));
+        let v = scene.lattice.volume();
+        assert!((v / 1e-3 - 1.0).abs() < 0.01, "case {case}: {v} m³");
+        let sim = scene.simulation(Some(1)).expect("pool");
+        let b = surface(&sim);
+        let m = b.mesh();
+        assert!(m.open_edges().is_empty(), "case {case}");
+        assert_eq!(euler_characteristic(m), 2, "case {case}");
+        let pos = m.positions(&sim.state.pos);
+        let lo = Vec3::from_array(o.map(|v| v as f32));
+        let (min, max) = pos.iter().fold(
+            (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
+            |(a, b), &q| (a.min(q), b.max(q)),
+        );
+        let tolerance = (p / 10.0) as f32;
+        assert!(
+            (min - lo).abs().max_element() < tolerance
+                && (max - (lo + Vec3::splat(0.1))).abs().max_element() < tolerance,
+            "case {case}: the surface spans {min} to {max}, the cube {lo} to {}",
+            lo + Vec3::splat(0.1)
+        );
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -215,27 +215,33 @@ fn cut_masks_and_pieces_are_identical_on_the_paper_experiments() {
                 assert!(steps < 5000, "the stroke never ended");
             }
             let label = format!("{name}, {}", algorithm.name());
-            assert!(cpu.totals.springs_cut > 0, "{label}: nothing was cut");
-            assert_eq!(cpu.totals, g.totals, "{label}: totals");
-            assert!(cpu.state.alive == g.state.alive, "{label}: masks differ");
-            let device = g
-                .device_masks()
-                .expect("read-back")
-                .expect("gpu keeps masks");
-            assert!(
-                device == g.state.alive,
-                "{label}: the device masks differ from the mirror"
-            );
-            assert_eq!(cpu.state.piece, g.state.piece, "{label}: pieces differ");
-            assert_eq!(cpu.pieces().len(), 2, "{label}: two pieces");
-            eprintln!(
-                "{label}: {} springs cut in {} blade moves, {} pieces, identical",
-                cpu.totals.springs_cut,
-                cpu.totals.blade_moves,
-                cpu.pieces().len()
-            );
+            assert_cut_in_two_alike(&label, &cpu, &mut g);
         }
     }
+}
+
+/// After a cut on both engines: something was cut, into two pieces, and the totals, the
+/// masks (the mirror's and the device's) and the pieces are identical.
+fn assert_cut_in_two_alike(label: &str, cpu: &Simulation, g: &mut Simulation) {
+    assert!(cpu.totals.springs_cut > 0, "{label}: nothing was cut");
+    assert_eq!(cpu.totals, g.totals, "{label}: totals");
+    assert!(cpu.state.alive == g.state.alive, "{label}: masks differ");
+    let device = g
+        .device_masks()
+        .expect("read-back")
+        .expect("gpu keeps masks");
+    assert!(
+        device == g.state.alive,
+        "{label}: the device masks differ from the mirror"
+    );
+    assert_eq!(cpu.state.piece, g.state.piece, "{label}: pieces differ");
+    assert_eq!(cpu.pieces().len(), 2, "{label}: two pieces");
+    eprintln!(
+        "{label}: {} springs cut in {} blade moves, {} pieces, identical",
+        cpu.totals.springs_cut,
+        cpu.totals.blade_moves,
+        cpu.pieces().len()
+    );
 }
 
 /// One blade move on the same deformed, partly cut state, for each algorithm and several
@@ -662,15 +668,5 @@ fn a_voxelised_sphere_moves_and_is_cut_the_same_on_the_gpu() {
         steps += 1;
         assert!(steps < 20_000, "the stroke never ended");
     }
-    assert!(cpu.totals.springs_cut > 0, "nothing was cut");
-    assert_eq!(cpu.totals, g.totals, "totals");
-    assert!(cpu.state.alive == g.state.alive, "masks differ");
-    assert_eq!(cpu.state.piece, g.state.piece, "pieces differ");
-    assert_eq!(cpu.pieces().len(), 2, "two halves");
-    eprintln!(
-        "sphere-cut.toml: {} springs cut in {} blade moves, {} pieces, identical",
-        cpu.totals.springs_cut,
-        cpu.totals.blade_moves,
-        cpu.pieces().len()
-    );
+    assert_cut_in_two_alike("sphere-cut.toml, cut", &cpu, &mut g);
 }

@@ -99,11 +99,18 @@ impl Shape {
         (lo, cells.map(|c| c + 1))
     }
 
-    /// Voxelise `mesh` (placed in world coordinates) at `spacing` (module docs).
+    /// Voxelise `mesh` (placed in world coordinates) at `spacing` (module docs), on the
+    /// grid [`Shape::grid_of`] gives.
     pub fn of_mesh(mesh: &TriMesh, spacing: f64) -> Shape {
-        let closure = mesh.closure();
         let (lo, hi) = mesh.bounds();
         let (origin, dims) = Shape::grid_of(lo, hi, spacing);
+        Shape::of_mesh_in(mesh, origin, spacing, dims)
+    }
+
+    /// Voxelise `mesh` on the grid of `dims` particles at `spacing` from `origin` (a
+    /// body's: the shape fills exactly its grid).
+    pub fn of_mesh_in(mesh: &TriMesh, origin: DVec3, spacing: f64, dims: [usize; 3]) -> Shape {
+        let closure = mesh.closure();
         let caster = voxel::Caster::new(mesh, closure, origin, spacing, dims);
         let inside = caster.inside_particles(dims);
         let mut fraction = caster.cell_fractions(SAMPLES);

@@ -45,8 +45,38 @@ pub struct Caster {
     /// Cells along x, y, z (particles less one).
     cells: [usize; 3],
     /// Per column (cx * cells[1] + cy): its triangles, `start[c]..start[c + 1]` of `list`.
-    start: Vec<u32>,
+    start: Vec<usize>,
     list: Vec<u32>,
+}
+
+/// Most entries the columns' lists of triangles may hold in all (a triangle is filed in
+/// every column its box covers): 4 bytes each.
+pub const MAX_COLUMN_ENTRIES: u64 = 400_000_000;
+
+/// The columns of cells (x range, y range, inclusive) that the xy box of triangle `t`
+/// covers, on a grid of `cells`.
+fn columns_of(p: [DVec3; 3], cells: [usize; 3]) -> ([usize; 2], [usize; 2]) {
+    let lo = p[0].min(p[1]).min(p[2]);
+    let hi = p[0].max(p[1]).max(p[2]);
+    let clamp = |v: f64, n: usize| (v.floor().max(0.0) as usize).min(n - 1);
+    (
+        [clamp(lo.x, cells[0]), clamp(hi.x, cells[0])],
+        [clamp(lo.y, cells[1]), clamp(hi.y, cells[1])],
+    )
+}
+
+/// How many entries the columns' lists of `mesh`'s triangles would hold on the grid of
+/// `dims` particles at `spacing` from `origin` (see [`MAX_COLUMN_ENTRIES`]).
+pub fn column_entries(mesh: &TriMesh, origin: DVec3, spacing: f64, dims: [usize; 3]) -> u64 {
+    let cells = dims.map(|d| d.saturating_sub(1).max(1));
+    mesh.triangles
+        .iter()
+        .map(|t| {
+            let p = t.map(|v| (mesh.vertices[v as usize] - origin) / spacing);
+            let (xs, ys) = columns_of(p, cells);
+            ((xs[1] - xs[0] + 1) * (ys[1] - ys[0] + 1)) as u64
+        })
+        .sum()
 }
 
 /// A crossing of the surface along a row: its z and the sign of its triangle's normal z.
@@ -73,17 +103,8 @@ impl Caster {
             .collect();
         let cells = dims.map(|d| d.saturating_sub(1).max(1));
         let columns = cells[0] * cells[1];
-        let span = |t: &[u32; 3]| {
-            let p = t.map(|v| vertices[v as usize]);
-            let lo = p[0].min(p[1]).min(p[2]);
-            let hi = p[0].max(p[1]).max(p[2]);
-            let clamp = |v: f64, n: usize| (v.floor().max(0.0) as usize).min(n - 1);
-            (
-                [clamp(lo.x, cells[0]), clamp(hi.x, cells[0])],
-                [clamp(lo.y, cells[1]), clamp(hi.y, cells[1])],
-            )
-        };
-        let mut count = vec![0u32; columns + 1];
+        let span = |t: &[u32; 3]| columns_of(t.map(|v| vertices[v as usize]), cells);
+        let mut count = vec![0usize; columns + 1];
         for t in &mesh.triangles {
             let (xs, ys) = span(t);
             for x in xs[0]..=xs[1] {
@@ -96,13 +117,13 @@ impl Caster {
             count[c + 1] += count[c];
         }
         let mut fill = count.clone();
-        let mut list = vec![0u32; count[columns] as usize];
+        let mut list = vec![0u32; count[columns]];
         for (k, t) in mesh.triangles.iter().enumerate() {
             let (xs, ys) = span(t);
             for x in xs[0]..=xs[1] {
                 for y in ys[0]..=ys[1] {
                     let c = x * cells[1] + y;
-                    list[fill[c] as usize] = k as u32;
+                    list[fill[c]] = k as u32;
                     fill[c] += 1;
                 }
             }
@@ -119,8 +140,12 @@ impl Caster {
 
     fn column_of(&self, x: f64, y: f64) -> &[u32] {
         let clamp = |v: f64, n: usize| (v.floor().max(0.0) as usize).min(n - 1);
-        let c = clamp(x, self.cells[0]) * self.cells[1] + clamp(y, self.cells[1]);
-        &self.list[self.start[c] as usize..self.start[c + 1] as usize]
+        self.column(clamp(x, self.cells[0]), clamp(y, self.cells[1]))
+    }
+
+    fn column(&self, cx: usize, cy: usize) -> &[u32] {
+        let c = cx * self.cells[1] + cy;
+        &self.list[self.start[c]..self.start[c + 1]]
     }
 
     /// The row at (x, y)'s crossings, in order of z.
@@ -170,7 +195,8 @@ impl Caster {
                 bounds.push(above.max(hits.last().map_or(above, |h| h.z + 1.0)));
                 for w in bounds.windows(2) {
                     let middle = DVec3::new(x, y, 0.5 * (w[0] + w[1]));
-                    if w[1] > w[0] && self.winding_number(middle) >= 0.5 {
+                    // Either orientation: a mesh facing inward winds −1 around its inside.
+                    if w[1] > w[0] && self.winding_number(middle).abs() >= 0.5 {
                         push(w[0], w[1]);
                     }
                 }
@@ -246,8 +272,19 @@ impl Caster {
     /// when no triangle meets it (the inside test and the segment disagree only where
     /// the surface grazes the segment's ends).
     pub fn segment_crossing(&self, inside: DVec3, outside: DVec3) -> Option<(f64, DVec3)> {
-        let lo = inside.min(outside);
-        self.column_of(lo.x, lo.y)
+        // Every column the segment's xy box touches, its ends included: a triangle that
+        // meets the segment has a box that overlaps the segment's, so it is filed in one
+        // of them.
+        let (xs, ys) = columns_of([inside, outside, outside], self.cells);
+        let mut candidates: Vec<u32> = Vec::new();
+        for cx in xs[0]..=xs[1] {
+            for cy in ys[0]..=ys[1] {
+                candidates.extend_from_slice(self.column(cx, cy));
+            }
+        }
+        candidates.sort_unstable();
+        candidates.dedup();
+        candidates
             .iter()
             .filter_map(|&t| {
                 let [a, b, c] = self.triangles[t as usize].map(|v| self.vertices[v as usize]);
@@ -273,29 +310,33 @@ fn edge(a: DVec3, b: DVec3, x: f64, y: f64) -> (f64, bool) {
     (e, owns)
 }
 
-/// Where the row at (x, y) crosses triangle (a, b, c), if it does.
+/// Where the row at (x, y) crosses triangle (a, b, c), if it does. The orientation is
+/// the sign of the edge functions' sum (twice the signed area, from the same numbers the
+/// test uses, as Woop et al. do), so a nearly edge-on triangle is never judged by one sign
+/// and tested by another.
 fn row_hit(a: DVec3, b: DVec3, c: DVec3, x: f64, y: f64) -> Option<RowHit> {
-    let area = (b.x - a.x) * (c.y - a.y) - (b.y - a.y) * (c.x - a.x);
-    if area == 0.0 {
-        // Seen edge-on: the triangles around it give the crossing.
+    let edges = [(b, c), (c, a), (a, b)];
+    let e = edges.map(|(p, q)| edge(p, q, x, y));
+    let sum = e[0].0 + e[1].0 + e[2].0;
+    if sum == 0.0 {
+        // Seen edge-on (or no area): the triangles around it give the crossing.
         return None;
     }
-    let up = area > 0.0;
-    // Counter-clockwise in xy, so that the interior is left of every edge.
-    let (b, c) = if up { (b, c) } else { (c, b) };
-    let mut weights = [0.0; 3];
-    for (k, (p, q)) in [(b, c), (c, a), (a, b)].into_iter().enumerate() {
-        let (e, owns) = edge(p, q, x, y);
-        if e < 0.0 || (e == 0.0 && !owns) {
+    let up = sum > 0.0;
+    for (k, &(value, owns)) in e.iter().enumerate() {
+        // Clockwise, the same test with every edge reversed: the value negated, and the
+        // top-left rule asked of the reversed edge.
+        let (value, owns) = if up {
+            (value, owns)
+        } else {
+            let (p, q) = edges[k];
+            (-value, edge(q, p, x, y).1)
+        };
+        if value < 0.0 || (value == 0.0 && !owns) {
             return None;
         }
-        weights[k] = e;
     }
-    let sum = weights[0] + weights[1] + weights[2];
-    if sum <= 0.0 {
-        return None;
-    }
-    let z = (weights[0] * a.z + weights[1] * b.z + weights[2] * c.z) / sum;
+    let z = (e[0].0 * a.z + e[1].0 * b.z + e[2].0 * c.z) / sum;
     Some(RowHit { z, up })
 }
 
