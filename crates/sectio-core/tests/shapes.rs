@@ -585,7 +585,7 @@ fn a_cube_a_whole_number_of_spacings_wide_at_any_origin() {
         assert!(m.open_edges().is_empty(), "case {case}");
         assert_eq!(euler_characteristic(m), 2, "case {case}");
         let pos = m.positions(&sim.state.pos);
-        let lo = Vec3::from_array(o.map(|v| v as f32));
+        let lo = Vec3::from_array(o);
         let (min, max) = pos.iter().fold(
             (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
             |(a, b), &q| (a.min(q), b.max(q)),
