@@ -66,6 +66,12 @@
 //! binaries alternating in one run, and
 //! slower still with the z-neighbours' terms moved between lanes in registers), and the
 //! in-slab directions fused in blocks of `shift` particles (no change).
+//! In a shape (`crate::shape`), a slab's runs start at its first particle and end at its
+//! last: the absent places before and after have no springs. Measured with `sectio bench
+//! --shapes` (a sphere in a 99³ grid, 55 % present), alternating binaries over 4 rounds:
+//! the sphere's cost per present particle against a box's went from a median of 1.87× to
+//! 1.74×. Runs row by row over each row's particles (no absent place at all) were slower,
+//! 2.5 to 2.8×: the loop's speed comes from runs as long as a slab.
 //! Work is split into chunks of whole x-slabs. A chunk walks its slabs in order with the
 //! forces of three slabs in a ring: the springs of slab s finish slab s's forces and
 //! start those of s + 1 and s + 2, so slab s is integrated and written out (to the back
@@ -434,6 +440,9 @@ struct SpringTable {
     damping: [f32; BITS],
     rest: [f32; BITS],
     index_offset: [isize; BITS],
+    /// A shaped body's shape and its first slab: its springs are taken row by row over
+    /// the particles present ([`accumulate_springs`]).
+    shape: Option<(std::sync::Arc<crate::shape::Shape>, usize)>,
 }
 
 impl SpringTable {
@@ -445,6 +454,10 @@ impl SpringTable {
             damping: [0.0; BITS],
             rest: [0.0; BITS],
             index_offset: [0; BITS],
+            shape: {
+                let body = &lattice.bodies()[body];
+                body.shape.clone().map(|sh| (sh, body.slabs.start))
+            },
         };
         for b in 0..BITS {
             let sp = material.of_kind(kind_of_bit(b));
@@ -1034,9 +1047,8 @@ fn accumulate_springs(
     w: &mut SlabForces,
 ) {
     let nx = dims[0];
+    let nz = dims[2];
     let slab = w.slab as isize;
-    let base = s * w.slab;
-    let (pos, vel) = (&state.pos, &state.vel);
     // Bits of the longest length and the fastest closing: non-negative floats order like
     // their bits.
     let (mut longest, mut fastest) = (0u32, 0u32);
@@ -1053,56 +1065,90 @@ fn accumulate_springs(
         if lo >= hi {
             continue;
         }
-        let (lo, n) = (lo as usize, (hi - lo) as usize);
-        let i = base + lo..base + lo + n;
-        let j0 = (i.start as isize + table.index_offset[b]) as usize;
-        let j = j0..j0 + n;
-        let run = SpringRun {
-            xi: [&pos.x[i.clone()], &pos.y[i.clone()], &pos.z[i.clone()]],
-            vi: [&vel.x[i.clone()], &vel.y[i.clone()], &vel.z[i.clone()]],
-            xj: [&pos.x[j.clone()], &pos.y[j.clone()], &pos.z[j.clone()]],
-            vj: [&vel.x[j.clone()], &vel.y[j.clone()], &vel.z[j]],
-            alive: &state.alive[i.clone()],
-            share: &state.shares.of_bit(b)[i],
+        let (lo, hi) = (lo as usize, hi as usize);
+        let mut run = |from: usize, to: usize| {
+            let (l, v) = spring_range(state, table, w, s, b, shift, from, to - from);
+            longest = longest.max(l);
+            fastest = fastest.max(v);
         };
-        let own = w.at(s, lo, n);
-        let other = w.at(s + ox, (lo as isize + shift) as usize, n);
-        let constants = (table.stiffness[b], table.damping[b], table.rest[b]);
-        // The closing rate is watched on the structural springs, the nearest
-        // neighbours (an unstable mode shows there first); the others skip that work.
-        let rate = kind_of_bit(b) == SpringKind::Structural;
-        let (l, v) = if ox > 0 {
-            // The other ends lie in another slab's slot: both ends in one pass.
-            let [fx, fy, fz] = &mut w.f;
-            let [(own_x, other_x), (own_y, other_y), (own_z, other_z)] =
-                [fx, fy, fz].map(|f| two_mut(f, own.clone(), other.clone()));
-            let (own, other) = ([own_x, own_y, own_z], [other_x, other_y, other_z]);
-            match rate {
-                true => spring_run::<true, true>(&run, b as u32, constants, own, other),
-                false => spring_run::<false, true>(&run, b as u32, constants, own, other),
+        match &table.shape {
+            None => run(lo, hi),
+            // In a shape, from the slab's first particle to its last: an absent particle
+            // has no springs, so the places before and after add nothing.
+            Some((shape, first)) => {
+                let (a, e) = shape.slab_span(s - first, nz);
+                let (from, to) = (a.max(lo), e.min(hi));
+                if from < to {
+                    run(from, to);
+                }
             }
-        } else {
-            let [rx, ry, rz] = &mut w.run;
-            let [fx, fy, fz] = &mut w.f;
-            let own = [&mut fx[own.clone()], &mut fy[own.clone()], &mut fz[own]];
-            let out = [&mut rx[..n], &mut ry[..n], &mut rz[..n]];
-            let lv = match rate {
-                true => spring_run::<true, false>(&run, b as u32, constants, own, out),
-                false => spring_run::<false, false>(&run, b as u32, constants, own, out),
-            };
-            // A pass of its own: along z and y both ends can lie in the same stretch.
-            for (f, r) in w.f.iter_mut().zip(&w.run) {
-                subtract(&mut f[other.clone()], &r[..n]);
-            }
-            lv
-        };
-        longest = longest.max(l);
-        fastest = fastest.max(v);
+        }
     }
     w.slab_springs = SpringExtremes {
         longest: f32::from_bits(longest),
         fastest: f32::from_bits(fastest),
     };
+}
+
+/// The springs of even bit `b` from the `n` particles at slab index `lo` on of slab `s`
+/// (their other ends `shift` further, in slab s + ox): their forces into `w`; returns
+/// the bits of the longest length and the fastest closing among them.
+#[allow(clippy::too_many_arguments)]
+fn spring_range(
+    state: &State,
+    table: &SpringTable,
+    w: &mut SlabForces,
+    s: usize,
+    b: usize,
+    shift: isize,
+    lo: usize,
+    n: usize,
+) -> (u32, u32) {
+    let ox = OFFSETS[b][0] as usize;
+    let base = s * w.slab;
+    let (pos, vel) = (&state.pos, &state.vel);
+    let i = base + lo..base + lo + n;
+    let j0 = (i.start as isize + table.index_offset[b]) as usize;
+    let j = j0..j0 + n;
+    let run = SpringRun {
+        xi: [&pos.x[i.clone()], &pos.y[i.clone()], &pos.z[i.clone()]],
+        vi: [&vel.x[i.clone()], &vel.y[i.clone()], &vel.z[i.clone()]],
+        xj: [&pos.x[j.clone()], &pos.y[j.clone()], &pos.z[j.clone()]],
+        vj: [&vel.x[j.clone()], &vel.y[j.clone()], &vel.z[j]],
+        alive: &state.alive[i.clone()],
+        share: &state.shares.of_bit(b)[i],
+    };
+    let own = w.at(s, lo, n);
+    let other = w.at(s + ox, (lo as isize + shift) as usize, n);
+    let constants = (table.stiffness[b], table.damping[b], table.rest[b]);
+    // The closing rate is watched on the structural springs, the nearest
+    // neighbours (an unstable mode shows there first); the others skip that work.
+    let rate = kind_of_bit(b) == SpringKind::Structural;
+    if ox > 0 {
+        // The other ends lie in another slab's slot: both ends in one pass.
+        let [fx, fy, fz] = &mut w.f;
+        let [(own_x, other_x), (own_y, other_y), (own_z, other_z)] =
+            [fx, fy, fz].map(|f| two_mut(f, own.clone(), other.clone()));
+        let (own, other) = ([own_x, own_y, own_z], [other_x, other_y, other_z]);
+        match rate {
+            true => spring_run::<true, true>(&run, b as u32, constants, own, other),
+            false => spring_run::<false, true>(&run, b as u32, constants, own, other),
+        }
+    } else {
+        let [rx, ry, rz] = &mut w.run;
+        let [fx, fy, fz] = &mut w.f;
+        let own = [&mut fx[own.clone()], &mut fy[own.clone()], &mut fz[own]];
+        let out = [&mut rx[..n], &mut ry[..n], &mut rz[..n]];
+        let lv = match rate {
+            true => spring_run::<true, false>(&run, b as u32, constants, own, out),
+            false => spring_run::<false, false>(&run, b as u32, constants, own, out),
+        };
+        // A pass of its own: along z and y both ends can lie in the same stretch.
+        for (f, r) in w.f.iter_mut().zip(&w.run) {
+            subtract(&mut f[other.clone()], &r[..n]);
+        }
+        lv
+    }
 }
 
 /// Two disjoint ranges of one slice, mutably.

@@ -68,6 +68,8 @@ pub struct Shape {
     inside: Vec<bool>,
     /// Per cell, `(cx * (ny - 1) + cy) * (nz - 1) + cz`.
     fraction: Vec<f32>,
+    /// Per row (x, y): the z of its first particle and one past its last (0, 0: none).
+    rows: Vec<(u32, u32)>,
     /// Per spring from an inside particle to an outside one, by (lower particle, bit).
     crossings: HashMap<u64, Crossing>,
     /// Per cell whose diagonal from corner 0 to corner 7 runs from inside the mesh to
@@ -145,6 +147,7 @@ impl Shape {
             present,
             inside,
             fraction,
+            rows: Vec::new(),
             crossings: HashMap::new(),
             diagonals: HashMap::new(),
             closure,
@@ -152,6 +155,17 @@ impl Shape {
             parts: mesh.parts(),
             mesh_volume: mesh.signed_volume().abs(),
         };
+        shape.rows = shape
+            .present
+            .chunks(dims[2])
+            .map(|row| match row.iter().position(|&p| p) {
+                None => (0, 0),
+                Some(first) => {
+                    let last = row.iter().rposition(|&p| p).unwrap_or(first);
+                    (first as u32, last as u32 + 1)
+                }
+            })
+            .collect();
         shape.crossings = shape.find_crossings(&caster);
         shape.diagonals = shape.find_diagonals(&caster);
         shape
@@ -256,6 +270,25 @@ impl Shape {
         let cells = self.dims.map(|d| d - 1);
         let id = (c[0] * cells[1] + c[1]) * cells[2] + c[2];
         self.diagonals.get(&(id as u64)).copied()
+    }
+
+    /// The z of row (x, y)'s first particle and one past its last ((0, 0) for none).
+    pub fn row_span(&self, x: usize, y: usize) -> (usize, usize) {
+        let (a, b) = self.rows[x * self.dims[1] + y];
+        (a as usize, b as usize)
+    }
+
+    /// The index in its slab (y · `nz` + z, `nz` the lattice's row length) of slab x's
+    /// first particle and one past its last ((0, 0) for none).
+    pub fn slab_span(&self, x: usize, nz: usize) -> (usize, usize) {
+        let ny = self.dims[1];
+        let rows = &self.rows[x * ny..(x + 1) * ny];
+        let first = rows.iter().position(|r| r.1 > r.0);
+        let last = rows.iter().rposition(|r| r.1 > r.0);
+        match (first, last) {
+            (Some(f), Some(l)) => (f * nz + rows[f].0 as usize, l * nz + rows[l].1 as usize),
+            _ => (0, 0),
+        }
     }
 
     /// Whether grid point `c` is a particle.
