@@ -107,6 +107,18 @@ fn samples(vertices: &[DVec3], triangles: &[[u32; 3]]) -> Vec<DVec3> {
         .collect()
 }
 
+/// `mesh` as the text of an OBJ file.
+fn obj_text(mesh: &TriMesh) -> String {
+    let mut text = String::new();
+    for v in &mesh.vertices {
+        text += &format!("v {} {} {}\n", v.x, v.y, v.z);
+    }
+    for t in &mesh.triangles {
+        text += &format!("f {} {} {}\n", t[0] + 1, t[1] + 1, t[2] + 1);
+    }
+    text
+}
+
 /// The Euler characteristic of the surface's welded vertices, edges and triangles.
 fn euler_characteristic(m: &SurfaceMesh) -> i64 {
     use std::collections::HashSet;
@@ -311,18 +323,10 @@ fn write_spheres(dir: &Path, copies: usize, ext: &str) -> PathBuf {
             .extend(one.triangles.iter().map(|t| t.map(|v| v + base)));
     }
     let path = dir.join(format!("spheres.{ext}"));
-    let mut text = String::new();
-    match ext {
-        "obj" => {
-            for v in &all.vertices {
-                text += &format!("v {} {} {}\n", v.x, v.y, v.z);
-            }
-            for t in &all.triangles {
-                text += &format!("f {} {} {}\n", t[0] + 1, t[1] + 1, t[2] + 1);
-            }
-        }
+    let text = match ext {
+        "obj" => obj_text(&all),
         "stl" => {
-            text += "solid spheres\n";
+            let mut text = "solid spheres\n".to_string();
             for t in &all.triangles {
                 let [a, b, c] = t.map(|v| all.vertices[v as usize]);
                 let n = (b - a).cross(c - a).normalize();
@@ -332,10 +336,10 @@ fn write_spheres(dir: &Path, copies: usize, ext: &str) -> PathBuf {
                 }
                 text += "endloop\nendfacet\n";
             }
-            text += "endsolid spheres\n";
+            text + "endsolid spheres\n"
         }
         _ => unreachable!("obj or stl"),
-    }
+    };
     std::fs::write(&path, text).expect("write the mesh");
     path
 }
@@ -367,24 +371,15 @@ fn an_open_mesh_is_filled_by_winding_numbers() {
     let (lo, hi) = sphere.bounds();
     let r_file = (hi - lo).max_element() / 2.0;
     let r = sphere_radius();
-    let mut text = String::new();
-    for v in &sphere.vertices {
-        text += &format!("v {} {} {}\n", v.x, v.y, v.z);
-    }
-    let mut removed = 0;
-    for t in &sphere.triangles {
-        let top = t
-            .iter()
-            .all(|&v| sphere.vertices[v as usize].y > hi.y - 0.15 * r_file);
-        if top {
-            removed += 1;
-            continue;
-        }
-        text += &format!("f {} {} {}\n", t[0] + 1, t[1] + 1, t[2] + 1);
-    }
+    let mut open = sphere.clone();
+    open.triangles.retain(|t| {
+        !t.iter()
+            .all(|&v| sphere.vertices[v as usize].y > hi.y - 0.15 * r_file)
+    });
+    let removed = sphere.triangles.len() - open.triangles.len();
     assert!(removed > 4, "a hole of {removed} triangles");
     let path = dir.join("open.obj");
-    std::fs::write(&path, text).expect("write");
+    std::fs::write(&path, obj_text(&open)).expect("write");
     let open = must(scene_of(&path, r / 8.0, ""));
     let closed = must(scene_of(&meshes().join("sphere.ply"), r / 8.0, ""));
     let shape = open.lattice.bodies()[0].shape.clone().expect("shape");
@@ -544,28 +539,7 @@ fn a_cube_a_whole_number_of_spacings_wide_at_any_origin() {
     let dir = std::env::temp_dir().join(format!("sectio-cube-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     let path = dir.join("cube.obj");
-    let mut text = String::new();
-    for k in 0..8 {
-        text += &format!("v {} {} {}\n", k & 1, (k >> 1) & 1, (k >> 2) & 1);
-    }
-    for q in [
-        [0, 2, 3, 1],
-        [4, 5, 7, 6],
-        [0, 1, 5, 4],
-        [2, 6, 7, 3],
-        [0, 4, 6, 2],
-        [1, 3, 7, 5],
-    ] {
-        text += &format!(
-            "f {} {} {}\nf {} {} {}\n",
-            q[0] + 1,
-            q[1] + 1,
-            q[2] + 1,
-            q[0] + 1,
-            q[2] + 1,
-            q[3] + 1
-        );
-    }
+    let text = obj_text(&TriMesh::unit_cube());
     std::fs::write(&path, text).expect("write");
     let mut rng = sectio_core::bench::SplitMix64(7);
     let p = 0.01;

@@ -643,24 +643,22 @@ fn vbd_agrees_with_the_cpu_after_k_steps() {
 #[test]
 fn a_voxelised_sphere_moves_and_is_cut_the_same_on_the_gpu() {
     let Some(_) = gpu() else { return };
-    let s = scene("sphere-cut.toml");
+    let mut s = scene("sphere-cut.toml");
     assert!(s.lattice.bodies()[0].shape.is_some(), "a mesh object");
-    let mut cpu = s.simulation(None).expect("sim");
-    let mut g = s
-        .simulation(None)
-        .expect("sim")
-        .with_engine(Box::new(gpu().expect("adapter")))
-        .expect("upload");
+    let both = |s: &Scene| {
+        let cpu = s.simulation(None).expect("sim");
+        let on_gpu = s
+            .simulation(None)
+            .expect("sim")
+            .with_engine(Box::new(gpu().expect("adapter")))
+            .expect("upload");
+        (cpu, on_gpu)
+    };
+    let (mut cpu, mut g) = both(&s);
     step_side_by_side("sphere-cut.toml", &mut cpu, &mut g, 300, POSITION_TOLERANCE);
     // Cut early, before the two engines' states drift apart in their last bits.
-    let mut s = s;
     s.actions[0].at = 0.0;
-    let mut cpu = s.simulation(None).expect("sim");
-    let mut g = s
-        .simulation(None)
-        .expect("sim")
-        .with_engine(Box::new(gpu().expect("adapter")))
-        .expect("upload");
+    let (mut cpu, mut g) = both(&s);
     let mut steps = 0;
     while cpu.stroke_in_progress() || steps < 20 {
         cpu.step().expect("cpu step");

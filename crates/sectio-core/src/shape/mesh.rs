@@ -237,6 +237,29 @@ impl TriMesh {
         }
     }
 
+    /// The cube [0, 1]³, two triangles per face, counter-clockwise from outside.
+    pub fn unit_cube() -> TriMesh {
+        let vertices = (0..8)
+            .map(|k| DVec3::new((k & 1) as f64, ((k >> 1) & 1) as f64, ((k >> 2) & 1) as f64))
+            .collect();
+        let quads = [
+            [0, 2, 3, 1],
+            [4, 5, 7, 6],
+            [0, 1, 5, 4],
+            [2, 6, 7, 3],
+            [0, 4, 6, 2],
+            [1, 3, 7, 5],
+        ];
+        let triangles = quads
+            .iter()
+            .flat_map(|q| [[q[0], q[1], q[2]], [q[0], q[2], q[3]]])
+            .collect();
+        TriMesh {
+            vertices,
+            triangles,
+        }
+    }
+
     /// The corners of the box around the vertices.
     pub fn bounds(&self) -> (DVec3, DVec3) {
         self.vertices.iter().fold(
@@ -450,32 +473,11 @@ fn read_ply(reader: &mut impl std::io::Read) -> Result<TriMesh, String> {
 mod tests {
     use super::*;
 
-    fn cube() -> TriMesh {
-        let v = (0..8)
-            .map(|k| DVec3::new((k & 1) as f64, ((k >> 1) & 1) as f64, ((k >> 2) & 1) as f64))
-            .collect();
-        // Two triangles per face, counter-clockwise from outside.
-        let quads = [
-            [0, 2, 3, 1],
-            [4, 5, 7, 6],
-            [0, 1, 5, 4],
-            [2, 6, 7, 3],
-            [0, 4, 6, 2],
-            [1, 3, 7, 5],
-        ];
-        let triangles = quads
-            .iter()
-            .flat_map(|q| [[q[0], q[1], q[2]], [q[0], q[2], q[3]]])
-            .collect();
-        TriMesh {
-            vertices: v,
-            triangles,
-        }
-    }
-
     #[test]
     fn a_cube_is_closed_and_has_its_volume() {
-        let c = cube().checked().expect("a cube is a valid mesh");
+        let c = TriMesh::unit_cube()
+            .checked()
+            .expect("a cube is a valid mesh");
         assert_eq!(c.closure(), Closure::Oriented);
         assert!((c.signed_volume() - 1.0).abs() < 1e-12);
         assert_eq!(c.parts(), 1);
@@ -499,7 +501,7 @@ mod tests {
 
     #[test]
     fn placing_scales_turns_and_moves_the_box() {
-        let c = cube();
+        let c = TriMesh::unit_cube();
         let p = c.placed(2.0, DVec3::new(0.0, 0.0, 90.0), DVec3::new(1.0, 2.0, 3.0));
         let (lo, hi) = p.bounds();
         assert!((lo - DVec3::new(1.0, 2.0, 3.0)).length() < 1e-12);
@@ -513,11 +515,11 @@ mod tests {
             .checked()
             .expect_err("a bad mesh is refused");
         assert!(empty.contains("no triangles"), "{empty}");
-        let mut c = cube();
+        let mut c = TriMesh::unit_cube();
         c.triangles[3] = [0, 1, 99];
         let e = c.checked().expect_err("a bad mesh is refused");
         assert!(e.contains("triangle 3") && e.contains("99"), "{e}");
-        let mut c = cube();
+        let mut c = TriMesh::unit_cube();
         c.vertices[2].x = f64::NAN;
         let e = c.checked().expect_err("a bad mesh is refused");
         assert!(e.contains("vertex 2") && e.contains("finite"), "{e}");
@@ -537,7 +539,7 @@ mod tests {
 
     #[test]
     fn duplicate_corners_are_welded() {
-        let c = cube();
+        let c = TriMesh::unit_cube();
         // Every triangle with corners of its own, as STL stores them.
         let apart = TriMesh {
             vertices: c

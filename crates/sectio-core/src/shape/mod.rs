@@ -8,7 +8,8 @@
 //! ([`crate::state::flags::ABSENT`]: no springs, no mass, never drawn, in no piece), so
 //! the step, the cut, the pieces and the GPU keep the one row layout they are fast on and
 //! no loop has a case of its own for shapes. The price is the absent positions of the
-//! grid around the shape (`sectio info` counts them): a sphere fills 52 % of its box.
+//! grid around the shape (`sectio info` counts them): a sphere fills π/6 of its box, 52 %
+//! (a little more with the cells the surface crosses).
 //!
 //! # Which particles, and how heavy
 //!
