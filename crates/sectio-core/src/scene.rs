@@ -286,6 +286,7 @@ struct ObjectBox {
 /// A mesh object's mesh: read, scaled and turned (its box's corner still at 0).
 struct PlacedMesh {
     mesh: TriMesh,
+    closure: Closure,
     dims: [usize; 3],
 }
 
@@ -355,7 +356,8 @@ fn object_mesh(
             ),
         ));
     }
-    if mesh.closure() == Closure::Open {
+    let closure = mesh.closure();
+    if closure == Closure::Open {
         let rows = (dims[0] * dims[1]) as u64 * (1 + (SAMPLES * SAMPLES) as u64);
         let work = rows * 3 * mesh.triangles.len() as u64;
         if work > MAX_WINDING_WORK {
@@ -368,7 +370,11 @@ fn object_mesh(
             ));
         }
     }
-    Ok(PlacedMesh { mesh, dims })
+    Ok(PlacedMesh {
+        mesh,
+        closure,
+        dims,
+    })
 }
 
 /// The particles along each axis of a box of `size` at spacing `step`.
@@ -439,7 +445,7 @@ fn object_box(
         }
         (None, Some(path)) => {
             let placed = object_mesh(o, path, field, ctx, step)?;
-            (placed.dims, Some(placed.mesh))
+            (placed.dims, Some((placed.mesh, placed.closure)))
         }
         (Some(_), Some(_)) => {
             return Err(ctx.err(
@@ -516,9 +522,9 @@ fn object_box(
     }
     let shape = match mesh {
         None => None,
-        Some(mesh) => {
+        Some((mesh, closure)) => {
             let placed = mesh.placed(1.0, DVec3::ZERO, origin.as_dvec3());
-            let shape = Shape::of_mesh_in(&placed, origin.as_dvec3(), step, dims);
+            let shape = Shape::of_mesh_in(&placed, closure, origin.as_dvec3(), step, dims);
             if shape.particles() == 0 {
                 return Err(ctx.err(
                     &key("mesh"),

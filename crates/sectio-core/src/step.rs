@@ -440,8 +440,8 @@ struct SpringTable {
     damping: [f32; BITS],
     rest: [f32; BITS],
     index_offset: [isize; BITS],
-    /// A shaped body's shape and its first slab: its springs are taken row by row over
-    /// the particles present ([`accumulate_springs`]).
+    /// A shaped body's shape and its first slab: its slabs' springs are taken from their
+    /// first particle to their last ([`accumulate_springs`]).
     shape: Option<(std::sync::Arc<crate::shape::Shape>, usize)>,
 }
 
@@ -913,7 +913,7 @@ fn travel_so_far(from: &Vec3s, to: &Vec3s) -> f32 {
         .reduce(|| 0.0, f32::max)
 }
 
-/// Pinned particles and external forces, sorted by particle.
+/// The external forces, sorted by particle.
 fn specials(state: &State, external: &[ExternalForce]) -> Vec<Special> {
     // Held particles (pinned or absent: a shape's grid is half absent) are put back by
     // their row's flags (`finish_row`), not listed: a list entry costs a search per row.
@@ -929,6 +929,16 @@ fn specials(state: &State, external: &[ExternalForce]) -> Vec<Special> {
     }
     list.sort_by_key(|s| s.particle);
     list
+}
+
+/// Particle `k` of a row's back buffer held at `at`, at rest (pinned or absent).
+fn hold(out: &mut RowOut<'_>, k: usize, at: Vec3) {
+    out.x[k] = at.x;
+    out.y[k] = at.y;
+    out.z[k] = at.z;
+    out.vx[k] = 0.0;
+    out.vy[k] = 0.0;
+    out.vz[k] = 0.0;
 }
 
 /// The back-buffer slices of one row.
@@ -1239,13 +1249,7 @@ fn finish_row<const FUSED: bool>(
     if row_flags.iter().any(|&f| f & flags::HELD != 0) {
         for (k, &f) in row_flags.iter().enumerate() {
             if f & flags::HELD != 0 {
-                let i = base + k;
-                out.x[k] = pos.x[i];
-                out.y[k] = pos.y[i];
-                out.z[k] = pos.z[i];
-                out.vx[k] = 0.0;
-                out.vy[k] = 0.0;
-                out.vz[k] = 0.0;
+                hold(&mut out, k, pos.get(base + k));
             }
         }
     }

@@ -69,8 +69,9 @@ pub struct Shape {
     inside: Vec<bool>,
     /// Per cell, `(cx * (ny - 1) + cy) * (nz - 1) + cz`.
     fraction: Vec<f32>,
-    /// Per row (x, y): the z of its first particle and one past its last (0, 0: none).
-    rows: Vec<(u32, u32)>,
+    /// Per slab x: the (y, z) of its first particle and the (y, z + 1) of its last, in
+    /// the order of a slab's particles (none: all zero).
+    slabs: Vec<[u32; 4]>,
     /// Per spring from an inside particle to an outside one, by (lower particle, bit).
     crossings: HashMap<u64, Crossing>,
     /// Per cell whose diagonal from corner 0 to corner 7 runs from inside the mesh to
@@ -107,13 +108,19 @@ impl Shape {
     pub fn of_mesh(mesh: &TriMesh, spacing: f64) -> Shape {
         let (lo, hi) = mesh.bounds();
         let (origin, dims) = Shape::grid_of(lo, hi, spacing);
-        Shape::of_mesh_in(mesh, origin, spacing, dims)
+        Shape::of_mesh_in(mesh, mesh.closure(), origin, spacing, dims)
     }
 
-    /// Voxelise `mesh` on the grid of `dims` particles at `spacing` from `origin` (a
-    /// body's: the shape fills exactly its grid).
-    pub fn of_mesh_in(mesh: &TriMesh, origin: DVec3, spacing: f64, dims: [usize; 3]) -> Shape {
-        let closure = mesh.closure();
+    /// Voxelise `mesh`, whose triangles meet as `closure` says ([`TriMesh::closure`]), on
+    /// the grid of `dims` particles at `spacing` from `origin` (a body's: the shape fills
+    /// exactly its grid).
+    pub fn of_mesh_in(
+        mesh: &TriMesh,
+        closure: Closure,
+        origin: DVec3,
+        spacing: f64,
+        dims: [usize; 3],
+    ) -> Shape {
         let caster = voxel::Caster::new(mesh, closure, origin, spacing, dims);
         let inside = caster.inside_particles(dims);
         let mut fraction = caster.cell_fractions(SAMPLES);
@@ -148,7 +155,7 @@ impl Shape {
             present,
             inside,
             fraction,
-            rows: Vec::new(),
+            slabs: Vec::new(),
             crossings: HashMap::new(),
             diagonals: HashMap::new(),
             closure,
@@ -156,17 +163,7 @@ impl Shape {
             parts: mesh.parts(),
             mesh_volume: mesh.signed_volume().abs(),
         };
-        shape.rows = shape
-            .present
-            .chunks(dims[2])
-            .map(|row| match row.iter().position(|&p| p) {
-                None => (0, 0),
-                Some(first) => {
-                    let last = row.iter().rposition(|&p| p).unwrap_or(first);
-                    (first as u32, last as u32 + 1)
-                }
-            })
-            .collect();
+        shape.slabs = shape.find_slab_spans();
         shape.crossings = shape.find_crossings(&caster);
         shape.diagonals = shape.find_diagonals(&caster);
         shape
@@ -273,23 +270,25 @@ impl Shape {
         self.diagonals.get(&(id as u64)).copied()
     }
 
-    /// The z of row (x, y)'s first particle and one past its last ((0, 0) for none).
-    pub fn row_span(&self, x: usize, y: usize) -> (usize, usize) {
-        let (a, b) = self.rows[x * self.dims[1] + y];
-        (a as usize, b as usize)
+    /// Each slab's first and last particle ([`Shape::slabs`]).
+    fn find_slab_spans(&self) -> Vec<[u32; 4]> {
+        let [nx, ny, nz] = self.dims;
+        (0..nx)
+            .map(|x| {
+                let slab = &self.present[x * ny * nz..(x + 1) * ny * nz];
+                match (slab.iter().position(|&p| p), slab.iter().rposition(|&p| p)) {
+                    (Some(f), Some(l)) => [f / nz, f % nz, l / nz, l % nz + 1].map(|v| v as u32),
+                    _ => [0; 4],
+                }
+            })
+            .collect()
     }
 
     /// The index in its slab (y · `nz` + z, `nz` the lattice's row length) of slab x's
     /// first particle and one past its last ((0, 0) for none).
     pub fn slab_span(&self, x: usize, nz: usize) -> (usize, usize) {
-        let ny = self.dims[1];
-        let rows = &self.rows[x * ny..(x + 1) * ny];
-        let first = rows.iter().position(|r| r.1 > r.0);
-        let last = rows.iter().rposition(|r| r.1 > r.0);
-        match (first, last) {
-            (Some(f), Some(l)) => (f * nz + rows[f].0 as usize, l * nz + rows[l].1 as usize),
-            _ => (0, 0),
-        }
+        let [y0, z0, y1, z1] = self.slabs[x].map(|v| v as usize);
+        (y0 * nz + z0, y1 * nz + z1)
     }
 
     /// Whether grid point `c` is a particle.

@@ -99,8 +99,8 @@ use std::sync::atomic::Ordering::Relaxed;
 use glam::Vec3;
 use rayon::prelude::*;
 
-use super::row_stats;
 use super::{Motion, RowOut, RowStats, Special, SpringExtremes, SpringTable, SpringTables};
+use super::{hold, row_stats};
 use crate::lattice::{BITS, Lattice};
 use crate::state::{SpringShares, State, Vec3s, flags};
 
@@ -542,7 +542,7 @@ fn finish<const FUSED: bool>(
             walls(motion, state, x, base, &mut out);
             for (t, &f) in state.flags[base..base + nz].iter().enumerate() {
                 if f & flags::HELD != 0 {
-                    pin(&mut out, t, pos.get(base + t));
+                    hold(&mut out, t, pos.get(base + t));
                 }
             }
             let springs = SpringExtremes {
@@ -585,15 +585,6 @@ fn walls(m: &Motion, state: &State, x: &Scratch, base: usize, out: &mut RowOut<'
         }
         (out.vx[t], out.vy[t], out.vz[t]) = (v.x, v.y, v.z);
     }
-}
-
-fn pin(out: &mut RowOut<'_>, k: usize, at: Vec3) {
-    out.x[k] = at.x;
-    out.y[k] = at.y;
-    out.z[k] = at.z;
-    out.vx[k] = 0.0;
-    out.vy[k] = 0.0;
-    out.vz[k] = 0.0;
 }
 
 /// The longest alive spring of each row at the new positions (the cut's reach and the

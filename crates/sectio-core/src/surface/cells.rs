@@ -129,7 +129,6 @@ pub struct SurfaceBuilder {
     dims: [usize; 3],
     cells_dims: [usize; 3],
     expected: Vec<u32>,
-    present: Vec<bool>,
     /// Per particle: inside its body's surface (all of a box; a shape's particles inside
     /// its mesh). The others are not drawn: an edge from an inside particle to one that
     /// is not counts as cut, where the mesh crosses it.
@@ -248,7 +247,7 @@ impl SurfaceBuilder {
             self.lattice = Some(lattice.clone());
             self.dims = lattice.dims;
             self.cells_dims = lattice.dims.map(|n| n.saturating_sub(1));
-            (self.expected, self.present) = rest_masks(lattice);
+            self.expected = rest_masks(lattice);
             self.inside = (0..lattice.len()).map(|i| lattice.is_inside(i)).collect();
             self.slab_body = (0..lattice.dims[0])
                 .map(|x| lattice.body_of_slab(x))
@@ -300,8 +299,9 @@ impl SurfaceBuilder {
         self.holds[self.cell_id(c.map(|v| v as usize)) as usize]
     }
 
-    /// Per cell: its 8 corners are particles of one body, and the body's cell there
-    /// holds material ([`crate::lattice::Body::cell_fraction`]).
+    /// Per cell: it lies in one body, and the body's cell there holds material
+    /// ([`crate::lattice::Body::cell_fraction`]: a box's cells inside it, a shape's with
+    /// some inside; their corners are then all particles).
     fn find_cells_with_material(&self, lattice: &Lattice) -> Vec<bool> {
         let [cx, cy, cz] = self.cells_dims;
         (0..(cx * cy * cz) as u32)
@@ -310,13 +310,9 @@ impl SurfaceBuilder {
                 if self.slab_body[c[0]] != self.slab_body[c[0] + 1] {
                     return false;
                 }
-                let corners_present = (0..8).all(|k| {
-                    let p = self.particle([c[0] + (k & 1), c[1] + ((k >> 1) & 1), c[2] + (k >> 2)]);
-                    self.present[p as usize]
-                });
                 let body = &lattice.bodies()[self.slab_body[c[0]]];
                 let local = [c[0] - body.slabs.start, c[1], c[2]].map(|v| v as i64);
-                corners_present && (body.shape.is_none() || body.cell_fraction(local) > 0.0)
+                body.cell_fraction(local) > 0.0
             })
             .collect()
     }
@@ -626,19 +622,17 @@ impl SurfaceBuilder {
     }
 }
 
-/// Every particle's alive mask at rest and whether it is present, body by body (what
-/// `Lattice::full_mask` and `Lattice::is_absent` say, without a body lookup per spring).
-fn rest_masks(lattice: &Lattice) -> (Vec<u32>, Vec<bool>) {
+/// Every particle's alive mask at rest, body by body (what `Lattice::full_mask` says,
+/// without a body lookup per spring).
+fn rest_masks(lattice: &Lattice) -> Vec<u32> {
     let [_, ny, nz] = lattice.dims;
     let mut masks = vec![0u32; lattice.len()];
-    let mut present = vec![false; lattice.len()];
     for body in lattice.bodies() {
         if body.shape.is_some() {
             for x in 0..body.dims[0] {
                 for y in 0..body.dims[1] {
                     for z in 0..body.dims[2] {
                         let i = ((body.slabs.start + x) * ny + y) * nz + z;
-                        present[i] = !lattice.is_absent(i);
                         masks[i] = lattice.full_mask(i);
                     }
                 }
@@ -650,7 +644,6 @@ fn rest_masks(lattice: &Lattice) -> (Vec<u32>, Vec<bool>) {
             for y in 0..body.dims[1] {
                 for z in 0..body.dims[2] {
                     let i = ((body.slabs.start + x) * ny + y) * nz + z;
-                    present[i] = true;
                     let c = [x as i32, y as i32, z as i32];
                     masks[i] = (0..BITS)
                         .filter(|&b| {
@@ -662,7 +655,7 @@ fn rest_masks(lattice: &Lattice) -> (Vec<u32>, Vec<bool>) {
             }
         }
     }
-    (masks, present)
+    masks
 }
 
 /// The spring between corners `a` and `b` of a cell (an edge or a face diagonal, not the
@@ -763,17 +756,14 @@ impl Ctx<'_> {
                 }
             }
         }
+        // The face corner at the other end of an event's edge.
+        let other = |ev: Event| if ev.exit { (ev.edge + 1) % 3 } else { ev.edge };
         let crossing = |s: &mut Self, ev: Event, group: u64| {
-            let (x, y) = (
-                corners[ev.at],
-                corners[if ev.exit { (ev.edge + 1) % 3 } else { ev.edge }],
-            );
-            s.crossing_vertex(x, y, group)
+            s.crossing_vertex(corners[ev.at], corners[other(ev)], group)
         };
         // A cut segment's vertices: on a shape's surface where the edge leaves it.
         let cut_group = |ev: Event| {
-            let other = if ev.exit { (ev.edge + 1) % 3 } else { ev.edge };
-            if inside[ev.at] != inside[other] {
+            if inside[ev.at] != inside[other(ev)] {
                 MESH
             } else {
                 CUT
@@ -1123,10 +1113,9 @@ mod tests {
             ([3, 4, 2], 0.1, Vec3::ZERO),
             ([2, 2, 5], 0.05, Vec3::new(1.0, 0.0, 0.0)),
         ]);
-        let (masks, present) = rest_masks(&l);
+        let masks = rest_masks(&l);
         for i in 0..l.len() {
             assert_eq!(masks[i], l.full_mask(i), "particle {i}");
-            assert_eq!(present[i], !l.is_absent(i), "particle {i}");
         }
     }
 
