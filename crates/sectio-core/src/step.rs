@@ -71,7 +71,17 @@
 //! --shapes` (a sphere in a 99³ grid, 55 % present), alternating binaries over 4 rounds:
 //! the sphere's cost per present particle against a box's went from a median of 1.87× to
 //! 1.74×. Runs row by row over each row's particles (no absent place at all) were slower,
-//! 2.5 to 2.8×: the loop's speed comes from runs as long as a slab.
+//! 2.5 to 2.8×: the loop's speed comes from runs as long as a slab. Also tried and
+//! dropped (2026-12-22, same bench, 1 and 2 threads, 3 rounds each): rows joined into a
+//! slab's runs where fewer than 8 to 64 absent places lie between them, the runs'
+//! lengths rounded to 32 or 64 places (1.04 to 1.36 places per present particle, against
+//! the slab span's 1.48): no gain at any setting (1.5 to 1.9× either way, within the
+//! noise), so a run's setup and ragged end cost as much as the places they save; and
+//! stage 2 and the walls over each row's particles only, the absent places copied: 1.70
+//! to 1.61× (1 thread) and 1.67 to 1.64× (2 threads), too little for the code. A
+//! profile of one thread per present particle, sphere against box: the spring loop
+//! 1.35×, stage 2 1.21×, the walls 1.07×, the per-row remainder 1.8×. What is left
+//! needs a layout with no absent places (bricks, or rows packed per slab).
 //! Work is split into chunks of whole x-slabs. A chunk walks its slabs in order with the
 //! forces of three slabs in a ring: the springs of slab s finish slab s's forces and
 //! start those of s + 1 and s + 2, so slab s is integrated and written out (to the back
