@@ -313,6 +313,18 @@ fn object_mesh(
     let mesh = mesh.placed(scale, DVec3::from_array(degrees), DVec3::ZERO);
     let (lo, hi) = mesh.bounds();
     let extent = hi - lo;
+    if !extent.is_finite() {
+        return Err(ctx.err(
+            &key("scale"),
+            format!(
+                "{path}: its vertices, scaled by {} = {} and turned, reach {:?} to {:?} m, past what a number can hold: use a smaller scale",
+                key("scale"),
+                ranges::show(scale),
+                lo.to_array(),
+                hi.to_array()
+            ),
+        ));
+    }
     if extent.max_element() / step > MAX_PARTICLES as f64 {
         return Err(ctx.err(
             &key("step"),
@@ -358,8 +370,11 @@ fn object_mesh(
     }
     let closure = mesh.closure();
     if closure == Closure::Open {
-        let rows = (dims[0] * dims[1]) as u64 * (1 + (SAMPLES * SAMPLES) as u64);
-        let work = rows * 3 * mesh.triangles.len() as u64;
+        // Per row cast, a winding number per triangle for each stretch between its
+        // crossings: at most one more than the triangles in its column.
+        let per_cell = 1 + (SAMPLES * SAMPLES) as u64;
+        let rows = (dims[0] * dims[1]) as u64 * per_cell;
+        let work = (rows + per_cell * entries).saturating_mul(mesh.triangles.len() as u64);
         if work > MAX_WINDING_WORK {
             return Err(ctx.err(
                 &key("mesh"),

@@ -444,6 +444,45 @@ fn bad_mesh_files_get_clear_errors() {
 }
 
 #[test]
+fn a_shell_given_twice_is_the_shell_once() {
+    let dir = std::env::temp_dir().join(format!("sectio-twice-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let cube = TriMesh::unit_cube();
+    let mut twice = cube.clone();
+    twice.triangles.extend(cube.triangles.iter().copied());
+    let (once_path, twice_path) = (dir.join("once.obj"), dir.join("twice.obj"));
+    std::fs::write(&once_path, obj_text(&cube)).expect("write");
+    std::fs::write(&twice_path, obj_text(&twice)).expect("write");
+    let once = must(scene_of(&once_path, R / 5.0, ""));
+    let twice = must(scene_of(&twice_path, R / 5.0, ""));
+    let shape = twice.lattice.bodies()[0].shape.clone().expect("shape");
+    // Every edge has four triangles, two each way: oriented, wound twice inside.
+    assert_eq!(shape.closure, Closure::Oriented);
+    assert_eq!(twice.lattice.present(), once.lattice.present());
+    assert!((twice.lattice.volume() / once.lattice.volume() - 1.0).abs() < 1e-12);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_mesh_scaled_past_the_range_of_numbers_names_the_scale() {
+    let dir = std::env::temp_dir().join(format!("sectio-huge-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let ply = "ply\nformat ascii 1.0\nelement vertex 4\nproperty double x\nproperty double y\nproperty double z\nelement face 4\nproperty list uchar int vertex_indices\nend_header\n1e308 1e308 1e308\n1.7e308 1e308 1e308\n1e308 1.7e308 1e308\n1e308 1e308 1.7e308\n3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n";
+    std::fs::write(dir.join("huge.ply"), ply).expect("write");
+    let text = "[object]\nmesh = \"huge.ply\"\nscale = 2.0\nstep = 0.01\n";
+    let e = Scene::parse(
+        &text.replace("huge.ply", &dir.join("huge.ply").to_string_lossy()),
+        Path::new("huge.toml"),
+        "huge",
+    )
+    .map(|_| ())
+    .expect_err("a mesh past f64's range is refused");
+    let e = e.to_string();
+    assert!(e.contains("object.scale") && e.contains("huge.ply"), "{e}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn a_stiff_shape_steps_stably_at_the_automatic_dt() {
     let r = sphere_radius();
     let scene = must(scene_of(

@@ -648,7 +648,8 @@ pub fn info(path: &Path) -> CliResult {
                     100.0 * body.len() as f64 / grid as f64,
                     shape.crossings()
                 );
-                if shape.closure != sectio_core::shape::mesh::Closure::Open {
+                // Only an oriented mesh's signed volume is its volume.
+                if shape.closure == sectio_core::shape::mesh::Closure::Oriented {
                     say!(
                         "volume       {:.6} m³ of cells inside, the mesh encloses {:.6} m³ ({:+.2} %)",
                         body.volume(),

@@ -48,9 +48,10 @@ pub struct TriMesh {
 /// How a mesh's triangles meet, which decides the inside test the voxeliser uses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Closure {
-    /// Every edge has exactly two triangles, which run along it in opposite directions:
-    /// a closed, consistently oriented surface. Inside is where the winding number of the
-    /// crossings along a ray is not zero (so overlapping closed parts are their union).
+    /// Along every edge as many triangles run one way as the other (two, on a closed
+    /// manifold surface): closed and consistently oriented. Inside is where the winding
+    /// number of the crossings along a ray is not zero (so overlapping closed parts, or a
+    /// shell given twice, are their union).
     Oriented,
     /// Every edge has an even number of triangles, but their orientations disagree:
     /// closed, so inside is where a ray crosses the surface an odd number of times.
@@ -133,16 +134,19 @@ impl TriMesh {
         }
         let welded = self.welded();
         if welded.triangles.is_empty() {
+            let count = match self.triangles.len() {
+                1 => "its one triangle has".to_string(),
+                n => format!("all {n} triangles have"),
+            };
             return Err(format!(
-                "all {} triangles have no area (degenerate: their corners coincide or lie on a line)",
-                self.triangles.len()
+                "{count} no area (degenerate: corners that coincide or lie on a line)"
             ));
         }
         let (lo, hi) = welded.bounds();
         let extent = hi - lo;
         if extent.min_element() <= 1e-9 * extent.max_element() {
             return Err(format!(
-                "is flat: it spans {:?} along x, y, z, and encloses no volume",
+                "is flat: it spans {:?} along x, y, z (in the file's units), and encloses no volume",
                 extent.to_array()
             ));
         }
@@ -314,7 +318,9 @@ impl TriMesh {
                 entry.1 += if a < b { 1 } else { -1 };
             }
         }
-        if edges.values().all(|&(n, d)| n == 2 && d == 0) {
+        // Balanced edges (as many triangles each way) are oriented even where more than
+        // two meet: a shell given twice, or parts that share an edge, wind twice there.
+        if edges.values().all(|&(_, d)| d == 0) {
             Closure::Oriented
         } else if edges.values().all(|&(n, _)| n % 2 == 0) {
             Closure::Closed
@@ -352,6 +358,40 @@ pub fn rotation(degrees: DVec3) -> DMat3 {
     DMat3::from_rotation_z(r.z) * DMat3::from_rotation_y(r.y) * DMat3::from_rotation_x(r.x)
 }
 
+/// An OBJ file with what the voxeliser does not use left out: texture coordinates,
+/// normals and their indices in the faces (`f 1/4/2 …` becomes `f 1 …`). tobj checks
+/// those indices with unchecked arithmetic (a face's `1/-3` overflowed), and only the
+/// positions matter here.
+fn positions_only(reader: &mut impl std::io::BufRead) -> Result<Vec<u8>, String> {
+    let mut text = Vec::new();
+    let mut line = Vec::new();
+    loop {
+        line.clear();
+        let n = reader
+            .read_until(b'\n', &mut line)
+            .map_err(|e| e.to_string())?;
+        if n == 0 {
+            return Ok(text);
+        }
+        let mut words = line
+            .split(u8::is_ascii_whitespace)
+            .filter(|w| !w.is_empty());
+        match words.next() {
+            Some(b"vt" | b"vn" | b"vp") => {}
+            Some(b"f") => {
+                text.push(b'f');
+                for w in words {
+                    let index = w.split(|&c| c == b'/').next().unwrap_or(w);
+                    text.push(b' ');
+                    text.extend_from_slice(index);
+                }
+                text.push(b'\n');
+            }
+            _ => text.extend_from_slice(&line),
+        }
+    }
+}
+
 fn read_obj(reader: &mut impl std::io::BufRead) -> Result<TriMesh, String> {
     let options = tobj::LoadOptions {
         triangulate: true,
@@ -359,10 +399,12 @@ fn read_obj(reader: &mut impl std::io::BufRead) -> Result<TriMesh, String> {
         ignore_points: true,
         ignore_lines: true,
     };
+    let text = positions_only(reader)?;
     // Materials are not needed: a missing .mtl file is no error.
-    let (models, _) =
-        tobj::load_obj_buf(reader, &options, |_| Ok((Vec::new(), Default::default())))
-            .map_err(|e| e.to_string())?;
+    let (models, _) = tobj::load_obj_buf(&mut text.as_slice(), &options, |_| {
+        Ok((Vec::new(), Default::default()))
+    })
+    .map_err(|e| e.to_string())?;
     let mut mesh = TriMesh::default();
     for m in &models {
         let base = mesh.vertices.len() as u32;
@@ -487,6 +529,14 @@ mod tests {
         let mut flipped = c.clone();
         flipped.triangles[0].swap(1, 2);
         assert_eq!(flipped.closure(), Closure::Closed);
+    }
+
+    #[test]
+    fn an_obj_gives_its_positions_whatever_else_its_faces_index() {
+        let text = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvn 0 0 1\nf 1/1/1 2//1 3/-3\nf 1/99999999999999999999 2 3\n";
+        let mesh = read_obj(&mut text.as_slice()).expect("texture and normal indices are ignored");
+        assert_eq!(mesh.vertices.len(), 3);
+        assert_eq!(mesh.triangles, vec![[0, 1, 2], [0, 1, 2]]);
     }
 
     #[test]

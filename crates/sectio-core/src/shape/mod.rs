@@ -81,7 +81,8 @@ pub struct Shape {
     pub closure: Closure,
     pub triangles: usize,
     pub parts: usize,
-    /// The volume the mesh encloses [m³] (for a closed mesh).
+    /// The volume the mesh encloses [m³], each place counted by its winding number (for
+    /// an oriented mesh whose parts do not overlap, the volume inside it).
     pub mesh_volume: f64,
 }
 

@@ -332,7 +332,8 @@ fn row_hit(a: DVec3, b: DVec3, c: DVec3, x: f64, y: f64) -> Option<RowHit> {
             let (p, q) = edges[k];
             (-value, edge(q, p, x, y).1)
         };
-        if value < 0.0 || (value == 0.0 && !owns) {
+        // Written so that a NaN (a mesh past f64's range) is no hit.
+        if !(value > 0.0 || (value == 0.0 && owns)) {
             return None;
         }
     }
