@@ -392,7 +392,7 @@ fn an_open_mesh_is_filled_by_winding_numbers() {
 #[test]
 fn bad_mesh_files_get_clear_errors() {
     let dir = std::env::temp_dir().join(format!("sectio-bad-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
+    std::fs::create_dir_all(dir.join("folder.obj")).expect("temp dirs");
     let write = |name: &str, bytes: &[u8]| {
         let p = dir.join(name);
         std::fs::write(&p, bytes).expect("write");
@@ -407,6 +407,8 @@ fn bad_mesh_files_get_clear_errors() {
         (write("garbage.stl", b"\x01\x02"), "not a valid STL file"),
         (write("empty.obj", b"# nothing\n"), "no triangles"),
         (write("notes.txt", b"v 0 0 0\n"), "not a mesh format"),
+        (write("mesh", b"v 0 0 0\n"), "no extension"),
+        (dir.join("folder.obj"), "is a directory"),
         (
             write("line.obj", b"v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n"),
             "no area",

@@ -82,6 +82,16 @@ impl TriMesh {
             .extension()
             .map(|e| e.to_string_lossy().to_ascii_lowercase())
             .unwrap_or_default();
+        if path.is_dir() {
+            return Err(fail(format!(
+                "is a directory, not a mesh file (an OBJ, STL or PLY file: {FORMATS:?})"
+            )));
+        }
+        if ext.is_empty() {
+            return Err(fail(format!(
+                "has no extension to tell its format: allowed {FORMATS:?}"
+            )));
+        }
         if !FORMATS.contains(&ext.as_str()) {
             return Err(fail(format!(
                 "the extension \".{ext}\" is not a mesh format: allowed {FORMATS:?}"
