@@ -27,7 +27,7 @@ use crate::params::{
 };
 use crate::ranges::{self, FieldRange};
 use crate::shape::mesh::{Closure, TriMesh};
-use crate::shape::{SAMPLES, Shape, voxel};
+use crate::shape::{Shape, samples, voxel};
 
 /// Most triangle evaluations the generalized winding numbers of an open mesh may take
 /// (about a minute on two cores).
@@ -372,7 +372,7 @@ fn object_mesh(
     if closure == Closure::Open {
         // Per row cast, a winding number per triangle for each stretch between its
         // crossings: at most one more than the triangles in its column.
-        let per_cell = 1 + (SAMPLES * SAMPLES) as u64;
+        let per_cell = 1 + (samples(closure) * samples(closure)) as u64;
         let rows = (dims[0] * dims[1]) as u64 * per_cell;
         let work = (rows + per_cell * entries).saturating_mul(mesh.triangles.len() as u64);
         if work > MAX_WINDING_WORK {

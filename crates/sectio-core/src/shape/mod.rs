@@ -45,8 +45,19 @@ use crate::cut::Crossing;
 use crate::lattice::OFFSETS;
 use mesh::{Closure, TriMesh};
 
-/// Rows cast per cell and axis for its inside fraction (`SAMPLES²` rows per cell).
-pub const SAMPLES: usize = 4;
+/// Rows cast per cell and axis for its inside fraction (`samples²` rows per cell), for
+/// a mesh whose triangles meet as `closure` says. A face parallel to the rows is placed
+/// to within half a sample: with 8, the volume of an axis-aligned 0.1 m cube at 16
+/// spacings from 4 to 12 mm is within 1.25 % (with 4: 1.98 %), a sphere's within 0.93 %
+/// (0.99 %), for a fifth more voxelising time (`sectio info`, `sectio bench --shapes`).
+/// An open mesh takes 4: each of its rows costs a winding number per triangle per
+/// stretch, so 8 would cost it four times as much.
+pub fn samples(closure: Closure) -> usize {
+    match closure {
+        Closure::Open => 4,
+        Closure::Oriented | Closure::Closed => 8,
+    }
+}
 
 /// The least fraction a cell with material counts (module docs).
 pub const MIN_FRACTION: f32 = 1.0 / 16.0;
@@ -124,7 +135,7 @@ impl Shape {
     ) -> Shape {
         let caster = voxel::Caster::new(mesh, closure, origin, spacing, dims);
         let inside = caster.inside_particles(dims);
-        let mut fraction = caster.cell_fractions(SAMPLES);
+        let mut fraction = caster.cell_fractions(samples(closure));
         let cells = dims.map(|d| d - 1);
         let particle = |c: [usize; 3]| (c[0] * dims[1] + c[1]) * dims[2] + c[2];
         let corners = |c: [usize; 3]| {
