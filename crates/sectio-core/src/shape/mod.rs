@@ -49,7 +49,8 @@ use mesh::{Closure, TriMesh};
 /// a mesh whose triangles meet as `closure` says. A face parallel to the rows is placed
 /// to within half a sample: with 8, the volume of an axis-aligned 0.1 m cube at 16
 /// spacings from 4 to 12 mm is within 1.25 % (with 4: 1.98 %), a sphere's within 0.93 %
-/// (0.99 %), for a fifth more voxelising time (`sectio info`, `sectio bench --shapes`).
+/// (0.99 %), for about a quarter more voxelising time (`sectio info`; `sectio bench
+/// --shapes`: 624 against 504 ms, medians of 3).
 /// An open mesh takes 4: each of its rows costs a winding number per triangle per
 /// stretch, so 8 would cost it four times as much.
 pub fn samples(closure: Closure) -> usize {
