@@ -11,15 +11,15 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
+use glam::DVec3;
 use sectio_core::bench::SplitMix64;
 use sectio_core::scene::Scene;
+use sectio_core::shape::mesh::TriMesh;
 use sectio_core::surface::SurfaceBuilder;
 
 /// The largest lattice a case simulates (bigger ones are only voxelised and checked).
 const RUN_PARTICLES: usize = 6_000;
 const RUN_STEPS: usize = 40;
-
-type Soup = (Vec<[f64; 3]>, Vec<[usize; 3]>);
 
 fn pick(rng: &mut SplitMix64, n: usize) -> usize {
     (rng.next_u64() % n as u64) as usize
@@ -29,75 +29,63 @@ fn uniform(rng: &mut SplitMix64, lo: f64, hi: f64) -> f64 {
     f64::from(rng.uniform(lo as f32, hi as f32))
 }
 
-/// One part: a tetrahedron, a cube or loose triangles, at `c` with side `s`.
-fn part(rng: &mut SplitMix64) -> Soup {
-    let c = [0; 3].map(|_| uniform(rng, -1.0, 1.0));
-    let s = uniform(rng, 0.05, 1.0);
-    let at = |d: [f64; 3]| [c[0] + s * d[0], c[1] + s * d[1], c[2] + s * d[2]];
-    let (vertices, mut triangles): Soup = match pick(rng, 4) {
-        0 => (
-            [
-                [0.0, 0.0, 0.0],
-                [1.0, 0.0, 0.0],
-                [0.0, 1.0, 0.0],
-                [0.0, 0.0, 1.0],
-            ]
-            .map(at)
-            .to_vec(),
-            vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
-        ),
-        1 | 2 => (
-            (0..8)
-                .map(|i| at([(i & 1) as f64, ((i >> 1) & 1) as f64, (i >> 2) as f64]))
-                .collect(),
-            vec![
-                [0, 2, 1],
-                [1, 2, 3],
-                [4, 5, 6],
-                [5, 7, 6],
-                [0, 1, 4],
-                [1, 5, 4],
-                [2, 6, 3],
-                [3, 6, 7],
-                [0, 4, 2],
-                [2, 4, 6],
-                [1, 3, 5],
-                [3, 7, 5],
-            ],
-        ),
+/// One part: a tetrahedron, a cube or loose triangles, at a random corner and size.
+fn part(rng: &mut SplitMix64) -> TriMesh {
+    let corner = DVec3::from_array([0; 3].map(|_| uniform(rng, -1.0, 1.0)));
+    let size = uniform(rng, 0.05, 1.0);
+    let mut part = match pick(rng, 4) {
+        0 => TriMesh {
+            vertices: vec![DVec3::ZERO, DVec3::X, DVec3::Y, DVec3::Z],
+            triangles: vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
+        },
+        1 | 2 => TriMesh::unit_cube(),
         _ => {
             let n = 3 + pick(rng, 10);
-            let v = (0..n)
-                .map(|_| [0; 3].map(|_| uniform(rng, -1.0, 1.0)))
+            let vertices = (0..n)
+                .map(|_| DVec3::from_array([0; 3].map(|_| uniform(rng, -1.0, 1.0))))
                 .collect();
-            let t = (0..1 + pick(rng, 15))
-                .map(|_| [0; 3].map(|_| pick(rng, n)))
+            let triangles = (0..1 + pick(rng, 15))
+                .map(|_| [0; 3].map(|_| pick(rng, n) as u32))
                 .collect();
-            (v, t)
+            return flawed(
+                rng,
+                TriMesh {
+                    vertices,
+                    triangles,
+                },
+            );
         }
     };
-    if pick(rng, 4) == 0 {
-        triangles.iter_mut().for_each(|t| t.swap(1, 2));
-    }
-    if pick(rng, 5) == 0 && triangles.len() > 1 {
-        triangles.pop();
-    }
-    (vertices, triangles)
+    part = part.placed(size, DVec3::ZERO, corner);
+    flawed(rng, part)
 }
 
-fn soup(rng: &mut SplitMix64) -> Soup {
-    let (mut vertices, mut triangles) = (Vec::new(), Vec::new());
-    for _ in 0..1 + pick(rng, 3) {
-        let (v, t) = part(rng);
-        let base = vertices.len();
-        vertices.extend(v);
-        triangles.extend(t.into_iter().map(|t| t.map(|k| k + base)));
+/// `mesh`, at random turned inside out or with a triangle taken out.
+fn flawed(rng: &mut SplitMix64, mut mesh: TriMesh) -> TriMesh {
+    if pick(rng, 4) == 0 {
+        mesh.triangles.iter_mut().for_each(|t| t.swap(1, 2));
     }
-    (vertices, triangles)
+    if pick(rng, 5) == 0 && mesh.triangles.len() > 1 {
+        mesh.triangles.pop();
+    }
+    mesh
+}
+
+fn soup(rng: &mut SplitMix64) -> TriMesh {
+    let mut soup = TriMesh::default();
+    for _ in 0..1 + pick(rng, 3) {
+        let part = part(rng);
+        let base = soup.vertices.len() as u32;
+        soup.vertices.extend(part.vertices);
+        soup.triangles
+            .extend(part.triangles.into_iter().map(|t| t.map(|k| k + base)));
+    }
+    soup
 }
 
 /// The soup as the text of an OBJ, an ASCII STL or an ASCII PLY file.
-fn file_text((vertices, triangles): &Soup, format: &str) -> String {
+fn file_text(mesh: &TriMesh, format: &str) -> String {
+    let (vertices, triangles) = (&mesh.vertices, &mesh.triangles);
     let mut out = String::new();
     match format {
         "obj" => {
@@ -127,7 +115,7 @@ fn file_text((vertices, triangles): &Soup, format: &str) -> String {
             for t in triangles {
                 out.push_str("facet normal 0 0 0\nouter loop\n");
                 for &k in t {
-                    let v = vertices[k];
+                    let v = vertices[k as usize];
                     let _ = writeln!(out, "vertex {} {} {}", v[0], v[1], v[2]);
                 }
                 out.push_str("endloop\nendfacet\n");

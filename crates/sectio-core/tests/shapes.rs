@@ -471,14 +471,13 @@ fn a_mesh_scaled_past_the_range_of_numbers_names_the_scale() {
     std::fs::create_dir_all(&dir).expect("temp dir");
     let ply = "ply\nformat ascii 1.0\nelement vertex 4\nproperty double x\nproperty double y\nproperty double z\nelement face 4\nproperty list uchar int vertex_indices\nend_header\n1e308 1e308 1e308\n1.7e308 1e308 1e308\n1e308 1.7e308 1e308\n1e308 1e308 1.7e308\n3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n";
     std::fs::write(dir.join("huge.ply"), ply).expect("write");
-    let text = "[object]\nmesh = \"huge.ply\"\nscale = 2.0\nstep = 0.01\n";
-    let e = Scene::parse(
-        &text.replace("huge.ply", &dir.join("huge.ply").to_string_lossy()),
-        Path::new("huge.toml"),
-        "huge",
-    )
-    .map(|_| ())
-    .expect_err("a mesh past f64's range is refused");
+    let text = format!(
+        "[object]\nmesh = {:?}\nscale = 2.0\nstep = 0.01\n",
+        dir.join("huge.ply").to_string_lossy()
+    );
+    let e = Scene::parse(&text, Path::new("huge.toml"), "huge")
+        .map(|_| ())
+        .expect_err("a mesh past f64's range is refused");
     let e = e.to_string();
     assert!(e.contains("object.scale") && e.contains("huge.ply"), "{e}");
     std::fs::remove_dir_all(&dir).ok();
