@@ -74,7 +74,7 @@
 //! 2.5 to 2.8×: the loop's speed comes from runs as long as a slab. Also tried and
 //! dropped (2026-12-22, same bench, 1 and 2 threads, 3 rounds each): rows joined into a
 //! slab's runs where fewer than 8 to 64 absent places lie between them, the runs'
-//! lengths rounded to 32 or 64 places (1.04 to 1.36 places per present particle, against
+//! lengths rounded to 32 or 64 places (1.01 to 1.36 places per present particle, against
 //! the slab span's 1.48): no gain at any setting (1.5 to 1.9× either way, within the
 //! noise), so a run's setup and ragged end cost as much as the places they save; and
 //! stage 2 and the walls over each row's particles only, the absent places copied: 1.70
