@@ -106,7 +106,7 @@ use crate::params::{Integrator, Params, Room};
 use crate::state::{RowBounds, SpringShares, State, Vec3s, flags};
 
 mod vbd;
-pub use vbd::{VBD_MAX_SPEED, vbd_travel_bound};
+pub use vbd::{VBD_MAX_SPEED, vbd_scratch_bytes, vbd_travel_bound};
 
 /// A force on one particle during the next step: a constant part plus, for the grab tool,
 /// a damped spring to a target, evaluated at every integration from the particle's own

@@ -15,6 +15,14 @@ use sectio_core::scene::Scene;
 const GOLDEN: u64 = 0xc046_3854_806a_5417;
 const STEPS: usize = 400;
 
+/// The same scene under the large-step solver (`integrator = "vbd"`, 1/60 s, 10 sweeps)
+/// after `VBD_STEPS` steps. Minted when the sweeps moved onto the layout by colour
+/// (`step/vbd/classes.rs`), whose results matched the scalar sweeps before it bit for
+/// bit on five scenes (dropped and cut in three materials, pinned and pulled, a
+/// voxelised sphere cut).
+const GOLDEN_VBD: u64 = 0xeb3e_f853_aca0_817c;
+const VBD_STEPS: usize = 40;
+
 /// FNV-1a over the bits of positions, velocities, masks and piece ids.
 fn state_hash(s: &sectio_core::State) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
@@ -32,26 +40,47 @@ fn state_hash(s: &sectio_core::State) -> u64 {
     h
 }
 
-#[test]
-fn the_state_hash_is_pinned_and_the_same_on_one_and_two_threads() {
+/// `paper-soft.toml`, cut early so that the pinned run covers the cut, its labels and
+/// the obstacle.
+fn paper_soft() -> Scene {
     let path =
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenes/paper-soft.toml");
     let mut scene = Scene::load(&path).expect("scene");
-    // Cut early, so that the pinned run covers the cut, its labels and the obstacle.
     scene.actions[0].at = 0.02;
+    scene
+}
+
+/// The state's hash after `steps` steps of `scene` on one thread and on two: they must
+/// agree, and match `golden`.
+fn check(scene: &Scene, steps: usize, golden: u64) {
     let mut hashes = Vec::new();
     for threads in [1, 2] {
         let mut sim = scene.simulation(Some(threads)).expect("pool");
-        for _ in 0..STEPS {
+        for _ in 0..steps {
             sim.step().expect("finite");
         }
         assert!(sim.totals.springs_cut > 0, "the run must cut");
         hashes.push(state_hash(&sim.state));
     }
-    println!("state hash after {STEPS} steps: {:#018x}", hashes[0]);
+    println!("state hash after {steps} steps: {:#018x}", hashes[0]);
     assert_eq!(hashes[0], hashes[1], "one and two threads differ");
     assert_eq!(
-        hashes[0], GOLDEN,
+        hashes[0], golden,
         "the results changed (see the module docs to re-mint)"
     );
+}
+
+#[test]
+fn the_state_hash_is_pinned_and_the_same_on_one_and_two_threads() {
+    check(&paper_soft(), STEPS, GOLDEN);
+}
+
+#[test]
+fn the_vbd_state_hash_is_pinned_and_the_same_on_one_and_two_threads() {
+    let mut scene = paper_soft();
+    let solver = &mut scene.params.solver;
+    solver.integrator = sectio_core::params::Integrator::Vbd;
+    solver.dt = sectio_core::params::VBD_AUTO_DT;
+    solver.iterations = sectio_core::params::DEFAULT_VBD_ITERATIONS;
+    check(&scene, VBD_STEPS, GOLDEN_VBD);
 }

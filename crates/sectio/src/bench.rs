@@ -167,7 +167,7 @@ pub fn bench(args: &BenchArgs) -> CliResult {
     crate::run::check_threads(args.threads)?;
     let backend = crate::run::parse_backend(&args.backend)?;
     if let Some(&n) = args.size.iter().max() {
-        crate::run::check_memory_for(n * n * n, "a smaller --size")?;
+        crate::run::check_memory_for(n * n * n, 0, "a smaller --size")?;
     }
     if let Some(scene) = &args.realtime {
         return bench_realtime(args, scene, backend);

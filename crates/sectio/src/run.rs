@@ -158,17 +158,24 @@ fn available_memory() -> Option<u64> {
 }
 
 /// Refuse a lattice whose state would not fit in the memory left, before allocating it
-/// (an allocation that fails aborts the program).
+/// (an allocation that fails aborts the program). The "vbd" integrator's sweeps need
+/// their scratch on top ([`sectio_core::step::vbd_scratch_bytes`]).
 pub fn check_memory(scene: &Scene) -> Result<(), String> {
+    let sweeps = if scene.params.solver.integrator == sectio_core::params::Integrator::Vbd {
+        sectio_core::step::vbd_scratch_bytes(scene.lattice.dims)
+    } else {
+        0
+    };
     check_memory_for(
         scene.lattice.len(),
+        sweeps,
         "a coarser object.step or a smaller object.size",
     )
 }
 
-/// The same for `n` particles; `remedy` says what to change.
-pub fn check_memory_for(n: usize, remedy: &str) -> Result<(), String> {
-    let need = simulation_bytes(n);
+/// The same for `n` particles and `extra` bytes more; `remedy` says what to change.
+pub fn check_memory_for(n: usize, extra: u64, remedy: &str) -> Result<(), String> {
+    let need = simulation_bytes(n) + extra;
     match available_memory() {
         Some(free) if need > free => Err(format!(
             "{n} particles need about {:.1} GB of memory for the simulation and {:.1} GB is available: use {remedy}",

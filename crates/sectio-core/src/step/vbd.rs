@@ -36,11 +36,35 @@
 //! 3) are updated one after another, each colour's particles all at once (on the GPU,
 //! step.wgsl's `vbd_sweep`: one dispatch per colour). On the CPU the rows (ix, iy)
 //! of one class (ix mod 3, iy mod 3) are independent for the same reason, so a thread
-//! takes whole rows and sweeps the row's three z-colours in order: 9 parallel phases per
-//! sweep instead of 27, in exactly the 27 colours' order. A particle's update depends
-//! only on values fixed before its colour's turn, so the result does not depend on the
-//! number of threads (bit-identical, tested), and the GPU runs the same sweeps in the
-//! same order (it solves each 3×3 system in f32, scaled, where the CPU uses f64).
+//! takes whole slabs of a class's rows and sweeps their three z-colours in order: 9
+//! parallel phases per sweep instead of 27, in exactly the 27 colours' order. A
+//! particle's update depends only on values fixed before its colour's turn, so the
+//! result does not depend on the number of threads (bit-identical, tested), and the GPU
+//! runs the same sweeps in the same order (it solves each 3×3 system in f32, scaled,
+//! where the CPU uses f64).
+//!
+//! # Decision: the sweeps on a layout by colour (`vbd/classes.rs`)
+//!
+//! In the lattice's order one colour's particles lie three places apart, so the first
+//! version of the sweep updated one particle at a time, each spring a scalar sum: about
+//! 660 ns per particle update on one core, everything else in the loop included
+//! (0.025× real time at 99k particles, 10 sweeps). The sweeps now copy the particles,
+//! once per integration, into one set of arrays per class, each z-colour's particles
+//! contiguous and each spring direction's other ends at one fixed offset, and update
+//! runs of up to 256 slots with straight loops that LLVM vectorizes (8 lanes with
+//! AVX2); the expressions and their order are the scalar update's, so the results are
+//! bit-identical to it (compared on dropped, cut, pulled and voxelised scenes when the
+//! layout replaced it; `tests/golden_hash.rs` pins one). Measured with `sectio bench
+//! --realtime scenes/paper-soft.toml --particles 10000,100000 --seconds 0.5` on the
+//! project's 2-core AMD EPYC (Zen 2), the binaries before and after taking turns, three
+//! rounds (README, "The large-step solver"): at 99k particles 5.2× the real-time factor
+//! on one thread, 4.3× on two. Tried and dropped, same bench at 100k on one thread, the
+//! binaries taking turns: four spring directions summed in one pass (each lane's force
+//! and Hessian loaded and stored once per four springs): 0.161 and 0.146× real time
+//! against 0.166 and 0.151× without (two rounds), no gain; the velocities d/h computed
+//! in the spring loop instead of loaded: 0.162 / 0.157 / 0.152× against 0.169 / 0.164 /
+//! 0.157×, 4 % slower. So the loop is bound by its arithmetic, the square root and
+//! the division above all, not by its loads and stores.
 //!
 //! # Walls, pins, pulls
 //!
@@ -75,13 +99,9 @@
 //!
 //! # What it does not do yet
 //!
-//! - It is not faster than the explicit step on this machine below a million particles:
-//!   a sweep is scalar (24 springs from both ends and a 3×3 solve per particle) and costs
-//!   about 13 explicit integrations. `sectio bench --realtime scenes/paper-soft.toml`
-//!   (2 cores): at 99k particles VBD (10 sweeps, 1/60 s) runs 0.058× real time, the
-//!   explicit step at its auto dt 0.141×; at 1M both about 0.005×. A colour-major layout
-//!   in which each colour's particles and their neighbours are contiguous runs would let
-//!   the sweep vectorise as the explicit loop does.
+//! - It does not reach real time at 100k particles on two cores: see the README's
+//!   figures. The 10 sweeps cost 24 springs from both ends per particle,
+//!   each with a square root and a division, ten times per 1/60 s.
 //! - With few sweeps, boundary forces reach the bulk late: a box pushed along the floor
 //!   at 1 m/s slides 0.42 m with 10 sweeps, 0.11 m with 50, 0.088 m under the explicit
 //!   step (`tests/vbd.rs`).
@@ -93,8 +113,7 @@
 //! released straight with no air (period 0.175 s, 11 steps of 1/60 s): a period keeps
 //! 0.86 of the swing under VBD, against 0.994 under the explicit step at 10⁻⁴ s.
 
-use std::sync::atomic::AtomicU32;
-use std::sync::atomic::Ordering::Relaxed;
+mod classes;
 
 use glam::Vec3;
 use rayon::prelude::*;
@@ -102,7 +121,14 @@ use rayon::prelude::*;
 use super::{Motion, RowOut, RowStats, Special, SpringExtremes, SpringTable, SpringTables};
 use super::{hold, row_stats};
 use crate::lattice::{BITS, Lattice};
-use crate::state::{SpringShares, State, Vec3s, flags};
+use crate::state::{State, Vec3s, flags};
+
+/// Bytes the VBD sweeps need beyond the state for a lattice of `dims`: the layout by
+/// colour (`vbd/classes.rs`: a slot per particle plus the halos and margins) and the
+/// result's two arrays of 12 bytes per particle.
+pub fn vbd_scratch_bytes(dims: [usize; 3]) -> u64 {
+    classes::layout_bytes(dims) + 24 * dims.iter().product::<usize>() as u64
+}
 
 /// The fastest a particle may move under VBD before the step counts as a blow-up [m/s].
 ///
@@ -118,59 +144,24 @@ pub fn vbd_travel_bound(spacing: f32, h: f32) -> f32 {
     super::travel_bound(spacing).max(VBD_MAX_SPEED * h)
 }
 
-/// The positions as the sweeps update them in place from many threads: relaxed atomic
-/// words (plain loads and stores on the machines we run on), so that the colouring, not
-/// `unsafe`, is what keeps threads apart. Within one colour class's phase a thread
-/// writes the particles of its own rows only and reads its own rows and rows of other
-/// classes, which nobody writes meanwhile (no spring joins two rows of one class), so
-/// every value read is the one the Gauss-Seidel order prescribes.
+/// The sweeps' scratch: the particles laid out by colour class, where the sweeps work
+/// ([`classes::Classes`]), and their result in the lattice's order for the velocities
+/// and the walls after them.
 #[derive(Default)]
 pub(super) struct Scratch {
-    x: Vec<AtomicU32>,
-    y: Vec<AtomicU32>,
-    z: Vec<AtomicU32>,
-    /// The walls' reaction force on each particle in its last update of this integration,
-    /// per axis (zero off the walls, and before the first sweep).
-    reaction: [Vec<AtomicU32>; 3],
+    classes: classes::Classes,
+    /// Each particle's displacement over the integration.
+    d: Vec3s,
+    /// The walls' reaction force on each particle in its last update of this integration
+    /// (zero off the walls).
+    reaction: Vec3s,
 }
 
 impl Scratch {
     fn resize(&mut self, n: usize) {
-        if self.x.len() != n {
-            let words = || (0..n).map(|_| AtomicU32::new(0)).collect();
-            (self.x, self.y, self.z) = (words(), words(), words());
-            self.reaction = [words(), words(), words()];
+        if self.d.len() != n {
+            (self.d, self.reaction) = (Vec3s::zeros(n), Vec3s::zeros(n));
         }
-    }
-
-    #[inline(always)]
-    fn get(&self, i: usize) -> Vec3 {
-        let f = |a: &[AtomicU32]| f32::from_bits(a[i].load(Relaxed));
-        Vec3::new(f(&self.x), f(&self.y), f(&self.z))
-    }
-
-    #[inline(always)]
-    fn reaction(&self, i: usize) -> Vec3 {
-        let f = |a: &[AtomicU32]| f32::from_bits(a[i].load(Relaxed));
-        Vec3::new(
-            f(&self.reaction[0]),
-            f(&self.reaction[1]),
-            f(&self.reaction[2]),
-        )
-    }
-
-    #[inline(always)]
-    fn set_reaction(&self, i: usize, r: Vec3) {
-        for (a, v) in self.reaction.iter().zip(r.to_array()) {
-            a[i].store(v.to_bits(), Relaxed);
-        }
-    }
-
-    #[inline(always)]
-    fn set(&self, i: usize, v: Vec3) {
-        self.x[i].store(v.x.to_bits(), Relaxed);
-        self.y[i].store(v.y.to_bits(), Relaxed);
-        self.z[i].store(v.z.to_bits(), Relaxed);
     }
 }
 
@@ -179,22 +170,6 @@ impl Scratch {
 struct Sym3([f32; 6]);
 
 impl Sym3 {
-    fn diagonal(d: f32) -> Self {
-        Sym3([d, d, d, 0.0, 0.0, 0.0])
-    }
-
-    /// self += a·n·nᵀ + t·I
-    #[inline(always)]
-    fn add_spring(&mut self, n: Vec3, a: f32, t: f32) {
-        let m = &mut self.0;
-        m[0] += a * n.x * n.x + t;
-        m[1] += a * n.y * n.y + t;
-        m[2] += a * n.z * n.z + t;
-        m[3] += a * n.x * n.y;
-        m[4] += a * n.x * n.z;
-        m[5] += a * n.y * n.z;
-    }
-
     /// H·v
     #[inline(always)]
     fn mul(&self, v: Vec3) -> Vec3 {
@@ -224,91 +199,28 @@ impl Sym3 {
     /// materials scenes allow, past f32's range.
     #[inline(always)]
     fn solve(&self, f: Vec3) -> Vec3 {
-        let [a, d, g, b, c, e] = self.0.map(f64::from); // [[a b c] [b d e] [c e g]]
-        let f = f.as_dvec3();
-        let ca = d * g - e * e;
-        let cb = c * e - b * g;
-        let cc = b * e - c * d;
-        let det = a * ca + b * cb + c * cc;
-        let cd = a * g - c * c;
-        let ce = b * c - a * e;
-        let cg = a * d - b * b;
-        let inv = 1.0 / det;
-        (glam::DVec3::new(
-            ca * f.x + cb * f.y + cc * f.z,
-            cb * f.x + cd * f.y + ce * f.z,
-            cc * f.x + ce * f.y + cg * f.z,
-        ) * inv)
-            .as_vec3()
+        Vec3::from(solve(self.0, f.to_array()))
     }
 }
 
-/// What every particle's update reads.
-struct Sweep<'a> {
-    motion: &'a Motion,
-    state: &'a State,
-    index_offset: [isize; BITS],
-}
-
-impl Sweep<'_> {
-    /// The Newton step of particle `i` (not held), at its place in `x`, clamped into the
-    /// room (module docs). Only inside a colour phase, on a particle of the row this
-    /// thread sweeps; `table` is its slab's springs and `specials` its row's.
-    #[inline]
-    fn update(&self, x: &Scratch, i: usize, table: &SpringTable, specials: &[Special]) {
-        let m = self.motion;
-        let s = self.state;
-        let (h, inv_h) = (m.h, 1.0 / m.h);
-        let mass = s.mass()[i];
-        let xt = s.pos.get(i);
-        let di = x.get(i);
-        let xi = xt + di;
-        let vi = di * inv_h;
-        let inertia = mass * inv_h * inv_h;
-        // −∂G/∂x_i: inertia toward y = x(t) + h·v(t), gravity, drag.
-        let mut f = inertia * (s.vel.get(i) * h - di) + mass * m.gravity - m.drag * (vi - m.wind);
-        let mut hess = Sym3::diagonal(inertia + m.drag * inv_h);
-        let mut bits = s.alive[i];
-        while bits != 0 {
-            let b = bits.trailing_zeros() as usize;
-            bits &= bits - 1;
-            let j = (i as isize + self.index_offset[b]) as usize;
-            let dj = x.get(j);
-            let d = (s.pos.get(j) - xt) + (dj - di);
-            let len = d.length();
-            if len <= 0.0 {
-                continue;
-            }
-            let inv_len = 1.0 / len;
-            let n = d * inv_len;
-            let share = if b.is_multiple_of(2) {
-                s.shares.of_bit(b)[i]
-            } else {
-                s.shares.of_bit(b ^ 1)[j]
-            };
-            let share = SpringShares::factor(share);
-            let (k, c) = (table.stiffness[b] * share, table.damping[b] * share);
-            let vj = dj * inv_h;
-            let along = k * (len - table.rest[b]) + c * (vj - vi).dot(n);
-            f += along * n;
-            let transverse = k * (1.0 - table.rest[b] * inv_len).max(0.0);
-            hess.add_spring(n, k + c * inv_h - transverse, transverse);
-        }
-        if !specials.is_empty() {
-            let lo = specials.partition_point(|p| p.particle < i);
-            for p in specials[lo..].iter().take_while(|p| p.particle == i) {
-                let e = &p.force;
-                f += e.at(xi, vi);
-                let stiff = e.stiffness + e.damping * inv_h;
-                hess.0[0] += stiff;
-                hess.0[1] += stiff;
-                hess.0[2] += stiff;
-            }
-        }
-        let (d, reaction) = step_within_walls(m, xt, di, hess, f, x.reaction(i));
-        x.set(i, d);
-        x.set_reaction(i, reaction);
-    }
+/// [`Sym3::solve`] on plain arrays: H (xx, yy, zz, xy, xz, yz) and f.
+#[inline(always)]
+fn solve(h: [f32; 6], f: [f32; 3]) -> [f32; 3] {
+    let [a, d, g, b, c, e] = h.map(f64::from); // [[a b c] [b d e] [c e g]]
+    let f = f.map(f64::from);
+    let ca = d * g - e * e;
+    let cb = c * e - b * g;
+    let cc = b * e - c * d;
+    let det = a * ca + b * cb + c * cc;
+    let cd = a * g - c * c;
+    let ce = b * c - a * e;
+    let cg = a * d - b * b;
+    let inv = 1.0 / det;
+    [
+        ((ca * f[0] + cb * f[1] + cc * f[2]) * inv) as f32,
+        ((cb * f[0] + cd * f[1] + ce * f[2]) * inv) as f32,
+        ((cc * f[0] + ce * f[1] + cg * f[2]) * inv) as f32,
+    ]
 }
 
 /// The Newton step from displacement `di` with the room's walls as constraints: where
@@ -424,18 +336,6 @@ fn in_room(m: &Motion, xt: Vec3, d: Vec3) -> Vec3 {
     Vec3::select(x.cmpeq(clamped), d, clamped - xt)
 }
 
-/// The rows (ix, iy) of each class (ix mod 3, iy mod 3), class 3·(ix mod 3) + iy mod 3.
-fn row_classes(dims: [usize; 3]) -> [Vec<usize>; 9] {
-    let [nx, ny, _] = dims;
-    std::array::from_fn(|class| {
-        let (ax, ay) = (class / 3, class % 3);
-        (ax..nx)
-            .step_by(3)
-            .flat_map(|ix| (ay..ny).step_by(3).map(move |iy| ix * ny + iy))
-            .collect()
-    })
-}
-
 /// One VBD integration (module docs): the initial guess, `iterations` sweeps, then the
 /// velocities, (`FUSED`) the walls and each row's statistics, into the back buffers.
 #[allow(clippy::too_many_arguments)]
@@ -450,67 +350,13 @@ pub(super) fn integrate<const FUSED: bool>(
     next_pos: &mut Vec3s,
     next_vel: &mut Vec3s,
 ) -> Vec<RowStats> {
-    let [_, ny, nz] = lattice.dims;
     x.resize(lattice.len());
-    initial_guess(motion, state, x);
-    let sweep = Sweep {
-        motion,
-        state,
-        index_offset: std::array::from_fn(|b| lattice.index_offset(b)),
-    };
-    // Each row with its spring table and its specials, found once for all the sweeps.
-    let classes = row_classes(lattice.dims).map(|rows| {
-        rows.into_iter()
-            .map(|row| {
-                let base = row * nz;
-                let lo = specials.partition_point(|p| p.particle < base);
-                let hi = specials.partition_point(|p| p.particle < base + nz);
-                (base, tables.of_slab(lattice, row / ny), &specials[lo..hi])
-            })
-            .collect::<Vec<_>>()
-    });
-    let x = &*x;
-    let held = |i: usize| state.flags[i] & flags::HELD != 0;
+    x.classes.load(lattice, motion, state, specials);
     for _ in 0..iterations {
-        for rows in &classes {
-            rows.par_iter().for_each(|&(base, table, specials)| {
-                for az in 0..3 {
-                    for iz in (az..nz).step_by(3) {
-                        let i = base + iz;
-                        if !held(i) {
-                            sweep.update(x, i, table, specials);
-                        }
-                    }
-                }
-            });
-        }
+        x.classes.sweep(lattice, tables, motion);
     }
+    x.classes.store(lattice, &mut x.d, &mut x.reaction);
     finish::<FUSED>(lattice, motion, state, x, next_pos, next_vel)
-}
-
-/// The start of the sweeps: the inertial guess d = h·v(t) (x(t) + h·v(t), on the walls
-/// where it would leave the room), none for a held particle.
-///
-/// Chen et al. start from the inertia plus an adaptive part of gravity (the particle's
-/// last acceleration along g, clamped to [0, |g|]). Measured on a stiff cantilever at
-/// 1/60 s (`tests/vbd.rs`'s history), that pumps energy into slow modes whenever the
-/// sweeps have not converged: the beam flapped to the floor. A start with the whole
-/// h²·g makes the resting state a fixed point only of fully converged sweeps (the
-/// cantilever rested at 6× its deflection). From the inertia alone, the resting state
-/// is a fixed point of any number of sweeps away from the walls, and a free particle falls exactly (its
-/// Newton step is exact), so this start is kept.
-fn initial_guess(m: &Motion, state: &State, x: &Scratch) {
-    let h = m.h;
-    let (pos, vel) = (&state.pos, &state.vel);
-    (0..state.len()).into_par_iter().for_each(|i| {
-        let d = if state.flags[i] & flags::HELD != 0 {
-            Vec3::ZERO
-        } else {
-            in_room(m, pos.get(i), vel.get(i) * h)
-        };
-        x.set(i, d);
-        x.set_reaction(i, Vec3::ZERO);
-    });
 }
 
 /// The velocities (x − x(t))/h, pinned particles at rest where they were, then
@@ -525,7 +371,7 @@ fn finish<const FUSED: bool>(
 ) -> Vec<RowStats> {
     let nz = lattice.row_len();
     let inv_h = 1.0 / motion.h;
-    let longest = longest_springs(lattice, state, x);
+    let longest = longest_springs(lattice, state, &x.d);
     let pos = &state.pos;
     super::chunks_of(next_pos, next_vel, nz)
         .enumerate()
@@ -533,7 +379,7 @@ fn finish<const FUSED: bool>(
             let base = row * nz;
             for t in 0..nz {
                 let i = base + t;
-                let d = x.get(i);
+                let d = x.d.get(i);
                 let p = pos.get(i) + d;
                 let v = d * inv_h;
                 (out.x[t], out.y[t], out.z[t]) = (p.x, p.y, p.z);
@@ -568,7 +414,7 @@ fn walls(m: &Motion, state: &State, x: &Scratch, base: usize, out: &mut RowOut<'
     let (lo, hi) = (m.room.min, m.room.max);
     for t in 0..out.x.len() {
         let i = base + t;
-        let reaction = x.reaction(i);
+        let reaction = x.reaction.get(i);
         if reaction == Vec3::ZERO {
             continue;
         }
@@ -588,60 +434,210 @@ fn walls(m: &Motion, state: &State, x: &Scratch, base: usize, out: &mut RowOut<'
 }
 
 /// The longest alive spring of each row at the new positions (the cut's reach and the
-/// overstretch check; the springs of a row's even bits, each spring once).
-fn longest_springs(lattice: &Lattice, state: &State, x: &Scratch) -> Vec<f32> {
-    let nz = lattice.row_len();
-    let offset: [isize; BITS] = std::array::from_fn(|b| lattice.index_offset(b));
+/// overstretch check; the springs of a row's even bits, each spring once). Per bit, one
+/// straight loop over the row takes the largest squared length (as an integer: the bits
+/// of non-negative floats order as the floats do; a NaN length counts as none, as
+/// `f32::max` ignores it), and one square root per row ends it: the square root is
+/// monotonic and correctly rounded, so this is the largest of the springs' lengths.
+fn longest_springs(lattice: &Lattice, state: &State, d: &Vec3s) -> Vec<f32> {
+    let (n, nz) = (lattice.len() as isize, lattice.row_len());
+    let (pos, alive) = (&state.pos, &state.alive[..]);
     (0..lattice.rows())
         .into_par_iter()
         .map(|row| {
-            let mut longest = 0.0f32;
-            for i in row * nz..(row + 1) * nz {
-                let mut bits = state.alive[i] & EVEN;
-                while bits != 0 {
-                    let b = bits.trailing_zeros() as usize;
-                    bits &= bits - 1;
-                    let j = (i as isize + offset[b]) as usize;
-                    let d = (state.pos.get(j) - state.pos.get(i)) + (x.get(j) - x.get(i));
-                    longest = longest.max(d.length());
+            let mut longest = 0u32;
+            let start = (row * nz) as isize;
+            for b in (0..BITS).step_by(2) {
+                let off = lattice.index_offset(b);
+                // The row's particles whose neighbour through b lies in the lattice.
+                let lo = start.max(-off) as usize;
+                let hi = (start + nz as isize).min(n - off);
+                if hi <= lo as isize {
+                    continue;
+                }
+                let len = hi as usize - lo;
+                let (jlo, bit) = ((lo as isize + off) as usize, 1u32 << b);
+                let [pix, piy, piz] = [&pos.x, &pos.y, &pos.z].map(|a| &a[lo..lo + len]);
+                let [pjx, pjy, pjz] = [&pos.x, &pos.y, &pos.z].map(|a| &a[jlo..jlo + len]);
+                let [dix, diy, diz] = [&d.x, &d.y, &d.z].map(|a| &a[lo..lo + len]);
+                let [djx, djy, djz] = [&d.x, &d.y, &d.z].map(|a| &a[jlo..jlo + len]);
+                let alive = &alive[lo..lo + len];
+                for t in 0..len {
+                    let dx = (pjx[t] - pix[t]) + (djx[t] - dix[t]);
+                    let dy = (pjy[t] - piy[t]) + (djy[t] - diy[t]);
+                    let dz = (pjz[t] - piz[t]) + (djz[t] - diz[t]);
+                    let len2 = dx * dx + dy * dy + dz * dz;
+                    let on = (alive[t] & bit != 0) & !len2.is_nan();
+                    longest = longest.max(if on { len2.to_bits() } else { 0 });
                 }
             }
-            longest
+            f32::from_bits(longest).sqrt()
         })
         .collect()
 }
 
-/// The even bits: each spring once.
-const EVEN: u32 = 0x0055_5555;
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::state::SpringShares;
+    use crate::step::ExternalForce;
 
-    use crate::lattice::OFFSETS;
-
-    #[test]
-    fn same_class_rows_share_no_spring() {
-        let classes = row_classes([7, 8, 5]);
-        let ny = 8;
-        for rows in &classes {
-            for &a in rows {
-                for &b in rows {
-                    let (ax, ay) = ((a / ny) as i32, (a % ny) as i32);
-                    let (bx, by) = ((b / ny) as i32, (b % ny) as i32);
-                    let touch = OFFSETS.iter().any(|o| o[0] == bx - ax && o[1] == by - ay);
-                    assert!(a == b || !touch, "rows {a} and {b} of one class touch");
+    /// The scalar sweep the class layout replaced (the code before 22 December 2026),
+    /// kept as the reference: every particle of each of the 27 colours in turn, one at a
+    /// time, in the lattice's order, its springs as a scalar sum.
+    fn reference_sweeps(
+        lattice: &Lattice,
+        tables: &SpringTables,
+        m: &Motion,
+        s: &State,
+        specials: &[Special],
+        iterations: u32,
+    ) -> (Vec3s, Vec3s) {
+        let n = lattice.len();
+        let (mut x, mut reactions) = (Vec3s::zeros(n), Vec3s::zeros(n));
+        for i in 0..n {
+            if s.flags[i] & flags::HELD == 0 {
+                x.set(i, in_room(m, s.pos.get(i), s.vel.get(i) * m.h));
+            }
+        }
+        let (h, inv_h) = (m.h, 1.0 / m.h);
+        for _ in 0..iterations {
+            for colour in 0..27 {
+                let (ax, ay, az) = (colour / 9, colour / 3 % 3, colour % 3);
+                for i in 0..n {
+                    let [ix, iy, iz] = lattice.coords(i);
+                    if [ix % 3, iy % 3, iz % 3] != [ax, ay, az] || s.flags[i] & flags::HELD != 0 {
+                        continue;
+                    }
+                    let table = tables.of_slab(lattice, ix);
+                    let mass = s.mass()[i];
+                    let (xt, di) = (s.pos.get(i), x.get(i));
+                    let (xi, vi) = (xt + di, di * inv_h);
+                    let inertia = mass * inv_h * inv_h;
+                    let mut f = inertia * (s.vel.get(i) * h - di) + mass * m.gravity
+                        - m.drag * (vi - m.wind);
+                    let diagonal = inertia + m.drag * inv_h;
+                    let mut hess = Sym3([diagonal, diagonal, diagonal, 0.0, 0.0, 0.0]);
+                    for b in (0..BITS).filter(|&b| s.alive[i] & (1 << b) != 0) {
+                        let j = (i as isize + lattice.index_offset(b)) as usize;
+                        let dj = x.get(j);
+                        let d = (s.pos.get(j) - xt) + (dj - di);
+                        let len = d.length();
+                        if len <= 0.0 {
+                            continue;
+                        }
+                        let inv_len = 1.0 / len;
+                        let nrm = d * inv_len;
+                        let share = if b.is_multiple_of(2) {
+                            s.shares.of_bit(b)[i]
+                        } else {
+                            s.shares.of_bit(b ^ 1)[j]
+                        };
+                        let share = SpringShares::factor(share);
+                        let (k, c) = (table.stiffness[b] * share, table.damping[b] * share);
+                        let along = k * (len - table.rest[b]) + c * (dj * inv_h - vi).dot(nrm);
+                        f += along * nrm;
+                        let t = k * (1.0 - table.rest[b] * inv_len).max(0.0);
+                        let a = k + c * inv_h - t;
+                        let e = &mut hess.0;
+                        e[0] += a * nrm.x * nrm.x + t;
+                        e[1] += a * nrm.y * nrm.y + t;
+                        e[2] += a * nrm.z * nrm.z + t;
+                        e[3] += a * nrm.x * nrm.y;
+                        e[4] += a * nrm.x * nrm.z;
+                        e[5] += a * nrm.y * nrm.z;
+                    }
+                    for p in specials.iter().filter(|p| p.particle == i) {
+                        f += p.force.at(xi, vi);
+                        let stiff = p.force.stiffness + p.force.damping * inv_h;
+                        (0..3).for_each(|k| hess.0[k] += stiff);
+                    }
+                    let (d, r) = step_within_walls(m, xt, di, hess, f, reactions.get(i));
+                    x.set(i, d);
+                    reactions.set(i, r);
                 }
             }
         }
-        let all: usize = classes.iter().map(Vec::len).sum();
-        assert_eq!(all, 7 * 8);
+        (x, reactions)
+    }
+
+    /// The class layout's sweeps give the scalar sweeps' displacements and reactions bit
+    /// for bit: several bodies of other sizes (their own spring tables), pins, a body on
+    /// the floor with friction, moving particles, cut springs, several pulls on one
+    /// particle and a pull on a pinned one, and a second integration on the same layout.
+    #[test]
+    fn the_class_sweeps_are_the_scalar_sweeps() {
+        let text = "[[objects]]\nsize = [0.1, 0.05, 0.075]\nstep = 0.025\norigin = [-0.3, 0.0, 0.0]\npin = [{ face = \"left\" }]\nmaterial = { preset = \"soft\" }\n[[objects]]\nsize = [0.125, 0.1, 0.025]\nstep = 0.025\norigin = [0.0, 0.2, 0.0]\nmaterial = { preset = \"rigid\" }\n[world]\nfriction = 0.5\nroom = { min = [-1.0, 0.0, -1.0], max = [1.0, 1.0, 1.0] }\n[solver]\nintegrator = \"vbd\"\ndt = 0.016666667\niterations = 3\n";
+        let scene = crate::scene::Scene::parse(text, std::path::Path::new("t.toml"), "t")
+            .unwrap_or_else(|e| panic!("{e}"));
+        let lattice = &scene.lattice;
+        let mut state = scene.simulation(Some(1)).expect("pool").state;
+        let n = lattice.len();
+        // Motion everywhere, some into the floor, and a few springs cut.
+        for i in 0..n {
+            let w = i as f32 * 0.37;
+            state
+                .vel
+                .set(i, Vec3::new(w.sin(), w.cos() - 0.5, (2.0 * w).sin()) * 0.3);
+            if i % 7 == 3 {
+                state.alive[i] &= !(1 << (i % BITS));
+            }
+        }
+        let params = &scene.params;
+        let (tables, motion) = (
+            SpringTables::new(lattice, params),
+            Motion::new(params, lattice),
+        );
+        let pinned = (0..n)
+            .find(|&i| state.flags[i] & flags::PINNED != 0)
+            .expect("a pin");
+        let free = (0..n)
+            .rev()
+            .find(|&i| state.flags[i] & flags::HELD == 0)
+            .expect("free");
+        let pull = |i: usize, k: f32| Special {
+            particle: i,
+            force: ExternalForce::pull(i as u32, state.pos.get(i) + Vec3::Y * 0.05, k, 0.5),
+        };
+        let specials = vec![pull(pinned, 40.0), pull(free, 30.0), pull(free, 70.0)];
+        let mut scratch = Scratch::default();
+        for round in 0..2 {
+            let (want_d, want_r) =
+                reference_sweeps(lattice, &tables, &motion, &state, &specials, 3);
+            scratch.resize(n);
+            scratch.classes.load(lattice, &motion, &state, &specials);
+            for _ in 0..3 {
+                scratch.classes.sweep(lattice, &tables, &motion);
+            }
+            scratch
+                .classes
+                .store(lattice, &mut scratch.d, &mut scratch.reaction);
+            let walls = (0..n).filter(|&i| want_r.get(i) != Vec3::ZERO).count();
+            assert!(walls > 0, "round {round}: nothing touched the floor");
+            for i in 0..n {
+                for (got, want) in [
+                    (scratch.d.get(i), want_d.get(i)),
+                    (scratch.reaction.get(i), want_r.get(i)),
+                ] {
+                    assert_eq!(
+                        got.to_array().map(f32::to_bits),
+                        want.to_array().map(f32::to_bits),
+                        "round {round}, particle {i} {:?}: {got} != {want}",
+                        lattice.coords(i)
+                    );
+                }
+            }
+            // The second round starts where the first ended, on the same layout.
+            for i in 0..n {
+                state.pos.set(i, state.pos.get(i) + want_d.get(i));
+            }
+        }
     }
 
     #[test]
     fn the_symmetric_solve_inverts() {
-        let mut h = Sym3::diagonal(2.0);
-        h.add_spring(Vec3::new(0.6, 0.8, 0.0), 3.0, 0.5);
+        // 2·I + 3·n·nᵀ + 0.5·I with n = (0.6, 0.8, 0).
+        let h = Sym3([3.58, 4.42, 2.5, 1.44, 0.0, 0.0]);
         let f = Vec3::new(1.0, -2.0, 0.5);
         let x = h.solve(f);
         let [a, d, g, b, c, e] = h.0;
