@@ -156,10 +156,23 @@ class Simulation:
         """The blades as they are now, in index order."""
     def add_blade(self, blade: Blade) -> int:
         """Add a blade under its name (BladeError if one has that name); its index."""
-    def cut(self, blade: BladeRef, distance: float | None = None, every: int = 1) -> None:
+    def cut(
+        self,
+        blade: BladeRef,
+        distance: float | None = None,
+        every: int | None = None,
+        speed: float | None = None,
+    ) -> None:
         """Start cutting: `distance` [m] along -d (None: until through), one ds every
-        `every` steps, during the following step() calls (a scene's `cut = ...` action)."""
-    def retract(self, blade: BladeRef, distance: float, every: int = 1) -> None: ...
+        `every` steps or at `speed` [m/s] of simulated time (one of them; neither: every
+        step), during the following step() calls (a scene's `cut = ...` action)."""
+    def retract(
+        self,
+        blade: BladeRef,
+        distance: float,
+        every: int | None = None,
+        speed: float | None = None,
+    ) -> None: ...
     def stop(self, blade: BladeRef) -> None: ...
     def aim(self, blade: BladeRef, d: Vec3) -> None:
         """A new direction point D (the edge stays)."""

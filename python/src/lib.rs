@@ -41,7 +41,7 @@ use sectio_core::engine::Backend;
 use sectio_core::obstacle::BladeContact;
 use sectio_core::ranges;
 use sectio_core::scene::Scene;
-use sectio_core::sim::{NamedBlade, Simulation, Stroke};
+use sectio_core::sim::{NamedBlade, Pace, Simulation, Stroke};
 use sectio_core::state::flags;
 use sectio_core::step::{DEFAULT_GRAB_STRENGTH, ExternalForce};
 
@@ -982,37 +982,40 @@ impl PySimulation {
     }
 
     /// Start cutting with `blade` (index, name, or a new Blade, which is added): it moves
-    /// `distance` [m] along −d (away from D), one ds every `every` steps, during the following
-    /// step() calls, as a scene's `cut = ...` action. distance=None: until it is through.
-    #[pyo3(signature = (blade, distance = None, every = 1))]
+    /// `distance` [m] along −d (away from D) during the following step() calls, one ds
+    /// every `every` steps or at `speed` [m/s] of simulated time (one of them; neither:
+    /// every step), as a scene's `cut = ...` action. distance=None: until it is through.
+    #[pyo3(signature = (blade, distance = None, every = None, speed = None))]
     fn cut(
         &self,
         py: Python<'_>,
         blade: &Bound<'_, PyAny>,
         distance: Option<f64>,
-        every: i64,
+        every: Option<i64>,
+        speed: Option<f64>,
     ) -> PyResult<()> {
-        let every = check_every(every)?;
+        let pace = check_pace(every, speed)?;
         let distance = distance.map(check_distance).transpose()?;
         let i = self.blade_index(py, blade)?;
         let stroke = match distance {
             Some(d) => Stroke::cut(i, d),
             None => Stroke::cut_through(i),
         };
-        self.stroke(py, stroke.every(every))
+        self.stroke(py, stroke.paced(pace))
     }
 
-    /// Back `blade` off by `distance` [m] (never cuts), one ds every `every` steps.
-    #[pyo3(signature = (blade, distance, every = 1))]
+    /// Back `blade` off by `distance` [m] (never cuts), paced as `cut`.
+    #[pyo3(signature = (blade, distance, every = None, speed = None))]
     fn retract(
         &self,
         py: Python<'_>,
         blade: &Bound<'_, PyAny>,
         distance: f64,
-        every: i64,
+        every: Option<i64>,
+        speed: Option<f64>,
     ) -> PyResult<()> {
         let stroke = |i| -> PyResult<Stroke> {
-            Ok(Stroke::retract(i, check_distance(distance)?).every(check_every(every)?))
+            Ok(Stroke::retract(i, check_distance(distance)?).paced(check_pace(every, speed)?))
         };
         let i = self.blade_index(py, blade)?;
         self.stroke(py, stroke(i)?)
@@ -1091,11 +1094,21 @@ fn check_distance(d: f64) -> PyResult<f32> {
         .map_err(|m| BladeError::new_err(format!("distance: {m}")))
 }
 
-fn check_every(every: i64) -> PyResult<u32> {
-    ranges::ACTION_EVERY
-        .check_int(every)
-        .map(|v| v as u32)
-        .map_err(|m| BladeError::new_err(format!("every: {m}")))
+/// A stroke's pace from `every` (steps per move) or `speed` [m/s]; neither: every step.
+fn check_pace(every: Option<i64>, speed: Option<f64>) -> PyResult<Pace> {
+    match (every, speed) {
+        (Some(_), Some(_)) => Err(BladeError::new_err(
+            "give every (steps per blade move) or speed (m/s), not both",
+        )),
+        (_, Some(v)) => ranges::ACTION_SPEED
+            .check(v)
+            .map(|v| Pace::Speed(v as f32))
+            .map_err(|m| BladeError::new_err(format!("speed: {m}"))),
+        (every, None) => ranges::ACTION_EVERY
+            .check_int(every.unwrap_or(1))
+            .map(|v| Pace::Steps(v as u32))
+            .map_err(|m| BladeError::new_err(format!("every: {m}"))),
+    }
 }
 
 /// Put `force` on its particle, replacing what that particle had.

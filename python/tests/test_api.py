@@ -136,12 +136,28 @@ def test_blades_follow_the_scenes_rules():
         sim.cut(4)
     with pytest.raises(sectio.BladeError, match="every: value 0 is out of range"):
         sim.cut(0, 0.1, every=0)
+    with pytest.raises(sectio.BladeError, match="every .* or speed .*, not both"):
+        sim.cut(0, 0.1, every=2, speed=1.0)
+    with pytest.raises(sectio.BladeError, match="speed: value -1 is out of range"):
+        sim.retract(0, 0.1, speed=-1.0)
     with pytest.raises(ValueError, match="backend quantum: not a backend"):
         sectio.Simulation(sectio.Scene.from_toml(SMALL), backend="quantum")
     with pytest.raises(ValueError, match="threads 0"):
         sectio.Simulation(sectio.Scene.from_toml(SMALL), threads=0)
     with pytest.raises(ValueError, match="steps or duration"):
         sectio.run(sectio.Scene.from_toml(SMALL), steps=10, duration=1.0)
+
+
+def test_a_stroke_at_a_speed_goes_that_fast_in_simulated_time():
+    sim = sectio.Simulation(sectio.Scene.from_toml(SMALL), backend="cpu")
+    start = sim.blades()[0].travel
+    ds, dt = sim.blades()[0].ds, sim.dt
+    steps = 40
+    sim.cut("down", 1.0, speed=0.5)
+    sim.step(steps)
+    travel = sim.blades()[0].travel - start
+    # 0.5 m/s for `steps` steps, the first Δs at once, to within one move.
+    assert abs(travel - (0.5 * steps * dt + ds)) <= ds + 1e-6
 
 
 def test_a_blade_cuts_the_body_in_two():

@@ -292,16 +292,20 @@ pub const ACTION_DISTANCE: FieldRange =
     FieldRange::real("actions[i].cut / retract", 0.0, true, 1e6).unit("m");
 pub const ACTION_EVERY: FieldRange = FieldRange::int("actions[i].every", 1.0, 1e6)
     .typical(1.0, 50.0)
-    .doc("simulation steps per blade move of a stroke");
+    .doc("simulation steps per blade move of a stroke; or `speed`");
+pub const ACTION_SPEED: FieldRange = FieldRange::real("actions[i].speed", 0.0, true, 1e3)
+    .unit("m/s")
+    .typical(0.01, 10.0)
+    .doc("the stroke's blade speed in simulated time, whatever the step; or `every`");
 
-/// The viewer's blade pace (not a scene field: a scene's strokes say `every`).
+/// The viewer's blade pace (not a scene field: a scene's strokes say `every` or `speed`).
 pub const VIEWER_BLADE_PACE: FieldRange = FieldRange::real("viewer blade pace", 0.0, true, 100.0)
     .unit("m/s")
     .typical(0.01, 5.0)
     .doc("how fast C and V drive the active blade; default 0.1");
 
 /// Every range, in the order of the README's table.
-pub const ALL: [FieldRange; 34] = [
+pub const ALL: [FieldRange; 35] = [
     OBJECT_STEP,
     OBJECT_SIZE,
     OBJECT_SCALE,
@@ -336,6 +340,7 @@ pub const ALL: [FieldRange; 34] = [
     ACTION_AT,
     ACTION_DISTANCE,
     ACTION_EVERY,
+    ACTION_SPEED,
 ];
 
 /// The README's table of ranges, one row per range.

@@ -32,7 +32,7 @@ use crate::shape::{Shape, samples, voxel};
 /// Most triangle evaluations the generalized winding numbers of an open mesh may take
 /// (about a minute on two cores).
 const MAX_WINDING_WORK: u64 = 4_000_000_000;
-use crate::sim::{Action, ActionKind, NamedBlade, Simulation};
+use crate::sim::{Action, ActionKind, MAX_MOVES_PER_STEP, NamedBlade, Pace, Simulation};
 use crate::state::{State, flags};
 
 mod spans;
@@ -224,6 +224,7 @@ struct RawAction {
     aim: Option<[f64; 3]>,
     step: Option<f64>,
     every: Option<i64>,
+    speed: Option<f64>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -693,6 +694,27 @@ pub fn read_text(path: &Path) -> Result<String, SceneError> {
 }
 
 impl Scene {
+    /// The scene's actions with every stroke paced in steps ([`Pace::Steps`]) paced
+    /// instead by the speed those steps give at this scene's dt and the blade's Δs at
+    /// that time: the same blade speed in simulated time under another step (another
+    /// integrator, another spacing's automatic dt).
+    pub fn actions_at_speed(&self) -> Vec<Action> {
+        let dt = self.params.solver.dt;
+        let mut ds: Vec<f32> = self.blades.iter().map(|b| b.blade.ds()).collect();
+        self.actions
+            .iter()
+            .map(|a| {
+                if let Some(new) = a.ds {
+                    ds[a.blade] = new;
+                }
+                Action {
+                    pace: Pace::Speed(a.pace.speed(ds[a.blade], dt)),
+                    ..*a
+                }
+            })
+            .collect()
+    }
+
     /// Parse and validate scene text; `file` labels errors, and mesh files are found
     /// relative to its folder.
     pub fn parse(text: &str, file: &Path, name: &str) -> Result<Scene, SceneError> {
@@ -948,7 +970,7 @@ impl Scene {
         }
         let mut blades = blades(&raw.blades, ctx, &lattice)?;
         implicit_preset_blades(&raw.actions, ctx, &lattice, &mut blades)?;
-        let actions = actions(&raw.actions, ctx, &blades)?;
+        let actions = actions(&raw.actions, ctx, &blades, params.solver.dt)?;
         let out = &raw.output;
         let output = OutputSettings {
             duration: out
@@ -1583,12 +1605,17 @@ fn implicit_preset_blades(
     Ok(())
 }
 
+/// The scene's actions; `dt` is the scene's step, against which a stroke's speed is
+/// checked.
 fn actions(
     list: &[RawAction],
     ctx: &Ctx<'_>,
     blades: &[NamedBlade],
+    dt: f32,
 ) -> Result<Vec<Action>, SceneError> {
     let mut out = Vec::new();
+    // Each blade's Δs as the actions before this one left it.
+    let mut ds_now: Vec<f32> = blades.iter().map(|b| b.blade.ds()).collect();
     for (k, ra) in list.iter().enumerate() {
         let f = |name: &str| format!("actions[{k}].{name}");
         let at = ctx.within(&f("at"), ra.at, &ranges::ACTION_AT)?;
@@ -1667,15 +1694,43 @@ fn actions(
                 ));
             }
         }
-        let every = ctx
-            .int_within_opt(&f("every"), ra.every, &ranges::ACTION_EVERY)?
-            .unwrap_or(1) as u32;
+        if let Some(ds) = ds {
+            ds_now[blade] = ds;
+        }
+        let pace = match (ra.every, ra.speed) {
+            (Some(_), Some(_)) => {
+                return Err(ctx.err(
+                    &f("speed"),
+                    "give `every` (steps per blade move) or `speed` (m/s), not both",
+                ));
+            }
+            (_, Some(v)) => {
+                let v = ctx.within(&f("speed"), v, &ranges::ACTION_SPEED)? as f32;
+                let pace = Pace::Speed(v);
+                let moves = pace.moves_per_step(ds_now[blade], dt);
+                if moves > MAX_MOVES_PER_STEP {
+                    return Err(ctx.err(
+                        &f("speed"),
+                        format!(
+                            "{v} m/s at Δs = {} m is {} blade moves in one step of {dt} s; at most {MAX_MOVES_PER_STEP} (lower the speed or raise the blade's Δs, its `step`)",
+                            ds_now[blade],
+                            ranges::show(f64::from(moves))
+                        ),
+                    ));
+                }
+                pace
+            }
+            (every, None) => Pace::Steps(
+                ctx.int_within_opt(&f("every"), every, &ranges::ACTION_EVERY)?
+                    .unwrap_or(1) as u32,
+            ),
+        };
         out.push(Action {
             at,
             blade,
             kind,
             ds,
-            every,
+            pace,
         });
     }
     Ok(out)

@@ -6,7 +6,8 @@
 //! 1. physics on the engine (`Stepper::step` on the CPU: the stages of
 //!    [`crate::step::Stage::ORDER`], `solver.integrations` times);
 //! 2. scripted actions whose time has come (start a stroke, reposition, re-aim, change Δs);
-//! 3. strokes in progress advance their blade by one Δs every `every` steps and cut;
+//! 3. strokes in progress advance their blade and cut: one Δs every so many steps, or
+//!    at a speed in simulated time ([`Pace`]);
 //! 4. pieces are recomputed if a spring broke.
 //!
 //! The step and the cut run on an [`Engine`] (CPU or GPU, see `engine.rs`). With the GPU
@@ -118,9 +119,58 @@ pub struct Action {
     pub kind: ActionKind,
     /// New Δs, applied first.
     pub ds: Option<f32>,
-    /// Simulation steps per blade move of a stroke (≥ 1).
-    pub every: u32,
+    /// How fast a stroke's blade goes.
+    pub pace: Pace,
 }
+
+/// How fast a stroke's blade goes.
+///
+/// # Decision: a speed in simulated time beside steps per move
+///
+/// The paper paces its blade in steps (Δs every so many steps of 0.2 ms), and scenes
+/// keep that: [`Pace::Steps`] moves on exactly those steps, so a scene's cut is the
+/// same step for step. But a step is 10⁻⁴ s under the explicit schemes and 1/60 s under
+/// the large-step solver, so the same `every` is 100 times slower in simulated time
+/// under one than the other. [`Pace::Speed`] is metres per simulated second whatever
+/// the step: each step the stroke is owed speed × dt of travel and makes as many moves
+/// of Δs as it is owed (the first at once, as with steps), so at a large step several
+/// moves fall in one step, each a whole blade move that cuts and splits as any other.
+/// The viewer's blade and `sectio bench --realtime` (which changes the step) use it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Pace {
+    /// One blade move every this many simulation steps (≥ 1).
+    Steps(u32),
+    /// Metres per simulated second (> 0).
+    Speed(f32),
+}
+
+impl Default for Pace {
+    fn default() -> Self {
+        Pace::Steps(1)
+    }
+}
+
+impl Pace {
+    /// The blade's speed [m/s] with moves of `ds` and steps of `dt`.
+    pub fn speed(self, ds: f32, dt: f32) -> f32 {
+        match self {
+            Pace::Steps(n) => ds / (n.max(1) as f32 * dt),
+            Pace::Speed(v) => v,
+        }
+    }
+
+    /// The blade moves one step of `dt` can hold at moves of `ds`, at most.
+    pub fn moves_per_step(self, ds: f32, dt: f32) -> f32 {
+        match self {
+            Pace::Steps(_) => 1.0,
+            Pace::Speed(v) => (v * dt / ds).ceil(),
+        }
+    }
+}
+
+/// The most blade moves a stroke makes in one step ([`Pace::Speed`] at a large step):
+/// a scene whose speed would need more is refused, and the viewer's pace is held to it.
+pub const MAX_MOVES_PER_STEP: f32 = 256.0;
 
 /// When a stroke ends.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -134,17 +184,18 @@ pub enum StrokeEnd {
     WhenStopped,
 }
 
-/// A blade moving by itself, one Δs every `every` simulation steps.
+/// A blade moving by itself at its [`Pace`].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Stroke {
     pub blade: usize,
     /// True: along −d, cutting; false: along +d, backing off.
     pub cutting: bool,
     pub end: StrokeEnd,
-    /// Simulation steps per blade move (≥ 1).
-    pub every: u32,
-    /// Steps to wait before the next blade move.
+    pub pace: Pace,
+    /// [`Pace::Steps`]: steps to wait before the next blade move.
     wait: u32,
+    /// [`Pace::Speed`]: the travel owed and not yet made [m].
+    owed: f64,
 }
 
 impl Stroke {
@@ -169,9 +220,49 @@ impl Stroke {
     }
 
     /// One blade move every `every` simulation steps (at least 1).
-    pub fn every(mut self, every: u32) -> Self {
-        self.every = every.max(1);
+    pub fn every(self, every: u32) -> Self {
+        self.paced(Pace::Steps(every.max(1)))
+    }
+
+    /// At `speed` metres per simulated second, whatever the step.
+    pub fn at_speed(self, speed: f32) -> Self {
+        self.paced(Pace::Speed(speed))
+    }
+
+    pub fn paced(mut self, pace: Pace) -> Self {
+        self.pace = pace;
         self
+    }
+
+    /// The blade's moves in the step just taken, of length `dt`, at moves of `ds`.
+    fn moves_now(&mut self, ds: f32, dt: f32) -> usize {
+        match self.pace {
+            Pace::Steps(n) => {
+                if self.wait > 0 {
+                    self.wait -= 1;
+                    return 0;
+                }
+                self.wait = n.max(1) - 1;
+                1
+            }
+            Pace::Speed(v) => {
+                // The moves owed by the step's start (a move is due once nearly a
+                // whole Δs is owed: v·dt summed over n steps falls short of n·v·dt by
+                // rounding), then this step's travel, owed from the next.
+                let due = (self.owed / f64::from(ds) + 1e-4).floor();
+                // A started stroke owes at most MAX_MOVES_PER_STEP per step (checked at
+                // its start); what a Δs made smaller later would owe beyond that is
+                // dropped, not carried into the next steps.
+                let moves = due.clamp(0.0, f64::from(MAX_MOVES_PER_STEP));
+                self.owed = if due > moves {
+                    0.0
+                } else {
+                    (self.owed - moves * f64::from(ds)).max(0.0)
+                };
+                self.owed += f64::from(v) * f64::from(dt);
+                moves as usize
+            }
+        }
     }
 
     fn new(blade: usize, cutting: bool, end: StrokeEnd) -> Self {
@@ -179,8 +270,9 @@ impl Stroke {
             blade,
             cutting,
             end,
-            every: 1,
+            pace: Pace::default(),
             wait: 0,
+            owed: 0.0,
         }
     }
 
@@ -229,6 +321,12 @@ pub enum SimError {
         "a blade move of {distance} m in steps of Δs = {ds} m: it must be finite and at most {MAX_BLADE_MOVES} moves of Δs"
     )]
     Moves { distance: f32, ds: f32 },
+    #[error("a blade speed of {0} m/s: it must be finite and above 0")]
+    Speed(f32),
+    #[error(
+        "a blade speed of {speed} m/s at Δs = {ds} m is more than {MAX_MOVES_PER_STEP} blade moves in one step of {dt} s (lower the speed or raise Δs)"
+    )]
+    TooFast { speed: f32, ds: f32, dt: f32 },
 }
 
 /// Totals since the start, for summaries.
@@ -425,7 +523,7 @@ impl Simulation {
             }
             ActionKind::Aim(d) => return self.aim_blade(a.blade, d),
         };
-        self.start_stroke(stroke.every(a.every))
+        self.start_stroke(stroke.paced(a.pace))
     }
 
     /// Start a stroke; it replaces the blade's stroke in progress, if any. The blade moves
@@ -436,8 +534,22 @@ impl Simulation {
             check_moves(d, ds)?;
         }
         self.strokes.retain(|s| s.blade != stroke.blade);
+        let pace = match stroke.pace {
+            Pace::Steps(n) => Pace::Steps(n.max(1)),
+            Pace::Speed(v) if !(v.is_finite() && v > 0.0) => return Err(SimError::Speed(v)),
+            Pace::Speed(v) => {
+                let dt = self.params.solver.dt;
+                if stroke.pace.moves_per_step(ds, dt) > MAX_MOVES_PER_STEP {
+                    return Err(SimError::TooFast { speed: v, ds, dt });
+                }
+                Pace::Speed(v)
+            }
+        };
         self.strokes.push(Stroke {
-            every: stroke.every.max(1),
+            pace,
+            wait: 0,
+            // The first move comes at once, as with steps.
+            owed: f64::from(ds),
             ..stroke
         });
         Ok(())
@@ -462,29 +574,30 @@ impl Simulation {
         let mut strokes = std::mem::take(&mut self.strokes);
         let mut result = Ok(());
         let mut done = vec![false; strokes.len()];
-        for (k, s) in strokes.iter_mut().enumerate() {
-            if s.wait > 0 {
-                s.wait -= 1;
-                continue;
-            }
-            s.wait = s.every - 1;
+        let dt = self.params.solver.dt;
+        'strokes: for (k, s) in strokes.iter_mut().enumerate() {
             let Some(ds) = self.blades.get(s.blade).map(|b| b.blade.ds()) else {
                 done[k] = true;
                 continue;
             };
-            let d = s.next_move(ds);
-            if let Err(e) = self.blade_move_once(s.blade, d) {
-                result = Err(e);
-                break;
-            }
-            done[k] = match &mut s.end {
-                StrokeEnd::After(left) => {
-                    *left -= d.abs();
-                    *left <= 0.0
+            for _ in 0..s.moves_now(ds, dt) {
+                let d = s.next_move(ds);
+                if let Err(e) = self.blade_move_once(s.blade, d) {
+                    result = Err(e);
+                    break 'strokes;
                 }
-                StrokeEnd::Through => s.cutting && self.blade_through(s.blade),
-                StrokeEnd::WhenStopped => false,
-            };
+                done[k] = match &mut s.end {
+                    StrokeEnd::After(left) => {
+                        *left -= d.abs();
+                        *left <= 0.0
+                    }
+                    StrokeEnd::Through => s.cutting && self.blade_through(s.blade),
+                    StrokeEnd::WhenStopped => false,
+                };
+                if done[k] {
+                    break;
+                }
+            }
         }
         let mut done = done.into_iter();
         strokes.retain(|_| !done.next().unwrap_or(false));

@@ -1,10 +1,11 @@
 //! The blade API that scripted actions and the viewer share, on a running simulation:
 //! strokes forward cut, strokes back and repositioning never do, Δs is checked, re-aiming
-//! changes the direction, and scripted strokes advance one Δs per `every` steps.
+//! changes the direction, and scripted strokes advance one Δs per `every` steps or at a
+//! speed in simulated time, whatever the step.
 
 use glam::Vec3;
 use sectio_core::scene::Scene;
-use sectio_core::sim::{SimError, Stroke};
+use sectio_core::sim::{MAX_MOVES_PER_STEP, Pace, SimError, Stroke};
 
 const SCENE: &str = r#"
 [object]
@@ -99,6 +100,104 @@ fn scripted_strokes_take_one_blade_move_every_k_steps() {
     assert!((sim.blades[0].blade.travel() - 0.3).abs() < 1e-5);
     assert_eq!(sim.pieces().len(), 2);
     assert!(sim.action_errors.is_empty());
+}
+
+/// The blade's travel after each of `steps` steps of `sim`.
+fn travels(sim: &mut sectio_core::sim::Simulation, steps: usize) -> Vec<f32> {
+    (0..steps)
+        .map(|_| {
+            sim.step().expect("finite");
+            sim.blades[0].blade.travel()
+        })
+        .collect()
+}
+
+#[test]
+fn a_speed_of_ds_per_k_steps_moves_on_the_steps_every_k_does() {
+    let dt = scene("").params.solver.dt;
+    let every = scene("\n[[actions]]\nat = 0.0\nblade = \"knife\"\ncut = 0.3\nevery = 3\n");
+    let speed = 0.01 / (3.0 * dt);
+    let by_speed = scene(&format!(
+        "\n[[actions]]\nat = 0.0\nblade = \"knife\"\ncut = 0.3\nspeed = {speed}\n"
+    ));
+    assert_eq!(by_speed.actions[0].pace, Pace::Speed(speed));
+    // The conversion `sectio bench --realtime` makes gives that same speed.
+    assert_eq!(every.actions_at_speed(), by_speed.actions);
+    let a = travels(&mut every.simulation(Some(1)).expect("pool"), 100);
+    let b = travels(&mut by_speed.simulation(Some(1)).expect("pool"), 100);
+    assert_eq!(a, b);
+}
+
+/// At a large step a stroke makes several moves in one step, so its blade keeps its
+/// speed in simulated time: the same stroke under the explicit step and VBD's 1/60 s.
+#[test]
+fn a_stroke_at_a_speed_keeps_it_whatever_the_step() {
+    let action = "\n[[actions]]\nat = 0.0\nblade = \"knife\"\ncut = 0.3\nspeed = 0.5\n";
+    for solver in ["", "\n[solver]\nintegrator = \"vbd\"\ndt = 0.016666667\n"] {
+        let mut sim = scene(&format!("{solver}{action}"))
+            .simulation(Some(1))
+            .expect("pool");
+        let dt = sim.params.solver.dt;
+        let steps = (0.2 / dt).round() as usize;
+        let travel = *travels(&mut sim, steps).last().expect("steps");
+        // 0.5 m/s for 0.2 s, the first Δs = 0.01 m at once: 0.1 m, within one move.
+        assert!(
+            (travel - 0.11).abs() <= 0.01 + 1e-5,
+            "dt {dt}: travel {travel} after {steps} steps"
+        );
+        while sim.stroke_in_progress() {
+            sim.step().expect("finite");
+        }
+        assert!((sim.blades[0].blade.travel() - 0.3).abs() < 1e-5);
+        assert_eq!(sim.pieces().len(), 2, "dt {dt}");
+        assert!(sim.action_errors.is_empty(), "{:?}", sim.action_errors);
+    }
+}
+
+#[test]
+fn a_pace_is_steps_or_a_speed_a_step_can_hold() {
+    let err = |extra: &str| {
+        Scene::parse(
+            &format!("{SCENE}\n[[actions]]\nat = 0.0\nblade = \"knife\"\ncut = 0.3\n{extra}\n"),
+            std::path::Path::new("api.toml"),
+            "api",
+        )
+        .expect_err(extra)
+        .to_string()
+    };
+    let both = err("every = 2\nspeed = 1.0");
+    assert!(
+        both.contains("actions[0].speed") && both.contains("not both"),
+        "{both}"
+    );
+    let zero = err("speed = 0.0");
+    assert!(
+        zero.contains("actions[0].speed") && zero.contains("value 0"),
+        "{zero}"
+    );
+    // At VBD's 1/60 s, 200 m/s in moves of 0.01 m is 334 moves a step.
+    let fast = err("speed = 200.0\n[solver]\nintegrator = \"vbd\"\ndt = 0.016666667");
+    assert!(
+        fast.contains("actions[0].speed") && fast.contains("334 blade moves"),
+        "{fast}"
+    );
+    // The API refuses what a scene would.
+    let mut sim = scene("\n[solver]\nintegrator = \"vbd\"\ndt = 0.016666667")
+        .simulation(Some(1))
+        .expect("pool");
+    assert!(matches!(
+        sim.start_stroke(Stroke::cut_through(0).at_speed(200.0)),
+        Err(SimError::TooFast { .. })
+    ));
+    assert!(matches!(
+        sim.start_stroke(Stroke::cut_through(0).at_speed(f32::NAN)),
+        Err(SimError::Speed(_))
+    ));
+    let most = MAX_MOVES_PER_STEP * 0.01 / sim.params.solver.dt;
+    sim.start_stroke(Stroke::cut_through(0).at_speed(0.99 * most))
+        .expect("just under the most");
+    sim.step().expect("finite");
+    assert!(sim.totals.blade_moves <= MAX_MOVES_PER_STEP as u64 + 1);
 }
 
 /// The stroke API the viewer's C and V keys use: a cut that stops by itself once the

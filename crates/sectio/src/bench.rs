@@ -73,9 +73,9 @@ pub struct BenchArgs {
     #[arg(long, default_value_t = 60)]
     pub frames: usize,
     /// Measure the real-time factor of a scene instead (simulated seconds per wall
-    /// second, the whole loop as the viewer runs it: steps, scripted cuts, a position
-    /// read-back per 1/60 s frame), per integrator in --integrators, at each count in
-    /// --particles.
+    /// second, the whole loop as the viewer runs it: steps, scripted cuts at the scene's
+    /// own blade speed in simulated time, a position read-back per 1/60 s frame), per
+    /// integrator in --integrators, at each count in --particles.
     #[arg(long, value_name = "SCENE", conflicts_with_all = ["cut", "contacts", "surface", "render"])]
     pub realtime: Option<std::path::PathBuf>,
     /// With --realtime: particle counts to scale the scene's objects to (their spacing
@@ -971,7 +971,9 @@ fn bench_realtime(args: &BenchArgs, path: &std::path::Path, backend: Backend) ->
         };
         for &integrator in &integrators {
             let scaled = scaled_scene(&text, factor, integrator)?;
-            let scene = Scene::parse(&scaled, path, &name)?;
+            let mut scene = Scene::parse(&scaled, path, &name)?;
+            // The blade at the scene's own speed in simulated time, whatever the step.
+            scene.actions = base.actions_at_speed();
             crate::run::check_memory(&scene)?;
             let mut sim = scene.simulation(args.threads)?;
             sectio_gpu::install_engine(&mut sim, sectio_gpu::engine_for(backend)?)?;

@@ -3,7 +3,7 @@
 
 use egui::{Key, Pos2};
 use glam::{Vec2, Vec3};
-use sectio_core::sim::{NamedBlade, Stroke};
+use sectio_core::sim::{MAX_MOVES_PER_STEP, NamedBlade, Stroke};
 use sectio_render::particle_radius;
 
 use super::records::PickRecord;
@@ -310,27 +310,42 @@ impl ViewerApp {
                 return None;
             }
             let ds = s.sim.blades[blade].blade.ds();
-            let every = steps_per_move(ds, pace, s.sim.params.solver.dt);
+            let speed = pace_within_a_step(ds, pace, s.sim.params.solver.dt);
             let same = s.sim.stroke(blade).is_some_and(|c| c.cutting == forward);
             if same {
                 s.sim.stop_stroke(blade);
-                return Some(false);
+                return Some(None);
             }
             let stroke = if forward {
                 Stroke::cut_through(blade)
             } else {
                 Stroke::retract_until_stopped(blade)
             };
-            Some(s.sim.start_stroke(stroke.every(every)).is_ok())
+            Some(
+                s.sim
+                    .start_stroke(stroke.at_speed(speed))
+                    .ok()
+                    .map(|()| speed),
+            )
         });
+        let held = |speed: f32| {
+            if speed < pace {
+                ", the most at this Δs and step".to_string()
+            } else {
+                String::new()
+            }
+        };
         match on {
             None => self.say("no blade yet: press B and click A, B, D"),
-            Some(true) if forward => {
+            Some(Some(speed)) if forward => {
                 self.input.watching = Some(blade);
-                self.say(format!("cutting at {pace} m/s (C stops)"))
+                self.say(format!("cutting at {speed} m/s{} (C stops)", held(speed)))
             }
-            Some(true) => self.say(format!("backing off at {pace} m/s (V stops)")),
-            Some(false) => {
+            Some(Some(speed)) => self.say(format!(
+                "backing off at {speed} m/s{} (V stops)",
+                held(speed)
+            )),
+            Some(None) => {
                 self.input.watching = None;
                 self.say("stopped")
             }
@@ -378,12 +393,9 @@ impl ViewerApp {
     }
 }
 
-/// Simulation steps per blade move for a pace of `pace` m/s: Δs / (pace · dt), at least 1.
-pub fn steps_per_move(ds: f32, pace: f32, dt: f32) -> u32 {
-    let steps = f64::from(ds) / (f64::from(pace) * f64::from(dt));
-    if steps.is_finite() {
-        steps.round().clamp(1.0, 1e6) as u32
-    } else {
-        1
-    }
+/// The blade's speed for a pace of `pace` m/s with moves of `ds` and steps of `dt`: the
+/// pace, held to [`MAX_MOVES_PER_STEP`] moves per step.
+pub fn pace_within_a_step(ds: f32, pace: f32, dt: f32) -> f32 {
+    // Just under the most, so that its rounding never passes it.
+    pace.min(0.999 * MAX_MOVES_PER_STEP * ds / dt)
 }
