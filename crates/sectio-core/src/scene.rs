@@ -699,6 +699,19 @@ impl Scene {
     /// that time: the same blade speed in simulated time under another step (another
     /// integrator, another spacing's automatic dt).
     pub fn actions_at_speed(&self) -> Vec<Action> {
+        self.actions
+            .iter()
+            .zip(self.action_speeds())
+            .map(|(a, v)| Action {
+                pace: Pace::Speed(v),
+                ..*a
+            })
+            .collect()
+    }
+
+    /// The blade speed of each action's stroke [m/s] at this scene's dt and the blade's
+    /// Δs at that time (as the actions before it left it).
+    pub fn action_speeds(&self) -> Vec<f32> {
         let dt = self.params.solver.dt;
         let mut ds: Vec<f32> = self.blades.iter().map(|b| b.blade.ds()).collect();
         self.actions
@@ -707,10 +720,7 @@ impl Scene {
                 if let Some(new) = a.ds {
                     ds[a.blade] = new;
                 }
-                Action {
-                    pace: Pace::Speed(a.pace.speed(ds[a.blade], dt)),
-                    ..*a
-                }
+                a.pace.speed(ds[a.blade], dt)
             })
             .collect()
     }

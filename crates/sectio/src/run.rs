@@ -12,7 +12,7 @@ use sectio_core::lattice::{Lattice, SpringKind};
 use sectio_core::params::{AUTO_DT_SAFETY, MaterialPreset};
 use sectio_core::ranges::{self, FieldRange};
 use sectio_core::scene::{Scene, SceneObject};
-use sectio_core::sim::Simulation;
+use sectio_core::sim::{Action, ActionKind, Pace, Simulation};
 use sectio_core::surface::SurfaceBuilder;
 
 use crate::meshes::{MeshFormat, SurfaceFrame};
@@ -784,5 +784,34 @@ pub fn info(path: &Path) -> CliResult {
             bl.ds()
         );
     }
+    for (a, speed) in scene.actions.iter().zip(scene.action_speeds()) {
+        say!("  {}", describe_action(&scene, a, speed));
+    }
     Ok(ExitCode::SUCCESS)
+}
+
+/// One line of `sectio info` for action `a`, whose stroke's blade goes at `speed` m/s
+/// ([`Scene::action_speeds`]).
+fn describe_action(scene: &Scene, a: &Action, speed: f32) -> String {
+    let blade = &scene.blades[a.blade].name;
+    let ds = a.ds.map_or(String::new(), |ds| format!(", Δs = {ds} m"));
+    let pace = |what: String| match a.pace {
+        Pace::Steps(n) => format!(
+            "{what}, one Δs every {n} step(s): {speed} m/s at dt = {} s",
+            scene.params.solver.dt
+        ),
+        Pace::Speed(v) => format!("{what} at {v} m/s"),
+    };
+    let what = match a.kind {
+        ActionKind::Cut(d) => pace(format!("cuts {d} m")),
+        ActionKind::Retract(d) => pace(format!("backs off {d} m")),
+        ActionKind::Reposition { a, b, d } => format!(
+            "moves to A {:?} B {:?} D {:?}",
+            a.to_array(),
+            b.to_array(),
+            d.to_array()
+        ),
+        ActionKind::Aim(d) => format!("aims at D {:?}", d.to_array()),
+    };
+    format!("action at t = {} s: blade \"{blade}\" {what}{ds}", a.at)
 }

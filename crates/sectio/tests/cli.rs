@@ -105,6 +105,11 @@ fn info_prints_the_derived_lattice() {
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(text.contains("N = 11 × 17 × 9 = 1683"), "{text}");
     assert!(text.contains("stable h"), "{text}");
+    // The paper's stroke, paced in steps, and the speed that gives at the scene's dt.
+    assert!(
+        text.contains("cuts 0.45 m, one Δs every 5 step(s): 5 m/s at dt = 0.0002 s"),
+        "{text}"
+    );
 }
 
 #[test]
