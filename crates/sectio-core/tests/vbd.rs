@@ -109,8 +109,10 @@ fn with_a_small_step_vbd_follows_the_explicit_step() {
 
 #[test]
 fn at_a_60th_of_a_second_the_cantilever_rests_where_the_explicit_one_does() {
-    // The rigid preset's E; the same beam, damped about critically by the air in both.
-    for (e, iterations, tolerance) in [(8e5, None, 0.01), (8e6, Some(20), 0.03)] {
+    // The rigid preset's E, and 10× it with the default sweeps and with 20; the same
+    // beam, damped about critically by the air in both.
+    for (e, iterations, tolerance) in [(8e5, None, 0.01), (8e6, None, 0.03), (8e6, Some(20), 0.03)]
+    {
         let (length, omega) = (0.2, bending_omega(0.2, 8e5f64.max(e)));
         let drag = critical_drag(omega);
         let (explicit, _) = cantilever(length, 0.0125, e, "dt = \"auto\"", drag, 24.0 / omega);

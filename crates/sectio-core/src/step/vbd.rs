@@ -92,10 +92,22 @@
 //! The default of [`crate::params::DEFAULT_VBD_ITERATIONS`] = 10 sweeps, measured in
 //! `tests/vbd.rs` at dt = 1/60 s: the rigid preset's cantilever (L = 0.2 m, p = 1.25 cm)
 //! rests within 0.1 % of the explicit solver's tip; at 10× the rigid modulus the tip
-//! is 13 % off with 10 sweeps and 0.3 % with 20 (Gauss-Seidel carries a correction
-//! only a few particles per sweep, so a stiff body needs more sweeps to feel its pins).
-//! With 20 the sweeps cost twice as much, so 10 is the default and a stiff scene raises
-//! `iterations`.
+//! is 1.1 % short with 10 sweeps and 0.3 % long with 20 (measured 22 December 2026;
+//! an earlier note said 13 % with 10, which the current sweeps no longer give).
+//! Gauss-Seidel carries a correction only a few particles per sweep, so a stiff body
+//! needs more sweeps to feel its pins. With 20 the sweeps cost twice as much, so 10 is
+//! the default and a stiff scene raises `iterations`.
+//!
+//! Tried and dropped (22 December 2026): Chebyshev acceleration of the sweeps (Wang
+//! 2015, as Chen et al. use it: after sweep k ≥ 2, d ← ω_k·(d − d_{k−2}) + d_{k−2},
+//! particles on a wall left out), prototyped on the CPU and measured with the tests of
+//! `tests/vbd.rs` at 10 sweeps. With ρ = 0.8 / 0.9 / 0.95 it brings the stiff
+//! cantilever from −1.06 % to +0.26 / +0.28 % / (the rigid one +5.3 % at 0.95: too
+//! much), and the box pushed along the floor from 0.42 m to 0.28 / 0.23 / 0.18 m
+//! (explicit 0.088 m); but a free vibration then keeps 0.75 / 0.64 / 0.51 of its swing
+//! per period instead of 0.86 (explicit 0.994). Nearer convergence is nearer implicit
+//! Euler, which damps a mode of ωh = 0.6 more than the unconverged sweeps do, so it
+//! trades one visible difference from the explicit step for another.
 //!
 //! # What it does not do yet
 //!
