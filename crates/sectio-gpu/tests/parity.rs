@@ -580,7 +580,8 @@ fn the_gpu_keeps_stacked_objects_apart() {
 
 /// VBD positions after K steps agree within this fraction of the body's size: the same
 /// sweeps in the same colour order, but the GPU solves each 3×3 system in f32 (scaled)
-/// where the CPU uses f64 (measured on lavapipe: at most 3.3e-7).
+/// where the CPU uses f64 (measured on lavapipe: 3.3e-7 and less uncut; 6.1e-6 dropped
+/// and cut).
 const VBD_POSITION_TOLERANCE: f32 = 1e-5;
 
 #[test]
@@ -591,8 +592,9 @@ fn vbd_agrees_with_the_cpu_after_k_steps() {
         Scene::parse(&text, std::path::Path::new("vbd.toml"), name)
             .unwrap_or_else(|e| panic!("{e}"))
     };
-    // A box dropped onto the floor (walls, friction, a bounce), and dropped and cut; the
-    // paper's soft box settling on the floor; a pinned bar pulled by the grab tool.
+    // A box dropped onto the floor (walls, friction, a bounce), and dropped and cut (at
+    // 6 m/s in moves of 2 cm: 5 blade moves in each step of 1/60 s); the paper's soft
+    // box settling on the floor; a pinned bar pulled by the grab tool.
     let dropped = vbd(
         "[object]\nsize = [0.2, 0.15, 0.1]\nstep = 0.025\norigin = [-0.1, 0.2, -0.05]\n[material]\npreset = \"soft\"",
         "dropped",
@@ -605,7 +607,7 @@ fn vbd_agrees_with_the_cpu_after_k_steps() {
     paper.params.solver.integrator = sectio_core::Integrator::Vbd;
     paper.params.solver.dt = 1.0 / 60.0;
     let cut = vbd(
-        "[object]\nsize = [0.25, 0.2, 0.2]\nstep = 0.025\norigin = [-0.125, 0.3, -0.1]\n[material]\npreset = \"soft\"\n[[blades]]\nname = \"k\"\npreset = \"above-diagonal\"\nwidth = 0.05\nstep = 0.02\n[[actions]]\nat = 0.4\nblade = \"k\"\ncut = 0.8",
+        "[object]\nsize = [0.25, 0.2, 0.2]\nstep = 0.025\norigin = [-0.125, 0.3, -0.1]\n[material]\npreset = \"soft\"\n[[blades]]\nname = \"k\"\npreset = \"above-diagonal\"\nwidth = 0.05\nstep = 0.02\n[[actions]]\nat = 0.4\nblade = \"k\"\ncut = 0.8\nspeed = 6.0",
         "dropped and cut",
     );
     // Each case twice from its scene (the scripted cut included), one on the GPU.
