@@ -159,7 +159,7 @@ impl Pace {
         }
     }
 
-    /// The blade moves one step of `dt` can hold at moves of `ds`, at most.
+    /// The most blade moves of `ds` one step of `dt` needs at this pace (steps: one).
     pub fn moves_per_step(self, ds: f32, dt: f32) -> f32 {
         match self {
             Pace::Steps(_) => 1.0,
@@ -229,6 +229,7 @@ impl Stroke {
         self.paced(Pace::Speed(speed))
     }
 
+    /// At `pace`.
     pub fn paced(mut self, pace: Pace) -> Self {
         self.pace = pace;
         self
