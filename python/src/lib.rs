@@ -33,6 +33,11 @@ use numpy::{PyArray1, PyArray2, PyArrayMethods};
 use pyo3::create_exception;
 use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
+
+/// Large arrays at staggered cache-line offsets, as in the `sectio` binary
+/// (`sectio_core::alloc`). Only this module's own (Rust) allocations go through it.
+#[global_allocator]
+static ALLOC: sectio_core::alloc::Staggered = sectio_core::alloc::Staggered;
 use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple};
 use sectio::output::Summary;
 use sectio::run::{RunArgs, check_threads, parse_backend, simulate};

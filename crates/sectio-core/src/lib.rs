@@ -5,6 +5,7 @@
 //! pieces, metrics, frames. Nothing here knows about screens or GPUs: the GPU
 //! backend (`sectio-gpu`) implements the same [`Engine`] contract.
 
+pub mod alloc;
 pub mod bench;
 pub mod blade;
 pub mod contact;

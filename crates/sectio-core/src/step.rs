@@ -66,6 +66,11 @@
 //! binaries alternating in one run, and
 //! slower still with the z-neighbours' terms moved between lanes in registers), and the
 //! in-slab directions fused in blocks of `shift` particles (no change).
+//! Where the arrays lie matters as much: each per-particle array starts at its own
+//! cache line of a page (`crate::alloc`, the programs' allocator), since with all of
+//! them at the same offset the spring loop's dozen streams share a few L1 sets, and on
+//! lattices whose sizes are powers of two its neighbours' streams too: 64³ and 128³ ran
+//! at 0.6 to 0.7× the speed of 100³ per particle before, and as fast after.
 //! In a shape (`crate::shape`), a slab's runs start at its first particle and end at its
 //! last: the absent places before and after have no springs. Measured with `sectio bench
 //! --shapes` (a sphere in a 99³ grid, 55 % present), alternating binaries over 4 rounds:

@@ -7,6 +7,11 @@
 
 mod view;
 
+/// Large arrays at staggered cache-line offsets (`sectio_core::alloc`: 1.4 to 1.6× the
+/// step's speed on lattices whose sizes are powers of two).
+#[global_allocator]
+static ALLOC: sectio_core::alloc::Staggered = sectio_core::alloc::Staggered;
+
 use sectio::{bench, run};
 use std::path::PathBuf;
 use std::process::ExitCode;
