@@ -713,15 +713,10 @@ impl Scene {
     /// Δs at that time (as the actions before it left it).
     pub fn action_speeds(&self) -> Vec<f32> {
         let dt = self.params.solver.dt;
-        let mut ds: Vec<f32> = self.blades.iter().map(|b| b.blade.ds()).collect();
         self.actions
             .iter()
-            .map(|a| {
-                if let Some(new) = a.ds {
-                    ds[a.blade] = new;
-                }
-                a.pace.speed(ds[a.blade], dt)
-            })
+            .zip(ds_at_each_action(&self.blades, &self.actions))
+            .map(|(a, ds)| a.pace.speed(ds, dt))
             .collect()
     }
 
@@ -1624,8 +1619,6 @@ fn actions(
     dt: f32,
 ) -> Result<Vec<Action>, SceneError> {
     let mut out = Vec::new();
-    // Each blade's Δs as the actions before this one left it.
-    let mut ds_now: Vec<f32> = blades.iter().map(|b| b.blade.ds()).collect();
     for (k, ra) in list.iter().enumerate() {
         let f = |name: &str| format!("actions[{k}].{name}");
         let at = ctx.within(&f("at"), ra.at, &ranges::ACTION_AT)?;
@@ -1704,9 +1697,6 @@ fn actions(
                 ));
             }
         }
-        if let Some(ds) = ds {
-            ds_now[blade] = ds;
-        }
         let pace = match (ra.every, ra.speed) {
             (Some(_), Some(_)) => {
                 return Err(ctx.err(
@@ -1714,22 +1704,7 @@ fn actions(
                     "give `every` (steps per blade move) or `speed` (m/s), not both",
                 ));
             }
-            (_, Some(v)) => {
-                let v = ctx.within(&f("speed"), v, &ranges::ACTION_SPEED)? as f32;
-                let pace = Pace::Speed(v);
-                let moves = pace.moves_per_step(ds_now[blade], dt);
-                if moves > MAX_MOVES_PER_STEP {
-                    return Err(ctx.err(
-                        &f("speed"),
-                        format!(
-                            "{v} m/s at Δs = {} m is {} blade moves in one step of {dt} s; at most {MAX_MOVES_PER_STEP} (lower the speed or raise the blade's Δs, its `step`)",
-                            ds_now[blade],
-                            ranges::show(f64::from(moves))
-                        ),
-                    ));
-                }
-                pace
-            }
+            (_, Some(v)) => Pace::Speed(ctx.within(&f("speed"), v, &ranges::ACTION_SPEED)? as f32),
             (every, None) => Pace::Steps(
                 ctx.int_within_opt(&f("every"), every, &ranges::ACTION_EVERY)?
                     .unwrap_or(1) as u32,
@@ -1743,5 +1718,36 @@ fn actions(
             pace,
         });
     }
+    for (k, (a, ds)) in out.iter().zip(ds_at_each_action(blades, &out)).enumerate() {
+        let moves = a.pace.moves_per_step(ds, dt);
+        if let Pace::Speed(v) = a.pace
+            && moves > MAX_MOVES_PER_STEP
+        {
+            return Err(ctx.err(
+                &format!("actions[{k}].speed"),
+                format!(
+                    "{v} m/s at Δs = {ds} m is {} blade moves in one step of {dt} s; at most {MAX_MOVES_PER_STEP} (lower the speed or raise the blade's Δs, its `step`)",
+                    ranges::show(f64::from(moves))
+                ),
+            ));
+        }
+    }
     Ok(out)
+}
+
+/// Each action's blade Δs as it starts: the blade's own, as the actions before it left
+/// it, in the order the simulation runs them (by `at`, ties in the scene's order).
+fn ds_at_each_action(blades: &[NamedBlade], actions: &[Action]) -> Vec<f32> {
+    let mut order: Vec<usize> = (0..actions.len()).collect();
+    order.sort_by(|&a, &b| actions[a].at.total_cmp(&actions[b].at));
+    let mut ds: Vec<f32> = blades.iter().map(|b| b.blade.ds()).collect();
+    let mut at_start = vec![0.0; actions.len()];
+    for k in order {
+        let a = &actions[k];
+        if let Some(new) = a.ds {
+            ds[a.blade] = new;
+        }
+        at_start[k] = ds[a.blade];
+    }
+    at_start
 }

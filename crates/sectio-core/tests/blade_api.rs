@@ -154,6 +154,20 @@ fn a_stroke_at_a_speed_keeps_it_whatever_the_step() {
     }
 }
 
+/// A stroke's Δs is the one its start sees, whatever order the scene lists its actions
+/// in: here the new Δs of 0.02 m comes first in time and last in the file.
+#[test]
+fn a_pace_reads_the_ds_its_stroke_starts_with() {
+    let actions = "\n[[actions]]\nat = 0.5\nblade = \"knife\"\ncut = 0.3\nevery = 3\n[[actions]]\nat = 0.5\nblade = \"knife\"\ncut = 0.3\nspeed = 200.0\n[[actions]]\nat = 0.0\nblade = \"knife\"\naim = [0.0, 0.5, 0.0]\nstep = 0.02\n";
+    // At 1/60 s, 200 m/s is 334 moves of 0.01 m a step (refused), 167 of 0.02 m.
+    let s = scene(&format!(
+        "\n[solver]\nintegrator = \"vbd\"\ndt = 0.016666667\n{actions}"
+    ));
+    let speeds = s.action_speeds();
+    assert_eq!(speeds[0], 0.02 / (3.0 * s.params.solver.dt));
+    assert_eq!(speeds[1], 200.0);
+}
+
 #[test]
 fn a_pace_is_steps_or_a_speed_a_step_can_hold() {
     let err = |extra: &str| {

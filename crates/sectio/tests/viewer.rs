@@ -301,8 +301,12 @@ fn reset_flags_a_blade_facing_away_flips_it_zooms_and_quits_with_ctrl_q() {
     }
     let dir = temp_dir("reset-flip");
     let scene = include_str!("../../../scenes/default.toml");
+    // R one second after C: at the viewer's 0.1 m/s and at most real time the blade is
+    // then at most 0.1 m down, half of the 0.21 m it needs to be through (its edge
+    // starts 0.1625 m up, 0.05 m wide). At two seconds a viewer running at full real
+    // time was through before R.
     let mut script = String::from(
-        "2.0 click 805 450\n2.5 key C\n4.5 key R\n5.0 key 1\n5.5 key B\n6.0 click 420 200\n\
+        "2.0 click 805 450\n2.5 key C\n3.5 key R\n5.0 key 1\n5.5 key B\n6.0 click 420 200\n\
          6.5 click 1200 200\n7.0 click 805 450\n7.5 key X\n8.0 move 805 450\n",
     );
     for k in 0..10 {
