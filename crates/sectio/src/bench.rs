@@ -1024,6 +1024,11 @@ fn realtime_run(
     }
     sim.sync()?;
     let wall = start.elapsed().as_secs_f64();
+    // A stroke the step could not hold at this dt (too many blade moves a step) did not
+    // run: say so rather than time a run without its cut.
+    for e in &sim.action_errors {
+        eprintln!("warning: {name}: {e}");
+    }
     let simulated = sim.state.time - t0;
     Ok(RealtimeBench {
         bench: "realtime",
