@@ -971,7 +971,14 @@ fn bench_realtime(args: &BenchArgs, path: &std::path::Path, backend: Backend) ->
         };
         for &integrator in &integrators {
             let scaled = scaled_scene(&text, factor, integrator)?;
-            let mut scene = Scene::parse(&scaled, path, &name)?;
+            let mut scene = Scene::parse(&scaled, path, &name).map_err(|e| {
+                format!(
+                    "{} {} under {}: {e} (the line and column are those of the text the bench rewrote, not of the file)",
+                    path.display(),
+                    count.map_or("at its own size".into(), |n| format!("scaled to {n} particles")),
+                    integrator.name()
+                )
+            })?;
             // The blade at the scene's own speed in simulated time, whatever the step.
             scene.actions = base.actions_at_speed();
             crate::run::check_memory(&scene)?;

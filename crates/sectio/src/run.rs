@@ -158,10 +158,13 @@ fn available_memory() -> Option<u64> {
 }
 
 /// Refuse a lattice whose state would not fit in the memory left, before allocating it
-/// (an allocation that fails aborts the program). The "vbd" integrator's sweeps need
-/// their scratch on top ([`sectio_core::step::vbd_scratch_bytes`]).
+/// (an allocation that fails aborts the program). The "vbd" integrator's sweeps on the
+/// CPU need their scratch on top ([`sectio_core::step::vbd_scratch_bytes`]; a scene on
+/// "auto" may end up there).
 pub fn check_memory(scene: &Scene) -> Result<(), String> {
-    let sweeps = if scene.params.solver.integrator == sectio_core::params::Integrator::Vbd {
+    let sweeps = if scene.params.solver.integrator == sectio_core::params::Integrator::Vbd
+        && scene.backend != Backend::Gpu
+    {
         sectio_core::step::vbd_scratch_bytes(scene.lattice.dims)
     } else {
         0

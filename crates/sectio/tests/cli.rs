@@ -790,4 +790,26 @@ fn the_realtime_bench_scales_a_scene_and_compares_the_solvers() {
         err.contains("--integrators") && err.contains("rk4"),
         "{err}"
     );
+    // A stroke the large step cannot hold is refused for that solver, saying which.
+    let dir = temp_dir("realtime-fast");
+    std::fs::create_dir_all(&dir).expect("dir");
+    let fast = dir.join("fast.toml");
+    std::fs::write(
+        &fast,
+        "[object]\nsize = [0.2, 0.1, 0.1]\nstep = 0.025\n[[blades]]\nname = \"k\"\na = [-0.2, 0.15, 0.0]\nb = [0.2, 0.15, 0.0]\nd = [0.0, 0.5, 0.0]\nstep = 0.001\n[[actions]]\nat = 0.0\nblade = \"k\"\ncut = 0.3\nspeed = 20.0\n",
+    )
+    .expect("write");
+    let o = sectio()
+        .args(["bench", "--realtime"])
+        .arg(&fast)
+        .args(["--seconds", "0.05"])
+        .output()
+        .expect("runs");
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("under vbd") && err.contains("334 blade moves") && !err.contains("panicked"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }
