@@ -33,11 +33,6 @@ use numpy::{PyArray1, PyArray2, PyArrayMethods};
 use pyo3::create_exception;
 use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
-
-/// Large arrays at staggered cache-line offsets, as in the `sectio` binary
-/// (`sectio_core::alloc`). Only this module's own (Rust) allocations go through it.
-#[global_allocator]
-static ALLOC: sectio_core::alloc::Staggered = sectio_core::alloc::Staggered;
 use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple};
 use sectio::output::Summary;
 use sectio::run::{RunArgs, check_threads, parse_backend, simulate};
@@ -49,6 +44,11 @@ use sectio_core::scene::Scene;
 use sectio_core::sim::{NamedBlade, Pace, Simulation, Stroke};
 use sectio_core::state::flags;
 use sectio_core::step::{DEFAULT_GRAB_STRENGTH, ExternalForce};
+
+/// Large arrays at staggered cache-line offsets, as in the `sectio` binary
+/// (`sectio_core::alloc`). Only this module's own (Rust) allocations go through it.
+#[global_allocator]
+static ALLOC: sectio_core::alloc::Staggered = sectio_core::alloc::Staggered;
 
 create_exception!(
     _sectio,
@@ -1099,21 +1099,10 @@ fn check_distance(d: f64) -> PyResult<f32> {
         .map_err(|m| BladeError::new_err(format!("distance: {m}")))
 }
 
-/// A stroke's pace from `every` (steps per move) or `speed` [m/s]; neither: every step.
+/// A stroke's pace from `every` (steps per move) or `speed` [m/s]; neither: every step
+/// ([`Pace::from_keys`], the scenes' rule).
 fn check_pace(every: Option<i64>, speed: Option<f64>) -> PyResult<Pace> {
-    match (every, speed) {
-        (Some(_), Some(_)) => Err(BladeError::new_err(
-            "give every (steps per blade move) or speed (m/s), not both",
-        )),
-        (_, Some(v)) => ranges::ACTION_SPEED
-            .check(v)
-            .map(|v| Pace::Speed(v as f32))
-            .map_err(|m| BladeError::new_err(format!("speed: {m}"))),
-        (every, None) => ranges::ACTION_EVERY
-            .check_int(every.unwrap_or(1))
-            .map(|v| Pace::Steps(v as u32))
-            .map_err(|m| BladeError::new_err(format!("every: {m}"))),
-    }
+    Pace::from_keys(every, speed).map_err(|(key, m)| BladeError::new_err(format!("{key}: {m}")))
 }
 
 /// Put `force` on its particle, replacing what that particle had.

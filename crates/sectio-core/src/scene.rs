@@ -1697,19 +1697,7 @@ fn actions(
                 ));
             }
         }
-        let pace = match (ra.every, ra.speed) {
-            (Some(_), Some(_)) => {
-                return Err(ctx.err(
-                    &f("speed"),
-                    "give `every` (steps per blade move) or `speed` (m/s), not both",
-                ));
-            }
-            (_, Some(v)) => Pace::Speed(ctx.within(&f("speed"), v, &ranges::ACTION_SPEED)? as f32),
-            (every, None) => Pace::Steps(
-                ctx.int_within_opt(&f("every"), every, &ranges::ACTION_EVERY)?
-                    .unwrap_or(1) as u32,
-            ),
-        };
+        let pace = Pace::from_keys(ra.every, ra.speed).map_err(|(key, m)| ctx.err(&f(key), m))?;
         out.push(Action {
             at,
             blade,
@@ -1719,15 +1707,14 @@ fn actions(
         });
     }
     for (k, (a, ds)) in out.iter().zip(ds_at_each_action(blades, &out)).enumerate() {
-        let moves = a.pace.moves_per_step(ds, dt);
         if let Pace::Speed(v) = a.pace
-            && moves > MAX_MOVES_PER_STEP
+            && !a.pace.fits_a_step(ds, dt)
         {
             return Err(ctx.err(
                 &format!("actions[{k}].speed"),
                 format!(
                     "{v} m/s at Δs = {ds} m is {} blade moves in one step of {dt} s; at most {MAX_MOVES_PER_STEP} (lower the speed or raise the blade's Δs, its `step`)",
-                    ranges::show(f64::from(moves))
+                    ranges::show(f64::from(a.pace.moves_per_step(ds, dt)))
                 ),
             ));
         }

@@ -166,6 +166,40 @@ impl Pace {
             Pace::Speed(v) => (v * dt / ds).ceil(),
         }
     }
+
+    /// Whether one step of `dt` holds this pace's moves of `ds` ([`MAX_MOVES_PER_STEP`]).
+    pub fn fits_a_step(self, ds: f32, dt: f32) -> bool {
+        self.moves_per_step(ds, dt) <= MAX_MOVES_PER_STEP
+    }
+
+    /// The fastest speed a step of `dt` holds at moves of `ds` [m/s], just under the most
+    /// so that its rounding never passes it.
+    pub fn fastest(ds: f32, dt: f32) -> f32 {
+        0.999 * MAX_MOVES_PER_STEP * ds / dt
+    }
+
+    /// A stroke's pace from its `every` (steps per move, in the scenes' range) or its
+    /// `speed` [m/s] (the same): one of them, or neither (every step). The one rule of
+    /// scenes' actions and the Python API; an error names the key at fault and why.
+    pub fn from_keys(
+        every: Option<i64>,
+        speed: Option<f64>,
+    ) -> Result<Pace, (&'static str, String)> {
+        match (every, speed) {
+            (Some(_), Some(_)) => Err((
+                "speed",
+                "give either every (steps per blade move) or speed (m/s), not both".into(),
+            )),
+            (_, Some(v)) => crate::ranges::ACTION_SPEED
+                .check(v)
+                .map(|v| Pace::Speed(v as f32))
+                .map_err(|m| ("speed", m)),
+            (every, None) => crate::ranges::ACTION_EVERY
+                .check_int(every.unwrap_or(1))
+                .map(|n| Pace::Steps(n as u32))
+                .map_err(|m| ("every", m)),
+        }
+    }
 }
 
 /// The most blade moves a stroke makes in one step ([`Pace::Speed`] at a large step):
@@ -540,7 +574,7 @@ impl Simulation {
             Pace::Speed(v) if !(v.is_finite() && v > 0.0) => return Err(SimError::Speed(v)),
             Pace::Speed(v) => {
                 let dt = self.params.solver.dt;
-                if stroke.pace.moves_per_step(ds, dt) > MAX_MOVES_PER_STEP {
+                if !stroke.pace.fits_a_step(ds, dt) {
                     return Err(SimError::TooFast { speed: v, ds, dt });
                 }
                 Pace::Speed(v)

@@ -3,7 +3,7 @@
 
 use egui::{Key, Pos2};
 use glam::{Vec2, Vec3};
-use sectio_core::sim::{MAX_MOVES_PER_STEP, NamedBlade, Stroke};
+use sectio_core::sim::{NamedBlade, Pace, Stroke};
 use sectio_render::particle_radius;
 
 use super::records::PickRecord;
@@ -394,8 +394,7 @@ impl ViewerApp {
 }
 
 /// The blade's speed for a pace of `pace` m/s with moves of `ds` and steps of `dt`: the
-/// pace, held to [`MAX_MOVES_PER_STEP`] moves per step.
+/// pace, held to what a step holds ([`Pace::fastest`]).
 pub fn pace_within_a_step(ds: f32, pace: f32, dt: f32) -> f32 {
-    // Just under the most, so that its rounding never passes it.
-    pace.min(0.999 * MAX_MOVES_PER_STEP * ds / dt)
+    pace.min(Pace::fastest(ds, dt))
 }
