@@ -135,6 +135,16 @@ pub struct Body {
 }
 
 impl Body {
+    /// The z of the first particle of the body's row (x, y) (body coordinates) and one
+    /// past its last: the whole row in a box, empty past its y; a shape's own span.
+    pub fn row_span(&self, x: usize, y: usize) -> std::ops::Range<usize> {
+        match &self.shape {
+            _ if y >= self.dims[1] => 0..0,
+            Some(shape) => shape.row_span(x, y),
+            None => 0..self.dims[2],
+        }
+    }
+
     /// Size of the box [m]: (L, h, l).
     pub fn size(&self) -> Vec3 {
         Vec3::new(

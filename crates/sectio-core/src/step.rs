@@ -71,22 +71,29 @@
 //! them at the same offset the spring loop's dozen streams share a few L1 sets, and on
 //! lattices whose sizes are powers of two its neighbours' streams too: 64³ and 128³ ran
 //! at 0.6 to 0.7× the speed of 100³ per particle before, and as fast after.
-//! In a shape (`crate::shape`), a slab's runs start at its first particle and end at its
-//! last: the absent places before and after have no springs. Measured with `sectio bench
-//! --shapes` (a sphere in a 99³ grid, 55 % present), alternating binaries over 4 rounds:
-//! the sphere's cost per present particle against a box's went from a median of 1.87× to
-//! 1.74×. Runs row by row over each row's particles (no absent place at all) were slower,
-//! 2.5 to 2.8×: the loop's speed comes from runs as long as a slab. Also tried and
-//! dropped (2026-12-22, same bench, 1 and 2 threads, 3 rounds each): rows joined into a
-//! slab's runs where fewer than 8 to 64 absent places lie between them, the runs'
-//! lengths rounded to 32 or 64 places (1.01 to 1.36 places per present particle, against
-//! the slab span's 1.48): no gain at any setting (1.5 to 1.9× either way, within the
-//! noise), so a run's setup and ragged end cost as much as the places they save; and
-//! stage 2 and the walls over each row's particles only, the absent places copied: 1.70
-//! to 1.61× (1 thread) and 1.67 to 1.64× (2 threads), too little for the code. A
-//! profile of one thread per present particle, sphere against box: the spring loop
-//! 1.35×, stage 2 1.21×, the walls 1.07×, the per-row remainder 1.8×. What is left
-//! needs a layout with no absent places (bricks, or rows packed per slab).
+//! In a shape (`crate::shape`, and the padding of a box narrower than the grid), only the
+//! places that hold particles are stepped: the spring loop runs over each slab's runs of
+//! them (each row's span from its first particle to its last, widened to whole chunks of
+//! `LANES` and joined where they meet: [`crate::shape::Shape::slab_runs`]), and the
+//! per-row stages over the row's span likewise widened (`row_places`); the absent
+//! places beyond are copied into the back buffer as they are. The kernel
+//! (`spring_lanes`) takes the runs of one bit in one call, with each slice it writes a
+//! separate argument: called once per run, or with the slices it writes in arrays, the
+//! compiler checked at every run's start whether they overlap the slices read (the
+//! `noalias` of separate `&mut` arguments spares that), which made a run's setup cost
+//! more than the places it skipped (the sphere below at 2.4 to 2.8× a box). Measured with
+//! `sectio bench --shapes` (a sphere in its grid, 55 % present), the binaries before and
+//! after taking turns, 3 rounds (2026-12-22, 2-core Zen 2): the sphere's cost per present
+//! particle against a box's went from 1.60 / 1.53 / 1.67× to 1.48 / 1.43 / 1.47× on one
+//! thread (`--size 100`; the sphere 24 → 28 M particle-steps/s) and from 1.66 / 1.64 /
+//! 1.65× to 1.46 / 1.52 / 1.44× on two (45-48 → 51-53 M/s); at `--size 80`, one thread,
+//! 1.75-1.78× to 1.50-1.56×. Boxes are stepped as before (one run per slab and bit;
+//! `--size 100` within the noise), and the results are bit-identical: a skipped place
+//! added exactly zero. Tried on the way and dropped: a test per chunk of eight inside
+//! one loop over the slab (no compiler here turned that loop into SIMD: 4-6× slower), and
+//! runs joined across gaps of 8 to 64 absent places (no gain). What is left is the
+//! widened ends of a row's run and a run's setup, at rows of ~50 particles: a layout with
+//! no absent places (bricks, or rows packed per slab) would be needed for 1×.
 //! Work is split into chunks of whole x-slabs. A chunk walks its slabs in order with the
 //! forces of three slabs in a ring: the springs of slab s finish slab s's forces and
 //! start those of s + 1 and s + 2, so slab s is integrated and written out (to the back
@@ -827,7 +834,7 @@ impl Stepper {
             }
         };
         run(&self.constraints, &mut self.next_pos, &mut self.next_vel);
-        let nz = lattice.row_len();
+        let [_, ny, nz] = lattice.dims;
         let pos = &state.pos;
         chunks_of(&mut self.next_pos, &mut self.next_vel, nz)
             .enumerate()
@@ -866,9 +873,11 @@ impl Stepper {
         let stats: Vec<RowStats> = chunks_of(&mut self.next_pos, &mut self.next_vel, nz)
             .enumerate()
             .map(|(row, out)| {
-                let r = row * nz..(row + 1) * nz;
+                // Over the row's places, as the fused pass measures them.
+                let places = row_places(lattice, row / ny, row % ny);
+                let r = row * nz + places.start..row * nz + places.end;
                 let old = [&pos.x[r.clone()], &pos.y[r.clone()], &pos.z[r]];
-                row_stats(&out, old, springs[row])
+                row_stats(&out.within(places), old, springs[row])
             })
             .collect();
         self.stats = stats;
@@ -966,6 +975,20 @@ struct RowOut<'a> {
     vz: &'a mut [f32],
 }
 
+impl<'a> RowOut<'a> {
+    /// The places `r` of the row.
+    fn within(self, r: std::ops::Range<usize>) -> RowOut<'a> {
+        RowOut {
+            x: &mut self.x[r.clone()],
+            y: &mut self.y[r.clone()],
+            z: &mut self.z[r.clone()],
+            vx: &mut self.vx[r.clone()],
+            vy: &mut self.vy[r.clone()],
+            vz: &mut self.vz[r],
+        }
+    }
+}
+
 /// Spring forces on three consecutive slabs (ix = s, s + 1, s + 2, in slots s mod 3, …):
 /// while the springs of slab s are evaluated, slab s's forces get their last terms and
 /// slabs s + 1 and s + 2 their first.
@@ -974,6 +997,11 @@ struct SlabForces {
     f: [Vec<f32>; 3],
     /// One slab-long run's spring forces, before they are added to both ends.
     run: [Vec<f32>; 3],
+    /// The current slab's runs of places with particles
+    /// ([`crate::shape::Shape::slab_runs`]; a box's whole slab).
+    places: Vec<std::ops::Range<usize>>,
+    /// Those runs within the range one bit's springs can start in.
+    runs: Vec<std::ops::Range<usize>>,
     /// Longest alive spring starting in the current slab.
     slab_springs: SpringExtremes,
     /// Normal impulses of the wall stage, per axis, for one row.
@@ -987,6 +1015,8 @@ impl SlabForces {
             slab,
             f: std::array::from_fn(|_| vec![0.0; 3 * slab]),
             run: std::array::from_fn(|_| vec![0.0; slab]),
+            places: Vec::new(),
+            runs: Vec::new(),
             slab_springs: SpringExtremes::default(),
             impulse: Self::impulse_scratch(nz),
         }
@@ -1003,6 +1033,9 @@ impl SlabForces {
         start..start + count
     }
 }
+
+/// The spring loop's SIMD width in particles: a shaped slab's runs are widened to it.
+const LANES: usize = 8;
 
 /// The springs with an even bit: each spring once, every one pointing to a later row.
 const EVEN_BITS: [usize; 12] = [0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22];
@@ -1044,6 +1077,7 @@ fn integrate_slabs<const FUSED: bool>(
                     row,
                     iy,
                     nz,
+                    row_places(lattice, s, iy),
                     motion,
                     state,
                     row_out,
@@ -1077,12 +1111,24 @@ fn accumulate_springs(
     // Bits of the longest length and the fastest closing: non-negative floats order like
     // their bits.
     let (mut longest, mut fastest) = (0u32, 0u32);
+    // The slab's places with particles: all of a box's; in a shape, the runs of its
+    // rows' particles (an absent particle has no springs, so the places between add
+    // nothing).
+    let mut places = std::mem::take(&mut w.places);
+    match &table.shape {
+        None => {
+            places.clear();
+            places.push(0..w.slab);
+        }
+        Some((shape, first)) => shape.slab_runs(s - first, nz, w.slab, LANES, &mut places),
+    }
+    let mut runs = std::mem::take(&mut w.runs);
     for b in EVEN_BITS {
         let ox = OFFSETS[b][0] as usize;
         if s + ox >= nx {
             continue;
         }
-        // One run over the whole slab: the neighbour of slab index q through b is
+        // Runs as long as the slab: the neighbour of slab index q through b is
         // q + shift in slab s + ox. Pairs that wrap across a row edge are not
         // neighbours, but their bit is never set, so they add zero.
         let shift = table.index_offset[b] - (ox * w.slab) as isize;
@@ -1091,24 +1137,22 @@ fn accumulate_springs(
             continue;
         }
         let (lo, hi) = (lo as usize, hi as usize);
-        let mut run = |from: usize, to: usize| {
-            let (l, v) = spring_range(state, table, w, s, b, shift, from, to - from);
-            longest = longest.max(l);
-            fastest = fastest.max(v);
-        };
-        match &table.shape {
-            None => run(lo, hi),
-            // In a shape, from the slab's first particle to its last: an absent particle
-            // has no springs, so the places before and after add nothing.
-            Some((shape, first)) => {
-                let (a, e) = shape.slab_span(s - first, nz);
-                let (from, to) = (a.max(lo), e.min(hi));
-                if from < to {
-                    run(from, to);
-                }
-            }
+        runs.clear();
+        runs.extend(
+            places
+                .iter()
+                .map(|r| r.start.max(lo)..r.end.min(hi))
+                .filter(|r| r.start < r.end)
+                .map(|r| r.start - lo..r.end - lo),
+        );
+        if runs.is_empty() {
+            continue;
         }
+        let (l, v) = spring_range(state, table, w, s, b, shift, lo, hi - lo, &runs);
+        longest = longest.max(l);
+        fastest = fastest.max(v);
     }
+    (w.places, w.runs) = (places, runs);
     w.slab_springs = SpringExtremes {
         longest: f32::from_bits(longest),
         fastest: f32::from_bits(fastest),
@@ -1116,8 +1160,9 @@ fn accumulate_springs(
 }
 
 /// The springs of even bit `b` from the `n` particles at slab index `lo` on of slab `s`
-/// (their other ends `shift` further, in slab s + ox): their forces into `w`; returns
-/// the bits of the longest length and the fastest closing among them.
+/// (their other ends `shift` further, in slab s + ox), over the `runs` of them (from
+/// `lo`) that can have springs: their forces into `w`; returns the bits of the longest
+/// length and the fastest closing among them.
 #[allow(clippy::too_many_arguments)]
 fn spring_range(
     state: &State,
@@ -1128,6 +1173,7 @@ fn spring_range(
     shift: isize,
     lo: usize,
     n: usize,
+    runs: &[std::ops::Range<usize>],
 ) -> (u32, u32) {
     let ox = OFFSETS[b][0] as usize;
     let base = s * w.slab;
@@ -1156,8 +1202,8 @@ fn spring_range(
             [fx, fy, fz].map(|f| two_mut(f, own.clone(), other.clone()));
         let (own, other) = ([own_x, own_y, own_z], [other_x, other_y, other_z]);
         match rate {
-            true => spring_run::<true, true>(&run, b as u32, constants, own, other),
-            false => spring_run::<false, true>(&run, b as u32, constants, own, other),
+            true => spring_run::<true, true>(&run, runs, b as u32, constants, own, other),
+            false => spring_run::<false, true>(&run, runs, b as u32, constants, own, other),
         }
     } else {
         let [rx, ry, rz] = &mut w.run;
@@ -1165,12 +1211,15 @@ fn spring_range(
         let own = [&mut fx[own.clone()], &mut fy[own.clone()], &mut fz[own]];
         let out = [&mut rx[..n], &mut ry[..n], &mut rz[..n]];
         let lv = match rate {
-            true => spring_run::<true, false>(&run, b as u32, constants, own, out),
-            false => spring_run::<false, false>(&run, b as u32, constants, own, out),
+            true => spring_run::<true, false>(&run, runs, b as u32, constants, own, out),
+            false => spring_run::<false, false>(&run, runs, b as u32, constants, own, out),
         };
         // A pass of its own: along z and y both ends can lie in the same stretch.
         for (f, r) in w.f.iter_mut().zip(&w.run) {
-            subtract(&mut f[other.clone()], &r[..n]);
+            let (f, r) = (&mut f[other.clone()], &r[..n]);
+            for run in runs {
+                subtract(&mut f[run.clone()], &r[run.clone()]);
+            }
         }
         lv
     }
@@ -1202,12 +1251,14 @@ fn subtract(into: &mut [f32], v: &[f32]) {
 }
 
 /// The rest of stage 1 (external forces), stage 2 and (`FUSED`) the walls for one row
-/// whose spring forces are complete.
+/// whose spring forces are complete, over its `places` ([`row_places`]); the absent
+/// particles beyond them are held where they are.
 #[allow(clippy::too_many_arguments)]
 fn finish_row<const FUSED: bool>(
     row: usize,
     iy: usize,
     nz: usize,
+    places: std::ops::Range<usize>,
     motion: &Motion,
     state: &State,
     mut out: RowOut<'_>,
@@ -1226,8 +1277,15 @@ fn finish_row<const FUSED: bool>(
         w.f[1][k] += f.y;
         w.f[2][k] += f.z;
     }
-    let r = base..base + nz;
     let (pos, vel) = (&state.pos, &state.vel);
+    hold_beyond(
+        &mut out,
+        [&pos.x, &pos.y, &pos.z].map(|a| &a[base..base + nz]),
+        &places,
+    );
+    let mut out = out.within(places.clone());
+    let r = base + places.start..base + places.end;
+    let forces = forces.start + places.start..forces.start + places.end;
     let inv_mass = &state.inv_mass()[r.clone()];
     let [fx, fy, fz] = &w.f;
     let axes = [
@@ -1264,7 +1322,7 @@ fn finish_row<const FUSED: bool>(
     if row_flags.iter().any(|&f| f & flags::HELD != 0) {
         for (k, &f) in row_flags.iter().enumerate() {
             if f & flags::HELD != 0 {
-                hold(&mut out, k, pos.get(base + k));
+                hold(&mut out, k, pos.get(r.start + k));
             }
         }
     }
@@ -1278,6 +1336,38 @@ fn finish_row<const FUSED: bool>(
         [&pos.x[r.clone()], &pos.y[r.clone()], &pos.z[r]],
         w.slab_springs,
     )
+}
+
+/// The places of row `iy` of slab `s` that the per-row stages run over: the span of its
+/// particles ([`crate::lattice::Body::row_span`]) widened to whole chunks of [`LANES`]
+/// within the row (so that their loops have no ragged ends); every place beyond it is
+/// absent.
+fn row_places(lattice: &Lattice, s: usize, iy: usize) -> std::ops::Range<usize> {
+    let body = &lattice.bodies()[lattice.body_of_slab(s)];
+    let span = body.row_span(s - body.slabs.start, iy);
+    if span.is_empty() {
+        return 0..0;
+    }
+    let start = span.start / LANES * LANES;
+    let end = start + (span.end - start).div_ceil(LANES) * LANES;
+    start..end.min(lattice.row_len())
+}
+
+/// The absent particles of a row beyond its `places`, held where they are (`at`), at
+/// rest, in the row's back buffer.
+fn hold_beyond(out: &mut RowOut<'_>, at: [&[f32]; 3], places: &std::ops::Range<usize>) {
+    let n = out.x.len();
+    for range in [0..places.start, places.end..n] {
+        if range.is_empty() {
+            continue;
+        }
+        for (x1, x) in [&mut *out.x, &mut *out.y, &mut *out.z].into_iter().zip(at) {
+            x1[range.clone()].copy_from_slice(&x[range.clone()]);
+        }
+        for v1 in [&mut *out.vx, &mut *out.vy, &mut *out.vz] {
+            v1[range.clone()].fill(0.0);
+        }
+    }
 }
 
 /// The back buffer in runs of `len` particles (rows, or chunks of slabs), in order, as
@@ -1328,48 +1418,71 @@ struct SpringRun<'a> {
 #[inline(always)]
 fn spring_run<const RATE: bool, const BOTH_ENDS: bool>(
     r: &SpringRun<'_>,
+    runs: &[std::ops::Range<usize>],
     bit: u32,
     (k, c, rest): (f32, f32, f32),
-    own: [&mut [f32]; 3],
-    run: [&mut [f32]; 3],
+    [fx, fy, fz]: [&mut [f32]; 3],
+    [rx, ry, rz]: [&mut [f32]; 3],
+) -> (u32, u32) {
+    spring_lanes::<RATE, BOTH_ENDS>(r, runs, bit, (k, c, rest), fx, fy, fz, rx, ry, rz)
+}
+
+/// [`spring_run`] with each slice it writes an argument of its own, so that the compiler
+/// knows they overlap nothing else (no run-time overlap checks at every run).
+#[allow(clippy::too_many_arguments)]
+#[inline(never)]
+fn spring_lanes<const RATE: bool, const BOTH_ENDS: bool>(
+    r: &SpringRun<'_>,
+    runs: &[std::ops::Range<usize>],
+    bit: u32,
+    (k, c, rest): (f32, f32, f32),
+    fx: &mut [f32],
+    fy: &mut [f32],
+    fz: &mut [f32],
+    rx: &mut [f32],
+    ry: &mut [f32],
+    rz: &mut [f32],
 ) -> (u32, u32) {
     let n = r.alive.len();
     let [xi, yi, zi] = r.xi.map(|a| &a[..n]);
     let [vxi, vyi, vzi] = r.vi.map(|a| &a[..n]);
     let [xj, yj, zj] = r.xj.map(|a| &a[..n]);
     let [vxj, vyj, vzj] = r.vj.map(|a| &a[..n]);
-    let [fx, fy, fz] = own.map(|a| &mut a[..n]);
-    let [rx, ry, rz] = run.map(|a| &mut a[..n]);
+    let (fx, fy, fz) = (&mut fx[..n], &mut fy[..n], &mut fz[..n]);
+    let (rx, ry, rz) = (&mut rx[..n], &mut ry[..n], &mut rz[..n]);
     let share = &r.share[..n];
     let (mut longest, mut fastest) = (0u32, 0u32);
-    for t in 0..n {
-        let dx = xj[t] - xi[t];
-        let dy = yj[t] - yi[t];
-        let dz = zj[t] - zi[t];
-        let len = (dx * dx + dy * dy + dz * dz).sqrt();
-        let alive = (r.alive[t] >> bit) & 1 != 0;
-        let inv = if alive && len > 0.0 { 1.0 / len } else { 0.0 };
-        let weighted = inv * SpringShares::factor(share[t]);
-        let closing = (vxj[t] - vxi[t]) * dx + (vyj[t] - vyi[t]) * dy + (vzj[t] - vzi[t]) * dz;
-        // The rate the ends close in along the spring (0 for a broken one: inv is 0).
-        let rate = closing * inv;
-        let along = (k * (len - rest) + c * rate) * weighted;
-        let (gx, gy, gz) = (along * dx, along * dy, along * dz);
-        fx[t] += gx;
-        fy[t] += gy;
-        fz[t] += gz;
-        if BOTH_ENDS {
-            rx[t] -= gx;
-            ry[t] -= gy;
-            rz[t] -= gz;
-        } else {
-            rx[t] = gx;
-            ry[t] = gy;
-            rz[t] = gz;
-        }
-        longest = longest.max(if alive { len.to_bits() } else { 0 });
-        if RATE {
-            fastest = fastest.max(rate.abs().to_bits());
+    for run in runs {
+        let run = run.start..run.end.min(n);
+        for t in run {
+            let dx = xj[t] - xi[t];
+            let dy = yj[t] - yi[t];
+            let dz = zj[t] - zi[t];
+            let len = (dx * dx + dy * dy + dz * dz).sqrt();
+            let alive = (r.alive[t] >> bit) & 1 != 0;
+            let inv = if alive && len > 0.0 { 1.0 / len } else { 0.0 };
+            let weighted = inv * SpringShares::factor(share[t]);
+            let closing = (vxj[t] - vxi[t]) * dx + (vyj[t] - vyi[t]) * dy + (vzj[t] - vzi[t]) * dz;
+            // The rate the ends close in along the spring (0 for a broken one: inv is 0).
+            let rate = closing * inv;
+            let along = (k * (len - rest) + c * rate) * weighted;
+            let (gx, gy, gz) = (along * dx, along * dy, along * dz);
+            fx[t] += gx;
+            fy[t] += gy;
+            fz[t] += gz;
+            if BOTH_ENDS {
+                rx[t] -= gx;
+                ry[t] -= gy;
+                rz[t] -= gz;
+            } else {
+                rx[t] = gx;
+                ry[t] = gy;
+                rz[t] = gz;
+            }
+            longest = longest.max(if alive { len.to_bits() } else { 0 });
+            if RATE {
+                fastest = fastest.max(rate.abs().to_bits());
+            }
         }
     }
     (longest, fastest)

@@ -124,3 +124,150 @@ fn the_step_matches_a_plain_reference() {
         }
     }
 }
+
+/// One explicit step in f64 from the state's own masses and spring shares (whatever the
+/// body's shape), held particles (pinned, absent) left where they are, at rest; drag at
+/// the rate the step caps it at. No walls: the room is far away.
+fn reference_of_state(lattice: &Lattice, p: &Params, s: &State) -> (Vec<DVec3>, Vec<DVec3>) {
+    let h = f64::from(p.solver.h());
+    let cap = f64::from(lattice.max_drag_rate(p));
+    (0..lattice.len())
+        .map(|i| {
+            let (xi, vi) = (s.pos.get(i).as_dvec3(), s.vel.get(i).as_dvec3());
+            if s.is_held(i) {
+                return (xi, DVec3::ZERO);
+            }
+            let mut f = DVec3::ZERO;
+            for b in 0..BITS {
+                if s.alive[i] & (1 << b) == 0 {
+                    continue;
+                }
+                let j = lattice
+                    .neighbour(i, b)
+                    .expect("alive springs have both ends");
+                // Shares are kept at the spring's end with the even bit.
+                let share = if b % 2 == 0 {
+                    s.shares.get(i, b)
+                } else {
+                    s.shares.get(j, b - 1)
+                };
+                let (xj, vj) = (s.pos.get(j).as_dvec3(), s.vel.get(j).as_dvec3());
+                let d = xj - xi;
+                let dir = d / d.length();
+                let sp = p.material.of_kind(kind_of_bit(b));
+                let stretch = d.length() - f64::from(lattice.rest_length(b));
+                f += f64::from(share)
+                    * (f64::from(sp.stiffness) * stretch
+                        + f64::from(sp.damping) * (vj - vi).dot(dir))
+                    * dir;
+            }
+            let inv_m = 1.0 / f64::from(s.mass()[i]);
+            let drag = (f64::from(p.world.drag) * inv_m).min(cap);
+            let a = f * inv_m + p.world.gravity.as_dvec3() - drag * (vi - p.world.wind.as_dvec3());
+            let v = vi + a * h;
+            (xi + v * h, v)
+        })
+        .unzip()
+}
+
+#[test]
+fn a_shapes_step_matches_the_plain_reference_and_holds_its_absent_places() {
+    // A sphere of radius 6.3 p: rows of every length, slabs with and without particles
+    // near their ends, jittered, moving and partly cut.
+    use sectio_core::shape::Shape;
+    use sectio_core::shape::mesh::TriMesh;
+    let p = 0.01;
+    let mesh = TriMesh::uv_sphere(DVec3::splat(0.07), 6.3 * p, 40, 40);
+    let shape = std::sync::Arc::new(Shape::of_mesh(&mesh, p));
+    let mut lattice = Lattice::new(shape.dims, p as f32, shape.origin);
+    lattice.set_shape(0, shape.clone());
+    let mut params = sectio_core::bench::peer_params(shape.dims[0]);
+    params.world.room = sectio_core::params::Room {
+        min: glam::Vec3::splat(-10.0),
+        max: glam::Vec3::splat(10.0),
+    };
+    params.world.drag = 0.5;
+    let mut state = State::at_rest(&lattice, params.interior_mass);
+    let mut seed = 7u64;
+    let mut uniform = |lo: f32, hi: f32| {
+        seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        lo + (hi - lo) * ((seed >> 40) as f32 / (1u64 << 24) as f32)
+    };
+    let mut present = 0;
+    for i in 0..lattice.len() {
+        if state.is_held(i) {
+            continue;
+        }
+        present += 1;
+        let jitter = glam::Vec3::new(uniform(-1.0, 1.0), uniform(-1.0, 1.0), uniform(-1.0, 1.0));
+        state
+            .pos
+            .set(i, state.pos.get(i) + 0.05 * p as f32 * jitter);
+        state.vel.set(
+            i,
+            glam::Vec3::new(uniform(-0.2, 0.2), uniform(-0.2, 0.2), uniform(-0.2, 0.2)),
+        );
+        // A spring in ten cut.
+        for b in 0..BITS {
+            if uniform(0.0, 1.0) < 0.1
+                && let Some(j) = lattice.neighbour(i, b)
+            {
+                state.alive[i] &= !(1 << b);
+                state.alive[j] &= !(1 << (b ^ 1));
+            }
+        }
+    }
+    assert!(
+        present > 500 && present < lattice.len() * 3 / 4,
+        "{present} of {} places hold particles",
+        lattice.len()
+    );
+    for threads in [1, 2, 3] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("pool");
+        let mut s = state.clone();
+        let mut stepper = Stepper::new();
+        for _ in 0..10 {
+            let (x_ref, v_ref) = reference_of_state(&lattice, &params, &s);
+            pool.install(|| stepper.step(&lattice, &params, &mut s, &[]))
+                .expect("finite");
+            for i in 0..lattice.len() {
+                let (x, v) = (s.pos.get(i).as_dvec3(), s.vel.get(i).as_dvec3());
+                let dx = (x - x_ref[i]).length();
+                assert!(
+                    dx < 1e-6,
+                    "particle {i} ({:?}): position off by {dx}",
+                    lattice.coords(i)
+                );
+                let dv = (v - v_ref[i]).length();
+                assert!(
+                    dv < 1e-4 * (1.0 + v_ref[i].length()),
+                    "particle {i} ({:?}): velocity off by {dv}: {v:?} vs {:?}",
+                    lattice.coords(i),
+                    v_ref[i]
+                );
+                if state.is_held(i) {
+                    assert_eq!(
+                        (s.pos.get(i), s.vel.get(i)),
+                        (state.pos.get(i), glam::Vec3::ZERO)
+                    );
+                }
+            }
+            // Every row's bounds hold its particles.
+            let nz = lattice.row_len();
+            for (r, b) in s.row_bounds.iter().enumerate() {
+                for i in r * nz..(r + 1) * nz {
+                    let x = s.pos.get(i);
+                    assert!(
+                        s.is_held(i) || (x.cmpge(b.min).all() && x.cmple(b.max).all()),
+                        "row {r}: particle {i} at {x:?} outside its bounds {b:?}"
+                    );
+                }
+            }
+        }
+    }
+}

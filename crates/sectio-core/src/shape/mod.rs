@@ -81,9 +81,9 @@ pub struct Shape {
     inside: Vec<bool>,
     /// Per cell, `(cx * (ny - 1) + cy) * (nz - 1) + cz`.
     fraction: Vec<f32>,
-    /// Per slab x: the (y, z) of its first particle and the (y, z + 1) of its last, in
-    /// the order of a slab's particles (none: all zero).
-    slabs: Vec<[u32; 4]>,
+    /// Per row (x, y), at `x * ny + y`: the z of its first particle and one past its
+    /// last ([0, 0]: none).
+    rows: Vec<[u32; 2]>,
     /// Per spring from an inside particle to an outside one, by (lower particle, bit).
     crossings: HashMap<u64, Crossing>,
     /// Per cell whose diagonal from corner 0 to corner 7 runs from inside the mesh to
@@ -168,7 +168,7 @@ impl Shape {
             present,
             inside,
             fraction,
-            slabs: Vec::new(),
+            rows: Vec::new(),
             crossings: HashMap::new(),
             diagonals: HashMap::new(),
             closure,
@@ -176,7 +176,7 @@ impl Shape {
             parts: mesh.parts(),
             mesh_volume: mesh.signed_volume().abs(),
         };
-        shape.slabs = shape.find_slab_spans();
+        shape.rows = shape.find_row_spans();
         shape.crossings = shape.find_crossings(&caster);
         shape.diagonals = shape.find_diagonals(&caster);
         shape
@@ -283,25 +283,54 @@ impl Shape {
         self.diagonals.get(&(id as u64)).copied()
     }
 
-    /// Each slab's first and last particle ([`Shape::slabs`]).
-    fn find_slab_spans(&self) -> Vec<[u32; 4]> {
-        let [nx, ny, nz] = self.dims;
-        (0..nx)
-            .map(|x| {
-                let slab = &self.present[x * ny * nz..(x + 1) * ny * nz];
-                match (slab.iter().position(|&p| p), slab.iter().rposition(|&p| p)) {
-                    (Some(f), Some(l)) => [f / nz, f % nz, l / nz, l % nz + 1].map(|v| v as u32),
-                    _ => [0; 4],
-                }
-            })
+    /// Each row's first and last particle ([`Shape::rows`]).
+    fn find_row_spans(&self) -> Vec<[u32; 2]> {
+        self.present
+            .chunks(self.dims[2])
+            .map(
+                |row| match (row.iter().position(|&p| p), row.iter().rposition(|&p| p)) {
+                    (Some(f), Some(l)) => [f as u32, l as u32 + 1],
+                    _ => [0; 2],
+                },
+            )
             .collect()
     }
 
-    /// The index in its slab (y · `nz` + z, `nz` the lattice's row length) of slab x's
-    /// first particle and one past its last ((0, 0) for none).
-    pub fn slab_span(&self, x: usize, nz: usize) -> (usize, usize) {
-        let [y0, z0, y1, z1] = self.slabs[x].map(|v| v as usize);
-        (y0 * nz + z0, y1 * nz + z1)
+    /// The z of row (x, y)'s first particle and one past its last (empty: none).
+    pub fn row_span(&self, x: usize, y: usize) -> std::ops::Range<usize> {
+        let [z0, z1] = self.rows[x * self.dims[1] + y];
+        z0 as usize..z1 as usize
+    }
+
+    /// The places of slab x that hold particles, as runs of indices in the slab
+    /// (y · `nz` + z, `nz` the lattice's row length, `slab` its slab's length): each row's
+    /// span from its first particle to its last, widened to whole multiples of `align`
+    /// places (so that a SIMD loop over a run has no ragged ends) and joined where they
+    /// meet; ascending and disjoint. Into `runs`, cleared first.
+    pub fn slab_runs(
+        &self,
+        x: usize,
+        nz: usize,
+        slab: usize,
+        align: usize,
+        runs: &mut Vec<std::ops::Range<usize>>,
+    ) {
+        runs.clear();
+        let ny = self.dims[1];
+        for (y, &[z0, z1]) in self.rows[x * ny..(x + 1) * ny].iter().enumerate() {
+            if z0 == z1 {
+                continue;
+            }
+            let start = (y * nz + z0 as usize) / align * align;
+            let end = (y * nz + z1 as usize).div_ceil(align) * align;
+            match runs.last_mut() {
+                Some(last) if last.end >= start => last.end = last.end.max(end),
+                _ => runs.push(start..end),
+            }
+        }
+        if let Some(last) = runs.last_mut() {
+            last.end = last.end.min(slab);
+        }
     }
 
     /// Whether grid point `c` is a particle.
