@@ -74,7 +74,7 @@
 //! In a shape (`crate::shape`, and the padding of a box narrower than the grid), only the
 //! places that hold particles are stepped: the spring loop runs over each slab's runs of
 //! them (each row's span from its first particle to its last, widened to whole chunks of
-//! `LANES` and joined where they meet: [`crate::shape::Shape::slab_runs`]), and the
+//! `LANES` and joined where they meet: [`crate::lattice::Body::slab_runs`]), and the
 //! per-row stages over the row's span likewise widened (`row_places`); the absent
 //! places beyond are copied into the back buffer as they are. The kernel
 //! (`spring_lanes`) takes the runs of one bit in one call, with each slice it writes a
@@ -462,9 +462,6 @@ struct SpringTable {
     damping: [f32; BITS],
     rest: [f32; BITS],
     index_offset: [isize; BITS],
-    /// A shaped body's shape and its first slab: its slabs' springs are taken from their
-    /// first particle to their last ([`accumulate_springs`]).
-    shape: Option<(std::sync::Arc<crate::shape::Shape>, usize)>,
 }
 
 impl SpringTable {
@@ -476,10 +473,6 @@ impl SpringTable {
             damping: [0.0; BITS],
             rest: [0.0; BITS],
             index_offset: [0; BITS],
-            shape: {
-                let body = &lattice.bodies()[body];
-                body.shape.clone().map(|sh| (sh, body.slabs.start))
-            },
         };
         for b in 0..BITS {
             let sp = material.of_kind(kind_of_bit(b));
@@ -997,8 +990,7 @@ struct SlabForces {
     f: [Vec<f32>; 3],
     /// One slab-long run's spring forces, before they are added to both ends.
     run: [Vec<f32>; 3],
-    /// The current slab's runs of places with particles
-    /// ([`crate::shape::Shape::slab_runs`]; a box's whole slab).
+    /// The current slab's runs of places with particles ([`crate::lattice::Body::slab_runs`]).
     places: Vec<std::ops::Range<usize>>,
     /// Those runs within the range one bit's springs can start in.
     runs: Vec<std::ops::Range<usize>>,
@@ -1057,7 +1049,7 @@ fn integrate_slabs<const FUSED: bool>(
     let mut w = SlabForces::new(ny, nz);
     let mut stats = Vec::with_capacity(slabs.len() * ny);
     for s in slabs.start.saturating_sub(2)..slabs.end {
-        accumulate_springs(dims, s, table.of_slab(lattice, s), state, &mut w);
+        accumulate_springs(lattice, s, table.of_slab(lattice, s), state, &mut w);
         if s >= slabs.start {
             for iy in 0..ny {
                 let row = s * ny + iy;
@@ -1099,29 +1091,23 @@ fn integrate_slabs<const FUSED: bool>(
 /// Stage 1 for one slab: every spring with an even bit that starts in slab `s`, added to
 /// both of its ends.
 fn accumulate_springs(
-    dims: [usize; 3],
+    lattice: &Lattice,
     s: usize,
     table: &SpringTable,
     state: &State,
     w: &mut SlabForces,
 ) {
-    let nx = dims[0];
-    let nz = dims[2];
+    let [nx, _, nz] = lattice.dims;
     let slab = w.slab as isize;
     // Bits of the longest length and the fastest closing: non-negative floats order like
     // their bits.
     let (mut longest, mut fastest) = (0u32, 0u32);
-    // The slab's places with particles: all of a box's; in a shape, the runs of its
-    // rows' particles (an absent particle has no springs, so the places between add
-    // nothing).
+    // The slab's runs of places with particles: a box's whole slab; in a shape (or the
+    // padding of a narrower box) an absent particle has no springs, so the places
+    // between add nothing.
     let mut places = std::mem::take(&mut w.places);
-    match &table.shape {
-        None => {
-            places.clear();
-            places.push(0..w.slab);
-        }
-        Some((shape, first)) => shape.slab_runs(s - first, nz, w.slab, LANES, &mut places),
-    }
+    let body = &lattice.bodies()[lattice.body_of_slab(s)];
+    body.slab_runs(s - body.slabs.start, nz, LANES, &mut places);
     let mut runs = std::mem::take(&mut w.runs);
     for b in EVEN_BITS {
         let ox = OFFSETS[b][0] as usize;

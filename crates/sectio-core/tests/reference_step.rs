@@ -170,24 +170,9 @@ fn reference_of_state(lattice: &Lattice, p: &Params, s: &State) -> (Vec<DVec3>, 
         .unzip()
 }
 
-#[test]
-fn a_shapes_step_matches_the_plain_reference_and_holds_its_absent_places() {
-    // A sphere of radius 6.3 p: rows of every length, slabs with and without particles
-    // near their ends, jittered, moving and partly cut.
-    use sectio_core::shape::Shape;
-    use sectio_core::shape::mesh::TriMesh;
-    let p = 0.01;
-    let mesh = TriMesh::uv_sphere(DVec3::splat(0.07), 6.3 * p, 40, 40);
-    let shape = std::sync::Arc::new(Shape::of_mesh(&mesh, p));
-    let mut lattice = Lattice::new(shape.dims, p as f32, shape.origin);
-    lattice.set_shape(0, shape.clone());
-    let mut params = sectio_core::bench::peer_params(shape.dims[0]);
-    params.world.room = sectio_core::params::Room {
-        min: glam::Vec3::splat(-10.0),
-        max: glam::Vec3::splat(10.0),
-    };
-    params.world.drag = 0.5;
-    let mut state = State::at_rest(&lattice, params.interior_mass);
+/// Jitter and push the particles of `state` (deterministically) and cut one spring in
+/// ten; returns how many particles there are.
+fn shake_and_cut(lattice: &Lattice, state: &mut State, p: f32) -> usize {
     let mut seed = 7u64;
     let mut uniform = |lo: f32, hi: f32| {
         seed = seed
@@ -202,14 +187,9 @@ fn a_shapes_step_matches_the_plain_reference_and_holds_its_absent_places() {
         }
         present += 1;
         let jitter = glam::Vec3::new(uniform(-1.0, 1.0), uniform(-1.0, 1.0), uniform(-1.0, 1.0));
-        state
-            .pos
-            .set(i, state.pos.get(i) + 0.05 * p as f32 * jitter);
-        state.vel.set(
-            i,
-            glam::Vec3::new(uniform(-0.2, 0.2), uniform(-0.2, 0.2), uniform(-0.2, 0.2)),
-        );
-        // A spring in ten cut.
+        state.pos.set(i, state.pos.get(i) + 0.05 * p * jitter);
+        let v = glam::Vec3::new(uniform(-0.2, 0.2), uniform(-0.2, 0.2), uniform(-0.2, 0.2));
+        state.vel.set(i, v);
         for b in 0..BITS {
             if uniform(0.0, 1.0) < 0.1
                 && let Some(j) = lattice.neighbour(i, b)
@@ -219,11 +199,13 @@ fn a_shapes_step_matches_the_plain_reference_and_holds_its_absent_places() {
             }
         }
     }
-    assert!(
-        present > 500 && present < lattice.len() * 3 / 4,
-        "{present} of {} places hold particles",
-        lattice.len()
-    );
+    present
+}
+
+/// Ten steps of `state` on 1, 2 and 3 threads, each against [`reference_of_state`]; the
+/// absent and pinned particles held where they were, every row's bounds around its
+/// particles.
+fn steps_match_the_reference(lattice: &Lattice, params: &Params, state: &State) {
     for threads in [1, 2, 3] {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
@@ -232,32 +214,25 @@ fn a_shapes_step_matches_the_plain_reference_and_holds_its_absent_places() {
         let mut s = state.clone();
         let mut stepper = Stepper::new();
         for _ in 0..10 {
-            let (x_ref, v_ref) = reference_of_state(&lattice, &params, &s);
-            pool.install(|| stepper.step(&lattice, &params, &mut s, &[]))
+            let (x_ref, v_ref) = reference_of_state(lattice, params, &s);
+            pool.install(|| stepper.step(lattice, params, &mut s, &[]))
                 .expect("finite");
             for i in 0..lattice.len() {
                 let (x, v) = (s.pos.get(i).as_dvec3(), s.vel.get(i).as_dvec3());
                 let dx = (x - x_ref[i]).length();
-                assert!(
-                    dx < 1e-6,
-                    "particle {i} ({:?}): position off by {dx}",
-                    lattice.coords(i)
-                );
+                let at = lattice.coords(i);
+                assert!(dx < 1e-6, "particle {i} ({at:?}): position off by {dx}");
                 let dv = (v - v_ref[i]).length();
                 assert!(
                     dv < 1e-4 * (1.0 + v_ref[i].length()),
-                    "particle {i} ({:?}): velocity off by {dv}: {v:?} vs {:?}",
-                    lattice.coords(i),
+                    "particle {i} ({at:?}): velocity off by {dv}: {v:?} vs {:?}",
                     v_ref[i]
                 );
                 if state.is_held(i) {
-                    assert_eq!(
-                        (s.pos.get(i), s.vel.get(i)),
-                        (state.pos.get(i), glam::Vec3::ZERO)
-                    );
+                    let (x, v) = (s.pos.get(i), s.vel.get(i));
+                    assert_eq!((x, v), (state.pos.get(i), glam::Vec3::ZERO));
                 }
             }
-            // Every row's bounds hold its particles.
             let nz = lattice.row_len();
             for (r, b) in s.row_bounds.iter().enumerate() {
                 for i in r * nz..(r + 1) * nz {
@@ -270,4 +245,53 @@ fn a_shapes_step_matches_the_plain_reference_and_holds_its_absent_places() {
             }
         }
     }
+}
+
+/// The peers' parameters in a room far away, with drag (capped on light particles).
+fn open_air(n: usize) -> Params {
+    let mut params = sectio_core::bench::peer_params(n);
+    params.world.room = sectio_core::params::Room {
+        min: glam::Vec3::splat(-10.0),
+        max: glam::Vec3::splat(10.0),
+    };
+    params.world.drag = 0.5;
+    params
+}
+
+#[test]
+fn a_shapes_step_matches_the_plain_reference_and_holds_its_absent_places() {
+    // A sphere of radius 6.3 p: rows of every length, slabs with and without particles
+    // near their ends, jittered, moving and partly cut.
+    use sectio_core::shape::Shape;
+    use sectio_core::shape::mesh::TriMesh;
+    let p = 0.01;
+    let mesh = TriMesh::uv_sphere(DVec3::splat(0.07), 6.3 * p, 40, 40);
+    let shape = std::sync::Arc::new(Shape::of_mesh(&mesh, p));
+    let mut lattice = Lattice::new(shape.dims, p as f32, shape.origin);
+    lattice.set_shape(0, shape.clone());
+    let params = open_air(shape.dims[0]);
+    let mut state = State::at_rest(&lattice, params.interior_mass);
+    let present = shake_and_cut(&lattice, &mut state, p as f32);
+    assert!(
+        present > 500 && present < lattice.len() * 3 / 4,
+        "{present} of {} places hold particles",
+        lattice.len()
+    );
+    steps_match_the_reference(&lattice, &params, &state);
+}
+
+#[test]
+fn boxes_of_different_sections_in_one_grid_match_the_plain_reference() {
+    // The second box is narrower in y and z than the grid: its slabs are padded with
+    // absent places, its rows shorter than the grid's.
+    let p = 0.01;
+    let lattice = Lattice::of_bodies(&[
+        ([5, 9, 13], p, glam::Vec3::ZERO),
+        ([6, 4, 5], p, glam::Vec3::new(0.1, 0.0, 0.0)),
+    ]);
+    let params = open_air(13);
+    let mut state = State::at_rest(&lattice, params.interior_mass);
+    let present = shake_and_cut(&lattice, &mut state, p);
+    assert_eq!(present, 5 * 9 * 13 + 6 * 4 * 5);
+    steps_match_the_reference(&lattice, &params, &state);
 }

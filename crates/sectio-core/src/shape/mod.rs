@@ -302,37 +302,6 @@ impl Shape {
         z0 as usize..z1 as usize
     }
 
-    /// The places of slab x that hold particles, as runs of indices in the slab
-    /// (y · `nz` + z, `nz` the lattice's row length, `slab` its slab's length): each row's
-    /// span from its first particle to its last, widened to whole multiples of `align`
-    /// places (so that a SIMD loop over a run has no ragged ends) and joined where they
-    /// meet; ascending and disjoint. Into `runs`, cleared first.
-    pub fn slab_runs(
-        &self,
-        x: usize,
-        nz: usize,
-        slab: usize,
-        align: usize,
-        runs: &mut Vec<std::ops::Range<usize>>,
-    ) {
-        runs.clear();
-        let ny = self.dims[1];
-        for (y, &[z0, z1]) in self.rows[x * ny..(x + 1) * ny].iter().enumerate() {
-            if z0 == z1 {
-                continue;
-            }
-            let start = (y * nz + z0 as usize) / align * align;
-            let end = (y * nz + z1 as usize).div_ceil(align) * align;
-            match runs.last_mut() {
-                Some(last) if last.end >= start => last.end = last.end.max(end),
-                _ => runs.push(start..end),
-            }
-        }
-        if let Some(last) = runs.last_mut() {
-            last.end = last.end.min(slab);
-        }
-    }
-
     /// Whether grid point `c` is a particle.
     pub fn is_present(&self, c: [usize; 3]) -> bool {
         self.present[self.index(c)]
