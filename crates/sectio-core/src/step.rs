@@ -60,6 +60,11 @@
 //! 30³ runs as fast per particle as 100³, so the loop is not bound by memory) and 1/√x by
 //! Newton steps in place of the square root and the division (13 % slower; removing the
 //! square root altogether changed nothing, so the loop is bound by its loads and stores).
+//! Measured again on 2026-12-22 with the lattice at 100³, one thread, taking turns: the
+//! square root and the division both removed (a wrong force, for timing only): 39.1 /
+//! 37.6 / 39.6 against 40.0 / 36.3 / 40.0 M/s; the 12 bits walked tile by tile (128 to
+//! 2048 places, all bits on one tile before the next, so that a tile's streams stay in
+//! L1): 28-41 M/s either way, within the noise of the machine that day.
 //! Also dropped: a particle-major pass (eight particles at a time, their own ends loaded
 //! once and summed in registers over all 12 directions, the other ends updated in place:
 //! half the loads and stores per spring, yet 14.5 against 18.5 M/s on one thread, the two
@@ -90,8 +95,10 @@
 //! 1.75-1.78× to 1.50-1.56×. Boxes are stepped as before (one run per slab and bit;
 //! `--size 100` within the noise), and the results are bit-identical: a skipped place
 //! added exactly zero. Tried on the way and dropped: a test per chunk of eight inside
-//! one loop over the slab (no compiler here turned that loop into SIMD: 4-6× slower), and
-//! runs joined across gaps of 8 to 64 absent places (no gain). What is left is the
+//! one loop over the slab (no compiler here turned that loop into SIMD: 4-6× slower),
+//! runs joined across gaps of 8 to 64 absent places (no gain), and stage 2 and the walls
+//! over the slab's runs instead of row by row (1.45 / 1.48 / 1.42× against 1.40 / 1.44 /
+//! 1.45×, the box unchanged: the per-row calls cost nothing measurable). What is left is the
 //! widened ends of a row's run and a run's setup, at rows of ~50 particles: a layout with
 //! no absent places (bricks, or rows packed per slab) would be needed for 1×.
 //! Work is split into chunks of whole x-slabs. A chunk walks its slabs in order with the
