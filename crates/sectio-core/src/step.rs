@@ -1121,8 +1121,8 @@ fn accumulate_springs(
         if s + ox >= nx {
             continue;
         }
-        // Runs as long as the slab: the neighbour of slab index q through b is
-        // q + shift in slab s + ox. Pairs that wrap across a row edge are not
+        // One call over the slab's runs (a box's: the whole slab): the neighbour of
+        // slab index q through b is q + shift in slab s + ox. Pairs that wrap across a row edge are not
         // neighbours, but their bit is never set, so they add zero.
         let shift = table.index_offset[b] - (ox * w.slab) as isize;
         let (lo, hi) = ((-shift).max(0), (slab - shift).min(slab));
@@ -1400,7 +1400,7 @@ struct SpringRun<'a> {
     share: &'a [u8],
 }
 
-/// The innermost loop: the force on `i` of each spring of one direction over a run (the
+/// The innermost loop: the force on `i` of each spring of one direction over `runs` (the
 /// material's constants times the spring's share of its cells), added
 /// to `own` and, for the other end, subtracted from `run` (`BOTH_ENDS`: the other ends lie
 /// in another slab, so both ends are done in this one pass) or stored in it (the caller

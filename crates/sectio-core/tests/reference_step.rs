@@ -1,11 +1,45 @@
 //! The vectorized, chunked step against a plain per-particle reference written here in
 //! f64: gather the 24 springs (each with its share of the cells, counted here from the
 //! coordinates), add gravity and drag with each particle's lumped mass, symplectic Euler,
-//! clamp and reflect at the walls. They must agree to float32 rounding.
+//! clamp and reflect at the walls. They must agree to float32 rounding. Then grids with
+//! absent places (a sphere, boxes of different sections side by side) against the same
+//! reference taken from the state's own shares and masses: every particle as the
+//! reference moves it, every absent one held.
 
 use glam::DVec3;
 use sectio_core::lattice::{BITS, kind_of_bit};
 use sectio_core::{Lattice, Params, State, Stepper};
+
+/// The sum of the alive springs' forces on particle `i` in f64, each times `share(b, j)`
+/// (spring `b` to particle `j`).
+fn spring_force(
+    lattice: &Lattice,
+    p: &Params,
+    s: &State,
+    i: usize,
+    share: impl Fn(usize, usize) -> f64,
+) -> DVec3 {
+    let (xi, vi) = (s.pos.get(i).as_dvec3(), s.vel.get(i).as_dvec3());
+    let mut f = DVec3::ZERO;
+    for b in 0..BITS {
+        if s.alive[i] & (1 << b) == 0 {
+            continue;
+        }
+        let j = lattice
+            .neighbour(i, b)
+            .expect("alive springs have both ends");
+        let (xj, vj) = (s.pos.get(j).as_dvec3(), s.vel.get(j).as_dvec3());
+        let d = xj - xi;
+        let len = d.length();
+        let dir = d / len;
+        let sp = p.material.of_kind(kind_of_bit(b));
+        let rest = f64::from(lattice.rest_length(b));
+        f += share(b, j)
+            * (f64::from(sp.stiffness) * (len - rest) + f64::from(sp.damping) * (vj - vi).dot(dir))
+            * dir;
+    }
+    f
+}
 
 fn reference_step(lattice: &Lattice, p: &Params, s: &State) -> (Vec<DVec3>, Vec<DVec3>) {
     let h = f64::from(p.solver.h());
@@ -26,30 +60,13 @@ fn reference_step(lattice: &Lattice, p: &Params, s: &State) -> (Vec<DVec3>, Vec<
         let mass_share: f64 = (0..3).map(|a| cover(c[a], lattice.dims[a])).product();
         let m = f64::from(p.interior_mass) * mass_share;
         let (xi, vi) = (s.pos.get(i).as_dvec3(), s.vel.get(i).as_dvec3());
-        let mut f = DVec3::ZERO;
-        for b in 0..BITS {
-            if s.alive[i] & (1 << b) == 0 {
-                continue;
-            }
-            let j = lattice
-                .neighbour(i, b)
-                .expect("alive springs have both ends");
-            let (xj, vj) = (s.pos.get(j).as_dvec3(), s.vel.get(j).as_dvec3());
-            let d = xj - xi;
-            let len = d.length();
-            let dir = d / len;
-            let sp = p.material.of_kind(kind_of_bit(b));
-            let rest = f64::from(lattice.rest_length(b));
+        let f = spring_force(lattice, p, s, i, |b, _| {
             let o = sectio_core::lattice::OFFSETS[b];
-            let share: f64 = (0..3)
+            (0..3)
                 .filter(|&a| o[a] == 0)
                 .map(|a| cover(c[a], lattice.dims[a]))
-                .product();
-            f += share
-                * (f64::from(sp.stiffness) * (len - rest)
-                    + f64::from(sp.damping) * (vj - vi).dot(dir))
-                * dir;
-        }
+                .product()
+        });
         let a = f / m + p.world.gravity.as_dvec3()
             - f64::from(p.world.drag) / m * (vi - p.world.wind.as_dvec3());
         let mut v = vi + a * h;
@@ -81,48 +98,37 @@ fn the_step_matches_a_plain_reference() {
     let body = State::at_rest(&lattice, params.interior_mass);
     state.set_masses(body.mass().to_vec());
     state.shares = body.shares.clone();
-    for threads in [1, 2, 3] {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .expect("pool");
-        let mut s = state.clone();
-        let mut stepper = Stepper::new();
-        for _ in 0..20 {
-            let (x_ref, v_ref) = reference_step(&lattice, &params, &s);
-            pool.install(|| stepper.step(&lattice, &params, &mut s, &[]))
-                .expect("finite");
-            let (lo, hi) = (
-                params.world.room.min.as_dvec3(),
-                params.world.room.max.as_dvec3(),
-            );
-            let mut compared = 0;
-            for i in 0..lattice.len() {
-                let dx = (s.pos.get(i).as_dvec3() - x_ref[i]).length();
-                assert!(dx < 1e-6, "particle {i}: position off by {dx}");
-                // On a wall, one rounding can decide whether a slow particle bounces.
-                let on_wall = (0..3).any(|k| {
-                    (x_ref[i][k] - lo[k]).abs() < 1e-6 || (x_ref[i][k] - hi[k]).abs() < 1e-6
-                });
-                if !on_wall {
-                    let dv = (s.vel.get(i).as_dvec3() - v_ref[i]).length();
-                    assert!(
-                        dv < 1e-4 * (1.0 + v_ref[i].length()),
-                        "particle {i}: velocity off by {dv}: {:?} vs {:?}, x {:?} vs {:?}",
-                        s.vel.get(i),
-                        v_ref[i],
-                        s.pos.get(i),
-                        x_ref[i]
-                    );
-                    compared += 1;
-                }
+    step_on_threads(&lattice, &params, &state, 20, |before, s| {
+        let (x_ref, v_ref) = reference_step(&lattice, &params, before);
+        let (lo, hi) = (
+            params.world.room.min.as_dvec3(),
+            params.world.room.max.as_dvec3(),
+        );
+        let mut compared = 0;
+        for i in 0..lattice.len() {
+            let dx = (s.pos.get(i).as_dvec3() - x_ref[i]).length();
+            assert!(dx < 1e-6, "particle {i}: position off by {dx}");
+            // On a wall, one rounding can decide whether a slow particle bounces.
+            let on_wall = (0..3)
+                .any(|k| (x_ref[i][k] - lo[k]).abs() < 1e-6 || (x_ref[i][k] - hi[k]).abs() < 1e-6);
+            if !on_wall {
+                let dv = (s.vel.get(i).as_dvec3() - v_ref[i]).length();
+                assert!(
+                    dv < 1e-4 * (1.0 + v_ref[i].length()),
+                    "particle {i}: velocity off by {dv}: {:?} vs {:?}, x {:?} vs {:?}",
+                    s.vel.get(i),
+                    v_ref[i],
+                    s.pos.get(i),
+                    x_ref[i]
+                );
+                compared += 1;
             }
-            assert!(
-                compared > lattice.len() / 4,
-                "only {compared} particles away from the walls"
-            );
         }
-    }
+        assert!(
+            compared > lattice.len() / 4,
+            "only {compared} particles away from the walls"
+        );
+    });
 }
 
 /// One explicit step in f64 from the state's own masses and spring shares (whatever the
@@ -137,30 +143,13 @@ fn reference_of_state(lattice: &Lattice, p: &Params, s: &State) -> (Vec<DVec3>, 
             if s.is_held(i) {
                 return (xi, DVec3::ZERO);
             }
-            let mut f = DVec3::ZERO;
-            for b in 0..BITS {
-                if s.alive[i] & (1 << b) == 0 {
-                    continue;
-                }
-                let j = lattice
-                    .neighbour(i, b)
-                    .expect("alive springs have both ends");
-                // Shares are kept at the spring's end with the even bit.
-                let share = if b % 2 == 0 {
-                    s.shares.get(i, b)
-                } else {
-                    s.shares.get(j, b - 1)
-                };
-                let (xj, vj) = (s.pos.get(j).as_dvec3(), s.vel.get(j).as_dvec3());
-                let d = xj - xi;
-                let dir = d / d.length();
-                let sp = p.material.of_kind(kind_of_bit(b));
-                let stretch = d.length() - f64::from(lattice.rest_length(b));
-                f += f64::from(share)
-                    * (f64::from(sp.stiffness) * stretch
-                        + f64::from(sp.damping) * (vj - vi).dot(dir))
-                    * dir;
-            }
+            // Shares are kept at the spring's end with the even bit.
+            let f = spring_force(lattice, p, s, i, |b, j| {
+                f64::from(match b % 2 {
+                    0 => s.shares.get(i, b),
+                    _ => s.shares.get(j, b - 1),
+                })
+            });
             let inv_m = 1.0 / f64::from(s.mass()[i]);
             let drag = (f64::from(p.world.drag) * inv_m).min(cap);
             let a = f * inv_m + p.world.gravity.as_dvec3() - drag * (vi - p.world.wind.as_dvec3());
@@ -206,6 +195,45 @@ fn shake_and_cut(lattice: &Lattice, state: &mut State, p: f32) -> usize {
 /// absent and pinned particles held where they were, every row's bounds around its
 /// particles.
 fn steps_match_the_reference(lattice: &Lattice, params: &Params, state: &State) {
+    step_on_threads(lattice, params, state, 10, |before, s| {
+        let (x_ref, v_ref) = reference_of_state(lattice, params, before);
+        for i in 0..lattice.len() {
+            let (x, v) = (s.pos.get(i).as_dvec3(), s.vel.get(i).as_dvec3());
+            let dx = (x - x_ref[i]).length();
+            let at = lattice.coords(i);
+            assert!(dx < 1e-6, "particle {i} ({at:?}): position off by {dx}");
+            let dv = (v - v_ref[i]).length();
+            assert!(
+                dv < 1e-4 * (1.0 + v_ref[i].length()),
+                "particle {i} ({at:?}): velocity off by {dv}: {v:?} vs {:?}",
+                v_ref[i]
+            );
+            if state.is_held(i) {
+                let (x, v) = (s.pos.get(i), s.vel.get(i));
+                assert_eq!((x, v), (state.pos.get(i), glam::Vec3::ZERO));
+            }
+        }
+        let nz = lattice.row_len();
+        for (r, b) in s.row_bounds.iter().enumerate() {
+            for i in r * nz..(r + 1) * nz {
+                let x = s.pos.get(i);
+                assert!(
+                    s.is_held(i) || (x.cmpge(b.min).all() && x.cmple(b.max).all()),
+                    "row {r}: particle {i} at {x:?} outside its bounds {b:?}"
+                );
+            }
+        }
+    });
+}
+
+/// `steps` steps of `state` on 1, 2 and 3 threads, `check(before, after)` after each.
+fn step_on_threads(
+    lattice: &Lattice,
+    params: &Params,
+    state: &State,
+    steps: usize,
+    mut check: impl FnMut(&State, &State),
+) {
     for threads in [1, 2, 3] {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
@@ -213,36 +241,11 @@ fn steps_match_the_reference(lattice: &Lattice, params: &Params, state: &State) 
             .expect("pool");
         let mut s = state.clone();
         let mut stepper = Stepper::new();
-        for _ in 0..10 {
-            let (x_ref, v_ref) = reference_of_state(lattice, params, &s);
+        for _ in 0..steps {
+            let before = s.clone();
             pool.install(|| stepper.step(lattice, params, &mut s, &[]))
                 .expect("finite");
-            for i in 0..lattice.len() {
-                let (x, v) = (s.pos.get(i).as_dvec3(), s.vel.get(i).as_dvec3());
-                let dx = (x - x_ref[i]).length();
-                let at = lattice.coords(i);
-                assert!(dx < 1e-6, "particle {i} ({at:?}): position off by {dx}");
-                let dv = (v - v_ref[i]).length();
-                assert!(
-                    dv < 1e-4 * (1.0 + v_ref[i].length()),
-                    "particle {i} ({at:?}): velocity off by {dv}: {v:?} vs {:?}",
-                    v_ref[i]
-                );
-                if state.is_held(i) {
-                    let (x, v) = (s.pos.get(i), s.vel.get(i));
-                    assert_eq!((x, v), (state.pos.get(i), glam::Vec3::ZERO));
-                }
-            }
-            let nz = lattice.row_len();
-            for (r, b) in s.row_bounds.iter().enumerate() {
-                for i in r * nz..(r + 1) * nz {
-                    let x = s.pos.get(i);
-                    assert!(
-                        s.is_held(i) || (x.cmpge(b.min).all() && x.cmple(b.max).all()),
-                        "row {r}: particle {i} at {x:?} outside its bounds {b:?}"
-                    );
-                }
-            }
+            check(&before, &s);
         }
     }
 }
