@@ -491,6 +491,7 @@ fn longest_springs(lattice: &Lattice, state: &State, d: &Vec3s) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::params::{Integrator, Params};
     use crate::state::SpringShares;
     use crate::step::ExternalForce;
 
@@ -596,10 +597,6 @@ mod tests {
             }
         }
         let params = &scene.params;
-        let (tables, motion) = (
-            SpringTables::new(lattice, params),
-            Motion::new(params, lattice),
-        );
         let pinned = (0..n)
             .find(|&i| state.flags[i] & flags::PINNED != 0)
             .expect("a pin");
@@ -612,12 +609,28 @@ mod tests {
             force: ExternalForce::pull(i as u32, state.pos.get(i) + Vec3::Y * 0.05, k, 0.5),
         };
         let specials = vec![pull(pinned, 40.0), pull(free, 30.0), pull(free, 70.0)];
+        class_sweeps_match(lattice, params, state, &specials, true);
+    }
+
+    /// [`Classes::sweep`] against [`reference_sweeps`], bit for bit, twice (the second
+    /// from where the first ended); `floor`: something must touch the floor.
+    fn class_sweeps_match(
+        lattice: &Lattice,
+        params: &Params,
+        mut state: State,
+        specials: &[Special],
+        floor: bool,
+    ) {
+        let n = lattice.len();
+        let (tables, motion) = (
+            SpringTables::new(lattice, params),
+            Motion::new(params, lattice),
+        );
         let mut scratch = Scratch::default();
         for round in 0..2 {
-            let (want_d, want_r) =
-                reference_sweeps(lattice, &tables, &motion, &state, &specials, 3);
+            let (want_d, want_r) = reference_sweeps(lattice, &tables, &motion, &state, specials, 3);
             scratch.resize(n);
-            scratch.classes.load(lattice, &motion, &state, &specials);
+            scratch.classes.load(lattice, &motion, &state, specials);
             for _ in 0..3 {
                 scratch.classes.sweep(lattice, &tables, &motion);
             }
@@ -625,7 +638,10 @@ mod tests {
                 .classes
                 .store(lattice, &mut scratch.d, &mut scratch.reaction);
             let walls = (0..n).filter(|&i| want_r.get(i) != Vec3::ZERO).count();
-            assert!(walls > 0, "round {round}: nothing touched the floor");
+            assert!(
+                !floor || walls > 0,
+                "round {round}: nothing touched the floor"
+            );
             for i in 0..n {
                 for (got, want) in [
                     (scratch.d.get(i), want_d.get(i)),
@@ -644,6 +660,39 @@ mod tests {
                 state.pos.set(i, state.pos.get(i) + want_d.get(i));
             }
         }
+    }
+
+    /// The same on a voxelised sphere, most of whose planes begin and end with absent
+    /// places (the sweep runs from a plane's first particle to its last).
+    #[test]
+    fn the_class_sweeps_are_the_scalar_sweeps_on_a_shape() {
+        use crate::shape::{Shape, mesh::TriMesh};
+        let p = 0.01;
+        let mesh = TriMesh::uv_sphere(glam::DVec3::splat(0.1), 7.3 * p, 30, 30);
+        let shape = std::sync::Arc::new(Shape::of_mesh(&mesh, p));
+        let mut lattice = Lattice::new(shape.dims, p as f32, shape.origin);
+        let mut params = crate::bench::peer_params(shape.dims[0]);
+        lattice.set_shape(0, shape);
+        params.solver.integrator = Integrator::Vbd;
+        params.solver.dt = 1.0 / 60.0;
+        params.solver.iterations = 3;
+        params.world.room = crate::params::Room {
+            min: Vec3::splat(-1.0),
+            max: Vec3::splat(1.0),
+        };
+        let mut state = State::at_rest(&lattice, params.interior_mass);
+        for i in 0..lattice.len() {
+            let w = i as f32 * 0.37;
+            state
+                .vel
+                .set(i, Vec3::new(w.sin(), w.cos() - 0.5, (2.0 * w).sin()) * 0.3);
+            if i % 7 == 3 {
+                state.alive[i] &= !(1 << (i % BITS));
+            }
+        }
+        let absent = (0..lattice.len()).filter(|&i| state.is_absent(i)).count();
+        assert!(absent > lattice.len() / 4, "{absent} absent places");
+        class_sweeps_match(&lattice, &params, state, &[], false);
     }
 
     #[test]

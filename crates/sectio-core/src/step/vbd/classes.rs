@@ -29,7 +29,11 @@
 //! A class's slabs are independent (no spring joins two rows of one class), so its
 //! phase is one parallel loop over its slabs; a slab sweeps its z-colours' planes in
 //! order, so the 27 colours come in the order of the scalar sweep before this one and
-//! each particle sees exactly the values it saw there. A plane goes in runs of up to
+//! each particle sees exactly the values it saw there. A plane goes from its first
+//! particle to its last (the held slots before and after, most of a shape's absent
+//! places, are left out: `scenes/sphere-cut.toml` under VBD at 100k particles, `sectio
+//! bench --realtime`, went from 0.19-0.20× to 0.23-0.24× real time, a box's 0.31-0.33×
+//! unchanged) in runs of up to
 //! [`RUN`] slots, each spring direction one straight loop over the run's lanes, with
 //! the absent springs selected away rather than skipped and the scalar update's
 //! expressions in the same order: the result is bit-identical to that sweep (checked
@@ -348,10 +352,20 @@ impl Classes {
                         return;
                     };
                     let table = tables.of_slab(lattice, ix);
+                    let held = &self.frozen[class].held[s * layout.slab..(s + 1) * layout.slab];
                     for az in 0..3 {
-                        let plane = az * layout.plane..(az + 1) * layout.plane;
-                        for at in plane.clone().step_by(RUN) {
-                            let n = RUN.min(plane.end - at);
+                        // From the plane's first particle to its last: the held slots
+                        // before and after (a shape's absent places) need no update.
+                        let plane = &held[az * layout.plane..(az + 1) * layout.plane];
+                        let (Some(first), Some(last)) = (
+                            plane.iter().position(|&h| h == 0),
+                            plane.iter().rposition(|&h| h == 0),
+                        ) else {
+                            continue;
+                        };
+                        let span = az * layout.plane + first..az * layout.plane + last + 1;
+                        for at in span.clone().step_by(RUN) {
+                            let n = RUN.min(span.end - at);
                             sweep.run(s, table, chunk, az, at, n, lanes);
                         }
                     }
