@@ -586,16 +586,7 @@ mod tests {
         let lattice = &scene.lattice;
         let mut state = scene.simulation(Some(1)).expect("pool").state;
         let n = lattice.len();
-        // Motion everywhere, some into the floor, and a few springs cut.
-        for i in 0..n {
-            let w = i as f32 * 0.37;
-            state
-                .vel
-                .set(i, Vec3::new(w.sin(), w.cos() - 0.5, (2.0 * w).sin()) * 0.3);
-            if i % 7 == 3 {
-                state.alive[i] &= !(1 << (i % BITS));
-            }
-        }
+        stir(&mut state);
         let params = &scene.params;
         let pinned = (0..n)
             .find(|&i| state.flags[i] & flags::PINNED != 0)
@@ -610,6 +601,19 @@ mod tests {
         };
         let specials = vec![pull(pinned, 40.0), pull(free, 30.0), pull(free, 70.0)];
         class_sweeps_match(lattice, params, state, &specials, true);
+    }
+
+    /// Motion everywhere (some of it into the floor) and a few springs cut.
+    fn stir(state: &mut State) {
+        for i in 0..state.len() {
+            let w = i as f32 * 0.37;
+            state
+                .vel
+                .set(i, Vec3::new(w.sin(), w.cos() - 0.5, (2.0 * w).sin()) * 0.3);
+            if i % 7 == 3 {
+                state.alive[i] &= !(1 << (i % BITS));
+            }
+        }
     }
 
     /// [`Classes::sweep`] against [`reference_sweeps`], bit for bit, twice (the second
@@ -681,15 +685,7 @@ mod tests {
             max: Vec3::splat(1.0),
         };
         let mut state = State::at_rest(&lattice, params.interior_mass);
-        for i in 0..lattice.len() {
-            let w = i as f32 * 0.37;
-            state
-                .vel
-                .set(i, Vec3::new(w.sin(), w.cos() - 0.5, (2.0 * w).sin()) * 0.3);
-            if i % 7 == 3 {
-                state.alive[i] &= !(1 << (i % BITS));
-            }
-        }
+        stir(&mut state);
         let absent = (0..lattice.len()).filter(|&i| state.is_absent(i)).count();
         assert!(absent > lattice.len() / 4, "{absent} absent places");
         class_sweeps_match(&lattice, &params, state, &[], false);
