@@ -19,8 +19,10 @@ const STEPS: usize = 400;
 /// after `VBD_STEPS` steps. Minted when the sweeps moved onto the layout by colour
 /// (`step/vbd/classes.rs`), whose results matched the scalar sweeps before it bit for
 /// bit on five scenes (dropped and cut in three materials, pinned and pulled, a
-/// voxelised sphere cut).
-const GOLDEN_VBD: u64 = 0xeb3e_f853_aca0_817c;
+/// voxelised sphere cut); re-minted when a spring's damping came to be taken from its
+/// ends' relative displacement, (c/h)·((d_j − d_i)·n) (the same force, rounded
+/// otherwise: `step/vbd.rs`, `per_unit`).
+const GOLDEN_VBD: u64 = 0xff79_f189_16b1_e886;
 const VBD_STEPS: usize = 40;
 
 /// FNV-1a over the bits of positions, velocities, masks and piece ids.

@@ -63,8 +63,32 @@
 //! and Hessian loaded and stored once per four springs): 0.161 and 0.146× real time
 //! against 0.166 and 0.151× without (two rounds), no gain; the velocities d/h computed
 //! in the spring loop instead of loaded: 0.162 / 0.157 / 0.152× against 0.169 / 0.164 /
-//! 0.157×, 4 % slower. So the loop is bound by its arithmetic, the square root and
-//! the division above all, not by its loads and stores.
+//! 0.157×, 4 % slower.
+//!
+//! A spring's damping is taken from its ends' relative displacement, (c/h)·((d_j −
+//! d_i)·n) with c/h per unit of share computed once per direction ([`per_unit`]):
+//! d_j − d_i is already part of the spring's vector, so the loop loads no velocities
+//! and does 6 fewer multiplies and subtractions per spring (the same force, rounded
+//! otherwise). One thread, 100k particles, five rounds taking turns: 0.160 / 0.153 /
+//! 0.145 / 0.154 / 0.178× real time against 0.127 / 0.137 / 0.154 / 0.148 / 0.161×
+//! before (the machine was loaded that hour), about 10 %.
+//!
+//! Tried on 22 December 2026 and dropped, `sectio bench --realtime scenes/paper-soft.toml
+//! --particles 100000 --integrators vbd`, the binaries taking turns:
+//! - all 24 directions summed per chunk of 8 lanes with the force and Hessian in
+//!   registers (explicit SIMD, the `wide` crate's `f32x8`): 0.24-0.27× against
+//!   0.31-0.34× on two threads. Written as plain loops over 8 lanes, LLVM kept some of
+//!   the sums in memory and turned their selects into masked stores (microcoded on Zen
+//!   2, never forwarded to the next load): 0.12-0.22×;
+//! - 1/√x by the bit trick and two Newton steps instead of the square root and the
+//!   division (no divider at all): 0.28-0.29× against 0.31-0.33×: the divider works
+//!   beside the multiply pipes, which the Newton steps load, and its chain is no
+//!   shorter;
+//! - the runs padded to whole SIMD widths (no scalar remainder): no change.
+//!
+//! So the loop is bound by each lane's chain of dependent operations (the square root
+//! and the division in the middle of it: about 55 cycles per 8 lanes and direction on
+//! this machine) and by the multiply pipes, not by its loads and stores.
 //!
 //! # Walls, pins, pulls
 //!
@@ -133,7 +157,7 @@ use rayon::prelude::*;
 use super::{Motion, RowOut, RowStats, Special, SpringExtremes, SpringTable, SpringTables};
 use super::{hold, row_stats};
 use crate::lattice::{BITS, Lattice};
-use crate::state::{State, Vec3s, flags};
+use crate::state::{SpringShares, State, Vec3s, flags};
 
 /// Bytes the VBD sweeps need beyond the state for a lattice of `dims`: the layout by
 /// colour (`vbd/classes.rs`: a slot per particle plus the halos and margins) and the
@@ -213,6 +237,17 @@ impl Sym3 {
     fn solve(&self, f: Vec3) -> Vec3 {
         Vec3::from(solve(self.0, f.to_array()))
     }
+}
+
+/// A spring direction's stiffness k and damping over the step c/h per unit of share
+/// (1/[`SpringShares::ONE`] of a whole spring): a spring of `units` has k·units and
+/// (c/h)·units. Its damping force is then (c/h)·((d_j − d_i)·n), the ends' relative
+/// velocity (d_j − d_i)/h along the spring, and c/h is also its part of the Hessian,
+/// so the sweeps' spring loop neither divides by h nor loads the velocities.
+#[inline(always)]
+fn per_unit(stiffness: f32, damping: f32, inv_h: f32) -> [f32; 2] {
+    let unit = 1.0 / SpringShares::ONE as f32;
+    [stiffness * unit, damping * inv_h * unit]
 }
 
 /// [`Sym3::solve`] on plain arrays: H (xx, yy, zz, xy, xz, yz) and f.
@@ -492,7 +527,6 @@ fn longest_springs(lattice: &Lattice, state: &State, d: &Vec3s) -> Vec<f32> {
 mod tests {
     use super::*;
     use crate::params::{Integrator, Params};
-    use crate::state::SpringShares;
     use crate::step::ExternalForce;
 
     /// The scalar sweep the class layout replaced (the code before 22 December 2026),
@@ -534,7 +568,8 @@ mod tests {
                     for b in (0..BITS).filter(|&b| s.alive[i] & (1 << b) != 0) {
                         let j = (i as isize + lattice.index_offset(b)) as usize;
                         let dj = x.get(j);
-                        let d = (s.pos.get(j) - xt) + (dj - di);
+                        let rel = dj - di;
+                        let d = (s.pos.get(j) - xt) + rel;
                         let len = d.length();
                         if len <= 0.0 {
                             continue;
@@ -546,12 +581,12 @@ mod tests {
                         } else {
                             s.shares.of_bit(b ^ 1)[j]
                         };
-                        let share = SpringShares::factor(share);
-                        let (k, c) = (table.stiffness[b] * share, table.damping[b] * share);
-                        let along = k * (len - table.rest[b]) + c * (dj * inv_h - vi).dot(nrm);
+                        let [k0, ch0] = per_unit(table.stiffness[b], table.damping[b], inv_h);
+                        let (k, ch) = (k0 * f32::from(share), ch0 * f32::from(share));
+                        let along = k * (len - table.rest[b]) + ch * rel.dot(nrm);
                         f += along * nrm;
                         let t = k * (1.0 - table.rest[b] * inv_len).max(0.0);
-                        let a = k + c * inv_h - t;
+                        let a = k + ch - t;
                         let e = &mut hess.0;
                         e[0] += a * nrm.x * nrm.x + t;
                         e[1] += a * nrm.y * nrm.y + t;

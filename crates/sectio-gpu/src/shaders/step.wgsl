@@ -544,12 +544,12 @@ fn vbd_update(i: u32, n: u32) {
         let share = spring_share(i, j, b);
         let s = P.bit_spring[table + b];
         let k = s.x * share;
-        let c = s.y * share;
-        let vj = dj * inv_h;
-        let along = k * (len - s.z) + c * dot(vj - vi, nn);
+        // c/h: the damping of the ends' relative velocity (dj − di)/h, as on the CPU.
+        let ch = s.y * inv_h * share;
+        let along = k * (len - s.z) + ch * dot(dj - di, nn);
         f += along * nn;
         let transverse = k * max(1.0 - s.z * inv_len, 0.0);
-        let a = k + c * inv_h - transverse;
+        let a = k + ch - transverse;
         hess.d += a * nn * nn + vec3<f32>(transverse);
         hess.o += a * vec3<f32>(nn.x * nn.y, nn.x * nn.z, nn.y * nn.z);
     }

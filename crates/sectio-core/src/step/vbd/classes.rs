@@ -45,9 +45,9 @@ use glam::Vec3;
 use rayon::prelude::*;
 
 use super::{Motion, Special, SpringTable, SpringTables, Sym3};
-use super::{in_room, solve, step_within_walls};
+use super::{in_room, per_unit, solve, step_within_walls};
 use crate::lattice::{BITS, Lattice, OFFSETS};
-use crate::state::{SpringShares, State, Vec3s, flags};
+use crate::state::{State, Vec3s, flags};
 use crate::step::ExternalForce;
 
 /// The most slots of a plane updated in one run of straight loops. LLVM vectorizes
@@ -495,7 +495,6 @@ impl ClassSweep<'_> {
                 xt,
                 dj,
                 di: di.each_ref().map(|a| &a[..n]),
-                vi: vi.each_ref().map(|a| &a[..n]),
             };
             add_springs(&ends, f, hess);
         }
@@ -610,7 +609,7 @@ fn newton(
 }
 
 /// One spring direction's ends on the lanes of a run: the particles' own (`xt`,
-/// `di`, `vi`) and the other ends' (`xj`, `dj`), `n` lanes each.
+/// `di`) and the other ends' (`xj`, `dj`), `n` lanes each.
 struct Ends<'a> {
     n: usize,
     bit: u32,
@@ -624,7 +623,6 @@ struct Ends<'a> {
     xt: [&'a [f32]; 3],
     dj: [&'a [f32]; 3],
     di: [&'a [f32]; 3],
-    vi: [&'a [f32]; 3],
 }
 
 /// Add the springs `e` describes to the lanes' forces `f` and Hessians `hess`: the
@@ -639,26 +637,24 @@ fn add_springs(e: &Ends, f: &mut [[f32; RUN]; 3], hess: &mut [[f32; RUN]; 6]) {
     let [hxx, hyy, hzz, hxy, hxz, hyz] = hess.each_mut().map(|a| &mut a[..n]);
     let ([pjx, pjy, pjz], [pix, piy, piz]) = (e.xj.map(|a| &a[..n]), e.xt.map(|a| &a[..n]));
     let ([djx, djy, djz], [dix, diy, diz]) = (e.dj.map(|a| &a[..n]), e.di.map(|a| &a[..n]));
-    let [vx, vy, vz] = e.vi.map(|a| &a[..n]);
     let (alive, share) = (&e.alive[..n], &e.share[..n]);
-    let (k0, c0, rest, inv_h) = (e.stiffness, e.damping, e.rest, e.inv_h);
+    let [k0, ch0] = per_unit(e.stiffness, e.damping, e.inv_h);
+    let rest = e.rest;
     for l in 0..n {
-        let dx = (pjx[l] - pix[l]) + (djx[l] - dix[l]);
-        let dy = (pjy[l] - piy[l]) + (djy[l] - diy[l]);
-        let dz = (pjz[l] - piz[l]) + (djz[l] - diz[l]);
+        let (rx, ry, rz) = (djx[l] - dix[l], djy[l] - diy[l], djz[l] - diz[l]);
+        let dx = (pjx[l] - pix[l]) + rx;
+        let dy = (pjy[l] - piy[l]) + ry;
+        let dz = (pjz[l] - piz[l]) + rz;
         let len = (dx * dx + dy * dy + dz * dz).sqrt();
         // As the scalar sweep's `if len <= 0.0 { continue }` (a NaN goes on).
         let on = (alive[l] & e.bit != 0) & ((len > 0.0) | len.is_nan());
         let inv_len = 1.0 / len;
         let (nx, ny, nz) = (dx * inv_len, dy * inv_len, dz * inv_len);
-        let share = SpringShares::factor(share[l]);
-        let (k, c) = (k0 * share, c0 * share);
-        let closing = (djx[l] * inv_h - vx[l]) * nx
-            + (djy[l] * inv_h - vy[l]) * ny
-            + (djz[l] * inv_h - vz[l]) * nz;
-        let along = k * (len - rest) + c * closing;
+        let units = f32::from(share[l]);
+        let (k, ch) = (k0 * units, ch0 * units);
+        let along = k * (len - rest) + ch * (rx * nx + ry * ny + rz * nz);
         let transverse = k * (1.0 - rest * inv_len).max(0.0);
-        let a = k + c * inv_h - transverse;
+        let a = k + ch - transverse;
         // x + (−0) is x, bit for bit, for every x: the absent spring adds nothing, and
         // every lane is stored (a select of the sum would become a masked store).
         let term = |t: f32| if on { t } else { -0.0 };
