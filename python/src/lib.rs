@@ -1,7 +1,7 @@
 //! `sectio._sectio`: the native half of the Python package (the pure-Python half, `sweeps`
 //! and the re-exports, is `python/sectio/`).
 //!
-//! Three classes, [`PyScene`], [`PySimulation`], [`PyBlade`], and [`run`], each a thin skin
+//! Three classes, `PyScene`, `PySimulation`, `PyBlade`, and `run`, each a thin skin
 //! over the Rust API the command line uses: a scene is parsed by `Scene::parse`, `run` is
 //! `sectio::run::simulate`, summaries are `sectio::output::Summary` as JSON. Nothing is
 //! computed twice, so Python and the command line agree by construction.

@@ -160,7 +160,7 @@ impl Blade {
         self.width
     }
 
-    /// Δs: how far one blade move advances the blade [m].
+    /// Δs: how far one blade move advances the blade \[m\].
     pub fn ds(&self) -> f32 {
         self.ds
     }

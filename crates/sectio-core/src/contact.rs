@@ -87,7 +87,7 @@ use crate::state::{State, Vec3s};
 pub struct Contacts {
     /// Whether particles collide with each other at all. Default true.
     pub enabled: bool,
-    /// Radius r of every particle's contact sphere [m]; None: half the smallest spacing.
+    /// Radius r of every particle's contact sphere \[m\]; None: half the smallest spacing.
     pub radius: Option<f32>,
     /// Compliance α of a contact [m/N], ≥ 0. Default 0 (rigid).
     pub compliance: f32,
@@ -113,12 +113,12 @@ impl Default for Contacts {
 }
 
 impl Contacts {
-    /// The contact radius r on `lattice` [m].
+    /// The contact radius r on `lattice` \[m\].
     pub fn radius_on(&self, lattice: &Lattice) -> f32 {
         self.radius.unwrap_or(0.5 * lattice.spacing)
     }
 
-    /// The distance d = 2r below which two particles touch [m].
+    /// The distance d = 2r below which two particles touch \[m\].
     pub fn distance(&self, lattice: &Lattice) -> f32 {
         2.0 * self.radius_on(lattice)
     }
@@ -415,7 +415,7 @@ impl ContactSolver {
     /// no particle moved farther than `moved` in the integration. The partner lists are
     /// remade when the candidates change or the particles may have moved half the skin
     /// since they were made, then solved `iterations` times (module docs). Returns the
-    /// particles it moved and the largest total move [m].
+    /// particles it moved and the largest total move \[m\].
     #[allow(clippy::too_many_arguments)]
     pub fn solve(
         &mut self,

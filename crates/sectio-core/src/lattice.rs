@@ -123,9 +123,9 @@ pub struct Body {
     pub slabs: std::ops::Range<usize>,
     /// Particles along x, y, z.
     pub dims: [usize; 3],
-    /// Spacing p between neighbouring particles [m] (scenes call it `step`).
+    /// Spacing p between neighbouring particles \[m\] (scenes call it `step`).
     pub spacing: f32,
-    /// Rest position of the body's particle (0, 0, 0) [m].
+    /// Rest position of the body's particle (0, 0, 0) \[m\].
     pub origin: Vec3,
     /// The body's own springs and interior mass ρ·p³, where they differ from the scene's
     /// ([`Params::material`], [`Params::interior_mass`]); None: the scene's.
@@ -177,7 +177,7 @@ impl Body {
         }
     }
 
-    /// Size of the box [m]: (L, h, l).
+    /// Size of the box \[m\]: (L, h, l).
     pub fn size(&self) -> Vec3 {
         Vec3::new(
             (self.dims[0] - 1) as f32,
@@ -186,7 +186,7 @@ impl Body {
         ) * self.spacing
     }
 
-    /// The body's volume [m³]: its cells times p³, an axis one particle thick counted as
+    /// The body's volume \[m³\]: its cells times p³, an axis one particle thick counted as
     /// one spacing (the thickness its particles' shares stand for); a shape's cells count
     /// by their inside fractions.
     pub fn volume(&self) -> f64 {
@@ -241,10 +241,10 @@ impl Body {
 pub struct Lattice {
     /// Particles along x, y, z.
     pub dims: [usize; 3],
-    /// The smallest spacing p of any body [m] (scenes call it `object.step`); bounds of
+    /// The smallest spacing p of any body \[m\] (scenes call it `object.step`); bounds of
     /// motion and of the cut's reach are taken in it.
     pub spacing: f32,
-    /// Rest position of the first body's particle (0, 0, 0) [m].
+    /// Rest position of the first body's particle (0, 0, 0) \[m\].
     pub origin: Vec3,
     bodies: Vec<Body>,
 }
@@ -298,7 +298,7 @@ impl Lattice {
         }
     }
 
-    /// The largest spacing of any body [m]: the bounds of a sound step (how long a spring
+    /// The largest spacing of any body \[m\]: the bounds of a sound step (how long a spring
     /// may get, how far a particle may travel) are taken in it, so that a coarse body is
     /// not taken for a blown-up one.
     pub fn largest_spacing(&self) -> f32 {
@@ -333,7 +333,7 @@ impl Lattice {
         p
     }
 
-    /// The largest stable integration of all bodies ([`Params::stability`]) [s].
+    /// The largest stable integration of all bodies ([`Params::stability`]) \[s\].
     pub fn stable_h(&self, params: &Params) -> f32 {
         (0..self.bodies.len())
             .map(|k| self.body_params(k, params).stability().max_h)
@@ -355,7 +355,7 @@ impl Lattice {
         params.world.drag * (1.0 / (lightest * 0.125))
     }
 
-    /// The smallest [`Params::auto_dt`] of all bodies [s].
+    /// The smallest [`Params::auto_dt`] of all bodies \[s\].
     pub fn auto_dt(&self, params: &Params) -> f32 {
         self.bodies
             .iter()
@@ -467,7 +467,7 @@ impl Lattice {
         self.dims[0] * self.dims[1]
     }
 
-    /// The corners of the box that holds every body at rest [m].
+    /// The corners of the box that holds every body at rest \[m\].
     pub fn rest_bounds(&self) -> (Vec3, Vec3) {
         self.bodies.iter().fold(
             (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
@@ -475,7 +475,7 @@ impl Lattice {
         )
     }
 
-    /// Size of the first body [m]: (L, h, l).
+    /// Size of the first body \[m\]: (L, h, l).
     pub fn size(&self) -> Vec3 {
         self.bodies[0].size()
     }
@@ -524,7 +524,7 @@ impl Lattice {
         }
     }
 
-    /// Rest length of bit `b`'s spring [m] at the smallest spacing; a body's own is
+    /// Rest length of bit `b`'s spring \[m\] at the smallest spacing; a body's own is
     /// `rest_factor(b) * body.spacing`.
     pub fn rest_length(&self, b: usize) -> f32 {
         rest_factor(b) * self.spacing
@@ -577,7 +577,7 @@ impl Lattice {
             .product()
     }
 
-    /// The bodies' volume [m³] ([`Body::volume`]).
+    /// The bodies' volume \[m³\] ([`Body::volume`]).
     pub fn volume(&self) -> f64 {
         self.bodies.iter().map(Body::volume).sum()
     }

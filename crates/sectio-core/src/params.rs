@@ -111,7 +111,7 @@ impl MaterialPreset {
         Self::NAMES[self as usize]
     }
 
-    /// Young's modulus E [Pa], Poisson's ratio ν and damping ratio ζ of the preset.
+    /// Young's modulus E \[Pa\], Poisson's ratio ν and damping ratio ζ of the preset.
     ///
     /// Chosen for a body of water's density (1000 kg/m³) some decimetres tall: gravity
     /// compresses a column of height h by about ρgh/(2E) on average; for the paper's box
@@ -158,16 +158,16 @@ pub fn show_pascals(e: f32) -> String {
 /// The elastic constants of a lattice's material along its axes (module docs).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct Elastic {
-    /// Young's modulus E of a bar pulled along a lattice axis [Pa].
+    /// Young's modulus E of a bar pulled along a lattice axis \[Pa\].
     pub youngs_modulus: f64,
     /// Poisson's ratio ν of that bar.
     pub poisson_ratio: f64,
-    /// Shear modulus in the lattice planes, C44 [Pa].
+    /// Shear modulus in the lattice planes, C44 \[Pa\].
     pub shear_modulus: f64,
 }
 
 impl Material {
-    /// Spring constants from Young's modulus `e` [Pa], Poisson's ratio `nu` (0 < ν ≤ 1/3)
+    /// Spring constants from Young's modulus `e` \[Pa\], Poisson's ratio `nu` (0 < ν ≤ 1/3)
     /// and damping ratio `zeta` for spacing `spacing` (module docs).
     ///
     /// Damping of each kind is ζ times the critical damping 2·√(k·m) of one spring
@@ -358,7 +358,7 @@ impl Integrator {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Solver {
     pub integrator: Integrator,
-    /// One simulation step [s], in (0, 0.1]. Default 2e-4. Blade moves and scripted
+    /// One simulation step \[s\], in (0, 0.1]. Default 2e-4. Blade moves and scripted
     /// actions happen once per step.
     pub dt: f32,
     /// Whether `dt` follows the stability estimate (`dt = "auto"` in scenes): then it is
@@ -395,7 +395,7 @@ impl Default for Solver {
 }
 
 impl Solver {
-    /// Length of one integration [s].
+    /// Length of one integration \[s\].
     pub fn h(&self) -> f32 {
         self.dt / self.integrations as f32
     }
@@ -407,7 +407,7 @@ pub struct Params {
     /// The spring constants of a spring inside the body; the state scales each by its
     /// share of the cells ([`crate::state::SpringShares`]).
     pub material: Material,
-    /// Mass of a particle inside the body, ρ·p³ [kg], > 0: the scale of the springs'
+    /// Mass of a particle inside the body, ρ·p³ \[kg\], > 0: the scale of the springs'
     /// damping and of the stability estimate. Each particle's own mass (its share of the
     /// cells times this) is in the state.
     pub interior_mass: f32,
@@ -424,7 +424,7 @@ pub struct StabilityEstimate {
     /// Upper bound of the highest angular frequency of the lattice [rad/s]
     /// (Gershgorin: ω²_max ≤ 2·Σk/m over one particle's 24 springs).
     pub omega_max: f32,
-    /// Largest integration length h = dt/integrations that the estimate calls stable [s].
+    /// Largest integration length h = dt/integrations that the estimate calls stable \[s\].
     pub max_h: f32,
 }
 

@@ -358,9 +358,9 @@ pub struct PieceMetrics {
     pub particles: u64,
     /// |centroid − rest centroid| / rest bounding-box diagonal.
     pub centroid_shift: f64,
-    /// |centroid − rest centroid| [m].
+    /// |centroid − rest centroid| \[m\].
     pub centroid_shift_m: f64,
-    /// Angle of the best rigid rotation from the rest shape [degrees].
+    /// Angle of the best rigid rotation from the rest shape \[degrees\].
     pub rotation_deg: f64,
     /// RMS distance after the best rigid alignment / rest bounding-box diagonal.
     pub shape_error: f64,

@@ -3,7 +3,7 @@
 //! constants, so they cannot disagree (a test compares the README's table with
 //! [`markdown_table`]).
 //!
-//! A range also names the span a slider covers by default ([`FieldRange::typical`]): the
+//! A range also names the span a slider covers by default (`FieldRange::typical`): the
 //! viewer's sliders show that span and accept any typed value inside the allowed range.
 
 /// The largest f32, as f64: a range that allows any finite model value.

@@ -2,7 +2,7 @@
 //!
 //! Parsing happens in two passes: serde reads the text into plain `Raw*` structs that
 //! reject unknown keys and wrong types (toml reports the line and column), then
-//! [`Scene::from_raw`] checks every value against its allowed range and builds the
+//! `Scene::from_raw` checks every value against its allowed range and builds the
 //! lattice, the parameters and the blades. A value error names the field, the value and
 //! what is allowed, and points at the line and column where the field is written.
 //! Nothing here panics on any input.
@@ -38,7 +38,7 @@ use crate::state::{State, flags};
 mod spans;
 use spans::Doc;
 
-/// The longest scene file read [bytes].
+/// The longest scene file read \[bytes\].
 pub const MAX_SCENE_BYTES: u64 = 4 << 20;
 
 /// The most particles a scene may ask for (about 4 GB of state).

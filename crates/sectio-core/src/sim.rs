@@ -112,7 +112,7 @@ pub enum ActionKind {
 /// A scripted action of a scene.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Action {
-    /// Simulated time it starts at [s].
+    /// Simulated time it starts at \[s\].
     pub at: f64,
     /// Index into the simulation's blades.
     pub blade: usize,
@@ -209,7 +209,7 @@ pub const MAX_MOVES_PER_STEP: f32 = 256.0;
 /// When a stroke ends.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum StrokeEnd {
-    /// After this distance [m].
+    /// After this distance \[m\].
     After(f32),
     /// Cutting: once the blade's back has passed every particle (the cut is over).
     /// Retracting: when stopped.
@@ -233,7 +233,7 @@ pub struct Stroke {
 }
 
 impl Stroke {
-    /// A cutting stroke of `distance` [m].
+    /// A cutting stroke of `distance` \[m\].
     pub fn cut(blade: usize, distance: f32) -> Self {
         Self::new(blade, true, StrokeEnd::After(distance))
     }
@@ -243,7 +243,7 @@ impl Stroke {
         Self::new(blade, true, StrokeEnd::Through)
     }
 
-    /// Backing off by `distance` [m].
+    /// Backing off by `distance` \[m\].
     pub fn retract(blade: usize, distance: f32) -> Self {
         Self::new(blade, false, StrokeEnd::After(distance))
     }

@@ -176,13 +176,13 @@ pub struct State {
     pub flags: Vec<u8>,
     /// Piece (connected component) id of every particle; see `pieces.rs`.
     pub piece: Vec<u32>,
-    /// Simulated time [s].
+    /// Simulated time \[s\].
     pub time: f64,
     /// Simulation steps taken.
     pub steps: u64,
     /// Axis-aligned bounds of each row (ix, iy) of particles.
     pub row_bounds: Vec<RowBounds>,
-    /// An upper bound of the length of every alive spring [m]; the cut's reach.
+    /// An upper bound of the length of every alive spring \[m\]; the cut's reach.
     pub reach: f32,
     /// Each particle's mass [kg] and its reciprocal, kept together ([`State::set_masses`]).
     mass: Vec<f32>,
@@ -255,7 +255,7 @@ impl State {
         s
     }
 
-    /// Each particle's mass [kg].
+    /// Each particle's mass \[kg\].
     pub fn mass(&self) -> &[f32] {
         &self.mass
     }
@@ -283,7 +283,7 @@ impl State {
         self.mass = mass;
     }
 
-    /// The sum of the masses [kg], in f64.
+    /// The sum of the masses \[kg\], in f64.
     pub fn total_mass(&self) -> f64 {
         self.mass.iter().map(|&m| f64::from(m)).sum()
     }
@@ -360,7 +360,7 @@ impl State {
         .all(|a| a.iter().all(|v| v.is_finite()))
     }
 
-    /// ½·Σ m·v² [J], summed in f64 so that it stays finite for any finite state.
+    /// ½·Σ m·v² \[J\], summed in f64 so that it stays finite for any finite state.
     pub fn kinetic_energy(&self) -> f64 {
         0.5 * (0..self.len())
             .map(|i| f64::from(self.mass[i]) * self.speed2(i))

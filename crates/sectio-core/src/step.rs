@@ -130,7 +130,7 @@ pub use vbd::{VBD_MAX_SPEED, vbd_scratch_bytes, vbd_travel_bound};
 /// A force on one particle during the next step: a constant part plus, for the grab tool,
 /// a damped spring to a target, evaluated at every integration from the particle's own
 /// position and velocity (so a stiff pull stays stable however seldom the target moves):
-/// `force + stiffness·(target − x) − damping·v` [N].
+/// `force + stiffness·(target − x) − damping·v` \[N\].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ExternalForce {
     pub particle: u32,
@@ -355,7 +355,7 @@ pub const MAX_TRAVEL_PER_INTEGRATION: f32 = 2.0;
 pub const MAX_STRETCH: f32 = 10.0;
 
 /// The bounds of [`Instability`] on a lattice of spacing `spacing`: the largest change of a
-/// spring's length in one integration and the longest alive spring [m].
+/// spring's length in one integration and the longest alive spring \[m\].
 pub fn instability_bounds(spacing: f32) -> (f32, f32) {
     (
         MAX_MOVE_PER_INTEGRATION * spacing,
@@ -363,7 +363,7 @@ pub fn instability_bounds(spacing: f32) -> (f32, f32) {
     )
 }
 
-/// The farthest a particle may travel in one integration [m] ([`MAX_TRAVEL_PER_INTEGRATION`]).
+/// The farthest a particle may travel in one integration \[m\] ([`MAX_TRAVEL_PER_INTEGRATION`]).
 pub fn travel_bound(spacing: f32) -> f32 {
     MAX_TRAVEL_PER_INTEGRATION * spacing
 }
@@ -373,12 +373,12 @@ pub fn travel_bound(spacing: f32) -> f32 {
 pub enum Instability {
     /// A position or velocity became NaN or infinite (beyond f32's range).
     NonFinite,
-    /// The ends of a spring approached or separated by `moved` [m] in one integration,
+    /// The ends of a spring approached or separated by `moved` \[m\] in one integration,
     /// more than `bound` ([`MAX_MOVE_PER_INTEGRATION`] spacings).
     TooFast { moved: Option<f32>, bound: f32 },
-    /// An alive spring grew to `length` [m], more than `bound` ([`MAX_STRETCH`] × 2p).
+    /// An alive spring grew to `length` \[m\], more than `bound` ([`MAX_STRETCH`] × 2p).
     Overstretched { length: Option<f32>, bound: f32 },
-    /// A particle travelled `moved` [m] in one integration, more than `bound`
+    /// A particle travelled `moved` \[m\] in one integration, more than `bound`
     /// ([`MAX_TRAVEL_PER_INTEGRATION`] spacings).
     Runaway { moved: Option<f32>, bound: f32 },
 }

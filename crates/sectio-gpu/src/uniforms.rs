@@ -52,7 +52,7 @@ pub struct StepParams {
     /// How many bodies the lattice holds (`Lattice::bodies`).
     pub bodies: u32,
     pub gravity: [f32; 3],
-    /// One integration [s].
+    /// One integration \[s\].
     pub h: f32,
     pub wind: [f32; 3],
     /// Air drag per particle [N·s/m].
@@ -64,11 +64,11 @@ pub struct StepParams {
     /// Wall hits slower than this have no restitution (`sectio_core::step::resting_speed`).
     pub resting_speed: f32,
     /// The fastest rate a spring's ends may close in or separate [m/s] and the longest
-    /// alive spring [m] before the step counts as unstable
+    /// alive spring \[m\] before the step counts as unstable
     /// (`sectio_core::step::instability_bounds`).
     pub max_rate: f32,
     pub max_length: f32,
-    /// The squared farthest a particle may travel in one integration [m²].
+    /// The squared farthest a particle may travel in one integration \[m²\].
     pub max_travel2: f32,
     /// The largest rate drag damps a velocity at [1/s] (`Lattice::max_drag_rate`).
     pub max_drag_rate: f32,
@@ -140,7 +140,7 @@ pub struct ObstacleParams {
     pub n: u32,
     pub stride: u32,
     pub compliance: f32,
-    /// One integration [s].
+    /// One integration \[s\].
     pub h: f32,
     /// Particles the blade passed (the kernel's list).
     pub count: u32,

@@ -15,7 +15,7 @@ pub struct Camera {
     /// Radians above the horizon, within ±89°.
     pub pitch: f32,
     pub distance: f32,
-    /// Vertical field of view [rad].
+    /// Vertical field of view \[rad\].
     pub fov_y: f32,
 }
 

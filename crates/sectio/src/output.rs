@@ -40,7 +40,7 @@ pub struct Summary {
     pub finite: bool,
     pub inside_room: bool,
     pub integrator: &'static str,
-    /// The step [s] and its integrations (the scene's `solver.dt` and `substeps`); the
+    /// The step \[s\] and its integrations (the scene's `solver.dt` and `substeps`); the
     /// step as the f32's shortest decimal (2e-4, not 0.000199999995), so that JSON and
     /// Python read the same number.
     pub dt_s: f64,

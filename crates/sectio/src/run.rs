@@ -29,10 +29,10 @@ pub struct RunArgs {
     /// Number of simulation steps.
     #[arg(long, conflicts_with = "duration")]
     pub steps: Option<u64>,
-    /// Simulated duration [s].
+    /// Simulated duration \[s\].
     #[arg(long)]
     pub duration: Option<f64>,
-    /// Output directory (default: out/<scene name>).
+    /// Output directory (default: out/NAME, NAME the scene's name).
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Write a VTK frame every K steps (and the first and last).
@@ -464,7 +464,7 @@ pub fn simulate(
 pub struct ExportArgs {
     /// Scene file (TOML).
     pub scene: PathBuf,
-    /// The simulated moment to export [s] (0: the scene as it starts).
+    /// The simulated moment to export \[s\] (0: the scene as it starts).
     #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     pub at: f64,
     /// obj, ply, gltf (binary .glb) or vtp; default: the extension of --out.

@@ -74,7 +74,7 @@ pub struct Shape {
     id: u64,
     /// Particles along x, y, z.
     pub dims: [usize; 3],
-    /// The grid's particle (0, 0, 0) [m].
+    /// The grid's particle (0, 0, 0) \[m\].
     pub origin: Vec3,
     pub spacing: f32,
     present: Vec<bool>,
@@ -93,7 +93,7 @@ pub struct Shape {
     pub closure: Closure,
     pub triangles: usize,
     pub parts: usize,
-    /// The volume the mesh encloses [m³], each place counted by its winding number (for
+    /// The volume the mesh encloses \[m³\], each place counted by its winding number (for
     /// an oriented mesh whose parts do not overlap, the volume inside it).
     pub mesh_volume: f64,
 }
@@ -328,7 +328,7 @@ impl Shape {
         self.present.iter().filter(|&&p| p).count()
     }
 
-    /// The volume of the cells' fractions [m³]: what the particles' masses stand for.
+    /// The volume of the cells' fractions \[m³\]: what the particles' masses stand for.
     pub fn volume(&self) -> f64 {
         let cells: f64 = self.fraction.iter().map(|&f| f64::from(f)).sum();
         cells * f64::from(self.spacing).powi(3)

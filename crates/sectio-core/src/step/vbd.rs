@@ -175,7 +175,7 @@ pub fn vbd_scratch_bytes(dims: [usize; 3]) -> u64 {
 pub const VBD_MAX_SPEED: f32 = 100.0;
 
 /// The farthest a particle may travel in one VBD integration of length `h` on a lattice
-/// of spacing `spacing` [m]: the explicit bound or [`VBD_MAX_SPEED`]·h, the larger.
+/// of spacing `spacing` \[m\]: the explicit bound or [`VBD_MAX_SPEED`]·h, the larger.
 pub fn vbd_travel_bound(spacing: f32, h: f32) -> f32 {
     super::travel_bound(spacing).max(VBD_MAX_SPEED * h)
 }
