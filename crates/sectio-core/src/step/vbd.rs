@@ -84,7 +84,10 @@
 //!   division (no divider at all): 0.28-0.29× against 0.31-0.33×: the divider works
 //!   beside the multiply pipes, which the Newton steps load, and its chain is no
 //!   shorter;
-//! - the runs padded to whole SIMD widths (no scalar remainder): no change.
+//! - the runs padded to whole SIMD widths (no scalar remainder): no change;
+//! - the loop split in two, each spring's geometry (n, l, 1/l, the closing) into a
+//!   scratch first and the sums after it, to shorten each lane's chain: one thread,
+//!   0.155 / 0.136 / 0.132 / 0.184× against 0.176 / 0.168 / 0.170 / 0.161×, slower.
 //!
 //! So the loop is bound by each lane's chain of dependent operations (the square root
 //! and the division in the middle of it: about 55 cycles per 8 lanes and direction on
