@@ -29,7 +29,7 @@ pub struct RunArgs {
     /// Number of simulation steps.
     #[arg(long, conflicts_with = "duration")]
     pub steps: Option<u64>,
-    /// Simulated duration \[s\].
+    /// Simulated duration, in seconds.
     #[arg(long)]
     pub duration: Option<f64>,
     /// Output directory (default: out/NAME, NAME the scene's name).
@@ -464,7 +464,7 @@ pub fn simulate(
 pub struct ExportArgs {
     /// Scene file (TOML).
     pub scene: PathBuf,
-    /// The simulated moment to export \[s\] (0: the scene as it starts).
+    /// The simulated moment to export, in seconds (0: the scene as it starts).
     #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     pub at: f64,
     /// obj, ply, gltf (binary .glb) or vtp; default: the extension of --out.
