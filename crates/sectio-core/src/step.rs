@@ -1341,8 +1341,7 @@ fn row_places(lattice: &Lattice, s: usize, iy: usize) -> std::ops::Range<usize> 
     if span.is_empty() {
         return 0..0;
     }
-    let start = span.start / LANES * LANES;
-    let end = start + (span.end - start).div_ceil(LANES) * LANES;
+    let (start, end) = (span.start / LANES * LANES, span.end.div_ceil(LANES) * LANES);
     start..end.min(lattice.row_len())
 }
 
