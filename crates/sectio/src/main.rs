@@ -13,7 +13,7 @@ mod view;
 static ALLOC: sectio_core::alloc::Staggered = sectio_core::alloc::Staggered;
 
 use sectio::{bench, run};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
@@ -66,7 +66,33 @@ fn open_default() -> run::CliResult {
     run::run_default()
 }
 
+/// Mesa's Vulkan device-select layer (an implicit layer that comes with Mesa's drivers,
+/// lavapipe included) asks the Wayland compositor for the default GPU whenever a program
+/// enables Wayland surfaces, which wgpu does; without `XDG_RUNTIME_DIR` (a headless shell,
+/// a container, CI) libwayland then prints "error: XDG_RUNTIME_DIR is invalid or not set in
+/// the environment" at every start, though nothing failed. There is no compositor to ask
+/// then, and Sectio ranks the adapters itself (`sectio_gpu::select`), so the layer is
+/// switched off for this process with Mesa's own switch, `NODEVICE_SELECT=1`, unless the
+/// user set it or chose a device (`MESA_VK_DEVICE_SELECT`) or a Wayland display is named.
+/// (Setting a variable is `unsafe` since another thread may read the environment at once;
+/// here no other thread exists yet.)
+#[allow(unsafe_code)]
+fn quiet_headless_vulkan() {
+    let set = |name: &str| std::env::var_os(name).is_some();
+    let runtime_dir = std::env::var_os("XDG_RUNTIME_DIR").is_some_and(|d| Path::new(&d).is_dir());
+    if runtime_dir
+        || set("NODEVICE_SELECT")
+        || set("MESA_VK_DEVICE_SELECT")
+        || set("WAYLAND_DISPLAY")
+    {
+        return;
+    }
+    // SAFETY: the first thing `main` does, while this process has no other thread.
+    unsafe { std::env::set_var("NODEVICE_SELECT", "1") };
+}
+
 fn main() -> ExitCode {
+    quiet_headless_vulkan();
     let cli = Cli::parse();
     let result = match cli.command {
         None => open_default(),
