@@ -107,9 +107,12 @@ impl ViewerApp {
             Some(feed) if on_gpu => feed.current(),
             _ => None,
         };
+        // Twice a second, and at once when a cut made or joined pieces (the table
+        // lists as many as the count above it says).
         let metrics_due = self
             .metrics_at
-            .is_none_or(|t| t.elapsed().as_secs_f64() > 0.5);
+            .is_none_or(|t| t.elapsed().as_secs_f64() > 0.5)
+            || self.metrics.len() != self.snap.pieces;
         if metrics_due && want_cpu {
             self.metrics = s.sim.piece_metrics();
             self.metrics_at = Some(Instant::now());
