@@ -26,8 +26,15 @@ pub enum BladeError {
         field: &'static str,
         value: [f32; 3],
     },
-    #[error("blade points A and B coincide ({a:?}): the edge needs two distinct points")]
-    EdgeDegenerate { a: [f32; 3] },
+    #[error(
+        "blade points A {a:?} and B {b:?} coincide or nearly ({length:e} m apart): the edge needs two points at least {least:e} m apart"
+    )]
+    EdgeDegenerate {
+        a: [f32; 3],
+        b: [f32; 3],
+        length: f32,
+        least: f32,
+    },
     #[error(
         "blade point D {d:?} lies on the line through A and B: it must be off the edge to give a direction"
     )]
@@ -101,7 +108,12 @@ impl Blade {
         let length = ab.length();
         let scale = a.abs().max(b.abs()).max_element().max(1.0);
         if length <= 1e-6 * scale {
-            return Err(BladeError::EdgeDegenerate { a: a.to_array() });
+            return Err(BladeError::EdgeDegenerate {
+                a: a.to_array(),
+                b: b.to_array(),
+                length,
+                least: 1e-6 * scale,
+            });
         }
         let u = ab / length;
         let d = direction(a, u, dp, scale)

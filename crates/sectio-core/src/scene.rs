@@ -93,11 +93,14 @@ struct RawContacts {
 struct RawObject {
     name: Option<String>,
     /// A box: its size [m]; or a shape: a mesh file, its scale and turn.
+    #[serde(default, deserialize_with = "three_opt")]
     size: Option<[f64; 3]>,
     mesh: Option<String>,
     scale: Option<f64>,
+    #[serde(default, deserialize_with = "three_opt")]
     rotation: Option<[f64; 3]>,
     step: f64,
+    #[serde(default, deserialize_with = "three_opt")]
     origin: Option<[f64; 3]>,
     density: Option<f64>,
     mass: Option<f64>,
@@ -111,7 +114,9 @@ struct RawObject {
 #[serde(deny_unknown_fields)]
 struct RawPin {
     face: Option<String>,
+    #[serde(default, deserialize_with = "three_opt")]
     min: Option<[f64; 3]>,
+    #[serde(default, deserialize_with = "three_opt")]
     max: Option<[f64; 3]>,
 }
 
@@ -137,7 +142,9 @@ struct RawSpring {
 #[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawWorld {
+    #[serde(default, deserialize_with = "three_opt")]
     gravity: Option<[f64; 3]>,
+    #[serde(default, deserialize_with = "three_opt")]
     wind: Option<[f64; 3]>,
     drag: Option<f64>,
     room: Option<RawRoom>,
@@ -148,7 +155,9 @@ struct RawWorld {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawRoom {
+    #[serde(deserialize_with = "three")]
     min: [f64; 3],
+    #[serde(deserialize_with = "three")]
     max: [f64; 3],
 }
 
@@ -162,6 +171,18 @@ struct RawSolver {
     cut: Option<String>,
     threads: Option<i64>,
     backend: Option<String>,
+}
+
+/// `[x, y, z]`: exactly three numbers. (serde's fixed arrays read the first three items
+/// of a longer TOML array and ignore the rest, so `[1, 2, 3, "x"]` passed unnoticed.)
+fn three<'de, D: serde::Deserializer<'de>>(d: D) -> Result<[f64; 3], D::Error> {
+    let v = Vec::<f64>::deserialize(d)?;
+    <[f64; 3]>::try_from(v.as_slice())
+        .map_err(|_| serde::de::Error::invalid_length(v.len(), &"an array of length 3"))
+}
+
+fn three_opt<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<[f64; 3]>, D::Error> {
+    three(d).map(Some)
 }
 
 /// `solver.dt` and `contacts.radius`: a number, or a word (only "auto" is one).
@@ -201,8 +222,11 @@ impl<'de> Deserialize<'de> for RawDt {
 struct RawBlade {
     name: String,
     preset: Option<String>,
+    #[serde(default, deserialize_with = "three_opt")]
     a: Option<[f64; 3]>,
+    #[serde(default, deserialize_with = "three_opt")]
     b: Option<[f64; 3]>,
+    #[serde(default, deserialize_with = "three_opt")]
     d: Option<[f64; 3]>,
     width: Option<f64>,
     step: Option<f64>,
@@ -218,9 +242,13 @@ struct RawAction {
     blade: String,
     cut: Option<f64>,
     retract: Option<f64>,
+    #[serde(default, deserialize_with = "three_opt")]
     a: Option<[f64; 3]>,
+    #[serde(default, deserialize_with = "three_opt")]
     b: Option<[f64; 3]>,
+    #[serde(default, deserialize_with = "three_opt")]
     d: Option<[f64; 3]>,
+    #[serde(default, deserialize_with = "three_opt")]
     aim: Option<[f64; 3]>,
     step: Option<f64>,
     every: Option<i64>,
@@ -920,8 +948,17 @@ impl Scene {
             } else {
                 lattice.set_own_material(k, material, particle_mass);
             }
+            let name = o.name.clone().unwrap_or_else(|| format!("object {k}"));
+            if objects.iter().any(|other: &SceneObject| other.name == name) {
+                return Err(ctx.err(
+                    &format!("{}.name", field(k)),
+                    format!(
+                        "another object is already named \"{name}\": allowed a name of its own"
+                    ),
+                ));
+            }
             objects.push(SceneObject {
-                name: o.name.clone().unwrap_or_else(|| format!("object {k}")),
+                name,
                 preset,
                 density,
                 mesh: o.mesh.clone(),
@@ -969,6 +1006,7 @@ impl Scene {
             contacts,
         };
         params.follow_auto_dt(&lattice);
+        auto_dt_usable(&params, &lattice, ctx)?;
         let mut pinned = Vec::new();
         for (k, o) in list.iter().enumerate() {
             pinned.extend(pins(&o.pin, ctx, &field(k), &lattice, k)?);
@@ -977,6 +1015,12 @@ impl Scene {
         implicit_preset_blades(&raw.actions, ctx, &lattice, &mut blades)?;
         let actions = actions(&raw.actions, ctx, &blades, params.solver.dt)?;
         let out = &raw.output;
+        if out.duration.is_some() && out.steps.is_some() {
+            return Err(ctx.err(
+                "output.steps",
+                "output.duration and output.steps both given: allowed one of them (a run's length in seconds or in steps)",
+            ));
+        }
         let output = OutputSettings {
             duration: out
                 .duration
@@ -1180,6 +1224,35 @@ fn objects_apart(
     }
     Ok(())
 }
+
+/// `dt = "auto"` must give a step a run can finish with: at least [`MIN_AUTO_DT`]. Below
+/// it the scene's material, mass or gravity lies far outside what the lattice simulates
+/// (a stiffness of 1e12 N/m on a microgram, gravity of 1e38 m/s²), and one simulated
+/// second would take more than a billion steps.
+fn auto_dt_usable(params: &Params, lattice: &Lattice, ctx: &Ctx<'_>) -> Result<(), SceneError> {
+    let dt = params.solver.dt;
+    if !params.solver.auto_dt || dt >= MIN_AUTO_DT {
+        return Ok(());
+    }
+    let omega = lattice
+        .bodies()
+        .iter()
+        .enumerate()
+        .map(|(k, _)| lattice.body_params(k, params).stability().omega_max)
+        .fold(0.0f32, f32::max);
+    Err(ctx.err(
+        "solver.dt",
+        format!(
+            "value \"auto\" gives {dt:e} s (the stability estimate's largest mode ω = {omega:e} rad/s, \
+             gravity {:?} m/s²): allowed \"auto\" only where it gives at least {MIN_AUTO_DT:e} s; \
+             lower the stiffness or the gravity, or raise the density or the mass",
+            params.world.gravity.to_array()
+        ),
+    ))
+}
+
+/// The shortest step `dt = "auto"` may give \[s\] ([`auto_dt_usable`]).
+pub const MIN_AUTO_DT: f32 = 1e-9;
 
 fn contacts(c: &RawContacts, ctx: &Ctx<'_>, lattice: &Lattice) -> Result<Contacts, SceneError> {
     let d = Contacts::default();
@@ -1435,6 +1508,15 @@ fn pins(
                     ctx.vec3(&format!("{field}.min"), min)?,
                     ctx.vec3(&format!("{field}.max"), max)?,
                 );
+                if let Some(axis) = (0..3).find(|&a| min[a] > max[a]) {
+                    return Err(ctx.err(
+                        &format!("{field}.max"),
+                        format!(
+                            "max[{axis}] = {} lies below min[{axis}] = {}: allowed a box with min ≤ max on every axis",
+                            max[axis], min[axis]
+                        ),
+                    ));
+                }
                 Box::new(move |i| {
                     let p = lattice.rest_position(i);
                     mine(i).is_some() && p.cmpge(min).all() && p.cmple(max).all()
@@ -1447,7 +1529,20 @@ fn pins(
                 ));
             }
         };
+        let before = out.len();
         out.extend((0..lattice.len()).filter(|&i| keep(i)));
+        if out.len() == before {
+            let b = &lattice.bodies()[body];
+            let (lo, hi) = (b.origin, b.origin + b.size());
+            return Err(ctx.err(
+                &field,
+                format!(
+                    "the pin holds no particle of the object (its particles lie from [{}] to [{}] m at rest): allowed a pin that holds some",
+                    lo.to_array().map(|v| v.to_string()).join(", "),
+                    hi.to_array().map(|v| v.to_string()).join(", ")
+                ),
+            ));
+        }
     }
     out.sort_unstable();
     out.dedup();
@@ -1532,10 +1627,24 @@ fn blades(
                 ctx.vec3(&f("b"), b)?,
                 ctx.vec3(&f("d"), d)?,
             ),
-            _ => {
+            (Some(_), ..) => {
+                return Err(ctx.err(
+                    &f("preset"),
+                    "a blade is given by `preset` or by its points `a`, `b` and `d`, not both",
+                ));
+            }
+            (None, a, b, d) => {
+                let missing = [("a", a), ("b", b), ("d", d)]
+                    .iter()
+                    .filter(|(_, v)| v.is_none())
+                    .map(|(k, _)| format!("`{k}`"))
+                    .collect::<Vec<_>>()
+                    .join(", ");
                 return Err(ctx.err(
                     &f("name"),
-                    "a blade needs either `preset` or all three points `a`, `b` and `d`",
+                    format!(
+                        "a blade needs `preset` or all three points `a`, `b` and `d`: {missing} missing"
+                    ),
                 ));
             }
         };
@@ -1660,6 +1769,24 @@ fn actions(
                 ActionKind::Reposition { a, b, d }
             }
             (None, None, None, None, None, Some(d)) => ActionKind::Aim(ctx.vec3(&f("aim"), d)?),
+            (None, None, a, b, d, None) if a.is_some() || b.is_some() || d.is_some() => {
+                let (given, missing): (Vec<_>, Vec<_>) = [("a", a), ("b", b), ("d", d)]
+                    .into_iter()
+                    .partition(|(_, v)| v.is_some());
+                let names = |l: &[(&str, Option<[f64; 3]>)]| {
+                    l.iter()
+                        .map(|(k, _)| format!("`{k}`"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                };
+                return Err(ctx.err(
+                    &f(given[0].0),
+                    format!(
+                        "a reposition gives all three blade points `a`, `b` and `d`: {} missing",
+                        names(&missing)
+                    ),
+                ));
+            }
             _ => {
                 return Err(ctx.err(
                     &f("at"),
@@ -1719,7 +1846,40 @@ fn actions(
             ));
         }
     }
+    aims_off_the_edge(&out, blades, ctx)?;
     Ok(out)
+}
+
+/// An `aim = D` must not lie on the line of the blade's edge, where it would give no
+/// direction: checked wherever the scene says where the edge is by then (the blade as
+/// loaded, or a reposition before it). After a cut or a retraction the edge has moved
+/// by an amount that depends on the timing, and the simulation reports a bad aim then.
+fn aims_off_the_edge(
+    actions: &[Action],
+    blades: &[NamedBlade],
+    ctx: &Ctx<'_>,
+) -> Result<(), SceneError> {
+    let mut order: Vec<usize> = (0..actions.len()).collect();
+    order.sort_by(|&a, &b| actions[a].at.total_cmp(&actions[b].at));
+    let mut known: Vec<Option<Blade>> = blades.iter().map(|b| Some(b.blade)).collect();
+    for k in order {
+        let a = &actions[k];
+        match a.kind {
+            ActionKind::Cut(_) | ActionKind::Retract(_) => known[a.blade] = None,
+            ActionKind::Reposition { a: pa, b: pb, d } => {
+                let mut blade = blades[a.blade].blade;
+                known[a.blade] = blade.reposition(pa, pb, d).ok().map(|_| blade);
+            }
+            ActionKind::Aim(d) => {
+                if let Some(blade) = &mut known[a.blade] {
+                    blade
+                        .aim(d)
+                        .map_err(|e| ctx.err(&format!("actions[{k}].aim"), e.to_string()))?;
+                }
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Each action's blade Δs as it starts: the blade's own, as the actions before it left

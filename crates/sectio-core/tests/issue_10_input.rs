@@ -195,3 +195,113 @@ fn files_that_are_not_scenes_are_refused_with_a_position() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The second hostile-user run (23 December 2026): inputs that were accepted silently or
+/// refused with a message pointing elsewhere.
+#[test]
+fn arrays_pins_auto_dt_outputs_and_blades_of_the_second_run() {
+    let scene = |rest: &str| format!("[object]\nsize = [0.1, 0.1, 0.1]\nstep = 0.025\n{rest}");
+    // A fourth item was ignored, even a string.
+    check(
+        "[object]\nsize = [0.1, 0.1, 0.1, 0.1]\nstep = 0.025\n",
+        "object.size",
+        2,
+        8,
+        &["length 4", "length 3"],
+    );
+    check(
+        &scene("[world]\nwind = [1.0, 0.0, 0.0, 2.0]\n"),
+        "world.wind",
+        5,
+        8,
+        &["length 4"],
+    );
+    // A pin box upside down, or beside the object, held nothing without a word.
+    check(
+        &scene("pin = [{ min = [1, 1, 1], max = [-1, -1, -1] }]\n"),
+        "object.pin[0].max",
+        4,
+        27,
+        &["max[0] = -1", "min ≤ max"],
+    );
+    check(
+        &scene("pin = [{ min = [5, 5, 5], max = [6, 6, 6] }]\n"),
+        "object.pin[0]",
+        4,
+        8,
+        &["holds no particle", "-0.05"],
+    );
+    // dt = "auto" reached 0 s (gravity overflowing) or 1e-31 s (a weightless particle),
+    // and `export` and `bench` then never ended.
+    check(
+        &scene("[world]\ngravity = [0.0, -3e38, 0.0]\n[solver]\ndt = \"auto\"\n"),
+        "solver.dt",
+        7,
+        1,
+        &["\"auto\" gives 0", "1e-9"],
+    );
+    check(
+        &scene("mass = 1e-30\n[solver]\ndt = \"auto\"\n"),
+        "solver.dt",
+        6,
+        1,
+        &["1.56", "1e-9"],
+    );
+    // Both lengths of a run: steps won silently.
+    check(
+        &scene("[output]\nduration = 1.0\nsteps = 10\n"),
+        "output.steps",
+        6,
+        1,
+        &["both given", "one of them"],
+    );
+    // Two objects of one name.
+    check(
+        "[[objects]]\nname = \"a\"\nsize = [0.1, 0.1, 0.1]\nstep = 0.025\norigin = [0, 0, 0]\n\
+         [[objects]]\nname = \"a\"\nsize = [0.1, 0.1, 0.1]\nstep = 0.025\norigin = [0.5, 0, 0]\n",
+        "objects[1].name",
+        7,
+        1,
+        &["already named \"a\""],
+    );
+    // A blade with a preset and its points; an action with a partial reposition.
+    let blade = "[[blades]]\nname = \"k\"\npreset = \"above-diagonal\"\n";
+    check(
+        &scene(&format!(
+            "{blade}a = [0, 0.2, 0]\nb = [0.1, 0.2, 0]\nd = [0, 1, 0]\n"
+        )),
+        "blades[0].preset",
+        6,
+        1,
+        &["not both"],
+    );
+    check(
+        &scene(&format!(
+            "{blade}[[actions]]\nat = 0.1\nblade = \"k\"\na = [0, 0.2, 0]\n"
+        )),
+        "actions[0].a",
+        10,
+        1,
+        &["`b`, `d` missing"],
+    );
+    // Blade points a millionth apart are not "coincident".
+    check(
+        &scene("[[blades]]\nname = \"k\"\na = [0, 0.2, 0]\nb = [1e-7, 0.2, 0]\nd = [0, 1, 0]\n"),
+        "blades[0].b",
+        7,
+        1,
+        &["apart", "at least"],
+    );
+    // An aim on the edge's line, where the scene says the edge is, failed only at run
+    // time, silently.
+    check(
+        &scene(
+            "[[blades]]\nname = \"k\"\na = [-0.2, 0.2, 0.0013]\nb = [0.2, 0.2, 0.0013]\nd = [0, 1, 0]\n\
+             [[actions]]\nat = 0.05\nblade = \"k\"\naim = [0.0, 0.2, 0.0013]\n",
+        ),
+        "actions[0].aim",
+        12,
+        1,
+        &["on the line through A and B"],
+    );
+}

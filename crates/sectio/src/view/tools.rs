@@ -185,7 +185,12 @@ impl BladeDraft {
             }
             (Some(a), None) => {
                 if (p - a).length() < 1e-6 {
-                    return Err(BladeError::EdgeDegenerate { a: a.to_array() });
+                    return Err(BladeError::EdgeDegenerate {
+                        a: a.to_array(),
+                        b: p.to_array(),
+                        length: (p - a).length(),
+                        least: 1e-6,
+                    });
                 }
                 self.b = Some(p);
                 Ok(DraftStep::Point("B"))
