@@ -463,13 +463,27 @@ fn horn(s: &DMat3) -> (f64, [f64; 4]) {
     let best = (0..4)
         .max_by(|&a, &b| values[a].total_cmp(&values[b]))
         .unwrap_or(0);
-    let q = [
-        vectors[0][best],
-        vectors[1][best],
-        vectors[2][best],
-        vectors[3][best],
-    ];
-    (values[best], q)
+    let column = |k: usize| [0, 1, 2, 3].map(|r| vectors[r][k]);
+    // Points on one line fit every turn about that line equally well (the largest
+    // eigenvalue is double): of those, the least rotation, the unit quaternion of the
+    // tied eigenvectors' span nearest the identity (its largest w), so that a straight rod
+    // at rest reports 0°, not a half turn about itself.
+    let scale = values.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+    let tied: Vec<usize> = (0..4)
+        .filter(|&k| values[best] - values[k] <= 1e-9 * scale)
+        .collect();
+    let mut q = [0.0; 4];
+    for &k in &tied {
+        let v = column(k);
+        for r in 0..4 {
+            q[r] += v[0] * v[r];
+        }
+    }
+    let norm = q.iter().map(|x| x * x).sum::<f64>().sqrt();
+    if tied.len() < 2 || norm < 1e-6 {
+        return (values[best], column(best));
+    }
+    (values[best], q.map(|x| x / norm))
 }
 
 /// Eigen-decomposition of a symmetric 4×4 matrix by cyclic Jacobi rotations.
@@ -596,6 +610,29 @@ mod tests {
         let m = piece_metrics(&lattice, &state);
         assert!(m[0].shape_error > 0.05, "{m:?}");
         assert!(m[0].rotation_deg < 1e-3);
+    }
+
+    #[test]
+    fn a_rod_turns_only_as_far_as_it_is_turned() {
+        // Points on a line fit any turn about it: the metric takes the least of them.
+        for dims in [[6, 1, 1], [1, 5, 1], [1, 1, 4]] {
+            let lattice = Lattice::new(dims, 0.1, Vec3::new(0.2, 0.3, -0.1));
+            let mut state = State::at_rest(&lattice, 1.0);
+            let _ = PieceTracker::new(&lattice, &mut state);
+            let m = piece_metrics(&lattice, &state);
+            assert!(m[0].rotation_deg < 1e-3, "{dims:?} at rest: {m:?}");
+            // Half a radian about an axis across the rod.
+            let across = if dims[0] > 1 { Vec3::Z } else { Vec3::X };
+            let rot = Quat::from_axis_angle(across, 0.5);
+            for i in 0..lattice.len() {
+                state.pos.set(i, rot * lattice.rest_position(i));
+            }
+            let m = piece_metrics(&lattice, &state);
+            assert!(
+                (m[0].rotation_deg - 0.5f64.to_degrees()).abs() < 1e-3,
+                "{dims:?} turned: {m:?}"
+            );
+        }
     }
 
     #[test]
