@@ -22,7 +22,9 @@
 
 use std::borrow::Cow;
 use std::collections::BTreeMap;
-use std::io::{BufWriter, Write};
+use std::io::Write;
+
+use crate::output::write_whole;
 use std::path::Path;
 
 use glam::Vec3;
@@ -67,6 +69,12 @@ impl MeshFormat {
             Self::Gltf => "glb",
         }
     }
+}
+
+/// Whether `path` names glTF's text form (`.gltf`) rather than the binary `.glb`.
+fn is_gltf_text(path: &Path) -> bool {
+    path.extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("gltf"))
 }
 
 /// The inside of the material where a cut shows it, linear RGB (`INSIDE` in scene.wgsl,
@@ -145,33 +153,50 @@ impl SurfaceFrame {
             MeshFormat::Gltf if self.triangles.is_empty() => Err(fail(
                 "the surface is empty (a body one particle thick along an axis has no cells): nothing to write as glTF".into(),
             )),
+            // `.gltf` is glTF's text form (JSON, the buffer inside it as a data URI, as
+            // readers expect of that extension); any other name gets the binary `.glb`.
+            MeshFormat::Gltf if is_gltf_text(path) => self.write_gltf_text(path).map_err(fail),
             MeshFormat::Gltf => self.write_glb(path).map_err(fail),
         }
     }
 
+    fn write_gltf_text(&self, path: &Path) -> Result<(), String> {
+        use base64::Engine;
+        let (mut root, bin) = self.gltf();
+        let data = base64::engine::general_purpose::STANDARD.encode(&bin);
+        root.buffers[0].uri = Some(format!("data:application/octet-stream;base64,{data}"));
+        let json = root.to_vec_pretty().map_err(|e| e.to_string())?;
+        write_whole(path, |f| {
+            f.write_all(&json)?;
+            f.flush()
+        })
+        .map_err(|e| e.to_string())
+    }
+
     fn write_obj(&self, path: &Path) -> std::io::Result<()> {
-        let mut f = BufWriter::new(std::fs::File::create(path)?);
-        writeln!(
-            f,
-            "# sectio surface: one object per piece, cut faces in group cut_face"
-        )?;
-        for p in &self.positions {
-            writeln!(f, "v {} {} {}", p.x, p.y, p.z)?;
-        }
-        for n in &self.normals {
-            writeln!(f, "vn {} {} {}", n.x, n.y, n.z)?;
-        }
-        for (piece, tris) in self.by_piece() {
-            writeln!(f, "o piece_{piece}")?;
-            for cut in [false, true] {
-                writeln!(f, "g {}", if cut { "cut_face" } else { "outside" })?;
-                for &t in tris.iter().filter(|&&t| self.cut[t] == cut) {
-                    let [a, b, c] = self.triangles[t].map(|v| v + 1);
-                    writeln!(f, "f {a}//{a} {b}//{b} {c}//{c}")?;
+        write_whole(path, |f| {
+            writeln!(
+                f,
+                "# sectio surface: one object per piece, cut faces in group cut_face"
+            )?;
+            for p in &self.positions {
+                writeln!(f, "v {} {} {}", p.x, p.y, p.z)?;
+            }
+            for n in &self.normals {
+                writeln!(f, "vn {} {} {}", n.x, n.y, n.z)?;
+            }
+            for (piece, tris) in self.by_piece() {
+                writeln!(f, "o piece_{piece}")?;
+                for cut in [false, true] {
+                    writeln!(f, "g {}", if cut { "cut_face" } else { "outside" })?;
+                    for &t in tris.iter().filter(|&&t| self.cut[t] == cut) {
+                        let [a, b, c] = self.triangles[t].map(|v| v + 1);
+                        writeln!(f, "f {a}//{a} {b}//{b} {c}//{c}")?;
+                    }
                 }
             }
-        }
-        f.flush()
+            f.flush()
+        })
     }
 
     fn write_ply(&self, path: &Path) -> Result<(), String> {
@@ -231,11 +256,11 @@ impl SurfaceFrame {
             })
             .collect();
         ply.payload.insert("face".into(), faces);
-        let mut f = BufWriter::new(std::fs::File::create(path).map_err(|e| e.to_string())?);
-        ply_rs_bw::writer::Writer::new()
-            .write_ply(&mut f, &mut ply)
-            .map_err(|e| e.to_string())?;
-        f.flush().map_err(|e| e.to_string())
+        write_whole(path, |f| {
+            ply_rs_bw::writer::Writer::new().write_ply(f, &mut ply)?;
+            f.flush()
+        })
+        .map_err(|e| e.to_string())
     }
 
     fn write_glb(&self, path: &Path) -> Result<(), String> {
@@ -251,8 +276,11 @@ impl SurfaceFrame {
             json: Cow::Owned(json),
             bin: Some(Cow::Owned(bin)),
         };
-        let f = BufWriter::new(std::fs::File::create(path).map_err(|e| e.to_string())?);
-        glb.to_writer(f).map_err(|e| e.to_string())
+        write_whole(path, |f| {
+            glb.to_writer(&mut *f).map_err(std::io::Error::other)?;
+            f.flush()
+        })
+        .map_err(|e| e.to_string())
     }
 
     /// The glTF document and its binary buffer: one mesh and node per piece, each piece's

@@ -92,8 +92,42 @@ impl Summary {
 }
 
 pub fn write_json(path: &Path, value: &impl Serialize) -> std::io::Result<()> {
-    let f = BufWriter::new(std::fs::File::create(path)?);
-    serde_json::to_writer_pretty(f, value).map_err(std::io::Error::other)
+    write_whole(path, |f| {
+        serde_json::to_writer_pretty(&mut *f, value).map_err(std::io::Error::other)?;
+        f.flush()
+    })
+}
+
+/// Writes the file at `path` through `write`, all or nothing: into a temporary file beside
+/// it (`.NAME.PID.part`), renamed over `path` once complete, so that a write that fails
+/// (a full disk, a size limit, an error midway) leaves the file that was there, or none,
+/// never part of one. A path that names something other than a regular file (a device
+/// such as /dev/null, a pipe, a link) is written in place, as it is.
+pub fn write_whole<E: From<std::io::Error>>(
+    path: &Path,
+    write: impl FnOnce(&mut BufWriter<File>) -> Result<(), E>,
+) -> Result<(), E> {
+    let in_place = std::fs::symlink_metadata(path).is_ok_and(|m| !m.is_file());
+    let name = path.file_name().filter(|_| !in_place);
+    let Some(name) = name else {
+        let mut f = BufWriter::with_capacity(1 << 20, File::create(path)?);
+        return write(&mut f);
+    };
+    let mut part = std::ffi::OsString::from(".");
+    part.push(name);
+    part.push(format!(".{}.part", std::process::id()));
+    let part = path.with_file_name(part);
+    let result = (|| {
+        let mut f = BufWriter::with_capacity(1 << 20, File::create(&part)?);
+        write(&mut f)?;
+        f.into_inner().map_err(|e| e.into_error())?;
+        std::fs::rename(&part, path)?;
+        Ok(())
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&part);
+    }
+    result
 }
 
 /// Uncompressed bytes per zlib block of a frame's arrays.
@@ -316,57 +350,58 @@ pub fn write_vtu(path: &Path, sim: &Simulation) -> std::io::Result<()> {
         add(&mut xml, a);
     }
     xml.push_str("</Cells>\n</Piece>\n</UnstructuredGrid>\n<AppendedData encoding=\"raw\">\n_");
-    let mut f = BufWriter::with_capacity(1 << 20, File::create(path)?);
-    f.write_all(xml.as_bytes())?;
-    let data_start = xml.len() as u64;
-    let mut offsets = Vec::new();
-    for a in &arrays {
-        offsets.push(f.stream_position()? - data_start);
-        let mut w = ArrayWriter::start(&mut f, a.bytes)?;
-        match a.name {
-            "velocity" => w.push_vec3s(&s.vel, &present)?,
-            "Points" => w.push_vec3s(&s.pos, &present)?,
-            "piece" => {
-                for &i in &present {
-                    w.push(&(s.piece[i as usize] as i32).to_le_bytes())?;
+    write_whole(path, |f| {
+        f.write_all(xml.as_bytes())?;
+        let data_start = xml.len() as u64;
+        let mut offsets = Vec::new();
+        for a in &arrays {
+            offsets.push(f.stream_position()? - data_start);
+            let mut w = ArrayWriter::start(f, a.bytes)?;
+            match a.name {
+                "velocity" => w.push_vec3s(&s.vel, &present)?,
+                "Points" => w.push_vec3s(&s.pos, &present)?,
+                "piece" => {
+                    for &i in &present {
+                        w.push(&(s.piece[i as usize] as i32).to_le_bytes())?;
+                    }
+                }
+                "kind" => {
+                    for (_, _, kind) in springs(lat, s) {
+                        w.push(&[kind])?;
+                    }
+                }
+                "connectivity" => {
+                    for (i, j, _) in springs(lat, s) {
+                        w.push(&(point_of[i as usize] as i32).to_le_bytes())?;
+                        w.push(&(point_of[j as usize] as i32).to_le_bytes())?;
+                    }
+                }
+                "offsets" => {
+                    for c in 1..=cells {
+                        w.push(&((2 * c) as i32).to_le_bytes())?;
+                    }
+                }
+                _ => {
+                    // "types": VTK_LINE, in pieces of a block.
+                    let line = vec![3u8; BLOCK];
+                    let mut left = cells as usize;
+                    while left > 0 {
+                        let k = left.min(BLOCK);
+                        w.push(&line[..k])?;
+                        left -= k;
+                    }
                 }
             }
-            "kind" => {
-                for (_, _, kind) in springs(lat, s) {
-                    w.push(&[kind])?;
-                }
-            }
-            "connectivity" => {
-                for (i, j, _) in springs(lat, s) {
-                    w.push(&(point_of[i as usize] as i32).to_le_bytes())?;
-                    w.push(&(point_of[j as usize] as i32).to_le_bytes())?;
-                }
-            }
-            "offsets" => {
-                for c in 1..=cells {
-                    w.push(&((2 * c) as i32).to_le_bytes())?;
-                }
-            }
-            _ => {
-                // "types": VTK_LINE, in pieces of a block.
-                let line = vec![3u8; BLOCK];
-                let mut left = cells as usize;
-                while left > 0 {
-                    let k = left.min(BLOCK);
-                    w.push(&line[..k])?;
-                    left -= k;
-                }
-            }
+            w.finish(a.bytes)?;
         }
-        w.finish(a.bytes)?;
-    }
-    f.write_all(b"\n</AppendedData>\n</VTKFile>\n")?;
-    for (at, offset) in offset_at.iter().zip(offsets) {
-        let text = format!("{offset:<OFFSET_WIDTH$}");
-        f.seek(SeekFrom::Start(*at as u64))?;
-        f.write_all(text.as_bytes())?;
-    }
-    f.flush()
+        f.write_all(b"\n</AppendedData>\n</VTKFile>\n")?;
+        for (at, offset) in offset_at.iter().zip(offsets) {
+            let text = format!("{offset:<OFFSET_WIDTH$}");
+            f.seek(SeekFrom::Start(*at as u64))?;
+            f.write_all(text.as_bytes())?;
+        }
+        f.flush()
+    })
 }
 
 /// One array as VTK's zlib-compressed binary form (`vtkZLibDataCompressor`): the block
@@ -476,11 +511,12 @@ pub fn write_vtp(path: &Path, surface: &crate::meshes::SurfaceFrame) -> std::io:
         xml += &format!("</{s}>\n");
     }
     xml += "</Piece>\n</PolyData>\n<AppendedData encoding=\"raw\">\n_";
-    let mut f = BufWriter::new(File::create(path)?);
-    f.write_all(xml.as_bytes())?;
-    f.write_all(&data)?;
-    f.write_all(b"\n</AppendedData>\n</VTKFile>\n")?;
-    f.flush()
+    write_whole(path, |f| {
+        f.write_all(xml.as_bytes())?;
+        f.write_all(&data)?;
+        f.write_all(b"\n</AppendedData>\n</VTKFile>\n")?;
+        f.flush()
+    })
 }
 
 /// Frames written so far, for `frames.pvd`.
@@ -491,19 +527,47 @@ pub struct FrameLog {
 
 impl FrameLog {
     pub fn write_pvd(&self, path: &Path) -> std::io::Result<()> {
-        let mut f = BufWriter::new(std::fs::File::create(path)?);
-        writeln!(
-            f,
-            "<?xml version=\"1.0\"?>\n<VTKFile type=\"Collection\" version=\"0.1\">\n<Collection>"
-        )?;
-        for (t, file) in &self.entries {
+        write_whole(path, |f| {
             writeln!(
                 f,
-                "<DataSet timestep=\"{t}\" part=\"0\" file=\"{}\"/>",
-                file.display()
+                "<?xml version=\"1.0\"?>\n<VTKFile type=\"Collection\" version=\"0.1\">\n<Collection>"
             )?;
-        }
-        writeln!(f, "</Collection>\n</VTKFile>")?;
-        f.flush()
+            for (t, file) in &self.entries {
+                writeln!(
+                    f,
+                    "<DataSet timestep=\"{t}\" part=\"0\" file=\"{}\"/>",
+                    file.display()
+                )?;
+            }
+            writeln!(f, "</Collection>\n</VTKFile>")?;
+            f.flush()
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_write_that_fails_midway_leaves_the_file_that_was_there() {
+        let dir = std::env::temp_dir().join(format!("sectio-whole-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("keep.obj");
+        std::fs::write(&path, "the user's work").expect("old");
+        let failed = write_whole(&path, |f| {
+            f.write_all(b"half of a new ")?;
+            Err(std::io::Error::other("the disk is full"))
+        });
+        assert!(failed.is_err());
+        assert_eq!(
+            std::fs::read_to_string(&path).expect("read"),
+            "the user's work"
+        );
+        let left: Vec<_> = std::fs::read_dir(&dir).expect("list").collect();
+        assert_eq!(left.len(), 1, "no part file left behind");
+        write_whole(&path, |f| f.write_all(b"new")).expect("write");
+        assert_eq!(std::fs::read_to_string(&path).expect("read"), "new");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

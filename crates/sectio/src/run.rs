@@ -96,6 +96,31 @@ pub fn run_default() -> CliResult {
     )?)
 }
 
+/// An earlier run's numbered files (`NNNNNN.EXT`, as frames, surfaces and pictures are
+/// named) in `dir`, removed before this run writes its own there: ParaView opens such a
+/// folder as one series, so a rerun with fewer steps would show the earlier run's later
+/// files after its own. Nothing else in `dir` is touched. Returns how many went.
+fn remove_earlier_series(dir: &Path, ext: &str) -> Result<usize, String> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Ok(0);
+    };
+    let mut removed = 0;
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let Some(name) = name.to_str() else { continue };
+        let numbered = name
+            .strip_suffix(ext)
+            .and_then(|n| n.strip_suffix('.'))
+            .is_some_and(|n| n.len() == 6 && n.bytes().all(|b| b.is_ascii_digit()));
+        if numbered && entry.file_type().is_ok_and(|t| t.is_file()) {
+            std::fs::remove_file(entry.path())
+                .map_err(|e| format!("{}: {e}", entry.path().display()))?;
+            removed += 1;
+        }
+    }
+    Ok(removed)
+}
+
 /// The value of `--backend`.
 pub fn parse_backend(name: &str) -> Result<Backend, String> {
     Backend::from_name(name).ok_or_else(|| {
@@ -228,12 +253,18 @@ pub fn run(args: &RunArgs) -> CliResult {
 }
 
 /// `sectio run`'s exit: 1 (with the error said) for a run that stopped early.
+/// 1 when the run stopped early or an action of the scene could not be done (each said
+/// on stderr; `summary.json` lists them too), else 0.
 fn exit_code(summary: Summary) -> CliResult {
+    for e in &summary.action_errors {
+        eprintln!("error: an action of the scene was not done: {e}");
+    }
     match summary.error {
         Some(e) => {
             eprintln!("error: {e}");
             Ok(ExitCode::from(1))
         }
+        None if !summary.action_errors.is_empty() => Ok(ExitCode::from(1)),
         None => Ok(ExitCode::SUCCESS),
     }
 }
@@ -314,11 +345,16 @@ pub fn simulate(
         (None, None) => (1.0 / dt).round().max(1.0) as u64,
     };
     // A duration, or one second by default, at a tiny dt can mean more steps than any run.
-    check_flag(
-        "the run's step count",
-        Some(steps as f64),
-        &ranges::OUTPUT_STEPS,
-    )?;
+    if count.is_none() && steps as f64 > ranges::OUTPUT_STEPS.max {
+        return Err(format!(
+            "the duration {} s at solver.dt = {} s is {:.3e} steps: allowed at most {} (output.steps' range); give a shorter duration or a longer step",
+            ranges::show(duration.unwrap_or(1.0)),
+            scene.params.solver.dt,
+            duration.unwrap_or(1.0) / dt,
+            ranges::show(ranges::OUTPUT_STEPS.max),
+        )
+        .into());
+    }
     check_memory(scene)?;
     let mut sim = scene.simulation(args.threads)?;
     sectio_gpu::install_engine(&mut sim, sectio_gpu::engine_for(backend)?)?;
@@ -336,6 +372,21 @@ pub fn simulate(
         .unwrap_or_else(|| PathBuf::from("out").join(&scene.name));
     std::fs::create_dir_all(&out)
         .map_err(|e| format!("cannot create the output directory {}: {e}", out.display()))?;
+    for (every, dir, ext) in [
+        (frames_every, "frames", "vtu"),
+        (args.surface_every, "surfaces", "vtp"),
+        (args.png_every, "png", "png"),
+    ] {
+        if every.is_some() {
+            let removed = remove_earlier_series(&out.join(dir), ext)?;
+            if removed > 0 && !args.quiet {
+                eprintln!(
+                    "sectio: removed {removed} {ext} file(s) of an earlier run from {}",
+                    out.join(dir).display()
+                );
+            }
+        }
+    }
     let mut frames = FrameLog::default();
     // A frame reads positions: with the GPU engine that is a read-back (and a blow-up
     // check), so only frames and the summary read back.
@@ -343,7 +394,8 @@ pub fn simulate(
         sim.sync()?;
         let rel = PathBuf::from("frames").join(format!("{:06}.vtu", sim.state.steps));
         std::fs::create_dir_all(out.join("frames"))?;
-        write_vtu(&out.join(&rel), sim)?;
+        let path = out.join(&rel);
+        write_vtu(&path, sim).map_err(|e| format!("{}: {e}", path.display()))?;
         frames.entries.push((sim.state.time, rel));
         Ok(ExitCode::SUCCESS)
     };
@@ -467,7 +519,7 @@ pub struct ExportArgs {
     /// The simulated moment to export, in seconds (0: the scene as it starts).
     #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     pub at: f64,
-    /// obj, ply, gltf (binary .glb) or vtp; default: the extension of --out.
+    /// obj, ply, gltf (binary, but text for a name ending .gltf) or vtp; default: the extension of --out.
     #[arg(long)]
     pub format: Option<String>,
     /// The file to write.

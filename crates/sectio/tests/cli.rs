@@ -813,3 +813,59 @@ fn the_realtime_bench_scales_a_scene_and_compares_the_solvers() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A rerun into the same folder replaces the earlier run's series (ParaView opens a folder
+/// of numbered files as one), keeps the user's own files there, and a `.gltf` is text.
+#[test]
+fn a_rerun_replaces_the_earlier_series_and_gltf_is_text() {
+    let out = temp_dir("rerun");
+    let run = |steps: &str| {
+        let o = sectio()
+            .arg("run")
+            .arg(scene("default.toml"))
+            .args([
+                "--steps",
+                steps,
+                "--frames-every",
+                "10",
+                "--surface-every",
+                "10",
+                "--out",
+            ])
+            .arg(&out)
+            .output()
+            .expect("run");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8_lossy(&o.stderr).to_string()
+    };
+    run("40");
+    std::fs::write(out.join("frames/notes.txt"), "mine").expect("notes");
+    let said = run("10");
+    assert!(said.contains("removed 5 vtu file(s)"), "{said}");
+    let names = |dir: &str| {
+        let mut v: Vec<String> = std::fs::read_dir(out.join(dir))
+            .expect("dir")
+            .map(|e| e.expect("entry").file_name().to_string_lossy().to_string())
+            .collect();
+        v.sort();
+        v
+    };
+    assert_eq!(names("frames"), ["000000.vtu", "000010.vtu", "notes.txt"]);
+    assert_eq!(names("surfaces"), ["000000.vtp", "000010.vtp"]);
+    let gltf = out.join("cut.gltf");
+    let o = sectio()
+        .arg("export")
+        .arg(scene("default.toml"))
+        .args(["--at", "0.01", "--out"])
+        .arg(&gltf)
+        .output()
+        .expect("export");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let doc: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&gltf).expect("gltf")).expect("a JSON glTF");
+    let uri = doc["buffers"][0]["uri"].as_str().expect("uri");
+    assert!(uri.starts_with("data:application/octet-stream;base64,"));
+    // Nothing left behind beside it by the all-or-nothing write.
+    assert!(!names(".").iter().any(|n| n.ends_with(".part")));
+    let _ = std::fs::remove_dir_all(&out);
+}
