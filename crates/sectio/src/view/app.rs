@@ -51,6 +51,9 @@ pub struct ViewOptions {
     pub threads: Option<usize>,
     /// Use and keep saved settings (off for scripted runs, which must not depend on them).
     pub persist: bool,
+    /// Set when the screenshot or the state dump could not be written: `sectio view`
+    /// then exits with an error.
+    pub write_failed: std::sync::Arc<std::sync::atomic::AtomicBool>,
 }
 
 /// Settings kept between runs.

@@ -11,7 +11,7 @@ mod script;
 mod sim_thread;
 mod tools;
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use clap::Args;
@@ -58,6 +58,29 @@ pub struct ViewArgs {
     pub window_size: String,
 }
 
+/// A file the viewer writes when it quits (`flag`'s `file`) must have a folder to go
+/// into: checked before the window opens rather than found out at the end of a run.
+fn writable_place(flag: &str, file: &Path) -> Result<(), String> {
+    let folder = match file.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    if file.is_dir() {
+        return Err(format!(
+            "{flag} {}: is a directory; give a file name",
+            file.display()
+        ));
+    }
+    if !folder.is_dir() {
+        return Err(format!(
+            "{flag} {}: the folder {} does not exist",
+            file.display(),
+            folder.display()
+        ));
+    }
+    Ok(())
+}
+
 pub fn view(args: &ViewArgs) -> CliResult {
     let (path, text) = match &args.scene {
         Some(p) => (p.clone(), sectio_core::scene::read_text(p)?),
@@ -78,12 +101,22 @@ pub fn view(args: &ViewArgs) -> CliResult {
     let script = match &args.script {
         Some(p) => {
             // A script is as short a text as a scene, and read the same way.
-            let t = sectio_core::scene::read_text(p)
-                .map_err(|e| format!("the script {}: {}", p.display(), e.message))?;
+            let t = sectio_core::scene::read_text(p).map_err(|e| {
+                let why = e.message.replace("the scene file", "it");
+                format!("the script {}: {why}", p.display())
+            })?;
             Some(script::Script::parse(&t).map_err(|e| format!("{}: {e}", p.display()))?)
         }
         None => None,
     };
+    for (flag, file) in [
+        ("--screenshot", &args.screenshot),
+        ("--dump-state", &args.dump_state),
+    ] {
+        if let Some(file) = file {
+            writable_place(flag, file)?;
+        }
+    }
     let [w, h] = sectio::run::parse_size(&args.window_size, "--window-size")?;
     // A script must see the same window every time: no saved settings, a fixed layout.
     let scripted = script.is_some();
@@ -97,7 +130,9 @@ pub fn view(args: &ViewArgs) -> CliResult {
         backend,
         threads: args.threads,
         persist: !scripted,
+        write_failed: Default::default(),
     };
+    let write_failed = opts.write_failed.clone();
     if !has_display() {
         return Err(
             "sectio view needs a display: none is set (DISPLAY or WAYLAND_DISPLAY). On a machine without one, run `xvfb-run -a sectio view …` for a virtual display, or `sectio run` for a headless run".into(),
@@ -137,5 +172,8 @@ pub fn view(args: &ViewArgs) -> CliResult {
         }),
     )
     .map_err(|e| format!("the viewer could not run: {e}"))?;
+    if write_failed.load(std::sync::atomic::Ordering::Relaxed) {
+        return Err("the viewer could not write its screenshot or state dump (above)".into());
+    }
     Ok(ExitCode::SUCCESS)
 }

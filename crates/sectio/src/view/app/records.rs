@@ -2,6 +2,8 @@
 //! state at the end (`--dump-state`), so that the end-to-end test can check what a user
 //! would have seen.
 
+use std::sync::atomic::Ordering;
+
 use glam::Vec3;
 use sectio_render::Camera;
 use serde::Serialize;
@@ -107,6 +109,7 @@ impl ViewerApp {
             Ok(text) => {
                 if let Err(e) = std::fs::write(&path, text) {
                     eprintln!("sectio view: cannot write {}: {e}", path.display());
+                    self.opts.write_failed.store(true, Ordering::Relaxed);
                 }
             }
             Err(e) => eprintln!("sectio view: {e}"),
@@ -142,6 +145,7 @@ impl ViewerApp {
                     let size = [img.width() as u32, img.height() as u32];
                     if let Err(e) = sectio_render::write_png(path, &rgba, size) {
                         eprintln!("sectio view: {e}");
+                        self.opts.write_failed.store(true, Ordering::Relaxed);
                     }
                 }
                 self.records.screenshot_done = true;
