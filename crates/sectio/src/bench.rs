@@ -159,9 +159,12 @@ pub fn bench(args: &BenchArgs) -> CliResult {
         ("--steps", args.steps.unwrap_or(1), 1_000_000),
         ("--reps", args.reps, 1000),
         ("--frames", args.frames, 100_000),
+        // A UV sphere of 32 to 10M triangles (more takes gigabytes and minutes to make).
+        ("--triangles", args.triangles, 10_000_000),
     ] {
-        if !(1..=max).contains(&value) {
-            return Err(format!("{flag} {value}: allowed 1 to {max}").into());
+        let least = if flag == "--triangles" { 32 } else { 1 };
+        if !(least..=max).contains(&value) {
+            return Err(format!("{flag} {value}: allowed {least} to {max}").into());
         }
     }
     crate::run::check_threads(args.threads)?;

@@ -434,7 +434,23 @@ fn read_obj(reader: &mut impl std::io::BufRead) -> Result<TriMesh, String> {
 }
 
 fn read_stl(reader: &mut (impl std::io::Read + std::io::Seek)) -> Result<TriMesh, String> {
+    use std::io::SeekFrom;
     let stl = stl_io::read_stl(reader).map_err(|e| e.to_string())?;
+    // A binary STL says in its header how many 50-byte triangles follow; the reader
+    // trusts it, so a file holding more (or fewer) than it says would lose them unseen.
+    let bytes = reader.seek(SeekFrom::End(0)).map_err(|e| e.to_string())?;
+    let mut head = [0u8; 84];
+    reader.seek(SeekFrom::Start(0)).map_err(|e| e.to_string())?;
+    if bytes >= 84 && reader.read_exact(&mut head).is_ok() {
+        let said = u32::from_le_bytes([head[80], head[81], head[82], head[83]]) as u64;
+        let binary = said == stl.faces.len() as u64;
+        if binary && bytes != 84 + 50 * said {
+            return Err(format!(
+                "a binary STL whose header says {said} triangles ({} bytes) but which holds {bytes} bytes: damaged or cut short",
+                84 + 50 * said
+            ));
+        }
+    }
     Ok(TriMesh {
         vertices: stl
             .vertices
