@@ -1037,6 +1037,18 @@ impl Scene {
                 )?
                 .map(|v| v as u64),
         };
+        if let Some(d) = output.duration
+            && d / f64::from(params.solver.dt) < 0.5
+        {
+            return Err(ctx.err(
+                "output.duration",
+                format!(
+                    "value {} s is shorter than one step (solver.dt = {} s): allowed at least that",
+                    ranges::show(d),
+                    params.solver.dt
+                ),
+            ));
+        }
         Ok(Scene {
             name: name.to_string(),
             lattice,

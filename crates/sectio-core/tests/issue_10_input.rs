@@ -255,6 +255,14 @@ fn arrays_pins_auto_dt_outputs_and_blades_of_the_second_run() {
         1,
         &["both given", "one of them"],
     );
+    // A run shorter than one step passed `info` and failed in `run` without a position.
+    check(
+        &scene("[output]\nduration = 1e-9\n"),
+        "output.duration",
+        5,
+        1,
+        &["shorter than one step"],
+    );
     // Two objects of one name.
     check(
         "[[objects]]\nname = \"a\"\nsize = [0.1, 0.1, 0.1]\nstep = 0.025\norigin = [0, 0, 0]\n\
