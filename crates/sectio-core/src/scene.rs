@@ -568,6 +568,21 @@ fn object_box(
         None => None,
         Some((mesh, closure)) => {
             let placed = mesh.placed(1.0, DVec3::ZERO, origin.as_dvec3());
+            // Thinner than a cell along an axis, the lattice cannot hold its shape: the
+            // cells it touches would weigh many times its volume.
+            let (lo, hi) = placed.bounds();
+            let extent = hi - lo;
+            if extent.min_element() < step {
+                return Err(ctx.err(
+                    &key("mesh"),
+                    format!(
+                        "the mesh spans {:?} m along x, y, z, thinner than one spacing {} = {} m along an axis, so the lattice cannot hold its shape: use a smaller spacing or a larger scale",
+                        extent.to_array().map(|v| v as f32),
+                        key("step"),
+                        ranges::show(step)
+                    ),
+                ));
+            }
             let shape = Shape::of_mesh_in(&placed, closure, origin.as_dvec3(), step, dims);
             if shape.particles() == 0 {
                 return Err(ctx.err(
@@ -1263,7 +1278,7 @@ fn auto_dt_usable(params: &Params, lattice: &Lattice, ctx: &Ctx<'_>) -> Result<(
     ))
 }
 
-/// The shortest step `dt = "auto"` may give \[s\] ([`auto_dt_usable`]).
+/// The shortest step `dt = "auto"` may give \[s\]: below it a scene is refused at load.
 pub const MIN_AUTO_DT: f32 = 1e-9;
 
 fn contacts(c: &RawContacts, ctx: &Ctx<'_>, lattice: &Lattice) -> Result<Contacts, SceneError> {

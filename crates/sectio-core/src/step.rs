@@ -65,6 +65,11 @@
 //! 37.6 / 39.6 against 40.0 / 36.3 / 40.0 M/s; the 12 bits walked tile by tile (128 to
 //! 2048 places, all bits on one tile before the next, so that a tile's streams stay in
 //! L1): 28-41 M/s either way, within the noise of the machine that day.
+//! Measured on 23 December 2026 and dropped: fused multiply-adds (`f32::mul_add`, vfmadd
+//! with FMA) for the length, the closing rate, the force and both ends' sums, 76 of them
+//! in the kernels: one thread at 100³, taking turns, 38.6 / 32.5 / 37.2 against 31.5 /
+//! 37.7 / 38.8 M/s, no gain to tell from the noise, and the results would differ between
+//! builds with and without FMA (a software `fma` costs tens of nanoseconds).
 //! Also dropped: a particle-major pass (eight particles at a time, their own ends loaded
 //! once and summed in registers over all 12 directions, the other ends updated in place:
 //! half the loads and stores per spring, yet 14.5 against 18.5 M/s on one thread, the two

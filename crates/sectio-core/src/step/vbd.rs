@@ -87,7 +87,12 @@
 //! - the runs padded to whole SIMD widths (no scalar remainder): no change;
 //! - the loop split in two, each spring's geometry (n, l, 1/l, the closing) into a
 //!   scratch first and the sums after it, to shorten each lane's chain: one thread,
-//!   0.155 / 0.136 / 0.132 / 0.184× against 0.176 / 0.168 / 0.170 / 0.161×, slower.
+//!   0.155 / 0.136 / 0.132 / 0.184× against 0.176 / 0.168 / 0.170 / 0.161×, slower;
+//! - fused multiply-adds (`f32::mul_add`, vfmadd with FMA) for the length, the closing,
+//!   the force sums and the Hessian's diagonal, the scalar reference sweeps alike (23
+//!   December 2026): one thread, 0.192 / 0.202 / 0.199× against 0.190 / 0.187 /
+//!   0.197×, about 3 %, not worth results that differ between builds with and without
+//!   FMA.
 //!
 //! So the loop is bound by each lane's chain of dependent operations (the square root
 //! and the division in the middle of it: about 55 cycles per 8 lanes and direction on
