@@ -313,3 +313,49 @@ fn arrays_pins_auto_dt_outputs_and_blades_of_the_second_run() {
         &["on the line through A and B"],
     );
 }
+
+/// A mesh thinner than one spacing: the cells it touched weighed 62 times its volume.
+#[test]
+fn a_mesh_thinner_than_a_cell_is_refused() {
+    let path = std::env::temp_dir().join(format!("sectio-tiny-{}.obj", std::process::id()));
+    let corners = (0..8).map(|c| [c & 1, (c >> 1) & 1, (c >> 2) & 1]);
+    let mut obj: String = corners
+        .map(|c| {
+            format!(
+                "v {} {} {}\n",
+                c[0] as f64 * 1e-3,
+                c[1] as f64 * 1e-3,
+                c[2] as f64 * 1e-3
+            )
+        })
+        .collect();
+    for f in [
+        [1, 3, 2],
+        [2, 3, 4],
+        [5, 6, 8],
+        [5, 8, 7],
+        [1, 2, 6],
+        [1, 6, 5],
+        [3, 7, 8],
+        [3, 8, 4],
+        [2, 4, 8],
+        [2, 8, 6],
+        [1, 5, 7],
+        [1, 7, 3],
+    ] {
+        obj += &format!("f {} {} {}\n", f[0], f[1], f[2]);
+    }
+    std::fs::write(&path, obj).expect("obj");
+    let text = format!(
+        "[object]\nmesh = {:?}\nstep = 0.01\n",
+        path.display().to_string()
+    );
+    check(
+        &text,
+        "object.mesh",
+        2,
+        1,
+        &["thinner than one spacing", "0.001"],
+    );
+    let _ = std::fs::remove_file(&path);
+}
