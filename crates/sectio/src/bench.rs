@@ -989,9 +989,9 @@ fn bench_realtime(args: &BenchArgs, path: &std::path::Path, backend: Backend) ->
             sectio_gpu::install_engine(&mut sim, sectio_gpu::engine_for(backend)?)?;
             let row = realtime_run(args, &name, &mut sim)?;
             if args.json {
-                println!("{}", serde_json::to_string(&row)?);
+                say!("{}", serde_json::to_string(&row)?);
             } else {
-                println!(
+                say!(
                     "realtime {}: {} particles (p = {:.4} m), {} on {}, dt = {:.3e} s{}: {} steps, {:.3} s simulated in {:.3} s: {:.3}× real time ({:.1} steps/s)",
                     row.scene,
                     row.particles,

@@ -15,6 +15,8 @@ static ALLOC: sectio_core::alloc::Staggered = sectio_core::alloc::Staggered;
 use sectio::{bench, run};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use clap::{Parser, Subcommand};
 
@@ -91,13 +93,41 @@ fn quiet_headless_vulkan() {
     unsafe { std::env::set_var("NODEVICE_SELECT", "1") };
 }
 
+/// Ctrl+C during `sectio run`: the first one stops the run at its next check (every 16
+/// steps), which still writes the summary and the `.pvd` lists of the files written so
+/// far; a second one, a second or more later, ends the process at once (`timeout -s INT`
+/// signals the process and then its group: one interrupt, delivered twice).
+fn interrupt_flag() -> Arc<AtomicBool> {
+    let flag = Arc::new(AtomicBool::new(false));
+    let seen = flag.clone();
+    let mut first: Option<std::time::Instant> = None;
+    let handler = ctrlc::set_handler(move || match first {
+        Some(t) if t.elapsed().as_secs_f64() >= 1.0 => std::process::exit(130),
+        Some(_) => {}
+        None => {
+            first = Some(std::time::Instant::now());
+            seen.store(true, Ordering::Relaxed);
+            eprintln!(
+                "\nsectio: interrupted: writing the summary of what ran (Ctrl+C again stops at once)"
+            );
+        }
+    });
+    if let Err(e) = handler {
+        eprintln!("warning: Ctrl+C will stop the run without its summary: {e}");
+    }
+    flag
+}
+
 fn main() -> ExitCode {
     quiet_headless_vulkan();
     let cli = Cli::parse();
     let result = match cli.command {
         None => open_default(),
         Some(Command::View(args)) => view::view(&args),
-        Some(Command::Run(args)) => run::run(&args),
+        Some(Command::Run(mut args)) => {
+            args.cancel = Some(interrupt_flag());
+            run::run(&args)
+        }
         Some(Command::Info { adapters: true, .. }) => run::adapters(),
         Some(Command::Info {
             scene: Some(scene), ..

@@ -378,6 +378,11 @@ pub fn simulate(
         (args.png_every, "png", "png"),
     ] {
         if every.is_some() {
+            // The earlier run's list of them goes too: it would name files no more there.
+            let list = out.join(format!("{dir}.pvd"));
+            if list.is_file() {
+                std::fs::remove_file(&list).map_err(|e| format!("{}: {e}", list.display()))?;
+            }
             let removed = remove_earlier_series(&out.join(dir), ext)?;
             if removed > 0 && !args.quiet {
                 eprintln!(
@@ -486,18 +491,22 @@ pub fn simulate(
     }
     bar.finish_and_clear();
     let wall = started.elapsed().as_secs_f64();
-    if frames_every.is_some() {
-        frames.write_pvd(&out.join("frames.pvd"))?;
-    }
-    if args.surface_every.is_some() {
-        surfaces.write_pvd(&out.join("surfaces.pvd"))?;
+    for (every, log, name) in [
+        (frames_every, &frames, "frames.pvd"),
+        (args.surface_every, &surfaces, "surfaces.pvd"),
+    ] {
+        if every.is_some() {
+            let path = out.join(name);
+            log.write_pvd(&path)
+                .map_err(|e| format!("{}: {e}", path.display()))?;
+        }
     }
     if let Err(e) = sim.sync() {
         error.get_or_insert(e.to_string());
     }
     let summary = Summary::of(&sim, &scene.name, wall, error);
     let path = out.join("summary.json");
-    write_json(&path, &summary)?;
+    write_json(&path, &summary).map_err(|e| format!("{}: {e}", path.display()))?;
     if !args.quiet {
         say!(
             "{}: {} steps ({:.3} s simulated) in {:.2} s; {} piece(s); summary: {}",
