@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use glam::{DVec3, Vec3};
 use sectio_core::blade::Blade;
 use sectio_core::scene::Scene;
+use sectio_core::shape::Shape;
 use sectio_core::shape::mesh::{Closure, TriMesh};
 use sectio_core::sim::{NamedBlade, Simulation};
 use sectio_core::surface::{SurfaceBuilder, SurfaceMesh};
@@ -569,6 +570,22 @@ fn two_spheres_dropped_on_each_other_stay_apart() {
         closest > 0.8 * touch,
         "{closest} m apart at the closest, contact distance {touch} m"
     );
+}
+
+#[test]
+fn a_cube_from_f32_coordinates_gets_exactly_its_cells() {
+    // Mesh files hold f32: a 0.1 m cube is 0.100000001 m long. Its grid has exactly the
+    // cells of 0.1 m (it had one more layer on each far face: +4.55 % at 2 cm).
+    let mut cube = TriMesh::unit_cube();
+    for v in &mut cube.vertices {
+        *v = (*v * 0.1).as_vec3().as_dvec3();
+    }
+    for (p, cells) in [(0.025, 4), (0.02, 5), (0.01, 10), (0.005, 20)] {
+        let shape = Shape::of_mesh(&cube, p);
+        assert_eq!(shape.dims, [cells + 1; 3], "p = {p}");
+        let v = shape.volume();
+        assert!((v / 1e-3 - 1.0).abs() < 1e-4, "p = {p}: {v} m³");
+    }
 }
 
 #[test]

@@ -107,12 +107,26 @@ impl PartialEq for Shape {
 impl Shape {
     /// The grid for a mesh whose box is `lo` to `hi` at `spacing`: from `lo`, whole
     /// cells enough to hold it, so that a mesh on the floor has particles on the floor
-    /// (origin, dims).
+    /// (origin, dims). An extent a whole number of cells long, to within the rounding of
+    /// 32-bit coordinates (mesh files hold f32: a 0.1 m cube is 0.100000001 m), gets that
+    /// many cells, its far faces on the last lattice plane as its near ones lie on the
+    /// first; counting it as poking into one more cell added a layer of cells that the
+    /// surface only grazes (+4.55 % of a 0.1 m cube's mass at 2 cm, +2.07 % at 1 cm).
     pub fn grid_of(lo: DVec3, hi: DVec3, spacing: f64) -> (DVec3, [usize; 3]) {
         let extent = hi - lo;
-        let cells = extent
-            .to_array()
-            .map(|e| (e / spacing).floor() as usize + 1);
+        let far = lo.abs().max(hi.abs()).max_element();
+        // In cells: f32's rounding of the farthest coordinate, many times over, and at
+        // least a ten-thousandth of a cell.
+        let slack = (16.0 * f64::from(f32::EPSILON) * far / spacing).max(1e-4);
+        let cells = extent.to_array().map(|e| {
+            let c = e / spacing;
+            let whole = c.round();
+            if whole >= 1.0 && (c - whole).abs() <= slack {
+                whole as usize
+            } else {
+                c.floor() as usize + 1
+            }
+        });
         (lo, cells.map(|c| c + 1))
     }
 
