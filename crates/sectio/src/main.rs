@@ -57,10 +57,7 @@ enum Command {
 /// default scene headless (and a word on how to get a window).
 fn open_default() -> run::CliResult {
     if view::has_display() {
-        return view::view(&view::ViewArgs {
-            window_size: "1280x800".into(),
-            ..view::ViewArgs::default()
-        });
+        return view::view(&view::ViewArgs::default());
     }
     eprintln!(
         "sectio: no display, so running the default scene headless instead of opening the viewer (xvfb-run -a sectio gives a virtual one)."

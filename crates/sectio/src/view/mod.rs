@@ -27,6 +27,9 @@ pub fn has_display() -> bool {
             .any(|v| std::env::var_os(v).is_some_and(|s| !s.is_empty()))
 }
 
+/// The window's size on a first start (`--window-size`).
+const DEFAULT_WINDOW: &str = "1280x800";
+
 #[derive(Args, Default)]
 pub struct ViewArgs {
     /// Scene file (TOML); default: the built-in default scene.
@@ -53,9 +56,10 @@ pub struct ViewArgs {
     /// On exit, write the selection, the blades and the pieces here (JSON).
     #[arg(long)]
     pub dump_state: Option<PathBuf>,
-    /// Window size, WIDTHxHEIGHT.
-    #[arg(long, default_value = "1280x800")]
-    pub window_size: String,
+    /// Window size, WIDTHxHEIGHT (default: the size the window had when last closed, at
+    /// first 1280x800). Given, it wins over the remembered size.
+    #[arg(long)]
+    pub window_size: Option<String>,
 }
 
 /// A file the viewer writes when it quits (`flag`'s `file`) must have a folder to go
@@ -117,7 +121,10 @@ pub fn view(args: &ViewArgs) -> CliResult {
             writable_place(flag, file)?;
         }
     }
-    let [w, h] = sectio::run::parse_size(&args.window_size, "--window-size")?;
+    let [w, h] = sectio::run::parse_size(
+        args.window_size.as_deref().unwrap_or(DEFAULT_WINDOW),
+        "--window-size",
+    )?;
     // A script must see the same window every time: no saved settings, a fixed layout.
     let scripted = script.is_some();
     let opts = app::ViewOptions {
@@ -153,7 +160,8 @@ pub fn view(args: &ViewArgs) -> CliResult {
             .with_title(format!("Sectio — {name}"))
             .with_app_id("sectio"),
         renderer: eframe::Renderer::Wgpu,
-        persist_window: !scripted,
+        // A size given on the command line is the size wanted, not the one remembered.
+        persist_window: !scripted && args.window_size.is_none(),
         // Scripted runs must not depend on, or change, what a person saved.
         persistence_path: scripted
             .then(|| std::env::temp_dir().join(format!("sectio-view-{}.ron", std::process::id()))),
