@@ -168,6 +168,29 @@ pub fn stability_warning(lattice: &Lattice, p: &sectio_core::Params) -> Option<S
     })
 }
 
+/// What to say about particle contacts between bodies of very different spacings:
+/// contacts act between particles, so where a body's particles lie more than twice the
+/// contact distance apart, a finer body's particles fit between them and can go through
+/// its surface (a 2 cm pebble at p = 5 mm fell through a box at p = 5 cm).
+pub fn contact_warning(lattice: &Lattice, p: &sectio_core::Params) -> Option<String> {
+    if !p.contacts.enabled || lattice.bodies().len() < 2 {
+        return None;
+    }
+    let d = p.contacts.distance(lattice);
+    let (k, coarse) = lattice
+        .bodies()
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.spacing.total_cmp(&b.1.spacing))?;
+    (coarse.spacing > 2.0 * d).then(|| {
+        format!(
+            "particles touch at d = {d} m (contacts.radius {} m), but object {k}'s particles lie {} m apart, more than 2d: a finer object's particles can slip between them and through its surface; give the objects closer spacings",
+            d / 2.0,
+            coarse.spacing
+        )
+    })
+}
+
 /// Bytes a simulation of `particles` particles needs on the CPU: the state with the
 /// stepper's back buffer, and the piece tracker's scratch.
 pub fn simulation_bytes(particles: usize) -> u64 {
@@ -317,6 +340,9 @@ pub fn simulate(
             return Err(format!("{warning} (--strict)").into());
         }
         eprintln!("warning: {warning}; the run stops with an error if it blows up");
+    }
+    if let Some(warning) = contact_warning(&scene.lattice, &scene.params) {
+        eprintln!("warning: {warning}");
     }
     let backend = match &args.backend {
         None => scene.backend,
