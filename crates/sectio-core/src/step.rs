@@ -105,7 +105,14 @@
 //! over the slab's runs instead of row by row (1.45 / 1.48 / 1.42× against 1.40 / 1.44 /
 //! 1.45×, the box unchanged: the per-row calls cost nothing measurable). What is left is the
 //! widened ends of a row's run and a run's setup, at rows of ~50 particles: a layout with
-//! no absent places (bricks, or rows packed per slab) would be needed for 1×.
+//! no absent places (bricks, or rows packed per slab) would be needed for 1×. Profiled
+//! on 23 December 2026 (perf, one thread, 800 steps of each): per present particle the
+//! spring loop costs the sphere 29.6 ns against the box's 22.0 (9.4 % of its places are
+//! widening, and its 6,038 runs cost ~85 cycles each per bit), the per-row and per-slab
+//! work (the runs' lists, the force ring's clearing, the absent places' copy) ~6 ns more.
+//! Clearing only the slab's runs in the force ring and holding the widened ends without
+//! scanning their flags: sphere 26.0 / 26.4 / 27.6 against 22.4 / 27.3 / 27.5 M/s, within
+//! the noise, not kept.
 //! Work is split into chunks of whole x-slabs. A chunk walks its slabs in order with the
 //! forces of three slabs in a ring: the springs of slab s finish slab s's forces and
 //! start those of s + 1 and s + 2, so slab s is integrated and written out (to the back

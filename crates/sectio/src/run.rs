@@ -275,9 +275,8 @@ pub fn run(args: &RunArgs) -> CliResult {
     exit_code(simulate(&scene, args)?)
 }
 
-/// `sectio run`'s exit: 1 (with the error said) for a run that stopped early.
-/// 1 when the run stopped early or an action of the scene could not be done (each said
-/// on stderr; `summary.json` lists them too), else 0.
+/// `sectio run`'s exit: 1 when the run stopped early or an action of the scene could not
+/// be done (each said on stderr; `summary.json` lists them too), else 0.
 fn exit_code(summary: Summary) -> CliResult {
     for e in &summary.action_errors {
         eprintln!("error: an action of the scene was not done: {e}");
