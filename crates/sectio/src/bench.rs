@@ -63,14 +63,14 @@ pub struct BenchArgs {
     #[arg(long, conflicts_with_all = ["cut", "contacts", "surface"])]
     pub shapes: bool,
     /// With --shapes: the sphere mesh's triangles (about).
-    #[arg(long, default_value_t = 100_000)]
+    #[arg(long, default_value_t = 100_000, requires = "shapes")]
     pub triangles: usize,
     /// Measure frames/s of the viewer's renderer drawing offscreen while simulating (one
     /// step per frame) instead; WIDTHxHEIGHT.
     #[arg(long, conflicts_with = "cut")]
     pub render: Option<String>,
     /// Frames per repetition with --render.
-    #[arg(long, default_value_t = 60)]
+    #[arg(long, default_value_t = 60, requires = "render")]
     pub frames: usize,
     /// Measure the real-time factor of a scene instead (simulated seconds per wall
     /// second, the whole loop as the viewer runs it: steps, scripted cuts at the scene's
@@ -80,14 +80,19 @@ pub struct BenchArgs {
     pub realtime: Option<std::path::PathBuf>,
     /// With --realtime: particle counts to scale the scene's objects to (their spacing
     /// scaled, sizes rounded to whole cells), comma-separated; default the scene's own.
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, value_delimiter = ',', requires = "realtime")]
     pub particles: Vec<usize>,
     /// With --realtime: the integrators to compare; an explicit one runs at dt = "auto"
     /// (its stability estimate), "vbd" at 1/60 s.
-    #[arg(long, value_delimiter = ',', default_value = "symplectic-euler,vbd")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "symplectic-euler,vbd",
+        requires = "realtime"
+    )]
     pub integrators: Vec<String>,
     /// With --realtime: simulated seconds per measurement.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, requires = "realtime")]
     pub seconds: f64,
 }
 
@@ -927,7 +932,13 @@ fn spacing_factor_for(
             &scaled_scene(text, factor, Integrator::SymplecticEuler)?,
             path,
             name,
-        )?;
+        )
+        .map_err(|e| {
+            format!(
+                "{} scaled toward {target} particles (spacing × {factor:.3}): {e} (the line and column are those of the text the bench rewrote, not of the file: the objects keep their origins, so a coarser spacing can bring them within the contact distance; try a larger count)",
+                path.display()
+            )
+        })?;
         let got = scene.lattice.present();
         factor *= (got as f64 / target as f64).cbrt();
     }

@@ -52,7 +52,7 @@ pub struct RunArgs {
     #[arg(long)]
     pub png_every: Option<u64>,
     /// Size of the PNG pictures, WIDTHxHEIGHT.
-    #[arg(long, default_value = "1280x720")]
+    #[arg(long, default_value = "1280x720", requires = "png_every")]
     pub png_size: String,
     /// Backend: cpu, gpu (any adapter, software included) or auto (a hardware GPU if
     /// there is one, else the CPU). Default: the scene's `solver.backend`, else auto.
@@ -692,6 +692,15 @@ fn info_material(p: &sectio_core::Params, spacing: f32, object: &SceneObject, vo
     }
 }
 
+/// `v` to 7 significant digits: a size of 12 spacings of 0.025 m is 0.29999998 in f32,
+/// and reads 0.3.
+fn short(v: f32) -> String {
+    format!("{v:.6e}")
+        .parse::<f64>()
+        .unwrap_or(f64::from(v))
+        .to_string()
+}
+
 pub fn info(path: &Path) -> CliResult {
     let scene = Scene::load(path)?;
     let l = &scene.lattice;
@@ -708,13 +717,13 @@ pub fn info(path: &Path) -> CliResult {
         }
         say!(
             "box          L = {} m, h = {} m, l = {} m, spacing p = {} m, from ({}, {}, {})",
-            size.x,
-            size.y,
-            size.z,
+            short(size.x),
+            short(size.y),
+            short(size.z),
             body.spacing,
-            o.x,
-            o.y,
-            o.z
+            short(o.x),
+            short(o.y),
+            short(o.z)
         );
         match &body.shape {
             None => say!(

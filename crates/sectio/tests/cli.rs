@@ -611,6 +611,10 @@ fn issue_10_command_lines_that_cannot_mean_anything_are_refused() {
         "--frames 0",
     );
     refuse(&["view", default], "needs a display");
+    // A flag of another mode did nothing, silently.
+    refuse(&["bench", "--triangles", "5000"], "--shapes");
+    refuse(&["bench", "--particles", "5000"], "--realtime");
+    refuse(&["run", default, "--png-size", "320x200"], "--png-every");
 }
 
 /// Regression (the project's promise): `sectio info … | head` panicked on the broken pipe.
