@@ -709,7 +709,7 @@ pub fn read_text(path: &Path) -> Result<String, SceneError> {
     let mut bytes = Vec::new();
     std::fs::File::open(path)
         .and_then(|f| f.take(MAX_SCENE_BYTES + 1).read_to_end(&mut bytes))
-        .map_err(|e| file_error(0, 0, format!("cannot read the scene file: {e}")))?;
+        .map_err(|e| file_error(0, 0, format!("cannot read the file: {e}")))?;
     if bytes.len() as u64 > MAX_SCENE_BYTES {
         return Err(file_error(
             1,
@@ -1261,11 +1261,8 @@ fn auto_dt_usable(params: &Params, lattice: &Lattice, ctx: &Ctx<'_>) -> Result<(
     if !params.solver.auto_dt || dt >= MIN_AUTO_DT {
         return Ok(());
     }
-    let omega = lattice
-        .bodies()
-        .iter()
-        .enumerate()
-        .map(|(k, _)| lattice.body_params(k, params).stability().omega_max)
+    let omega = (0..lattice.bodies().len())
+        .map(|k| lattice.body_params(k, params).stability().omega_max)
         .fold(0.0f32, f32::max);
     Err(ctx.err(
         "solver.dt",
@@ -1661,16 +1658,11 @@ fn blades(
                 ));
             }
             (None, a, b, d) => {
-                let missing = [("a", a), ("b", b), ("d", d)]
-                    .iter()
-                    .filter(|(_, v)| v.is_none())
-                    .map(|(k, _)| format!("`{k}`"))
-                    .collect::<Vec<_>>()
-                    .join(", ");
                 return Err(ctx.err(
                     &f("name"),
                     format!(
-                        "a blade needs `preset` or all three points `a`, `b` and `d`: {missing} missing"
+                        "a blade needs `preset` or all three points `a`, `b` and `d`: {} missing",
+                        missing_points(a, b, d)
                     ),
                 ));
             }
@@ -1797,20 +1789,18 @@ fn actions(
             }
             (None, None, None, None, None, Some(d)) => ActionKind::Aim(ctx.vec3(&f("aim"), d)?),
             (None, None, a, b, d, None) if a.is_some() || b.is_some() || d.is_some() => {
-                let (given, missing): (Vec<_>, Vec<_>) = [("a", a), ("b", b), ("d", d)]
-                    .into_iter()
-                    .partition(|(_, v)| v.is_some());
-                let names = |l: &[(&str, Option<[f64; 3]>)]| {
-                    l.iter()
-                        .map(|(k, _)| format!("`{k}`"))
-                        .collect::<Vec<_>>()
-                        .join(", ")
+                let first = if a.is_some() {
+                    "a"
+                } else if b.is_some() {
+                    "b"
+                } else {
+                    "d"
                 };
                 return Err(ctx.err(
-                    &f(given[0].0),
+                    &f(first),
                     format!(
                         "a reposition gives all three blade points `a`, `b` and `d`: {} missing",
-                        names(&missing)
+                        missing_points(a, b, d)
                     ),
                 ));
             }
@@ -1875,6 +1865,16 @@ fn actions(
     }
     aims_off_the_edge(&out, blades, ctx)?;
     Ok(out)
+}
+
+/// The blade points of `a`, `b`, `d` not given, as a message lists them (`` `b`, `d` ``).
+fn missing_points(a: Option<[f64; 3]>, b: Option<[f64; 3]>, d: Option<[f64; 3]>) -> String {
+    [("a", a), ("b", b), ("d", d)]
+        .iter()
+        .filter(|(_, v)| v.is_none())
+        .map(|(k, _)| format!("`{k}`"))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// An `aim = D` must not lie on the line of the blade's edge, where it would give no

@@ -160,14 +160,13 @@ pub fn bench(args: &BenchArgs) -> CliResult {
     if let Some(&n) = args.size.iter().find(|&&n| !(2..=400).contains(&n)) {
         return Err(format!("--size {n}: allowed 2 to 400").into());
     }
-    for (flag, value, max) in [
-        ("--steps", args.steps.unwrap_or(1), 1_000_000),
-        ("--reps", args.reps, 1000),
-        ("--frames", args.frames, 100_000),
+    for (flag, value, least, max) in [
+        ("--steps", args.steps.unwrap_or(1), 1, 1_000_000),
+        ("--reps", args.reps, 1, 1000),
+        ("--frames", args.frames, 1, 100_000),
         // A UV sphere of 32 to 10M triangles (more takes gigabytes and minutes to make).
-        ("--triangles", args.triangles, 10_000_000),
+        ("--triangles", args.triangles, 32, 10_000_000),
     ] {
-        let least = if flag == "--triangles" { 32 } else { 1 };
         if !(least..=max).contains(&value) {
             return Err(format!("{flag} {value}: allowed {least} to {max}").into());
         }

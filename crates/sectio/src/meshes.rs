@@ -166,11 +166,7 @@ impl SurfaceFrame {
         let data = base64::engine::general_purpose::STANDARD.encode(&bin);
         root.buffers[0].uri = Some(format!("data:application/octet-stream;base64,{data}"));
         let json = root.to_vec_pretty().map_err(|e| e.to_string())?;
-        write_whole(path, |f| {
-            f.write_all(&json)?;
-            f.flush()
-        })
-        .map_err(|e| e.to_string())
+        write_whole(path, |f| f.write_all(&json)).map_err(|e| e.to_string())
     }
 
     fn write_obj(&self, path: &Path) -> std::io::Result<()> {
@@ -195,7 +191,7 @@ impl SurfaceFrame {
                     }
                 }
             }
-            f.flush()
+            Ok(())
         })
     }
 
@@ -257,8 +253,9 @@ impl SurfaceFrame {
             .collect();
         ply.payload.insert("face".into(), faces);
         write_whole(path, |f| {
-            ply_rs_bw::writer::Writer::new().write_ply(f, &mut ply)?;
-            f.flush()
+            ply_rs_bw::writer::Writer::new()
+                .write_ply(f, &mut ply)
+                .map(|_| ())
         })
         .map_err(|e| e.to_string())
     }
@@ -276,11 +273,8 @@ impl SurfaceFrame {
             json: Cow::Owned(json),
             bin: Some(Cow::Owned(bin)),
         };
-        write_whole(path, |f| {
-            glb.to_writer(&mut *f).map_err(std::io::Error::other)?;
-            f.flush()
-        })
-        .map_err(|e| e.to_string())
+        write_whole(path, |f| glb.to_writer(f).map_err(std::io::Error::other))
+            .map_err(|e| e.to_string())
     }
 
     /// The glTF document and its binary buffer: one mesh and node per piece, each piece's

@@ -93,8 +93,7 @@ impl Summary {
 
 pub fn write_json(path: &Path, value: &impl Serialize) -> std::io::Result<()> {
     write_whole(path, |f| {
-        serde_json::to_writer_pretty(&mut *f, value).map_err(std::io::Error::other)?;
-        f.flush()
+        serde_json::to_writer_pretty(f, value).map_err(std::io::Error::other)
     })
 }
 
@@ -102,7 +101,8 @@ pub fn write_json(path: &Path, value: &impl Serialize) -> std::io::Result<()> {
 /// it (`.NAME.PID.part`), renamed over `path` once complete, so that a write that fails
 /// (a full disk, a size limit, an error midway) leaves the file that was there, or none,
 /// never part of one. A path that names something other than a regular file (a device
-/// such as /dev/null, a pipe, a link) is written in place, as it is.
+/// such as /dev/null, a pipe, a link) is written in place, as it is. The buffer is
+/// flushed here, its error returned: `write` need not flush.
 pub fn write_whole<E: From<std::io::Error>>(
     path: &Path,
     write: impl FnOnce(&mut BufWriter<File>) -> Result<(), E>,
@@ -111,7 +111,8 @@ pub fn write_whole<E: From<std::io::Error>>(
     let name = path.file_name().filter(|_| !in_place);
     let Some(name) = name else {
         let mut f = BufWriter::with_capacity(1 << 20, File::create(path)?);
-        return write(&mut f);
+        write(&mut f)?;
+        return Ok(f.flush()?);
     };
     let mut part = std::ffi::OsString::from(".");
     part.push(name);
@@ -400,7 +401,7 @@ pub fn write_vtu(path: &Path, sim: &Simulation) -> std::io::Result<()> {
             f.seek(SeekFrom::Start(*at as u64))?;
             f.write_all(text.as_bytes())?;
         }
-        f.flush()
+        Ok(())
     })
 }
 
@@ -514,8 +515,7 @@ pub fn write_vtp(path: &Path, surface: &crate::meshes::SurfaceFrame) -> std::io:
     write_whole(path, |f| {
         f.write_all(xml.as_bytes())?;
         f.write_all(&data)?;
-        f.write_all(b"\n</AppendedData>\n</VTKFile>\n")?;
-        f.flush()
+        f.write_all(b"\n</AppendedData>\n</VTKFile>\n")
     })
 }
 
@@ -539,8 +539,7 @@ impl FrameLog {
                     file.display()
                 )?;
             }
-            writeln!(f, "</Collection>\n</VTKFile>")?;
-            f.flush()
+            writeln!(f, "</Collection>\n</VTKFile>")
         })
     }
 }

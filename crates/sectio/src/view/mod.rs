@@ -105,10 +105,8 @@ pub fn view(args: &ViewArgs) -> CliResult {
     let script = match &args.script {
         Some(p) => {
             // A script is as short a text as a scene, and read the same way.
-            let t = sectio_core::scene::read_text(p).map_err(|e| {
-                let why = e.message.replace("the scene file", "it");
-                format!("the script {}: {why}", p.display())
-            })?;
+            let t = sectio_core::scene::read_text(p)
+                .map_err(|e| format!("the script {}: {}", p.display(), e.message))?;
             Some(script::Script::parse(&t).map_err(|e| format!("{}: {e}", p.display()))?)
         }
         None => None,
