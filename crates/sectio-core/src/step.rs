@@ -113,13 +113,30 @@
 //! Clearing only the slab's runs in the force ring and holding the widened ends without
 //! scanning their flags: sphere 26.0 / 26.4 / 27.6 against 22.4 / 27.3 / 27.5 M/s, within
 //! the noise, not kept.
+//! Measured on 24 December 2026 with grids that isolate the cost (a 100³ grid with every
+//! row half present, 49 absent places after each row's 51: 1.70× a box per present
+//! particle; every slab half present in whole rows, one run per slab: 1.07-1.10×; a
+//! cube voxelised into the whole grid: 0.99-1.04×): the cost is in the runs, ~120 cycles
+//! per run and bit in `spring_lanes`, and not in its loop's set-up (a kernel over
+//! fixed chunks of eight with no remainder loop to set up ran no faster, and the samples
+//! fall on the same vector instructions in the same proportions for box and sphere), but
+//! in the memory a run's ends touch. So a slab's runs are now walked in tiles of at most
+//! [`TILE_PLACES`] places, all twelve bits over one tile before the next, while its data
+//! is in L2: one thread, medians of 15 repetitions taking turns, the sphere 35.6 → 33.2
+//! ns per present particle-step and the half rows 42.9 → 38.6; `sectio bench --shapes
+//! --size 100 --threads 1`, the binaries taking turns, 4 rounds: sphere 26.8 / 28.8 /
+//! 28.4 / 28.3 → 28.0 / 30.2 / 29.8 / 29.7 M particle-steps/s, 1.41-1.45× → 1.37-1.38×
+//! the box (tiles of 1024 and 4096 places measured the same). A box's slab is one run,
+//! one tile: stepped as before. Holding the widened ends as two ranges rather than by
+//! their flags: no change, not kept. A particle's terms still arrive in an order fixed by
+//! the lattice and its shape alone, so any number of threads gives the same bits.
 //! Work is split into chunks of whole x-slabs. A chunk walks its slabs in order with the
 //! forces of three slabs in a ring: the springs of slab s finish slab s's forces and
 //! start those of s + 1 and s + 2, so slab s is integrated and written out (to the back
 //! buffer: Jacobi style) as soon as its springs are done, while it is still in cache. A
 //! chunk first evaluates the springs of the two slabs before it, keeping only what they
 //! push into its own slabs. Every particle thus receives its terms in the same order
-//! (slabs, rows, bits ascending) whatever the chunking, so the result is bit-identical
+//! (slabs, tiles, bits, rows ascending) whatever the chunking, so the result is bit-identical
 //! for any number of threads.
 //!
 //! The same pass records, per row, the bounds of the new positions, the longest alive
@@ -1107,6 +1124,22 @@ fn integrate_slabs<const FUSED: bool>(
     stats
 }
 
+/// The most places a tile of a slab's runs spans ([`tile_of`]): its particles' positions,
+/// velocities, bits, shares and forces (~90 bytes each) stay within half of a 512 KiB L2
+/// cache.
+const TILE_PLACES: usize = 2048;
+
+/// The runs from `first` on that span at most [`TILE_PLACES`] places (at least one run,
+/// however long: a box's slab is one tile).
+fn tile_of(runs: &[std::ops::Range<usize>], first: usize) -> std::ops::Range<usize> {
+    let start = runs[first].start;
+    let mut end = first + 1;
+    while end < runs.len() && runs[end].end - start <= TILE_PLACES {
+        end += 1;
+    }
+    first..end
+}
+
 /// Stage 1 for one slab: every spring with an even bit that starts in slab `s`, added to
 /// both of its ends.
 fn accumulate_springs(
@@ -1128,34 +1161,45 @@ fn accumulate_springs(
     let body = &lattice.bodies()[lattice.body_of_slab(s)];
     body.slab_runs(s - body.slabs.start, nz, LANES, &mut places);
     let mut runs = std::mem::take(&mut w.runs);
-    for b in EVEN_BITS {
-        let ox = OFFSETS[b][0] as usize;
-        if s + ox >= nx {
-            continue;
+    // Tile by tile: all bits over a few rows' runs before the next rows, so that their
+    // particles are still in cache for the next bit (a box's slab is one run, one tile).
+    let mut first = 0;
+    while first < places.len() {
+        let tile = tile_of(&places, first);
+        for b in EVEN_BITS {
+            let ox = OFFSETS[b][0] as usize;
+            if s + ox >= nx {
+                continue;
+            }
+            // One call over the tile's runs: the neighbour of slab index q through b is
+            // q + shift in slab s + ox. Pairs that wrap across a row edge are not
+            // neighbours, but their bit is never set, so they add zero.
+            let shift = table.index_offset[b] - (ox * w.slab) as isize;
+            let (lo, hi) = ((-shift).max(0), (slab - shift).min(slab));
+            if lo >= hi {
+                continue;
+            }
+            let lo = (lo as usize).max(places[first].start);
+            let hi = (hi as usize).min(places[tile.end - 1].end);
+            if lo >= hi {
+                continue;
+            }
+            runs.clear();
+            runs.extend(
+                places[tile.clone()]
+                    .iter()
+                    .map(|r| r.start.max(lo)..r.end.min(hi))
+                    .filter(|r| r.start < r.end)
+                    .map(|r| r.start - lo..r.end - lo),
+            );
+            if runs.is_empty() {
+                continue;
+            }
+            let (l, v) = spring_range(state, table, w, s, b, shift, lo, hi - lo, &runs);
+            longest = longest.max(l);
+            fastest = fastest.max(v);
         }
-        // One call over the slab's runs (a box's: the whole slab): the neighbour of
-        // slab index q through b is q + shift in slab s + ox. Pairs that wrap across a row edge are not
-        // neighbours, but their bit is never set, so they add zero.
-        let shift = table.index_offset[b] - (ox * w.slab) as isize;
-        let (lo, hi) = ((-shift).max(0), (slab - shift).min(slab));
-        if lo >= hi {
-            continue;
-        }
-        let (lo, hi) = (lo as usize, hi as usize);
-        runs.clear();
-        runs.extend(
-            places
-                .iter()
-                .map(|r| r.start.max(lo)..r.end.min(hi))
-                .filter(|r| r.start < r.end)
-                .map(|r| r.start - lo..r.end - lo),
-        );
-        if runs.is_empty() {
-            continue;
-        }
-        let (l, v) = spring_range(state, table, w, s, b, shift, lo, hi - lo, &runs);
-        longest = longest.max(l);
-        fastest = fastest.max(v);
+        first = tile.end;
     }
     (w.places, w.runs) = (places, runs);
     w.slab_springs = SpringExtremes {
