@@ -121,7 +121,7 @@
 //! fixed chunks of eight with no remainder loop to set up ran no faster, and the samples
 //! fall on the same vector instructions in the same proportions for box and sphere), but
 //! in the memory a run's ends touch. So a slab's runs are now walked in tiles of at most
-//! [`TILE_PLACES`] places, all twelve bits over one tile before the next, while its data
+//! `TILE_PLACES` (2,048) places, all twelve bits over one tile before the next, while its data
 //! is in L2: one thread, medians of 15 repetitions taking turns, the sphere 35.6 → 33.2
 //! ns per present particle-step and the half rows 42.9 → 38.6; `sectio bench --shapes
 //! --size 100 --threads 1`, the binaries taking turns, 4 rounds: sphere 26.8 / 28.8 /
