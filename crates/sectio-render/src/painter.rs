@@ -68,7 +68,8 @@ pub struct Scene<'a> {
     /// The blade drawn stronger.
     pub highlight: Option<usize>,
     pub marks: Marks<'a>,
-    /// More translucent triangles and lines (a tool's preview).
+    /// More translucent triangles, and lines drawn over everything (a tool's preview:
+    /// a point clicked behind the body or below the floor stays in sight).
     pub translucent: Vec<PlainVertex>,
     pub lines: Vec<PlainVertex>,
     /// A blade whose path into the body to draw on the surface, with the positions to
@@ -106,7 +107,7 @@ impl Painter {
             scene.marks.hovered,
             scene.marks.dragged,
         );
-        let [opaque, mut translucent, mut lines, mut overlay] =
+        let [opaque, mut translucent, lines, mut overlay] =
             decorations(scene.room, scene.blades, scene.highlight);
         if let Some((blade, pos)) = scene.trace {
             overlay.extend(shapes::plane_trace(
@@ -117,7 +118,7 @@ impl Painter {
             ));
         }
         translucent.extend(scene.translucent);
-        lines.extend(scene.lines);
+        overlay.extend(scene.lines);
         self.renderer.render(&Frame {
             camera,
             size,

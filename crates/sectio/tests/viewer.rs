@@ -292,7 +292,8 @@ fn the_default_scene_waits_for_c_and_says_when_the_cut_is_through() {
 
 /// The rest of what a first-time user meets: R in the middle of a cut puts the body and the
 /// scene's blade back; a blade drawn with D on the object (it would cut away from it) is
-/// flagged at once and X flips it; ten wheel notches toward the object stop short of it;
+/// flagged at once and X flips it (twice more: away, and said so, then back); ten wheel
+/// notches toward the object stop short of it; Esc drops a blade begun and says so;
 /// Ctrl+Q quits, and the state is dumped on that exit too.
 #[test]
 fn reset_flags_a_blade_facing_away_flips_it_zooms_and_quits_with_ctrl_q() {
@@ -307,12 +308,13 @@ fn reset_flags_a_blade_facing_away_flips_it_zooms_and_quits_with_ctrl_q() {
     // time was through before R.
     let mut script = String::from(
         "2.0 click 805 450\n2.5 key C\n3.5 key R\n5.0 key 1\n5.5 key B\n6.0 click 420 200\n\
-         6.5 click 1200 200\n7.0 click 805 450\n7.5 key X\n8.0 move 805 450\n",
+         6.5 click 1200 200\n7.0 click 805 450\n7.5 key X\n7.7 key X\n7.9 key X\n\
+         8.0 move 805 450\n",
     );
     for k in 0..10 {
         script.push_str(&format!("{:.1} scroll 1\n", 8.2 + 0.2 * k as f64));
     }
-    script.push_str("11.0 key ctrl+Q\n");
+    script.push_str("10.4 key B\n10.7 key Escape\n11.0 key ctrl+Q\n");
     let state = run_viewer(&dir, scene, &script);
     let context = serde_json::to_string_pretty(&state).unwrap_or_default();
     let messages: Vec<&str> = state["messages"]
@@ -350,6 +352,18 @@ fn reset_flags_a_blade_facing_away_flips_it_zooms_and_quits_with_ctrl_q() {
     // camera).
     assert!(said("faces away from the object: X flips it"), "{context}");
     assert!(said("flipped: the blade cuts the other way"), "{context}");
+    // The second X turned it away again, and said so; the third back.
+    assert!(
+        said("flipped; it now faces away from the object: X flips it back"),
+        "{context}"
+    );
+    // Esc dropped the new blade begun at the end, and said so (its prompt stayed).
+    assert!(said("new blade cancelled"), "{context}");
+    assert_eq!(
+        state["blades"].as_array().map(Vec::len),
+        Some(2),
+        "{context}"
+    );
     assert!(
         vec3(&state["blades"][1]["direction"]).dot(Vec3::Y) > 0.7,
         "{context}"

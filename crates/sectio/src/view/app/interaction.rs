@@ -54,10 +54,7 @@ impl ViewerApp {
             self.say("re-aim: click the new D");
         }
         if pressed(Key::Escape) {
-            self.input.tool = Tool::Select;
-            self.input.draft = BladeDraft::default();
-            let blade = self.input.active_blade;
-            self.with_sim(|s| s.sim.stop_stroke(blade));
+            self.cancel();
         }
         if pressed(Key::Enter) {
             self.move_active_blade(true);
@@ -352,6 +349,25 @@ impl ViewerApp {
         }
     }
 
+    /// Esc: the blade being drawn or re-aimed is dropped and the active blade stops,
+    /// saying which (the prompt it replaces would otherwise stay on screen).
+    fn cancel(&mut self) {
+        let tool = std::mem::replace(&mut self.input.tool, Tool::Select);
+        self.input.draft = BladeDraft::default();
+        let blade = self.input.active_blade;
+        let moving = self.with_sim(|s| {
+            let moving = s.sim.stroke(blade).is_some();
+            s.sim.stop_stroke(blade);
+            moving
+        });
+        match tool {
+            Tool::Blade => self.say("new blade cancelled"),
+            Tool::Aim => self.say("re-aim cancelled"),
+            Tool::Select if moving => self.say("stopped"),
+            Tool::Select => {}
+        }
+    }
+
     /// X: the active blade cuts the other way (D mirrored through its edge).
     fn flip_active_blade(&mut self) {
         let blade = self.input.active_blade;
@@ -369,7 +385,14 @@ impl ViewerApp {
                 {
                     d.blade = f;
                 }
-                self.say("flipped: the blade cuts the other way")
+                let away = self
+                    .with_sim(|s| s.sim.blades.get(blade).map(|b| b.blade))
+                    .is_some_and(|b| tools::faces_away(&b, &self.snap.pos, &self.snap.piece));
+                self.say(if away {
+                    "flipped; it now faces away from the object: X flips it back"
+                } else {
+                    "flipped: the blade cuts the other way"
+                })
             }
             Some(Err(e)) => self.say(e.to_string()),
         }
