@@ -238,11 +238,19 @@ def test_a_blow_up_raises_and_the_summaries_say_so(tmp_path, monkeypatch):
 
 def test_ctrl_c_stops_a_run_and_its_summary_says_interrupted(tmp_path):
     scene = sectio.Scene.from_file(sectio_scene("paper-soft.toml"))
+    # Python's own Ctrl+C handler, as in a terminal: a process started in the background
+    # by a shell without job control inherits SIGINT ignored, and Python then keeps
+    # ignoring it (the run went on for its whole minute and the test failed).
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     timer = threading.Timer(0.5, lambda: os.kill(os.getpid(), signal.SIGINT))
     started = time.perf_counter()
     timer.start()
-    with pytest.raises(KeyboardInterrupt):
-        sectio.run(scene, duration=60.0, out=tmp_path, backend="cpu")
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            sectio.run(scene, duration=60.0, out=tmp_path, backend="cpu")
+    finally:
+        timer.cancel()
+        signal.signal(signal.SIGINT, previous)
     assert time.perf_counter() - started < 5.0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["error"] == "interrupted" and 0 < summary["steps"] < 300_000
