@@ -94,8 +94,15 @@ fn quiet_headless_vulkan() {
 /// steps), which still writes the summary and the `.pvd` lists of the files written so
 /// far; a second one, a second or more later, ends the process at once (`timeout -s INT`
 /// signals the process and then its group: one interrupt, delivered twice).
+///
+/// A process that starts with SIGINT ignored (a background job of a script, `nohup`)
+/// keeps ignoring it, as the shell's own tools and Python do: the terminal's Ctrl+C is
+/// then meant for the script's foreground work, not for the runs it left going.
 fn interrupt_flag() -> Arc<AtomicBool> {
     let flag = Arc::new(AtomicBool::new(false));
+    if interrupt_ignored() {
+        return flag;
+    }
     let seen = flag.clone();
     let mut first: Option<std::time::Instant> = None;
     let handler = ctrlc::set_handler(move || match first {
@@ -113,6 +120,19 @@ fn interrupt_flag() -> Arc<AtomicBool> {
         eprintln!("warning: Ctrl+C will stop the run without its summary: {e}");
     }
     flag
+}
+
+/// Whether this process started with SIGINT ignored: its `SigIgn` mask in Linux's
+/// `/proc/self/status` (elsewhere, or unreadable: not ignored).
+fn interrupt_ignored() -> bool {
+    const SIGINT: u32 = 2;
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|status| {
+            let mask = status.lines().find_map(|l| l.strip_prefix("SigIgn:"))?;
+            u64::from_str_radix(mask.trim(), 16).ok()
+        })
+        .is_some_and(|mask| mask & (1 << (SIGINT - 1)) != 0)
 }
 
 fn main() -> ExitCode {

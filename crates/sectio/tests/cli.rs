@@ -873,3 +873,87 @@ fn a_rerun_replaces_the_earlier_series_and_gltf_is_text() {
     assert!(!names(".").iter().any(|n| n.ends_with(".part")));
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// Ctrl+C (SIGINT) one second into a long `sectio run`: it stops and its summary says
+/// "interrupted"; started with SIGINT ignored (as a script's background job is), it keeps
+/// ignoring it and runs on.
+#[cfg(target_os = "linux")]
+#[test]
+fn ctrl_c_stops_a_run_unless_the_run_was_started_ignoring_it() {
+    use std::time::{Duration, Instant};
+    let out = temp_dir("ctrl-c");
+    let start = |ignoring: bool| {
+        let dir = out.join(if ignoring { "ignoring" } else { "plain" });
+        // `exec` keeps the shell's process id. Plain, through GNU `timeout`, which passes
+        // the signal on: it handles SIGINT, so sectio starts with it at its default even
+        // where this test itself was started ignoring it (a shell cannot undo that).
+        let prefix = if ignoring {
+            "trap '' INT; exec"
+        } else {
+            "exec timeout 300"
+        };
+        let command = format!(
+            "{prefix} \"$0\" run \"$1\" --duration 600 --out \"$2\" --frames-every 1000000000"
+        );
+        let child = Command::new("sh")
+            .args(["-c", &command, env!("CARGO_BIN_EXE_sectio")])
+            .arg(scene("paper-soft.toml"))
+            .arg(&dir)
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("sh runs");
+        (child, dir)
+    };
+    let interrupt = |child: &std::process::Child| {
+        let sent = Command::new("kill")
+            .args(["-INT", &child.id().to_string()])
+            .status()
+            .expect("kill runs");
+        assert!(sent.success());
+    };
+    let exited_within = |child: &mut std::process::Child, limit: Duration| {
+        let t = Instant::now();
+        while t.elapsed() < limit {
+            if let Some(status) = child.try_wait().expect("wait") {
+                return Some(status);
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        None
+    };
+    for ignoring in [false, true] {
+        let (mut child, dir) = start(ignoring);
+        std::thread::sleep(Duration::from_secs(1));
+        interrupt(&child);
+        let status = exited_within(
+            &mut child,
+            Duration::from_secs(if ignoring { 3 } else { 60 }),
+        );
+        if ignoring {
+            assert!(
+                status.is_none(),
+                "a run ignoring SIGINT stopped: {status:?}"
+            );
+            let _ = child.kill();
+            let _ = child.wait();
+            continue;
+        }
+        let status = status.expect("an interrupted run ends");
+        let stderr = child
+            .stderr
+            .take()
+            .map(|mut e| {
+                let mut s = String::new();
+                let _ = std::io::Read::read_to_string(&mut e, &mut s);
+                s
+            })
+            .unwrap_or_default();
+        assert!(stderr.contains("interrupted"), "{stderr}");
+        let summary: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.join("summary.json")).expect("summary written"),
+        )
+        .expect("summary is JSON");
+        assert_eq!(summary["error"], "interrupted", "{summary} ({status})");
+    }
+    let _ = std::fs::remove_dir_all(&out);
+}
