@@ -122,8 +122,9 @@
 //! fall on the same vector instructions in the same proportions for box and sphere), but
 //! in the memory a run's ends touch. So a slab's runs are now walked in tiles of at most
 //! `TILE_PLACES` (2,048) places, all twelve bits over one tile before the next, while its data
-//! is in L2: one thread, medians of 15 repetitions taking turns, the sphere 35.6 → 33.2
-//! ns per present particle-step and the half rows 42.9 → 38.6; `sectio bench --shapes
+//! is in L2: one thread, 15 repetitions taking turns, the sphere 35.6 → 33.2 ns per
+//! present particle-step at best (medians 38.8 → 36.4) and the half rows 42.9 → 38.6
+//! (medians 47.7 → 42.0); `sectio bench --shapes
 //! --size 100 --threads 1`, the binaries taking turns, 4 rounds: sphere 26.8 / 28.8 /
 //! 28.4 / 28.3 → 28.0 / 30.2 / 29.8 / 29.7 M particle-steps/s, 1.41-1.45× → 1.37-1.38×
 //! the box (tiles of 1024 and 4096 places measured the same). A box's slab is one run,
