@@ -119,10 +119,10 @@
 //! cube voxelised into the whole grid: 0.99-1.04×): the cost is in the runs, ~120 cycles
 //! per run and bit in `spring_lanes`, and not in its loop's set-up (a kernel over
 //! fixed chunks of eight with no remainder loop to set up ran no faster, and the samples
-//! fall on the same vector instructions in the same proportions for box and sphere), but
-//! in the memory a run's ends touch. So a slab's runs are now walked in tiles of at most
-//! `TILE_PLACES` (2,048) places, all twelve bits over one tile before the next, while its data
-//! is in L2: one thread, 15 repetitions taking turns, the sphere 35.6 → 33.2 ns per
+//! fall on the same vector instructions in the same proportions for box and sphere);
+//! what is left points to the memory a run's ends touch. So a slab's runs are now walked
+//! in tiles of at most `TILE_PLACES` (2,048) places, all twelve bits over one tile before
+//! the next, while its data is in L2: one thread, 15 repetitions taking turns, the sphere 35.6 → 33.2 ns per
 //! present particle-step at best (medians 38.8 → 36.4) and the half rows 42.9 → 38.6
 //! (medians 47.7 → 42.0); `sectio bench --shapes
 //! --size 100 --threads 1`, the binaries taking turns, 4 rounds: sphere 26.8 / 28.8 /
