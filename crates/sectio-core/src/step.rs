@@ -122,10 +122,10 @@
 //! fall on the same vector instructions in the same proportions for box and sphere);
 //! what is left points to the memory a run's ends touch. So a slab's runs are now walked
 //! in tiles of at most `TILE_PLACES` (2,048) places, all twelve bits over one tile before
-//! the next, while its data is in L2: one thread, 15 repetitions taking turns, the sphere 35.6 → 33.2 ns per
-//! present particle-step at best (medians 38.8 → 36.4) and the half rows 42.9 → 38.6
-//! (medians 47.7 → 42.0); `sectio bench --shapes
-//! --size 100 --threads 1`, the binaries taking turns, 4 rounds: sphere 26.8 / 28.8 /
+//! the next, while its data is in L2: one thread, 15 repetitions taking turns, the sphere
+//! 35.6 → 33.2 ns per present particle-step at best (medians 38.8 → 36.4) and the half
+//! rows 42.9 → 38.6 (medians 47.7 → 42.0); `sectio bench --shapes --size 100 --threads
+//! 1`, the binaries taking turns, 4 rounds: sphere 26.8 / 28.8 /
 //! 28.4 / 28.3 → 28.0 / 30.2 / 29.8 / 29.7 M particle-steps/s, 1.41-1.45× → 1.37-1.38×
 //! the box (tiles of 1024 and 4096 places measured the same). A box's slab is one run,
 //! one tile: stepped as before. Holding the widened ends as two ranges rather than by
@@ -137,8 +137,8 @@
 //! buffer: Jacobi style) as soon as its springs are done, while it is still in cache. A
 //! chunk first evaluates the springs of the two slabs before it, keeping only what they
 //! push into its own slabs. Every particle thus receives its terms in the same order
-//! (slabs, tiles, bits, rows ascending) whatever the chunking, so the result is bit-identical
-//! for any number of threads.
+//! (slabs, tiles, bits, rows ascending) whatever the chunking, so the result is
+//! bit-identical for any number of threads.
 //!
 //! The same pass records, per row, the bounds of the new positions, the longest alive
 //! spring and the largest displacement; from these the cut finds the rows near the blade
@@ -1176,15 +1176,15 @@ fn accumulate_springs(
             // q + shift in slab s + ox. Pairs that wrap across a row edge are not
             // neighbours, but their bit is never set, so they add zero.
             let shift = table.index_offset[b] - (ox * w.slab) as isize;
-            let (lo, hi) = ((-shift).max(0), (slab - shift).min(slab));
+            // Where the bit's springs can start, within the tile.
+            let lo = (-shift).max(0).max(places[first].start as isize);
+            let hi = (slab - shift)
+                .min(slab)
+                .min(places[tile.end - 1].end as isize);
             if lo >= hi {
                 continue;
             }
-            let lo = (lo as usize).max(places[first].start);
-            let hi = (hi as usize).min(places[tile.end - 1].end);
-            if lo >= hi {
-                continue;
-            }
+            let (lo, hi) = (lo as usize, hi as usize);
             runs.clear();
             runs.extend(
                 places[tile.clone()]

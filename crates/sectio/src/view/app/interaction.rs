@@ -162,11 +162,7 @@ impl ViewerApp {
                 match self.with_sim(|s| s.sim.aim_blade(blade, point)) {
                     Ok(()) => {
                         self.input.tool = Tool::Select;
-                        let away = self
-                            .with_sim(|s| s.sim.blades.get(blade).map(|b| b.blade))
-                            .is_some_and(|b| {
-                                tools::faces_away(&b, &self.snap.pos, &self.snap.piece)
-                            });
+                        let away = self.blade_faces_away(blade);
                         self.say(if away {
                             "re-aimed; it faces away from the object: X flips it"
                         } else {
@@ -368,6 +364,13 @@ impl ViewerApp {
         }
     }
 
+    /// Whether the simulation's blade `blade` cuts away from the object
+    /// ([`tools::faces_away`]).
+    fn blade_faces_away(&mut self, blade: usize) -> bool {
+        self.with_sim(|s| s.sim.blades.get(blade).map(|b| b.blade))
+            .is_some_and(|b| tools::faces_away(&b, &self.snap.pos, &self.snap.piece))
+    }
+
     /// X: the active blade cuts the other way (D mirrored through its edge).
     fn flip_active_blade(&mut self) {
         let blade = self.input.active_blade;
@@ -385,9 +388,7 @@ impl ViewerApp {
                 {
                     d.blade = f;
                 }
-                let away = self
-                    .with_sim(|s| s.sim.blades.get(blade).map(|b| b.blade))
-                    .is_some_and(|b| tools::faces_away(&b, &self.snap.pos, &self.snap.piece));
+                let away = self.blade_faces_away(blade);
                 self.say(if away {
                     "flipped; it now faces away from the object: X flips it back"
                 } else {
