@@ -12,6 +12,17 @@
 //!   pulls in nom 3 and quick-xml 0.22, which today's compiler already flags as code a
 //!   future Rust will reject. OBJ is a few lines of text written here: the crate the
 //!   registry serves for writing it (`obj-exporter` 0.2) has not changed since 2017.
+//! - **One point where faces meet, in the formats read for their shape**: the surface
+//!   keeps a vertex per smoothing group where groups meet (a box's edges and corners, a
+//!   cut's rim on the outside), so that normals stay crisp there; written so to VTP, PLY
+//!   or OBJ, those coincident copies leave every such seam open to the reader (VTK's
+//!   connectivity found one region per side of a box, its feature edges the seams as
+//!   boundary edges). VTP, PLY and OBJ therefore hold each point once and are closed as
+//!   written, each piece one region. OBJ still gives each corner its group's normal
+//!   (`f v//vn`); VTP and PLY have one normal per point, the mean of its groups' normals
+//!   there (ParaView's *Generate Surface Normals* with a feature angle splits the seams
+//!   again for shading). glTF keeps a vertex per group, as the format expects (one normal
+//!   per vertex; Blender's importer merges them on request).
 //! - **What each format carries**: positions and vertex normals (smooth within the
 //!   surface's smoothing groups, so crisp at corners and where a cut meets the outside);
 //!   per triangle its piece and whether it is a cut face: VTP cell arrays `piece` and
@@ -21,7 +32,7 @@
 //!   the material's inside colour (the viewer's).
 
 use std::borrow::Cow;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
 
 use crate::output::write_whole;
@@ -86,9 +97,21 @@ pub const INSIDE: [f32; 3] = [0.86, 0.42, 0.36];
 pub struct SurfaceFrame {
     pub positions: Vec<Vec3>,
     pub normals: Vec<Vec3>,
+    /// Per vertex: the point of the surface it is, numbered from 0 (vertices of one point
+    /// in different smoothing groups share it).
+    pub point: Vec<u32>,
     pub triangles: Vec<[u32; 3]>,
     pub piece: Vec<u32>,
     pub cut: Vec<bool>,
+}
+
+/// A surface's points, each once: what VTP and PLY write.
+pub struct SharedPoints {
+    pub positions: Vec<Vec3>,
+    /// The mean of the normals of the point's vertices (one per smoothing group there).
+    pub normals: Vec<Vec3>,
+    /// The frame's triangles over the points.
+    pub triangles: Vec<[u32; 3]>,
 }
 
 impl SurfaceFrame {
@@ -113,7 +136,16 @@ impl SurfaceFrame {
                 })
             })
             .collect();
+        let mut point_of_weld = HashMap::new();
+        let point = kept
+            .iter()
+            .map(|&v| {
+                let next = point_of_weld.len() as u32;
+                *point_of_weld.entry(mesh.weld[v]).or_insert(next)
+            })
+            .collect();
         SurfaceFrame {
+            point,
             piece: (0..mesh.triangles.len())
                 .map(|t| pieces[mesh.particle[mesh.triangles[t][0] as usize] as usize])
                 .collect(),
@@ -129,6 +161,40 @@ impl SurfaceFrame {
     pub fn of_simulation(sim: &Simulation, surfaces: &mut SurfaceBuilder) -> Self {
         surfaces.update(&sim.lattice, &sim.state.alive, sim.crossings());
         Self::of(surfaces.mesh(), &sim.state.pos, &sim.state.piece)
+    }
+
+    /// The number of distinct points (see [`SurfaceFrame::point`]).
+    pub fn point_count(&self) -> usize {
+        self.point.iter().max().map_or(0, |&p| p as usize + 1)
+    }
+
+    /// The surface with each point once, its normal the mean of its vertices' normals.
+    pub fn shared_points(&self) -> SharedPoints {
+        let n = self.point_count();
+        let mut positions = vec![Vec3::ZERO; n];
+        let mut normals = vec![Vec3::ZERO; n];
+        for (v, &p) in self.point.iter().enumerate() {
+            positions[p as usize] = self.positions[v];
+            normals[p as usize] += self.normals[v];
+        }
+        SharedPoints {
+            positions,
+            // Groups meeting with opposite normals (a sheet one cell thin) sum to nothing:
+            // any unit vector serves, as for the surface's own normals.
+            normals: normals
+                .iter()
+                .map(|n| n.try_normalize().unwrap_or(Vec3::Y))
+                .collect(),
+            triangles: self.point_triangles(),
+        }
+    }
+
+    /// The triangles over the points rather than the vertices.
+    pub fn point_triangles(&self) -> Vec<[u32; 3]> {
+        self.triangles
+            .iter()
+            .map(|t| t.map(|v| self.point[v as usize]))
+            .collect()
     }
 
     /// The pieces, in order, each with its triangles.
@@ -175,7 +241,12 @@ impl SurfaceFrame {
                 f,
                 "# sectio surface: one object per piece, cut faces in group cut_face"
             )?;
-            for p in &self.positions {
+            // Positions once per point, normals once per vertex (its group's).
+            let mut positions = vec![Vec3::ZERO; self.point_count()];
+            for (v, &p) in self.point.iter().enumerate() {
+                positions[p as usize] = self.positions[v];
+            }
+            for p in &positions {
                 writeln!(f, "v {} {} {}", p.x, p.y, p.z)?;
             }
             for n in &self.normals {
@@ -186,8 +257,10 @@ impl SurfaceFrame {
                 for cut in [false, true] {
                     writeln!(f, "g {}", if cut { "cut_face" } else { "outside" })?;
                     for &t in tris.iter().filter(|&&t| self.cut[t] == cut) {
-                        let [a, b, c] = self.triangles[t].map(|v| v + 1);
-                        writeln!(f, "f {a}//{a} {b}//{b} {c}//{c}")?;
+                        let corners =
+                            self.triangles[t].map(|v| (self.point[v as usize] + 1, v + 1));
+                        let [(a, na), (b, nb), (c, nc)] = corners;
+                        writeln!(f, "f {a}//{na} {b}//{nb} {c}//{nc}")?;
                     }
                 }
             }
@@ -227,10 +300,11 @@ impl SurfaceFrame {
             PropertyType::Scalar(ScalarType::UChar),
         ));
         ply.header.elements.add(face);
-        let vertices = (0..self.positions.len())
+        let points = self.shared_points();
+        let vertices = (0..points.positions.len())
             .map(|v| {
                 let mut e = DefaultElement::new();
-                let (p, n) = (self.positions[v], self.normals[v]);
+                let (p, n) = (points.positions[v], points.normals[v]);
                 for (name, value) in ["x", "y", "z", "nx", "ny", "nz"]
                     .iter()
                     .zip([p.x, p.y, p.z, n.x, n.y, n.z])
@@ -244,7 +318,7 @@ impl SurfaceFrame {
         let faces = (0..self.triangles.len())
             .map(|t| {
                 let mut e = DefaultElement::new();
-                let idx = self.triangles[t].map(|v| v as i32).to_vec();
+                let idx = points.triangles[t].map(|v| v as i32).to_vec();
                 e.insert("vertex_indices".into(), Property::ListInt(idx));
                 e.insert("piece".into(), Property::UInt(self.piece[t]));
                 e.insert("cut_face".into(), Property::UChar(u8::from(self.cut[t])));

@@ -435,9 +435,10 @@ fn compressed_array(bytes: &[u8]) -> std::io::Result<Vec<u8>> {
 }
 
 /// Write a surface as a `.vtp` file (VTK XML PolyData, binary appended, zlib compressed,
-/// as the frames): points with their normals (`normal`), triangles with their piece
-/// (`piece`) and whether each is a cut face (`cut_face`, 0 or 1).
-pub fn write_vtp(path: &Path, surface: &crate::meshes::SurfaceFrame) -> std::io::Result<()> {
+/// as the frames): points, each once, with their normals (`normal`), triangles with their
+/// piece (`piece`) and whether each is a cut face (`cut_face`, 0 or 1).
+pub fn write_vtp(path: &Path, frame: &crate::meshes::SurfaceFrame) -> std::io::Result<()> {
+    let surface = frame.shared_points();
     let (n, m) = (surface.positions.len(), surface.triangles.len());
     if 3 * m > i32::MAX as usize {
         return Err(std::io::Error::other(
@@ -460,14 +461,14 @@ pub fn write_vtp(path: &Path, surface: &crate::meshes::SurfaceFrame) -> std::io:
             "Int32",
             "piece",
             1,
-            int32(&mut surface.piece.iter().map(|&p| p as i32)),
+            int32(&mut frame.piece.iter().map(|&p| p as i32)),
         ),
         (
             "CellData",
             "UInt8",
             "cut_face",
             1,
-            surface.cut.iter().map(|&c| u8::from(c)).collect(),
+            frame.cut.iter().map(|&c| u8::from(c)).collect(),
         ),
         ("Points", "Float32", "Points", 3, vec3(&surface.positions)),
         (

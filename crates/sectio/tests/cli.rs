@@ -750,6 +750,149 @@ fn issue_14_surfaces_go_out_as_vtp_series_and_meshes() {
     let _ = std::fs::remove_dir_all(&out);
 }
 
+/// Per piece, the directed edges of its triangles that lack exactly one triangle the
+/// other way round (none: the piece's surface is closed and consistently oriented), and
+/// its number of connected regions through shared points.
+fn open_edges_and_regions(triangles: &[([u32; 3], u32)]) -> Vec<(u32, usize, usize)> {
+    use std::collections::{BTreeMap, HashMap};
+    let mut pieces: BTreeMap<u32, Vec<[u32; 3]>> = BTreeMap::new();
+    for &(t, p) in triangles {
+        pieces.entry(p).or_default().push(t);
+    }
+    pieces
+        .into_iter()
+        .map(|(piece, tris)| {
+            let mut count: HashMap<(u32, u32), usize> = HashMap::new();
+            let mut parent: HashMap<u32, u32> = HashMap::new();
+            fn root(parent: &mut HashMap<u32, u32>, mut a: u32) -> u32 {
+                while let Some(&p) = parent.get(&a).filter(|&&p| p != a) {
+                    a = p;
+                }
+                a
+            }
+            for t in &tris {
+                for e in 0..3 {
+                    let (a, b) = (t[e], t[(e + 1) % 3]);
+                    *count.entry((a, b)).or_default() += 1;
+                    parent.entry(a).or_insert(a);
+                    parent.entry(b).or_insert(b);
+                    let (ra, rb) = (root(&mut parent, a), root(&mut parent, b));
+                    parent.insert(ra, rb);
+                }
+            }
+            let open = count
+                .iter()
+                .filter(|&(&(a, b), &n)| n != 1 || count.get(&(b, a)) != Some(&1))
+                .count();
+            let points: Vec<u32> = parent.keys().copied().collect();
+            let regions = points
+                .iter()
+                .filter(|&&a| root(&mut parent, a) == a)
+                .count();
+            (piece, open, regions)
+        })
+        .collect()
+}
+
+/// The exported OBJ, PLY and VTP hold each point of the surface once: read as their
+/// readers read them (no merging of coincident points), each piece is one closed region,
+/// on a box (its sides meet at edges), a cut box and a cut shape (the cut's rim).
+#[test]
+fn exported_surfaces_are_closed_as_written() {
+    use ply_rs_bw::ply::{DefaultElement, Property};
+    let out = temp_dir("closed-exports");
+    std::fs::create_dir_all(&out).expect("a folder");
+    for (name, at, pieces) in [
+        ("default.toml", "0.5", 1),
+        ("oblique-cut.toml", "1.65", 2),
+        ("sphere-cut.toml", "1.2", 2),
+    ] {
+        let export = |ext: &str| {
+            let file = out.join(format!("{name}.{ext}"));
+            let o = sectio()
+                .arg("export")
+                .arg(scene(name))
+                .args(["--at", at, "--out"])
+                .arg(&file)
+                .output()
+                .expect("sectio runs");
+            assert!(
+                o.status.success(),
+                "{name} {ext}: {}",
+                String::from_utf8_lossy(&o.stderr)
+            );
+            std::fs::read(&file).expect("the export")
+        };
+        // OBJ: `o piece_N`, then faces `f point//normal ...`, numbered from 1.
+        let obj = String::from_utf8(export("obj")).expect("text");
+        let mut piece = u32::MAX;
+        let mut triangles = Vec::new();
+        let mut normals_used = std::collections::HashSet::new();
+        for line in obj.lines() {
+            if let Some(p) = line.strip_prefix("o piece_") {
+                piece = p.parse().expect("a piece number");
+            } else if let Some(f) = line.strip_prefix("f ") {
+                let corners: Vec<(u32, u32)> = f
+                    .split(' ')
+                    .map(|c| {
+                        let (v, n) = c.split_once("//").expect("point//normal");
+                        (v.parse().expect("a point"), n.parse().expect("a normal"))
+                    })
+                    .collect();
+                assert_eq!(corners.len(), 3, "{line}");
+                normals_used.extend(corners.iter().map(|c| c.1));
+                triangles.push(([corners[0].0, corners[1].0, corners[2].0], piece));
+            }
+        }
+        let obj_points = obj.lines().filter(|l| l.starts_with("v ")).count();
+        let obj_normals = obj.lines().filter(|l| l.starts_with("vn ")).count();
+        // Crisp seams: more normals than points (a vertex per smoothing group).
+        assert!(
+            obj_normals > obj_points,
+            "{name}: {obj_normals} normals, {obj_points} points"
+        );
+        assert_eq!(normals_used.len(), obj_normals, "{name}");
+        let obj_regions = open_edges_and_regions(&triangles);
+        assert_eq!(obj_regions.len(), pieces, "{name}: {obj_regions:?}");
+        assert!(
+            obj_regions
+                .iter()
+                .all(|&(_, open, regions)| open == 0 && regions == 1),
+            "{name} obj: {obj_regions:?}"
+        );
+
+        // PLY: the same points, the same triangles.
+        let ply = ply_rs_bw::parser::Parser::<DefaultElement>::new()
+            .read_ply(&mut export("ply").as_slice())
+            .expect("a PLY");
+        let ply_points = ply.payload["vertex"].len();
+        assert_eq!(ply_points, obj_points, "{name}");
+        let ply_triangles: Vec<([u32; 3], u32)> = ply.payload["face"]
+            .iter()
+            .map(|f| {
+                let Some(Property::ListInt(v)) = f.get("vertex_indices") else {
+                    panic!("vertex_indices: {f:?}")
+                };
+                let Some(Property::UInt(p)) = f.get("piece") else {
+                    panic!("piece: {f:?}")
+                };
+                ([v[0] as u32, v[1] as u32, v[2] as u32], *p)
+            })
+            .collect();
+        let ply_regions = open_edges_and_regions(&ply_triangles);
+        assert_eq!(ply_regions, obj_regions, "{name}");
+
+        // VTP: as many points (the arrays are compressed; their count is in the header).
+        let vtp = String::from_utf8_lossy(&export("vtp")).to_string();
+        assert!(
+            vtp.contains(&format!("NumberOfPoints=\"{obj_points}\"")),
+            "{name}: {}",
+            &vtp[..400]
+        );
+    }
+    let _ = std::fs::remove_dir_all(&out);
+}
+
 #[test]
 fn the_realtime_bench_scales_a_scene_and_compares_the_solvers() {
     let o = sectio()
