@@ -131,6 +131,16 @@
 //! one tile: stepped as before. Holding the widened ends as two ranges rather than by
 //! their flags: no change, not kept. A particle's terms still arrive in an order fixed by
 //! the lattice and its shape alone, so any number of threads gives the same bits.
+//! Two more probes on 24 December 2026 (one thread, 5 repetitions taking turns): with a
+//! row's gap joined into the runs, so that each slab of the half-present rows is one run
+//! over every place, the step costs per place stepped what a box's does (1M places:
+//! 24-26 ms a step against the box's 25-28), while in runs of 56 places they cost ~1.5×
+//! as much per place stepped (42 ns per present particle, 38 per place): the time
+//! follows the memory the rows span more than the places stepped. Prefetching each next
+//! run's first line of every stream at a run's start gained nothing (sphere 38.9 / 38.9
+//! / 39.3 ns at best against 38.7 / 36.3 / 39.9): the measurements point less to a run's
+//! first misses than to the lines its gaps bring along, hence the packed layout above as
+//! the way to 1×.
 //! Work is split into chunks of whole x-slabs. A chunk walks its slabs in order with the
 //! forces of three slabs in a ring: the springs of slab s finish slab s's forces and
 //! start those of s + 1 and s + 2, so slab s is integrated and written out (to the back
