@@ -137,6 +137,14 @@ class Simulation:
         """(N,) which rows are particles (several objects leave places of the lattice empty)."""
     def piece_ids(self) -> npt.NDArray[np.uint32]:
         """(N,) piece id of every particle."""
+    def surface(self) -> dict[str, npt.NDArray[Any]]:
+        """The pieces' surface now: "points" (P, 3) float32, each point once; "normals"
+        (P, 3) float32; "triangles" (T, 3) uint32, counter-clockwise from outside; per
+        triangle "piece" (T,) uint32 and "cut_face" (T,) bool. Each piece is closed."""
+    def export(self, path: Path, format: str | None = None) -> None:
+        """Write the surface now as `sectio export` does: "vtp", "obj", "ply" or "gltf"
+        (None: from the extension). ValueError for a format it does not write, OSError
+        when the file cannot be written."""
     def alive_springs(self) -> dict[str, int]:
         """Alive springs by kind: structural, shear, bend."""
     def pieces(self) -> list[dict[str, Any]]:
@@ -188,6 +196,7 @@ def run(
     threads: int | None = None,
     backend: str | None = None,
     frames_every: int | None = None,
+    surface_every: int | None = None,
 ) -> dict[str, Any]:
     """`sectio run`: simulate and return summary.json's dictionary (OUT: out/<name>).
     Ctrl+C stops it (KeyboardInterrupt; the summary says "interrupted")."""

@@ -31,9 +31,10 @@ use std::time::{Duration, Instant};
 use glam::Vec3;
 use numpy::{PyArray1, PyArray2, PyArrayMethods};
 use pyo3::create_exception;
-use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
+use pyo3::exceptions::{PyOSError, PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple};
+use sectio::meshes::{MeshFormat, SurfaceFrame};
 use sectio::output::Summary;
 use sectio::run::{RunArgs, check_threads, parse_backend, simulate};
 use sectio_core::blade::Blade;
@@ -44,6 +45,7 @@ use sectio_core::scene::Scene;
 use sectio_core::sim::{NamedBlade, Pace, Simulation, Stroke};
 use sectio_core::state::flags;
 use sectio_core::step::{DEFAULT_GRAB_STRENGTH, ExternalForce};
+use sectio_core::surface::SurfaceBuilder;
 
 /// Large arrays at staggered cache-line offsets, as in the `sectio` binary
 /// (`sectio_core::alloc`). Only this module's own (Rust) allocations go through it.
@@ -586,6 +588,9 @@ impl PyBlade {
 
 struct Inner {
     sim: Simulation,
+    /// The pieces' surface as last built: `surface()` remakes only the cells whose
+    /// springs changed since.
+    surfaces: SurfaceBuilder,
     scene: String,
     /// Wall time spent stepping [s], for the summary.
     wall: f64,
@@ -741,6 +746,7 @@ impl PySimulation {
         Ok(PySimulation {
             inner: Mutex::new(Inner {
                 sim: sim.map_err(sim_error)?,
+                surfaces: SurfaceBuilder::new(),
                 scene: scene.name.clone(),
                 wall: 0.0,
                 error: None,
@@ -850,6 +856,49 @@ impl PySimulation {
     fn piece_ids<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<u32>>> {
         let ids = self.with(py, |s| s.sim.state.piece.clone())?;
         Ok(PyArray1::from_vec(py, ids))
+    }
+
+    /// The pieces' surface now, as `sectio export` writes it: a dict of NumPy arrays,
+    /// "points" (P, 3) float32 [m], each point once, "normals" (P, 3) float32 (unit; where
+    /// faces meet at an angle, the mean of theirs), "triangles" (T, 3) uint32 indices into
+    /// points, counter-clockwise seen from outside, and per triangle "piece" (T,) uint32
+    /// (piece_ids()'s numbers) and "cut_face" (T,) bool. Each piece's triangles are a
+    /// closed surface.
+    fn surface<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let frame = self.with(py, |s| {
+            s.sim
+                .sync()
+                .map(|()| SurfaceFrame::of_simulation(&s.sim, &mut s.surfaces))
+        })?;
+        let frame = frame.map_err(sim_error)?;
+        let shared = frame.shared_points();
+        let flat = |v: &[Vec3]| v.iter().flat_map(|p| p.to_array()).collect::<Vec<f32>>();
+        let triangles: Vec<u32> = shared.triangles.iter().flatten().copied().collect();
+        let d = PyDict::new(py);
+        d.set_item("points", to_array2(py, flat(&shared.positions))?)?;
+        d.set_item("normals", to_array2(py, flat(&shared.normals))?)?;
+        d.set_item(
+            "triangles",
+            PyArray1::from_vec(py, triangles).reshape([shared.triangles.len(), 3])?,
+        )?;
+        d.set_item("piece", PyArray1::from_vec(py, frame.piece))?;
+        d.set_item("cut_face", PyArray1::from_vec(py, frame.cut))?;
+        Ok(d)
+    }
+
+    /// Write the pieces' surface now to `path`, as `sectio export` does: VTP, OBJ, PLY or
+    /// glTF (`format` "vtp", "obj", "ply" or "gltf"; None: the one `path`'s extension
+    /// names). A file there is replaced only once the new one is whole.
+    #[pyo3(signature = (path, format = None))]
+    fn export(&self, py: Python<'_>, path: PathBuf, format: Option<&str>) -> PyResult<()> {
+        let format =
+            MeshFormat::choose(format, &path, "format", "path").map_err(PyValueError::new_err)?;
+        let written = self.with(py, |s| {
+            s.sim
+                .sync()
+                .map(|()| SurfaceFrame::of_simulation(&s.sim, &mut s.surfaces).write(&path, format))
+        })?;
+        written.map_err(sim_error)?.map_err(PyOSError::new_err)
     }
 
     /// Alive springs by kind: {"structural": n, "shear": n, "bend": n}.
@@ -1128,11 +1177,13 @@ fn count_arg(name: &str, v: Option<i64>) -> PyResult<Option<u64>> {
 
 /// Run a scene as `sectio run` does and return its summary (the dictionary of
 /// OUT/summary.json; OUT defaults to out/<scene name>, as on the command line).
-/// steps or duration [s] override the scene's [output]; the GIL is released meanwhile and
+/// steps or duration [s] override the scene's [output]; frames_every K writes
+/// frames/*.vtu and frames.pvd every K steps, surface_every K the pieces' surface,
+/// surfaces/*.vtp and surfaces.pvd (`sectio run --surface-every`); the GIL is released meanwhile and
 /// Ctrl+C stops the run (its summary is written, with the error "interrupted").
 /// A run that blows up returns its summary with "error" set.
 #[pyfunction]
-#[pyo3(signature = (scene, steps = None, duration = None, out = None, threads = None, backend = None, frames_every = None))]
+#[pyo3(signature = (scene, steps = None, duration = None, out = None, threads = None, backend = None, frames_every = None, surface_every = None))]
 #[allow(clippy::too_many_arguments)]
 fn run<'py>(
     py: Python<'py>,
@@ -1143,12 +1194,14 @@ fn run<'py>(
     threads: Option<i64>,
     backend: Option<String>,
     frames_every: Option<i64>,
+    surface_every: Option<i64>,
 ) -> PyResult<Bound<'py, PyAny>> {
     if steps.is_some() && duration.is_some() {
         return Err(PyValueError::new_err("give steps or duration, not both"));
     }
     let steps = count_arg("steps", steps)?;
     let frames_every = count_arg("frames_every", frames_every)?;
+    let surface_every = count_arg("surface_every", surface_every)?;
     let threads = threads_arg(threads)?;
     let scene = scene_arg(scene)?;
     let scene = scene.get();
@@ -1169,7 +1222,7 @@ fn run<'py>(
         duration,
         out: Some(out),
         frames_every,
-        surface_every: None,
+        surface_every,
         threads,
         cut: None,
         png_every: None,

@@ -6,6 +6,7 @@ import signal
 import subprocess
 import threading
 import time
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -303,6 +304,67 @@ def sectio_scene(name):
     from conftest import SCENES
 
     return SCENES / name
+
+
+def closed_pieces(surface):
+    """Per piece: its number of directed edges without exactly one triangle the other
+    way round (0 when it is closed and consistently oriented), and the volume it
+    encloses (divergence theorem)."""
+    out = {}
+    points, tris = surface["points"].astype(np.float64), surface["triangles"]
+    for piece in np.unique(surface["piece"]):
+        t = tris[surface["piece"] == piece]
+        edges = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+        count = Counter(map(tuple, edges.tolist()))
+        open_edges = sum(n != 1 or count.get((b, a)) != 1 for (a, b), n in count.items())
+        a, b, c = points[t[:, 0]], points[t[:, 1]], points[t[:, 2]]
+        out[int(piece)] = (open_edges, float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0))
+    return out
+
+
+def test_the_surface_from_python_is_closed_per_piece_and_exports(scenes, tmp_path):
+    """The pieces' surface as arrays: each piece closed, its volume the mesh's; after a
+    cut, two pieces with cut faces; export() writes what `sectio export` writes."""
+    scene = sectio.Scene.from_file(scenes / "sphere-cut.toml").with_values({"object.step": 0.012})
+    sim = sectio.Simulation(scene, backend="cpu", threads=1)
+    s = sim.surface()
+    assert s["points"].dtype == np.float32 and s["points"].shape[1] == 3
+    assert s["normals"].shape == s["points"].shape
+    assert np.allclose(np.linalg.norm(s["normals"], axis=1), 1.0, atol=1e-5)
+    assert s["triangles"].dtype == np.uint32 and s["triangles"].max() < len(s["points"])
+    assert len(s["piece"]) == len(s["cut_face"]) == len(s["triangles"]) and not s["cut_face"].any()
+    pieces = closed_pieces(s)
+    assert list(pieces) == [0] and pieces[0][0] == 0
+    # The volume the surface encloses is the mass's (ρ = 1000): 1.8 % less at r / p = 5
+    # (the mass is the mesh's volume, the surface cuts its curve in chords a cell long).
+    assert pieces[0][1] == pytest.approx(sim.masses().sum() / 1000.0, rel=0.03)
+    assert sim.move_blade("knife", 0.5)["broken"] > 0
+    cut = sim.surface()
+    halves = closed_pieces(cut)
+    assert len(halves) == 2 and all(open_edges == 0 for open_edges, _ in halves.values())
+    assert set(np.unique(cut["piece"]).tolist()) == set(np.unique(sim.piece_ids()[sim.present()]).tolist())
+    assert cut["cut_face"].any() and not cut["cut_face"].all()
+    assert sum(v for _, v in halves.values()) == pytest.approx(pieces[0][1], rel=0.01)
+    for name, magic in [("s.vtp", b"<?xml"), ("s.obj", b"# sectio"), ("s.ply", b"ply\n"), ("s.glb", b"glTF")]:
+        sim.export(tmp_path / name)
+        assert (tmp_path / name).read_bytes().startswith(magic), name
+    sim.export(tmp_path / "s.mesh", format="ply")
+    assert (tmp_path / "s.mesh").read_bytes().startswith(b"ply\n")
+    with pytest.raises(ValueError, match=r"format stl: not a surface format"):
+        sim.export(tmp_path / "s.stl", format="stl")
+    with pytest.raises(ValueError, match=r"path .*s\.stl: give format"):
+        sim.export(tmp_path / "s.stl")
+    with pytest.raises(OSError, match=r"no-such-folder"):
+        sim.export(tmp_path / "no-such-folder" / "s.obj")
+
+
+def test_run_writes_a_surface_series(tmp_path):
+    summary = sectio.run(sectio.Scene.from_toml(SMALL), steps=20, surface_every=10, out=tmp_path)
+    assert summary["steps"] == 20
+    assert sorted(p.name for p in (tmp_path / "surfaces").iterdir()) == ["000000.vtp", "000010.vtp", "000020.vtp"]
+    assert "surfaces/000020.vtp" in (tmp_path / "surfaces.pvd").read_text()
+    with pytest.raises(ValueError, match="surface_every 0"):
+        sectio.run(sectio.Scene.from_toml(SMALL), steps=20, surface_every=0, out=tmp_path)
 
 
 def test_a_mesh_object_from_python(scenes, tmp_path):

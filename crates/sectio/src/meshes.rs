@@ -72,6 +72,31 @@ impl MeshFormat {
             .and_then(|e| Self::from_name(&e.to_ascii_lowercase()))
     }
 
+    /// The format `name` gives, else the one `path`'s extension names; the errors name
+    /// the argument as the caller calls it (`format_arg`, `path_arg`: `--format` and
+    /// `--out` on the command line).
+    pub fn choose(
+        name: Option<&str>,
+        path: &Path,
+        format_arg: &str,
+        path_arg: &str,
+    ) -> Result<Self, String> {
+        match (name, Self::of_path(path)) {
+            (Some(name), _) => Self::from_name(name).ok_or_else(|| {
+                format!(
+                    "{format_arg} {name}: not a surface format; allowed {:?}",
+                    Self::NAMES
+                )
+            }),
+            (None, Some(f)) => Ok(f),
+            (None, None) => Err(format!(
+                "{path_arg} {}: give {format_arg} ({:?}) or a file name ending in one of them",
+                path.display(),
+                Self::NAMES
+            )),
+        }
+    }
+
     pub fn extension(self) -> &'static str {
         match self {
             Self::Vtp => "vtp",

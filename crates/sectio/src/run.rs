@@ -569,23 +569,7 @@ pub struct ExportArgs {
 
 /// `sectio export`: simulate the scene to `--at` and write its surface.
 pub fn export(args: &ExportArgs) -> CliResult {
-    let format = match (&args.format, MeshFormat::of_path(&args.out)) {
-        (Some(name), _) => MeshFormat::from_name(name).ok_or_else(|| {
-            format!(
-                "--format {name}: not a surface format; allowed {:?}",
-                MeshFormat::NAMES
-            )
-        })?,
-        (None, Some(f)) => f,
-        (None, None) => {
-            return Err(format!(
-                "--out {}: give --format ({:?}) or a file name ending in one of them",
-                args.out.display(),
-                MeshFormat::NAMES
-            )
-            .into());
-        }
-    };
+    let format = MeshFormat::choose(args.format.as_deref(), &args.out, "--format", "--out")?;
     check_threads(args.threads)?;
     check_flag("--at", Some(args.at), &ranges::EXPORT_AT)?;
     let scene = Scene::load(&args.scene)?;
