@@ -17,7 +17,25 @@ on the GPU, and blades cut it while it runs::
 runs every combination of a grid of scene values, locally or on a Ray cluster, resumably.
 """
 
-from ._sectio import (
+import os as _os
+
+
+def _quiet_headless_vulkan() -> None:
+    """As the command line does (crates/sectio/src/main.rs): without XDG_RUNTIME_DIR,
+    Mesa's device-select layer makes libwayland print "error: XDG_RUNTIME_DIR is invalid
+    or not set in the environment" whenever the GPU backend looks for adapters, though
+    nothing failed; Mesa's own switch turns that layer off, unless the user set it, chose
+    a device or names a Wayland display."""
+    env = _os.environ
+    runtime_dir = bool(env.get("XDG_RUNTIME_DIR")) and _os.path.isdir(env["XDG_RUNTIME_DIR"])
+    chosen = any(k in env for k in ("NODEVICE_SELECT", "MESA_VK_DEVICE_SELECT", "WAYLAND_DISPLAY"))
+    if not (runtime_dir or chosen):
+        env["NODEVICE_SELECT"] = "1"
+
+
+_quiet_headless_vulkan()
+
+from ._sectio import (  # noqa: E402  (after the environment is set)
     Blade,
     BladeError,
     Scene,

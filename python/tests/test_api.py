@@ -4,6 +4,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import threading
 import time
 from collections import Counter
@@ -385,3 +386,15 @@ def test_a_mesh_object_from_python(scenes, tmp_path):
         bad = tmp_path / "bad.ply"
         bad.write_text("ply\nformat ascii 1.0\nelement vertex 1\nend_header\nnonsense\n")
         scene.with_values({"object.mesh": str(bad)})
+
+
+def test_a_headless_gpu_probe_prints_nothing(tmp_path):
+    """Without XDG_RUNTIME_DIR (a container, CI), looking for GPU adapters printed
+    libwayland's "error: XDG_RUNTIME_DIR is invalid ..." twice per run, though nothing
+    failed; the package quiets it as the command line does."""
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("XDG_RUNTIME_DIR", "NODEVICE_SELECT", "MESA_VK_DEVICE_SELECT", "WAYLAND_DISPLAY")}
+    code = f"import sectio; sectio.run(sectio.Scene.from_toml({SMALL!r}), steps=2, backend='auto', out={str(tmp_path)!r})"
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stderr == "", done.stderr
