@@ -1047,7 +1047,7 @@ fn realtime_run(
     // A stroke the step could not hold at this dt (too many blade moves a step) did not
     // run: say so rather than time a run without its cut.
     for e in &sim.action_errors {
-        eprintln!("warning: {name}: {e}");
+        crate::tell!("warning: {name}: {e}");
     }
     let simulated = sim.state.time - t0;
     Ok(RealtimeBench {

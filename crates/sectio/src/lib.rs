@@ -12,11 +12,22 @@
 //! does not compile or link a windowing stack it never opens.
 
 /// Print a line on standard output. When the reader has gone (`sectio info … | head`),
-/// stop quietly, as command-line tools do, instead of panicking as `println!` does; what a
-/// run writes to files is written before it prints.
+/// the rest of what would be printed is dropped, quietly, instead of panicking as
+/// `println!` does: the command still does its work (a run still writes its files), and
+/// its errors still go to standard error and its exit status, so a run that failed is not
+/// reported as one that succeeded because nobody read its last line.
 macro_rules! say {
     ($($arg:tt)*) => {
         $crate::print_line(format_args!($($arg)*))
+    };
+}
+
+/// Print a line on standard error, dropping it if standard error is closed
+/// (`sectio run … 2>&1 | head -1`): `eprintln!` panics then.
+#[macro_export]
+macro_rules! tell {
+    ($($arg:tt)*) => {
+        $crate::print_error_line(format_args!($($arg)*))
     };
 }
 
@@ -26,14 +37,26 @@ pub mod output;
 pub mod pictures;
 pub mod run;
 
+static STDOUT_GONE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
 pub fn print_line(args: std::fmt::Arguments<'_>) {
     use std::io::Write;
+    use std::sync::atomic::Ordering;
+    if STDOUT_GONE.load(Ordering::Relaxed) {
+        return;
+    }
     let mut out = std::io::stdout().lock();
     if let Err(e) = out.write_fmt(args).and_then(|()| out.write_all(b"\n")) {
-        if e.kind() == std::io::ErrorKind::BrokenPipe {
-            std::process::exit(0);
+        if e.kind() != std::io::ErrorKind::BrokenPipe {
+            tell!("sectio: cannot write to standard output: {e}");
+            std::process::exit(1);
         }
-        eprintln!("sectio: cannot write to standard output: {e}");
-        std::process::exit(1);
+        STDOUT_GONE.store(true, Ordering::Relaxed);
     }
+}
+
+pub fn print_error_line(args: std::fmt::Arguments<'_>) {
+    use std::io::Write;
+    let mut err = std::io::stderr().lock();
+    let _ = err.write_fmt(args).and_then(|()| err.write_all(b"\n"));
 }

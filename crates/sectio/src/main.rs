@@ -59,7 +59,7 @@ fn open_default() -> run::CliResult {
     if view::has_display() {
         return view::view(&view::ViewArgs::default());
     }
-    eprintln!(
+    sectio::tell!(
         "sectio: no display, so running the default scene headless instead of opening the viewer (xvfb-run -a sectio gives a virtual one)."
     );
     run::run_default()
@@ -111,13 +111,13 @@ fn interrupt_flag() -> Arc<AtomicBool> {
         None => {
             first = Some(std::time::Instant::now());
             seen.store(true, Ordering::Relaxed);
-            eprintln!(
+            sectio::tell!(
                 "\nsectio: interrupted: writing the summary of what ran (Ctrl+C again stops at once)"
             );
         }
     });
     if let Err(e) = handler {
-        eprintln!("warning: Ctrl+C will stop the run without its summary: {e}");
+        sectio::tell!("warning: Ctrl+C will stop the run without its summary: {e}");
     }
     flag
 }
@@ -158,7 +158,7 @@ fn main() -> ExitCode {
     match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e}");
+            sectio::tell!("error: {e}");
             ExitCode::from(2)
         }
     }

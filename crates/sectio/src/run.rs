@@ -279,11 +279,11 @@ pub fn run(args: &RunArgs) -> CliResult {
 /// be done (each said on stderr; `summary.json` lists them too), else 0.
 fn exit_code(summary: Summary) -> CliResult {
     for e in &summary.action_errors {
-        eprintln!("error: an action of the scene was not done: {e}");
+        crate::tell!("error: an action of the scene was not done: {e}");
     }
     match summary.error {
         Some(e) => {
-            eprintln!("error: {e}");
+            crate::tell!("error: {e}");
             Ok(ExitCode::from(1))
         }
         None if !summary.action_errors.is_empty() => Ok(ExitCode::from(1)),
@@ -338,10 +338,10 @@ pub fn simulate(
         if args.strict {
             return Err(format!("{warning} (--strict)").into());
         }
-        eprintln!("warning: {warning}; the run stops with an error if it blows up");
+        crate::tell!("warning: {warning}; the run stops with an error if it blows up");
     }
     if let Some(warning) = contact_warning(&scene.lattice, &scene.params) {
-        eprintln!("warning: {warning}");
+        crate::tell!("warning: {warning}");
     }
     let backend = match &args.backend {
         None => scene.backend,
@@ -384,7 +384,7 @@ pub fn simulate(
     let mut sim = scene.simulation(args.threads)?;
     sectio_gpu::install_engine(&mut sim, sectio_gpu::engine_for(backend)?)?;
     if !args.quiet {
-        eprintln!("sectio: {} on {}", scene.name, sim.engine_description());
+        crate::tell!("sectio: {} on {}", scene.name, sim.engine_description());
     }
     if let Some(algorithm) = cut {
         sim.cut_algorithm = algorithm;
@@ -410,7 +410,7 @@ pub fn simulate(
             }
             let removed = remove_earlier_series(&out.join(dir), ext)?;
             if removed > 0 && !args.quiet {
-                eprintln!(
+                crate::tell!(
                     "sectio: removed {removed} {ext} file(s) of an earlier run from {}",
                     out.join(dir).display()
                 );

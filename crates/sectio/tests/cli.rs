@@ -645,6 +645,57 @@ fn a_reader_that_goes_away_is_not_a_panic() {
         assert!(!err.contains("panicked"), "{args:?}: {err}");
         assert!(o.status.success(), "{args:?}: {:?} {err}", o.status);
     }
+    // A run that fails still says so, though its closing line had no reader (it exited 0
+    // on that line and its error was never printed), and a closed standard error is not a
+    // panic (exit status 101) either.
+    let dir = temp_dir("gone");
+    std::fs::create_dir_all(&dir).expect("a folder");
+    let blows_up = dir.join("blows-up.toml");
+    std::fs::write(
+        &blows_up,
+        "[object]\nsize = [0.1, 0.1, 0.1]\nstep = 0.02\n[solver]\ndt = 0.01\n[output]\nduration = 0.5\n",
+    )
+    .expect("a scene");
+    let missing = dir.join("missing.toml");
+    for (args, closed, status) in [
+        (
+            vec!["run", path(&blows_up), "--out", path(&dir)],
+            "stdout",
+            1,
+        ),
+        (
+            vec!["run", path(&blows_up), "--out", path(&dir)],
+            "stderr",
+            1,
+        ),
+        (vec!["info", path(&missing)], "stderr", 2),
+    ] {
+        let mut child = sectio()
+            .args(&args)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("starts");
+        match closed {
+            "stdout" => drop(child.stdout.take()),
+            _ => drop(child.stderr.take()),
+        }
+        let o = child.wait_with_output().expect("ends");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(
+            o.status.code(),
+            Some(status),
+            "{args:?}, {closed} closed: {err}"
+        );
+        if closed == "stdout" {
+            assert!(err.contains("error: the simulation blew up"), "{err}");
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn path(p: &Path) -> &str {
+    p.to_str().expect("a UTF-8 path")
 }
 
 /// `sectio run --surface-every` writes a PolyData series, and `sectio export` the surface at

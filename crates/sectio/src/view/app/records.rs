@@ -108,11 +108,11 @@ impl ViewerApp {
         match serde_json::to_string_pretty(&v) {
             Ok(text) => {
                 if let Err(e) = std::fs::write(&path, text) {
-                    eprintln!("sectio view: cannot write {}: {e}", path.display());
+                    sectio::tell!("sectio view: cannot write {}: {e}", path.display());
                     self.opts.write_failed.store(true, Ordering::Relaxed);
                 }
             }
-            Err(e) => eprintln!("sectio view: {e}"),
+            Err(e) => sectio::tell!("sectio view: {e}"),
         }
     }
 
@@ -144,7 +144,7 @@ impl ViewerApp {
                         .collect();
                     let size = [img.width() as u32, img.height() as u32];
                     if let Err(e) = sectio_render::write_png(path, &rgba, size) {
-                        eprintln!("sectio view: {e}");
+                        sectio::tell!("sectio view: {e}");
                         self.opts.write_failed.store(true, Ordering::Relaxed);
                     }
                 }
