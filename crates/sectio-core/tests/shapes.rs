@@ -399,7 +399,14 @@ fn bad_mesh_files_get_clear_errors() {
         std::fs::write(&p, bytes).expect("write");
         p
     };
-    let cases: Vec<(PathBuf, &str)> = vec![
+    // A device and a socket named like meshes: read without end (`/dev/zero` took all
+    // memory) or never (a FIFO waited for a writer) before.
+    #[cfg(unix)]
+    let _listener = {
+        std::os::unix::fs::symlink("/dev/zero", dir.join("zero.obj")).expect("a link");
+        std::os::unix::net::UnixListener::bind(dir.join("socket.stl")).expect("a socket")
+    };
+    let mut cases: Vec<(PathBuf, &str)> = vec![
         (dir.join("missing.obj"), "cannot be read"),
         (
             write("garbage.ply", b"not a ply file at all\n"),
@@ -426,6 +433,10 @@ fn bad_mesh_files_get_clear_errors() {
             "not a valid OBJ",
         ),
     ];
+    if cfg!(unix) {
+        cases.push((dir.join("zero.obj"), "is not a regular file"));
+        cases.push((dir.join("socket.stl"), "is not a regular file"));
+    }
     for (path, expected) in cases {
         let e = scene_of(&path, 0.1, "").expect_err("a bad mesh is refused");
         assert!(e.contains(expected), "{}: {e}", path.display());

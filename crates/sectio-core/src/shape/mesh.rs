@@ -18,6 +18,9 @@ use glam::{DMat3, DVec3};
 
 /// Most triangles a mesh may have (a limit on what one scene may make the voxeliser read).
 pub const MAX_TRIANGLES: usize = 20_000_000;
+/// The largest mesh file read: room for [`MAX_TRIANGLES`] in any of the formats' text
+/// forms (an OBJ takes ~70 bytes a triangle with its share of vertices).
+pub const MAX_MESH_BYTES: u64 = 4 << 30;
 
 /// Why a mesh file cannot be used: the file and the problem, in words.
 #[derive(Clone, Debug, PartialEq)]
@@ -96,6 +99,21 @@ impl TriMesh {
             return Err(fail(format!(
                 "the extension \".{ext}\" is not a mesh format: allowed {FORMATS:?}"
             )));
+        }
+        // A device or a pipe named like a mesh (`/dev/zero`, a FIFO) would be read without
+        // end or wait for a writer: only regular files, of a size the triangle limit allows.
+        if let Ok(meta) = std::fs::metadata(path) {
+            if !meta.is_file() {
+                return Err(fail(
+                    "is not a regular file (a device, a pipe or a socket): give a mesh file".into(),
+                ));
+            }
+            if meta.len() > MAX_MESH_BYTES {
+                return Err(fail(format!(
+                    "is {} bytes; a mesh file of at most {MAX_MESH_BYTES} bytes is allowed (up to {MAX_TRIANGLES} triangles)",
+                    meta.len()
+                )));
+            }
         }
         let file = std::fs::File::open(path).map_err(|e| fail(format!("cannot be read: {e}")))?;
         let mut reader = std::io::BufReader::new(file);
