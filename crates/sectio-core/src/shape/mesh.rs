@@ -174,7 +174,7 @@ impl TriMesh {
         let extent = hi - lo;
         if extent.min_element() <= 1e-9 * extent.max_element() {
             return Err(format!(
-                "is flat: it spans {:?} along x, y, z (in the file's units), and encloses no volume",
+                "is flat or out of proportion: it spans {:?} along x, y, z (in the file's units), its least extent under 1e-9 of its largest (a flat mesh, or a vertex far from the others)",
                 extent.to_array()
             ));
         }
