@@ -25,7 +25,10 @@ use glam::{DMat3, DVec3};
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::lattice::{BITS, Lattice};
+use crate::lattice::{BITS, Lattice, SpringKind, kind_of_bit};
+
+/// The first bend bit: bend bit `b` runs the way of structural bit `b - BEND_FIRST`.
+const BEND_FIRST: usize = 18;
 use crate::state::State;
 
 /// Component roots (lowest particle index of each component) for every particle.
@@ -86,6 +89,88 @@ pub fn component_roots(lattice: &Lattice, alive: &[u32]) -> Vec<u32> {
         parent[i] = r;
     }
     parent
+}
+
+/// The least number of particles inside a shape's mesh that counts as a part of it in
+/// [`joined_parts`]: a cell's corners. Fewer are a sharp tip or a thin rim the lattice
+/// meets in a few places, not a part of its own.
+pub const LEAST_PART: usize = 8;
+
+/// A shape whose parts the lattice joins through particles outside its mesh.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct JoinedParts {
+    /// The body (object) number.
+    pub body: usize,
+    /// Groups of at least [`LEAST_PART`] particles inside the mesh that springs between
+    /// inside particles alone keep apart.
+    pub parts: usize,
+    /// The pieces the body is, with the springs of the particles outside the mesh too.
+    pub pieces: usize,
+}
+
+/// The shapes whose parts are joined into fewer pieces than they have (`alive`: the rest
+/// masks). A particle exists where its cells hold some of the mesh, so two parts of a
+/// mesh less than about two spacings apart share the particles between them, and so do
+/// the two sides of a neck thinner than a spacing; the lattice resolves neither. Found by
+/// comparing the components of the inside particles alone (over springs with both ends
+/// inside) with those of every particle: none in a part on its own, a ring, a hollow
+/// ball, a mesh of several parts that are far enough apart.
+pub fn joined_parts(lattice: &Lattice, alive: &[u32]) -> Vec<JoinedParts> {
+    let shaped: Vec<usize> = (0..lattice.bodies().len())
+        .filter(|&k| lattice.bodies()[k].shape.is_some())
+        .collect();
+    if shaped.is_empty() {
+        return Vec::new();
+    }
+    let n = lattice.len();
+    let inside: Vec<bool> = (0..n).map(|i| lattice.is_inside(i)).collect();
+    let inside_masks: Vec<u32> = (0..n)
+        .map(|i| {
+            if !inside[i] {
+                return 0;
+            }
+            // A bend spring spans two cells: it jumps a gap unless its middle, the
+            // structural neighbour the same way, is inside too.
+            (0..BITS).fold(alive[i], |m, b| {
+                let middle = || {
+                    kind_of_bit(b) != SpringKind::Bend
+                        || lattice
+                            .neighbour(i, b - BEND_FIRST)
+                            .is_some_and(|h| inside[h])
+                };
+                match lattice.neighbour(i, b) {
+                    Some(j) if inside[j] && middle() => m,
+                    _ => m & !(1 << b),
+                }
+            })
+        })
+        .collect();
+    let inside_roots = component_roots(lattice, &inside_masks);
+    let all_roots = component_roots(lattice, alive);
+    let mut out = Vec::new();
+    for k in shaped {
+        let mut sizes: HashMap<u32, usize> = HashMap::new();
+        let mut pieces = std::collections::HashSet::new();
+        for i in 0..n {
+            match lattice.body_coords(i) {
+                Some((body, _)) if body == k => {}
+                _ => continue,
+            }
+            pieces.insert(all_roots[i]);
+            if inside[i] {
+                *sizes.entry(inside_roots[i]).or_default() += 1;
+            }
+        }
+        let parts = sizes.values().filter(|&&s| s >= LEAST_PART).count();
+        if parts > pieces.len() {
+            out.push(JoinedParts {
+                body: k,
+                parts,
+                pieces: pieces.len(),
+            });
+        }
+    }
+    out
 }
 
 /// The piece id of an absent particle ([`crate::state::flags::ABSENT`]): it belongs to

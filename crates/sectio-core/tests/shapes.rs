@@ -417,6 +417,18 @@ fn bad_mesh_files_get_clear_errors() {
         (write("notes.txt", b"v 0 0 0\n"), "not a mesh format"),
         (write("mesh", b"v 0 0 0\n"), "no extension"),
         (dir.join("folder.obj"), "is a directory"),
+        // The file's own line and vertex numbers (tobj's were of the vertices in use).
+        (
+            write(
+                "nan.obj",
+                b"# a tetrahedron\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 nan\nf 1 3 2\nf 1 2 4\n",
+            ),
+            "line 5: vertex 4",
+        ),
+        (
+            write("huge.obj", b"v 1e39 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"),
+            "line 1: vertex 1",
+        ),
         (
             write("line.obj", b"v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n"),
             "no area",
@@ -638,6 +650,79 @@ fn a_cube_a_whole_number_of_spacings_wide_at_any_origin() {
                 && (max - (lo + Vec3::splat(0.1))).abs().max_element() < tolerance,
             "case {case}: the surface spans {min} to {max}, the cube {lo} to {}",
             lo + Vec3::splat(0.1)
+        );
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Two boxes 0.1 m wide, the lower 0.102 m tall (its top between two of the grid's planes
+/// at a spacing of 5 mm: the grid starts at the mesh's lowest corner), the upper a cube
+/// `gap` [m] above it, as an OBJ file.
+fn two_cubes(dir: &Path, gap: f64) -> PathBuf {
+    let cube = TriMesh::unit_cube();
+    let mut text = String::new();
+    for (k, (lift, height)) in [(0.0, 0.102), (0.102 + gap, 0.1)].into_iter().enumerate() {
+        for v in &cube.vertices {
+            let p = *v * DVec3::new(0.1, height, 0.1) + DVec3::new(0.0, lift, 0.0);
+            text += &format!("v {} {} {}\n", p.x, p.y, p.z);
+        }
+        for t in &cube.triangles {
+            let [a, b, c] = t.map(|v| v as usize + 1 + 8 * k);
+            text += &format!("f {a} {b} {c}\n");
+        }
+    }
+    let path = dir.join(format!("two-cubes-{gap}.obj"));
+    std::fs::write(&path, text).expect("write the mesh");
+    path
+}
+
+/// Parts of a mesh closer than the lattice resolves (here 1.4 spacings apart, a plane of
+/// the grid between them with cells holding both) share the
+/// particles between them and are one piece: the lattice says so, rather than leave the
+/// user to find one cube hanging over the other; parts 3 spacings apart are two pieces,
+/// and the shipped shapes (a ball, a ring, an organ-like body) are parts of their own.
+#[test]
+fn parts_closer_than_the_lattice_resolves_are_reported_joined() {
+    use sectio_core::pieces::{JoinedParts, joined_parts};
+    let dir = std::env::temp_dir().join(format!("sectio-joined-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let p = 0.005;
+    let scene = |gap: f64| {
+        let text = format!(
+            "[object]\nmesh = {:?}\nstep = {p}\norigin = [0.0, 0.0, 0.0]\n[world]\nroom = {{ min = [-1.0, -1.0, -1.0], max = [1.0, 1.0, 1.0] }}\n",
+            two_cubes(&dir, gap).to_string_lossy()
+        );
+        must(Scene::parse(&text, Path::new("two.toml"), "two").map_err(|e| e.to_string()))
+    };
+    let close = scene(1.4 * p);
+    let sim = close.simulation(Some(1)).expect("pool");
+    assert_eq!(
+        sim.pieces().len(),
+        1,
+        "joined through the particles in the gap"
+    );
+    assert_eq!(
+        joined_parts(&sim.lattice, &sim.state.alive),
+        [JoinedParts {
+            body: 0,
+            parts: 2,
+            pieces: 1
+        }]
+    );
+    let apart = scene(3.0 * p);
+    let sim = apart.simulation(Some(1)).expect("pool");
+    assert_eq!(sim.pieces().len(), 2);
+    assert!(joined_parts(&sim.lattice, &sim.state.alive).is_empty());
+    for name in ["sphere-cut.toml", "nut.toml", "organ.toml"] {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../scenes")
+            .join(name);
+        let sim = must(Scene::load(&path).map_err(|e| e.to_string()))
+            .simulation(Some(1))
+            .expect("pool");
+        assert!(
+            joined_parts(&sim.lattice, &sim.state.alive).is_empty(),
+            "{name}"
         );
     }
     std::fs::remove_dir_all(&dir).ok();

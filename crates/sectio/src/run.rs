@@ -191,6 +191,26 @@ pub fn contact_warning(lattice: &Lattice, p: &sectio_core::Params) -> Option<Str
     })
 }
 
+/// Shapes whose parts the lattice joins (`sectio_core::pieces::joined_parts`), in words,
+/// one line per object; `alive` the rest masks.
+pub fn joined_parts_warnings(scene: &Scene, alive: &[u32]) -> Vec<String> {
+    sectio_core::pieces::joined_parts(&scene.lattice, alive)
+        .into_iter()
+        .map(|j| {
+            let body = &scene.lattice.bodies()[j.body];
+            format!(
+                "objects[{}] (\"{}\"): the particles inside its mesh form {} parts, but the lattice joins them into {} piece{} through the particles between them: parts less than about two spacings apart, or a neck thinner than one, are not resolved at step = {} m; a smaller step keeps them apart",
+                j.body,
+                scene.objects[j.body].name,
+                j.parts,
+                j.pieces,
+                if j.pieces == 1 { "" } else { "s" },
+                body.spacing
+            )
+        })
+        .collect()
+}
+
 /// Bytes a simulation of `particles` particles needs on the CPU: the state with the
 /// stepper's back buffer, and the piece tracker's scratch.
 pub fn simulation_bytes(particles: usize) -> u64 {
@@ -382,6 +402,11 @@ pub fn simulate(
     }
     check_memory(scene)?;
     let mut sim = scene.simulation(args.threads)?;
+    if !args.quiet {
+        for warning in joined_parts_warnings(scene, &sim.state.alive) {
+            crate::tell!("warning: {warning}");
+        }
+    }
     sectio_gpu::install_engine(&mut sim, sectio_gpu::engine_for(backend)?)?;
     if !args.quiet {
         crate::tell!("sectio: {} on {}", scene.name, sim.engine_description());
@@ -579,6 +604,9 @@ pub fn export(args: &ExportArgs) -> CliResult {
     };
     check_memory(&scene)?;
     let mut sim = scene.simulation(args.threads)?;
+    for warning in joined_parts_warnings(&scene, &sim.state.alive) {
+        crate::tell!("warning: {warning}");
+    }
     sectio_gpu::install_engine(&mut sim, sectio_gpu::engine_for(backend)?)?;
     let steps = (args.at / f64::from(sim.params.solver.dt)).round() as u64;
     for _ in 0..steps {
@@ -639,17 +667,17 @@ pub fn adapters() -> CliResult {
 /// The lines of `sectio info` about one object's springs and mass.
 fn info_material(p: &sectio_core::Params, spacing: f32, object: &SceneObject, volume: f64) {
     say!(
-        "rest length  structural {:.6} m, shear {:.6} m, bend {:.6} m",
-        spacing,
-        spacing * 2f32.sqrt(),
-        2.0 * spacing
+        "rest length  structural {} m, shear {} m, bend {} m",
+        sig(spacing.into()),
+        sig((spacing * 2f32.sqrt()).into()),
+        sig((2.0 * spacing).into())
     );
     say!(
-        "mass         {:.4} kg (ρ = {:.3} kg/m³ over V = {:.6} m³); {:.6} kg per interior particle, a share of it on faces, edges and corners",
-        object.density * volume,
-        object.density,
-        volume,
-        p.interior_mass
+        "mass         {} kg (ρ = {} kg/m³ over V = {} m³); {} kg per interior particle, a share of it on faces, edges and corners",
+        sig(object.density * volume),
+        sig(object.density),
+        sig(volume),
+        sig(p.interior_mass.into())
     );
     let elastic = p.material.elastic(spacing);
     match &object.preset {
@@ -668,16 +696,33 @@ fn info_material(p: &sectio_core::Params, spacing: f32, object: &SceneObject, vo
     for kind in SpringKind::ALL {
         let s = p.material.of_kind(kind);
         say!(
-            "  {:<10} k = {:.4} N/m, c = {:.5} N·s/m (inside; springs on faces and edges have their share)",
+            "  {:<10} k = {} N/m, c = {} N·s/m (inside; springs on faces and edges have their share)",
             kind.name(),
-            s.stiffness,
-            s.damping
+            sig(s.stiffness.into()),
+            sig(s.damping.into())
         );
     }
 }
 
 /// `v` to 7 significant digits: a size of 12 spacings of 0.025 m is 0.29999998 in f32,
 /// and reads 0.3.
+/// `v` to six significant digits, in plain decimals from 0.001 to a million and with an
+/// exponent beyond, so that a small scene's figures do not print as 0.000000.
+fn sig(v: f64) -> String {
+    if v == 0.0 || !v.is_finite() {
+        return v.to_string();
+    }
+    let rounded: f64 = format!("{v:.5e}").parse().unwrap_or(v);
+    if (1e-3..1e6).contains(&rounded.abs()) {
+        rounded.to_string()
+    } else {
+        let text = format!("{v:.5e}");
+        let (mantissa, exponent) = text.split_once('e').unwrap_or((&text, "0"));
+        let mantissa = mantissa.trim_end_matches('0').trim_end_matches('.');
+        format!("{mantissa}e{exponent}")
+    }
+}
+
 fn short(v: f32) -> String {
     format!("{v:.6e}")
         .parse::<f64>()
@@ -740,9 +785,9 @@ pub fn info(path: &Path) -> CliResult {
                 // Only an oriented mesh's signed volume is its volume.
                 if shape.closure == sectio_core::shape::mesh::Closure::Oriented {
                     say!(
-                        "volume       {:.6} m³ of cells inside, the mesh encloses {:.6} m³ ({:+.2} %)",
-                        body.volume(),
-                        shape.mesh_volume,
+                        "volume       {} m³ of cells inside, the mesh encloses {} m³ ({:+.2} %)",
+                        sig(body.volume()),
+                        sig(shape.mesh_volume),
                         100.0 * (body.volume() / shape.mesh_volume - 1.0)
                     );
                 }
@@ -761,6 +806,9 @@ pub fn info(path: &Path) -> CliResult {
             l.len() - l.present()
         );
     }
+    for warning in joined_parts_warnings(&scene, &state.alive) {
+        say!("warning      {warning}");
+    }
     say!(
         "springs      {} structural, {} shear, {} bend ({} in all)",
         counts.structural,
@@ -771,10 +819,10 @@ pub fn info(path: &Path) -> CliResult {
     let volume = l.volume();
     let total = state.total_mass();
     say!(
-        "mass         {:.4} kg in all (ρ = {:.3} kg/m³ over V = {:.6} m³)",
-        total,
-        total / volume,
-        volume
+        "mass         {} kg in all (ρ = {} kg/m³ over V = {} m³)",
+        sig(total),
+        sig(total / volume),
+        sig(volume)
     );
     let c = &p.contacts;
     if c.enabled {

@@ -393,6 +393,7 @@ pub fn rotation(degrees: DVec3) -> DMat3 {
 fn positions_only(reader: &mut impl std::io::BufRead) -> Result<Vec<u8>, String> {
     let mut text = Vec::new();
     let mut line = Vec::new();
+    let (mut number, mut vertices) = (0usize, 0usize);
     loop {
         line.clear();
         let n = reader
@@ -401,11 +402,31 @@ fn positions_only(reader: &mut impl std::io::BufRead) -> Result<Vec<u8>, String>
         if n == 0 {
             return Ok(text);
         }
+        number += 1;
         let mut words = line
             .split(u8::is_ascii_whitespace)
             .filter(|w| !w.is_empty());
         match words.next() {
             Some(b"vt" | b"vn" | b"vp") => {}
+            Some(b"v") => {
+                // Checked here, where the file's own numbers are known: past tobj, which
+                // reads f32, 1e39 is inf and a vertex is counted among the used ones.
+                vertices += 1;
+                let outside = words.take(3).any(|w| {
+                    std::str::from_utf8(w)
+                        .ok()
+                        .and_then(|w| w.parse::<f64>().ok())
+                        .is_some_and(|c| c.is_nan() || c.abs() > f64::from(f32::MAX))
+                });
+                if outside {
+                    return Err(format!(
+                        "line {number}: vertex {vertices} ({:?}) is not a finite point within ±{:e}",
+                        String::from_utf8_lossy(&line).trim(),
+                        f32::MAX
+                    ));
+                }
+                text.extend_from_slice(&line);
+            }
             Some(b"f") => {
                 text.push(b'f');
                 for w in words {
