@@ -569,8 +569,9 @@ fn object_box(
         Some((mesh, closure)) => {
             let placed = mesh.placed(1.0, DVec3::ZERO, origin.as_dvec3());
             // Thinner than a cell along an axis, the lattice cannot hold its shape: the
-            // cells it touches would weigh many times its volume.
-            let (lo, hi) = placed.bounds();
+            // cells it touches would weigh many times its volume. (Measured before the
+            // move to `origin`, which would round a tiny mesh's extent away.)
+            let (lo, hi) = mesh.bounds();
             let extent = hi - lo;
             if extent.min_element() < step {
                 return Err(ctx.err(
@@ -1230,13 +1231,22 @@ fn objects_apart(
         for (k, a) in bodies[..m].iter().enumerate() {
             let (alo, ahi) = (a.origin, a.origin + a.size());
             let (blo, bhi) = (b.origin, b.origin + b.size());
-            let gap = (blo - ahi).max(alo - bhi).max_element();
-            if gap < d * (1.0 - 1e-4) {
-                let what = if gap < 0.0 {
-                    "overlaps".to_string()
-                } else {
-                    format!("is only {} m from", metres(gap))
+            let mut gap = (blo - ahi).max(alo - bhi).max_element();
+            let mut what = if gap < 0.0 {
+                "overlaps".to_string()
+            } else {
+                format!("is only {} m from", metres(gap))
+            };
+            // A shape's box holds places without particles: what counts is how near the
+            // particles come (two balls whose boxes overlap at a corner are apart).
+            if gap < d * (1.0 - 1e-4) && (a.shape.is_some() || b.shape.is_some()) {
+                gap = nearest_particles(lattice, k, m, d);
+                what = match metres(gap).as_str() {
+                    "0" => "has particles where there are particles of".to_string(),
+                    g => format!("has particles only {g} m from those of"),
                 };
+            }
+            if gap < d * (1.0 - 1e-4) {
                 return Err(ctx.err(
                     &format!("{}.origin", field(m)),
                     format!(
@@ -1250,6 +1260,41 @@ fn objects_apart(
         }
     }
     Ok(())
+}
+
+/// The least distance between a particle of body `k` and one of body `m` at rest, when
+/// less than `d`; else `d` (found through a hash of `k`'s particles in cells of side `d`).
+fn nearest_particles(lattice: &Lattice, k: usize, m: usize, d: f32) -> f32 {
+    let of_body = |body: usize| {
+        let slabs = &lattice.bodies()[body].slabs;
+        let per_slab = lattice.len() / lattice.dims[0];
+        (slabs.start * per_slab..slabs.end * per_slab)
+            .filter(|&i| lattice.body_coords(i).is_some())
+            .map(|i| lattice.rest_position(i))
+    };
+    let cell = |p: Vec3| (p / d).floor().as_ivec3();
+    let mut grid: std::collections::HashMap<glam::IVec3, Vec<Vec3>> =
+        std::collections::HashMap::new();
+    for p in of_body(k) {
+        grid.entry(cell(p)).or_default().push(p);
+    }
+    let mut nearest = d;
+    for p in of_body(m) {
+        let c = cell(p);
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    let Some(near) = grid.get(&(c + glam::IVec3::new(dx, dy, dz))) else {
+                        continue;
+                    };
+                    for q in near {
+                        nearest = nearest.min(p.distance(*q));
+                    }
+                }
+            }
+        }
+    }
+    nearest
 }
 
 /// `dt = "auto"` must give a step a run can finish with: at least [`MIN_AUTO_DT`]. Below

@@ -727,3 +727,29 @@ fn parts_closer_than_the_lattice_resolves_are_reported_joined() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// Objects start the contact distance apart; for shapes, their particles, not their
+/// boxes: two balls whose boxes overlap at a corner are apart (refused before), two balls
+/// that overlap are refused.
+#[test]
+fn shapes_start_apart_by_their_particles_not_their_boxes() {
+    let sphere = meshes().join("sphere.ply");
+    let scale = R / 2.0 / 127.0; // the file's radius is 127 units: a ball of 5 cm
+    let two = |offset: [f64; 3]| {
+        let text = format!(
+            "[[objects]]\nmesh = {sphere:?}\nscale = {scale}\nstep = 0.01\norigin = [0.0, 0.0, 0.0]\n\
+             [[objects]]\nmesh = {sphere:?}\nscale = {scale}\nstep = 0.01\norigin = {offset:?}\n\
+             [world]\nroom = {{ min = [-1.0, -1.0, -1.0], max = [1.0, 1.0, 1.0] }}\n"
+        );
+        Scene::parse(&text, Path::new("two.toml"), "two").map_err(|e| e.to_string())
+    };
+    // Boxes 0.1 m wide, overlapping by 1 cm along each axis; the balls' centres 15.6 cm
+    // apart, their particles at least 5 cm.
+    let corner = must(two([0.09, 0.09, 0.09]));
+    assert_eq!(corner.simulation(Some(1)).expect("pool").pieces().len(), 2);
+    let e = two([0.06, 0.0, 0.0]).expect_err("overlapping balls");
+    assert!(
+        e.contains("objects[1].origin") && e.contains("has particles") && e.contains("objects[0]"),
+        "{e}"
+    );
+}

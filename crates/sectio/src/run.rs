@@ -785,10 +785,15 @@ pub fn info(path: &Path) -> CliResult {
                 // Only an oriented mesh's signed volume is its volume.
                 if shape.closure == sectio_core::shape::mesh::Closure::Oriented {
                     say!(
-                        "volume       {} m³ of cells inside, the mesh encloses {} m³ ({:+.2} %)",
+                        "volume       {} m³ of cells inside, the mesh encloses {} m³ ({:+.2} %){}",
                         sig(body.volume()),
                         sig(shape.mesh_volume),
-                        100.0 * (body.volume() / shape.mesh_volume - 1.0)
+                        100.0 * (body.volume() / shape.mesh_volume - 1.0),
+                        if shape.parts > 1 {
+                            " with its parts' volumes added: where parts overlap or nest alike, the cells count their union once"
+                        } else {
+                            ""
+                        }
                     );
                 }
             }
