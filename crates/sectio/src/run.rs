@@ -196,19 +196,22 @@ pub fn contact_warning(lattice: &Lattice, p: &sectio_core::Params) -> Option<Str
 pub fn joined_parts_warnings(scene: &Scene, alive: &[u32]) -> Vec<String> {
     sectio_core::pieces::joined_parts(&scene.lattice, alive)
         .into_iter()
-        .map(|j| {
-            let body = &scene.lattice.bodies()[j.body];
-            format!(
-                "objects[{}] (\"{}\"): the particles inside its mesh form {} parts, but the lattice joins them into {} piece{} through the particles between them: parts less than about two spacings apart, or a neck thinner than one, are not resolved at step = {} m; a smaller step keeps them apart",
-                j.body,
-                scene.objects[j.body].name,
-                j.parts,
-                j.pieces,
-                if j.pieces == 1 { "" } else { "s" },
-                body.spacing
-            )
-        })
+        .map(|j| joined_parts_warning(scene, j))
         .collect()
+}
+
+/// One shape's [`sectio_core::pieces::JoinedParts`] in words.
+pub fn joined_parts_warning(scene: &Scene, j: sectio_core::pieces::JoinedParts) -> String {
+    let body = &scene.lattice.bodies()[j.body];
+    format!(
+        "objects[{}] (\"{}\"): the particles inside its mesh form {} parts, but the lattice joins them into {} piece{} through the particles between them: parts less than about two spacings apart, or a neck thinner than one, are not resolved at step = {} m; a smaller step keeps them apart",
+        j.body,
+        scene.objects[j.body].name,
+        j.parts,
+        j.pieces,
+        if j.pieces == 1 { "" } else { "s" },
+        body.spacing
+    )
 }
 
 /// Bytes a simulation of `particles` particles needs on the CPU: the state with the

@@ -190,6 +190,26 @@ fn gpu_engine_for(
         .map_err(|e| e.to_string())
 }
 
+/// What the lattice makes of the scene's shapes that the user should know (parts it
+/// joins, `sectio::run::joined_parts_warnings`): in full on standard error, as a short
+/// line for the screen.
+fn shape_notice(scene: &Scene, sim: &Simulation) -> Option<String> {
+    let joined = sectio_core::pieces::joined_parts(&scene.lattice, &sim.state.alive);
+    for &j in &joined {
+        let warning = sectio::run::joined_parts_warning(scene, j);
+        sectio::tell!("sectio view: warning: {warning}");
+    }
+    joined.first().map(|j| {
+        format!(
+            "object {}: the lattice joins parts of its mesh that lie closer than ~2 spacings ({} parts, {} piece{}): a smaller step keeps them apart",
+            j.body,
+            j.parts,
+            j.pieces,
+            if j.pieces == 1 { "" } else { "s" }
+        )
+    })
+}
+
 /// The scene's simulation on the backend's engine, and the GPU engine's position feed.
 fn build_sim(
     scene: &Scene,
@@ -226,6 +246,7 @@ impl ViewerApp {
         // Before the GPU engine, which takes the device's errors over while it runs.
         let device_errors = install_error_log(&rs.device);
         let (sim, feed) = build_sim(&scene, backend, &rs, opts.threads)?;
+        let notice = shape_notice(&scene, &sim);
         let lat = &scene.lattice;
         let camera = Camera::framing_lattice(lat);
         let gpu_name = Some(rs.adapter.get_info()).map(|i| {
@@ -268,7 +289,7 @@ impl ViewerApp {
                 drawn: Vec::new(),
                 watching: None,
             },
-            message: None,
+            message: notice.map(|n| (n, Instant::now())),
             frames: 0,
             started: Instant::now(),
             frame_times: Vec::new(),
@@ -314,6 +335,9 @@ impl ViewerApp {
         let drawn = self.input.drawn.clone();
         match build_sim(&scene, self.backend, &self.render_state, self.opts.threads) {
             Ok((mut sim, feed)) => {
+                if let Some(notice) = shape_notice(&scene, &sim) {
+                    self.say(notice);
+                }
                 if let Some(p) = params {
                     let mut q = sim.params;
                     q.world = p.world;
