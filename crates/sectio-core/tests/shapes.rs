@@ -660,19 +660,19 @@ fn a_cube_a_whole_number_of_spacings_wide_at_any_origin() {
 /// `gap` [m] above it, as an OBJ file.
 fn two_cubes(dir: &Path, gap: f64) -> PathBuf {
     let cube = TriMesh::unit_cube();
-    let mut text = String::new();
-    for (k, (lift, height)) in [(0.0, 0.102), (0.102 + gap, 0.1)].into_iter().enumerate() {
-        for v in &cube.vertices {
-            let p = *v * DVec3::new(0.1, height, 0.1) + DVec3::new(0.0, lift, 0.0);
-            text += &format!("v {} {} {}\n", p.x, p.y, p.z);
-        }
-        for t in &cube.triangles {
-            let [a, b, c] = t.map(|v| v as usize + 1 + 8 * k);
-            text += &format!("f {a} {b} {c}\n");
-        }
+    let mut both = TriMesh::default();
+    for (lift, height) in [(0.0, 0.102), (0.102 + gap, 0.1)] {
+        let base = both.vertices.len() as u32;
+        both.vertices.extend(
+            cube.vertices
+                .iter()
+                .map(|v| *v * DVec3::new(0.1, height, 0.1) + DVec3::new(0.0, lift, 0.0)),
+        );
+        both.triangles
+            .extend(cube.triangles.iter().map(|t| t.map(|v| v + base)));
     }
     let path = dir.join(format!("two-cubes-{gap}.obj"));
-    std::fs::write(&path, text).expect("write the mesh");
+    std::fs::write(&path, obj_text(&both)).expect("write the mesh");
     path
 }
 

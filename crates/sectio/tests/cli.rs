@@ -30,6 +30,15 @@ fn temp_dir(tag: &str) -> PathBuf {
     d
 }
 
+/// A fresh temporary folder holding one scene file `name` of `text`: (folder, file).
+fn scene_in_temp_dir(tag: &str, name: &str, text: &str) -> (PathBuf, PathBuf) {
+    let dir = temp_dir(tag);
+    std::fs::create_dir_all(&dir).expect("a folder");
+    let file = dir.join(name);
+    std::fs::write(&file, text).expect("a scene");
+    (dir, file)
+}
+
 #[test]
 fn run_writes_a_summary_and_paraview_frames() {
     let out = temp_dir("run");
@@ -617,6 +626,22 @@ fn issue_10_command_lines_that_cannot_mean_anything_are_refused() {
     refuse(&["run", default, "--png-size", "320x200"], "--png-every");
 }
 
+/// `sectio ARGS` with its `closed` stream ("stdout" or "stderr") closed by its reader
+/// before anything is written.
+fn with_closed(args: &[impl AsRef<std::ffi::OsStr>], closed: &str) -> std::process::Output {
+    let mut child = sectio()
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("starts");
+    match closed {
+        "stdout" => drop(child.stdout.take()),
+        _ => drop(child.stderr.take()),
+    }
+    child.wait_with_output().expect("ends")
+}
+
 /// Regression (the project's promise): `sectio info … | head` panicked on the broken pipe.
 #[test]
 fn a_reader_that_goes_away_is_not_a_panic() {
@@ -633,14 +658,7 @@ fn a_reader_that_goes_away_is_not_a_panic() {
             "2".into(),
         ],
     ] {
-        let mut child = sectio()
-            .args(&args)
-            .stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .expect("starts");
-        drop(child.stdout.take()); // the reader is gone before anything is written
-        let o = child.wait_with_output().expect("ends");
+        let o = with_closed(&args, "stdout");
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(!err.contains("panicked"), "{args:?}: {err}");
         assert!(o.status.success(), "{args:?}: {:?} {err}", o.status);
@@ -648,14 +666,11 @@ fn a_reader_that_goes_away_is_not_a_panic() {
     // A run that fails still says so, though its closing line had no reader (it exited 0
     // on that line and its error was never printed), and a closed standard error is not a
     // panic (exit status 101) either.
-    let dir = temp_dir("gone");
-    std::fs::create_dir_all(&dir).expect("a folder");
-    let blows_up = dir.join("blows-up.toml");
-    std::fs::write(
-        &blows_up,
+    let (dir, blows_up) = scene_in_temp_dir(
+        "gone",
+        "blows-up.toml",
         "[object]\nsize = [0.1, 0.1, 0.1]\nstep = 0.02\n[solver]\ndt = 0.01\n[output]\nduration = 0.5\n",
-    )
-    .expect("a scene");
+    );
     let missing = dir.join("missing.toml");
     for (args, closed, status) in [
         (
@@ -670,17 +685,7 @@ fn a_reader_that_goes_away_is_not_a_panic() {
         ),
         (vec!["info", path(&missing)], "stderr", 2),
     ] {
-        let mut child = sectio()
-            .args(&args)
-            .stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .expect("starts");
-        match closed {
-            "stdout" => drop(child.stdout.take()),
-            _ => drop(child.stderr.take()),
-        }
-        let o = child.wait_with_output().expect("ends");
+        let o = with_closed(&args, closed);
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(
             o.status.code(),
@@ -748,19 +753,7 @@ fn issue_14_surfaces_go_out_as_vtp_series_and_meshes() {
         ("vtp", &b"<?xml"[..]),
     ] {
         let file = out.join(format!("cut.{ext}"));
-        let export = sectio()
-            .arg("export")
-            .arg(scene("oblique-cut.toml"))
-            .args(["--at", "1.65", "--out"])
-            .arg(&file)
-            .output()
-            .expect("sectio runs");
-        assert!(
-            export.status.success(),
-            "{ext}: {}",
-            String::from_utf8_lossy(&export.stderr)
-        );
-        let bytes = std::fs::read(&file).expect("the export");
+        let bytes = exported("oblique-cut.toml", "1.65", &file);
         assert_eq!(&bytes[..magic.len()], magic, "{ext}");
         let text = String::from_utf8_lossy(&bytes);
         match ext {
@@ -799,6 +792,24 @@ fn issue_14_surfaces_go_out_as_vtp_series_and_meshes() {
         );
     }
     let _ = std::fs::remove_dir_all(&out);
+}
+
+/// `sectio export` of the shipped scene `name` at time `at` to `file`, which it reads back.
+fn exported(name: &str, at: &str, file: &Path) -> Vec<u8> {
+    let o = sectio()
+        .arg("export")
+        .arg(scene(name))
+        .args(["--at", at, "--out"])
+        .arg(file)
+        .output()
+        .expect("sectio runs");
+    assert!(
+        o.status.success(),
+        "{name} to {}: {}",
+        file.display(),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    std::fs::read(file).expect("the export")
 }
 
 /// Per piece, the directed edges of its triangles that lack exactly one triangle the
@@ -858,22 +869,7 @@ fn exported_surfaces_are_closed_as_written() {
         ("oblique-cut.toml", "1.65", 2),
         ("sphere-cut.toml", "1.2", 2),
     ] {
-        let export = |ext: &str| {
-            let file = out.join(format!("{name}.{ext}"));
-            let o = sectio()
-                .arg("export")
-                .arg(scene(name))
-                .args(["--at", at, "--out"])
-                .arg(&file)
-                .output()
-                .expect("sectio runs");
-            assert!(
-                o.status.success(),
-                "{name} {ext}: {}",
-                String::from_utf8_lossy(&o.stderr)
-            );
-            std::fs::read(&file).expect("the export")
-        };
+        let export = |ext: &str| exported(name, at, &out.join(format!("{name}.{ext}")));
         // OBJ: `o piece_N`, then faces `f point//normal ...`, numbered from 1.
         let obj = String::from_utf8(export("obj")).expect("text");
         let mut piece = u32::MAX;
@@ -989,14 +985,11 @@ fn the_realtime_bench_scales_a_scene_and_compares_the_solvers() {
         "{err}"
     );
     // A stroke the large step cannot hold is refused for that solver, saying which.
-    let dir = temp_dir("realtime-fast");
-    std::fs::create_dir_all(&dir).expect("dir");
-    let fast = dir.join("fast.toml");
-    std::fs::write(
-        &fast,
+    let (dir, fast) = scene_in_temp_dir(
+        "realtime-fast",
+        "fast.toml",
         "[object]\nsize = [0.2, 0.1, 0.1]\nstep = 0.025\n[[blades]]\nname = \"k\"\na = [-0.2, 0.15, 0.0]\nb = [0.2, 0.15, 0.0]\nd = [0.0, 0.5, 0.0]\nstep = 0.001\n[[actions]]\nat = 0.0\nblade = \"k\"\ncut = 0.3\nspeed = 20.0\n",
-    )
-    .expect("write");
+    );
     let o = sectio()
         .args(["bench", "--realtime"])
         .arg(&fast)
