@@ -336,6 +336,12 @@ fn object_mesh(
     for (a, &v) in o.rotation.unwrap_or_default().iter().enumerate() {
         degrees[a] = ctx.within(&key("rotation"), v, &ranges::OBJECT_ROTATION)?;
     }
+    if path.trim().is_empty() {
+        return Err(ctx.err(
+            &key("mesh"),
+            "the path is empty: give a mesh file (OBJ, STL or PLY), relative to the scene file",
+        ));
+    }
     let file = Path::new(path);
     let file = ctx.base.join(file);
     let mesh = TriMesh::read(&file).map_err(|e| ctx.err(&key("mesh"), e.to_string()))?;

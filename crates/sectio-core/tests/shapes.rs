@@ -458,6 +458,18 @@ fn bad_mesh_files_get_clear_errors() {
             "names the file: {e}"
         );
     }
+    let e = Scene::parse(
+        "[object]\nmesh = \"\"\nstep = 0.01\n",
+        Path::new("e.toml"),
+        "e",
+    )
+    .map(|_| ())
+    .expect_err("an empty mesh path is refused")
+    .to_string();
+    assert!(
+        e.contains("object.mesh") && e.contains("the path is empty"),
+        "{e}"
+    );
     // Too many particles for the limit, and a mesh smaller than a cell's samples.
     let sphere = meshes().join("sphere.ply");
     let e = scene_of(&sphere, 1e-4, "").expect_err("too fine");
