@@ -412,7 +412,10 @@ fn bad_mesh_files_get_clear_errors() {
             write("garbage.ply", b"not a ply file at all\n"),
             "not a valid PLY file",
         ),
-        (write("garbage.stl", b"\x01\x02"), "not a valid STL file"),
+        (
+            write("garbage.stl", b"\x01\x02"),
+            "not a valid STL file: the file ends before",
+        ),
         (write("empty.obj", b"# nothing\n"), "no triangles"),
         (write("notes.txt", b"v 0 0 0\n"), "not a mesh format"),
         (write("mesh", b"v 0 0 0\n"), "no extension"),

@@ -472,9 +472,20 @@ fn read_obj(reader: &mut impl std::io::BufRead) -> Result<TriMesh, String> {
     Ok(mesh)
 }
 
+/// A reader's error, saying what "failed to fill whole buffer" means: the file ended
+/// before what its start said would follow.
+fn ended_early(e: &std::io::Error) -> String {
+    match e.kind() {
+        std::io::ErrorKind::UnexpectedEof => format!(
+            "the file ends before what its start says follows: cut short, or not a mesh file ({e})"
+        ),
+        _ => e.to_string(),
+    }
+}
+
 fn read_stl(reader: &mut (impl std::io::Read + std::io::Seek)) -> Result<TriMesh, String> {
     use std::io::SeekFrom;
-    let stl = stl_io::read_stl(reader).map_err(|e| e.to_string())?;
+    let stl = stl_io::read_stl(reader).map_err(|e| ended_early(&e))?;
     // A binary STL says in its header how many 50-byte triangles follow; the reader
     // trusts it, so a file holding more (or fewer) than it says would lose them unseen.
     let bytes = reader.seek(SeekFrom::End(0)).map_err(|e| e.to_string())?;
