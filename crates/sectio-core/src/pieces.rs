@@ -18,6 +18,11 @@
 //! quaternions, solved by Jacobi sweeps on a 4×4 symmetric matrix in f64), the distances
 //! divided by the diagonal of the piece's rest bounding box. Sums are taken per fixed block
 //! of rows and added in order, so the metrics too are the same for any thread count.
+//!
+//! A shape's parts that lie closer than the lattice resolves share particles and start as
+//! one piece; [`joined_parts`] finds them (the inside particles' own components against
+//! the pieces), so that the command line and the viewer can say so rather than let one
+//! part hang from another unannounced.
 
 use std::collections::HashMap;
 
@@ -26,10 +31,10 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::lattice::{BITS, Lattice, SpringKind, kind_of_bit};
+use crate::state::State;
 
 /// The first bend bit: bend bit `b` runs the way of structural bit `b - BEND_FIRST`.
 const BEND_FIRST: usize = 18;
-use crate::state::State;
 
 /// Component roots (lowest particle index of each component) for every particle.
 ///

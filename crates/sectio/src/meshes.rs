@@ -215,7 +215,7 @@ impl SurfaceFrame {
     }
 
     /// The triangles over the points rather than the vertices.
-    pub fn point_triangles(&self) -> Vec<[u32; 3]> {
+    fn point_triangles(&self) -> Vec<[u32; 3]> {
         self.triangles
             .iter()
             .map(|t| t.map(|v| self.point[v as usize]))
@@ -267,11 +267,7 @@ impl SurfaceFrame {
                 "# sectio surface: one object per piece, cut faces in group cut_face"
             )?;
             // Positions once per point, normals once per vertex (its group's).
-            let mut positions = vec![Vec3::ZERO; self.point_count()];
-            for (v, &p) in self.point.iter().enumerate() {
-                positions[p as usize] = self.positions[v];
-            }
-            for p in &positions {
+            for p in &self.shared_points().positions {
                 writeln!(f, "v {} {} {}", p.x, p.y, p.z)?;
             }
             for n in &self.normals {

@@ -203,10 +203,12 @@ pub fn joined_parts_warnings(scene: &Scene, alive: &[u32]) -> Vec<String> {
 /// One shape's [`sectio_core::pieces::JoinedParts`] in words.
 pub fn joined_parts_warning(scene: &Scene, j: sectio_core::pieces::JoinedParts) -> String {
     let body = &scene.lattice.bodies()[j.body];
+    let object = match scene.objects.len() {
+        1 => "the object".to_string(),
+        _ => format!("objects[{}] (\"{}\")", j.body, scene.objects[j.body].name),
+    };
     format!(
-        "objects[{}] (\"{}\"): the particles inside its mesh form {} parts, but the lattice joins them into {} piece{} through the particles between them: parts less than about two spacings apart, or a neck thinner than one, are not resolved at step = {} m; a smaller step keeps them apart",
-        j.body,
-        scene.objects[j.body].name,
+        "{object}: the particles inside its mesh form {} parts, but the lattice joins them into {} piece{} through the particles between them: parts less than about two spacings apart, or a neck thinner than one, are not resolved at step = {} m; a smaller step keeps them apart",
         j.parts,
         j.pieces,
         if j.pieces == 1 { "" } else { "s" },
