@@ -598,6 +598,14 @@ struct Inner {
     error: Option<String>,
 }
 
+impl Inner {
+    /// The pieces' surface now, read back from the engine first.
+    fn surface_frame(&mut self) -> Result<SurfaceFrame, sectio_core::EngineError> {
+        self.sim.sync()?;
+        Ok(SurfaceFrame::of_simulation(&self.sim, &mut self.surfaces))
+    }
+}
+
 /// A running simulation of a scene.
 #[pyclass(name = "Simulation", module = "sectio", frozen)]
 struct PySimulation {
@@ -865,12 +873,7 @@ impl PySimulation {
     /// (piece_ids()'s numbers) and "cut_face" (T,) bool. Each piece's triangles are a
     /// closed surface.
     fn surface<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let frame = self.with(py, |s| {
-            s.sim
-                .sync()
-                .map(|()| SurfaceFrame::of_simulation(&s.sim, &mut s.surfaces))
-        })?;
-        let frame = frame.map_err(sim_error)?;
+        let frame = self.with(py, Inner::surface_frame)?.map_err(sim_error)?;
         let shared = frame.shared_points();
         let flat = |v: &[Vec3]| v.iter().flat_map(|p| p.to_array()).collect::<Vec<f32>>();
         let triangles: Vec<u32> = shared.triangles.iter().flatten().copied().collect();
@@ -893,11 +896,7 @@ impl PySimulation {
     fn export(&self, py: Python<'_>, path: PathBuf, format: Option<&str>) -> PyResult<()> {
         let format =
             MeshFormat::choose(format, &path, "format", "path").map_err(PyValueError::new_err)?;
-        let written = self.with(py, |s| {
-            s.sim
-                .sync()
-                .map(|()| SurfaceFrame::of_simulation(&s.sim, &mut s.surfaces).write(&path, format))
-        })?;
+        let written = self.with(py, |s| s.surface_frame().map(|f| f.write(&path, format)))?;
         written.map_err(sim_error)?.map_err(PyOSError::new_err)
     }
 

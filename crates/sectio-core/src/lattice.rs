@@ -389,6 +389,13 @@ impl Lattice {
         present.then_some((k, c))
     }
 
+    /// The indices of body `k`'s particles: the places of its slabs that hold one.
+    pub fn body_particles(&self, k: usize) -> impl Iterator<Item = usize> + '_ {
+        let per_slab = self.dims[1] * self.dims[2];
+        let slabs = &self.bodies[k].slabs;
+        (slabs.start * per_slab..slabs.end * per_slab).filter(|&i| self.body_coords(i).is_some())
+    }
+
     /// Whether particle `i` is material inside its body's surface: every particle of a
     /// box, those of a shape inside its mesh (the others are corners of the cells the
     /// mesh's surface crosses: material, but outside the surface drawn).

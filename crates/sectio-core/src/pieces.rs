@@ -156,11 +156,7 @@ pub fn joined_parts(lattice: &Lattice, alive: &[u32]) -> Vec<JoinedParts> {
     for k in shaped {
         let mut sizes: HashMap<u32, usize> = HashMap::new();
         let mut pieces = std::collections::HashSet::new();
-        for i in 0..n {
-            match lattice.body_coords(i) {
-                Some((body, _)) if body == k => {}
-                _ => continue,
-            }
+        for i in lattice.body_particles(k) {
             pieces.insert(all_roots[i]);
             if inside[i] {
                 *sizes.entry(inside_roots[i]).or_default() += 1;

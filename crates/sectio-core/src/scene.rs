@@ -1272,10 +1272,8 @@ fn objects_apart(
 /// less than `d`; else `d` (found through a hash of `k`'s particles in cells of side `d`).
 fn nearest_particles(lattice: &Lattice, k: usize, m: usize, d: f32) -> f32 {
     let of_body = |body: usize| {
-        let slabs = &lattice.bodies()[body].slabs;
-        let per_slab = lattice.len() / lattice.dims[0];
-        (slabs.start * per_slab..slabs.end * per_slab)
-            .filter(|&i| lattice.body_coords(i).is_some())
+        lattice
+            .body_particles(body)
             .map(|i| lattice.rest_position(i))
     };
     let cell = |p: Vec3| (p / d).floor().as_ivec3();
