@@ -158,6 +158,10 @@ pub struct ViewerApp {
     settings: Settings,
     input: UserInput,
     message: Option<(String, Instant)>,
+    /// What the lattice makes of the scene's shapes that the user should know
+    /// (`shape_notice`), shown in the side panel for as long as this simulation runs: the
+    /// message above lasts seconds, and a reset's own message replaces it at once.
+    shape_warning: Option<String>,
     frames: u64,
     started: Instant,
     frame_times: Vec<f64>,
@@ -289,7 +293,8 @@ impl ViewerApp {
                 drawn: Vec::new(),
                 watching: None,
             },
-            message: notice.map(|n| (n, Instant::now())),
+            message: notice.clone().map(|n| (n, Instant::now())),
+            shape_warning: notice,
             frames: 0,
             started: Instant::now(),
             frame_times: Vec::new(),
@@ -335,9 +340,7 @@ impl ViewerApp {
         let drawn = self.input.drawn.clone();
         match build_sim(&scene, self.backend, &self.render_state, self.opts.threads) {
             Ok((mut sim, feed)) => {
-                if let Some(notice) = shape_notice(&scene, &sim) {
-                    self.say(notice);
-                }
+                self.shape_warning = shape_notice(&scene, &sim);
                 if let Some(p) = params {
                     let mut q = sim.params;
                     q.world = p.world;

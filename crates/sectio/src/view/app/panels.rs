@@ -91,6 +91,9 @@ impl ViewerApp {
         if let Some(e) = &self.snap.error {
             ui.colored_label(Color32::from_rgb(255, 110, 90), e);
         }
+        if let Some(w) = &self.shape_warning {
+            ui.colored_label(Color32::from_rgb(240, 190, 90), w);
+        }
         if let Some(e) = self
             .device_errors
             .lock()
