@@ -141,6 +141,18 @@
 //! / 39.3 ns at best against 38.7 / 36.3 / 39.9): the measurements point less to a run's
 //! first misses than to the lines its gaps bring along, hence the packed layout above as
 //! the way to 1×.
+//! Two probes on 25 December 2026 (one thread, 100³, taking turns) say where that layout
+//! must live. A box of 100 × 100 × 56 stepped with one run per row rather than per slab,
+//! its rows touching in memory: 26.1 against 24.6 ns per particle-step at best (medians
+//! 27.8 and 28.4), so rows as runs cost nothing where no gaps lie between them. Then the
+//! step packed each slab's rows itself (positions, velocities, bits and shares gathered
+//! once per slab into contiguous buffers, the twelve bits run over them with a shift per
+//! row): the spring loop fell to about the box's cost per present particle, but the
+//! gather, the first touch of each row's lines, took 16 % of the sphere's step, and
+//! `sectio bench --shapes --size 100 --threads 1` gave 1.54 / 1.43 / 1.44× the box
+//! against 1.46 / 1.46 / 1.44× before (skipping the shares' gather, for timing only:
+//! ~1.3×). Not kept: the cost is reading rows scattered through the lattice, wherever it
+//! is paid, so the particles must be stored packed (the shared index changes) for 1×.
 //! Work is split into chunks of whole x-slabs. A chunk walks its slabs in order with the
 //! forces of three slabs in a ring: the springs of slab s finish slab s's forces and
 //! start those of s + 1 and s + 2, so slab s is integrated and written out (to the back
