@@ -4,6 +4,9 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+mod common;
+use common::TempDir;
+
 fn sectio() -> Command {
     Command::new(env!("CARGO_BIN_EXE_sectio"))
 }
@@ -24,14 +27,12 @@ fn springs_cut_by_algorithm(v: &serde_json::Value) -> Vec<u64> {
         .collect()
 }
 
-fn temp_dir(tag: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("sectio-cli-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+fn temp_dir(tag: &str) -> TempDir {
+    TempDir::fresh(&format!("sectio-cli-{tag}"))
 }
 
 /// A fresh temporary folder holding one scene file `name` of `text`: (folder, file).
-fn scene_in_temp_dir(tag: &str, name: &str, text: &str) -> (PathBuf, PathBuf) {
+fn scene_in_temp_dir(tag: &str, name: &str, text: &str) -> (TempDir, PathBuf) {
     let dir = temp_dir(tag);
     std::fs::create_dir_all(&dir).expect("a folder");
     let file = dir.join(name);
@@ -100,7 +101,6 @@ fn run_writes_a_summary_and_paraview_frames() {
     ] {
         assert!(head.contains(needle), "{needle}");
     }
-    let _ = std::fs::remove_dir_all(&out);
 }
 
 #[test]
@@ -170,7 +170,6 @@ fn bad_input_is_a_clear_error_not_a_panic() {
             "{err}"
         );
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -234,11 +233,8 @@ fn summary_of(scene_path: &Path, backend: &str, steps: &str) -> serde_json::Valu
         .output()
         .expect("runs");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let v =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary"))
-            .expect("json");
-    let _ = std::fs::remove_dir_all(&out);
-    v
+    serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary"))
+        .expect("json")
 }
 
 #[test]
@@ -387,7 +383,6 @@ fn png_every_renders_pictures_of_the_run() {
         .expect("runs");
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("WIDTHxHEIGHT"));
-    let _ = std::fs::remove_dir_all(&out);
 }
 
 /// Regression (issue 9): with `--threads 1` or `3` the summary said "2 thread(s)" (the
@@ -417,7 +412,6 @@ fn issue_9_the_summary_names_the_threads_the_run_used() {
         )
         .expect("json");
         assert_eq!(v["engine"], format!("cpu, {threads} thread(s)"));
-        let _ = std::fs::remove_dir_all(&out);
     }
 }
 
@@ -432,11 +426,12 @@ fn issue_9_flags_have_the_ranges_of_their_scene_fields() {
         ("--steps", "0", "output.steps"),
         ("--frames-every", "0", "output.frames_every"),
     ] {
+        let out = temp_dir("flags");
         let o = sectio()
             .arg("run")
             .arg(scene("default.toml"))
             .args([flag, value, "--out"])
-            .arg(temp_dir("flags"))
+            .arg(&out)
             .output()
             .expect("runs");
         let err = String::from_utf8_lossy(&o.stderr);
@@ -452,7 +447,7 @@ fn issue_9_flags_have_the_ranges_of_their_scene_fields() {
 }
 
 /// A copy of a shipped scene with some lines replaced.
-fn variant(tag: &str, base: &str, edits: &[(&str, &str)]) -> PathBuf {
+fn variant(tag: &str, base: &str, edits: &[(&str, &str)]) -> (TempDir, PathBuf) {
     let mut text = std::fs::read_to_string(scene(base)).expect("scene");
     for (from, to) in edits {
         assert!(text.contains(from), "{from}");
@@ -462,12 +457,12 @@ fn variant(tag: &str, base: &str, edits: &[(&str, &str)]) -> PathBuf {
     std::fs::create_dir_all(&dir).expect("dir");
     let path = dir.join(format!("{tag}.toml"));
     std::fs::write(&path, text).expect("write");
-    path
+    (dir, path)
 }
 
 #[test]
 fn the_summary_names_the_solver_and_its_sweeps() {
-    let path = variant(
+    let (_dir, path) = variant(
         "summary-vbd",
         "paper-soft.toml",
         &[(
@@ -536,7 +531,7 @@ fn issue_10_unstable_runs_are_errors_with_finite_summaries() {
             ],
         ),
     ] {
-        let path = variant(tag, "paper-soft.toml", &edits);
+        let (_dir, path) = variant(tag, "paper-soft.toml", &edits);
         let out = path.with_extension("out");
         let o = sectio()
             .arg("run")
@@ -696,7 +691,6 @@ fn a_reader_that_goes_away_is_not_a_panic() {
             assert!(err.contains("error: the simulation blew up"), "{err}");
         }
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 fn path(p: &Path) -> &str {
@@ -791,7 +785,6 @@ fn issue_14_surfaces_go_out_as_vtp_series_and_meshes() {
             "{args:?}: {err}"
         );
     }
-    let _ = std::fs::remove_dir_all(&out);
 }
 
 /// `sectio export` of the shipped scene `name` at time `at` to `file`, which it reads back.
@@ -937,7 +930,6 @@ fn exported_surfaces_are_closed_as_written() {
             &vtp[..400]
         );
     }
-    let _ = std::fs::remove_dir_all(&out);
 }
 
 #[test]
@@ -985,7 +977,7 @@ fn the_realtime_bench_scales_a_scene_and_compares_the_solvers() {
         "{err}"
     );
     // A stroke the large step cannot hold is refused for that solver, saying which.
-    let (dir, fast) = scene_in_temp_dir(
+    let (_dir, fast) = scene_in_temp_dir(
         "realtime-fast",
         "fast.toml",
         "[object]\nsize = [0.2, 0.1, 0.1]\nstep = 0.025\n[[blades]]\nname = \"k\"\na = [-0.2, 0.15, 0.0]\nb = [0.2, 0.15, 0.0]\nd = [0.0, 0.5, 0.0]\nstep = 0.001\n[[actions]]\nat = 0.0\nblade = \"k\"\ncut = 0.3\nspeed = 20.0\n",
@@ -1002,7 +994,6 @@ fn the_realtime_bench_scales_a_scene_and_compares_the_solvers() {
         err.contains("under vbd") && err.contains("334 blade moves") && !err.contains("panicked"),
         "{err}"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A rerun into the same folder replaces the earlier run's series (ParaView opens a folder
@@ -1058,7 +1049,6 @@ fn a_rerun_replaces_the_earlier_series_and_gltf_is_text() {
     assert!(uri.starts_with("data:application/octet-stream;base64,"));
     // Nothing left behind beside it by the all-or-nothing write.
     assert!(!names(".").iter().any(|n| n.ends_with(".part")));
-    let _ = std::fs::remove_dir_all(&out);
 }
 
 /// Ctrl+C (SIGINT) one second into a long `sectio run`: it stops and its summary says
@@ -1142,5 +1132,4 @@ fn ctrl_c_stops_a_run_unless_the_run_was_started_ignoring_it() {
         .expect("summary is JSON");
         assert_eq!(summary["error"], "interrupted", "{summary} ({status})");
     }
-    let _ = std::fs::remove_dir_all(&out);
 }

@@ -4,8 +4,11 @@
 //! Needs `xvfb-run` and a Vulkan adapter (lavapipe in CI). Without them the test says so
 //! and passes, unless `SECTIO_REQUIRE_GPU=1`, which makes their absence a failure.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
+
+mod common;
+use common::TempDir;
 use std::time::{Duration, Instant};
 
 use glam::{Vec2, Vec3};
@@ -44,9 +47,8 @@ fn can_run() -> bool {
 }
 
 /// A directory of the test's own (tests run in parallel).
-fn temp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("sectio-viewer-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
+fn temp_dir(name: &str) -> TempDir {
+    let d = TempDir::fresh(&format!("sectio-viewer-{name}"));
     std::fs::create_dir_all(&d).expect("temp dir");
     d
 }
@@ -235,7 +237,6 @@ fn scripted_input_selects_drags_defines_a_blade_and_cuts() {
         "only {} colours: blank?",
         colours.len()
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -257,7 +258,6 @@ fn bad_view_arguments_are_clear_errors() {
         .expect("runs");
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("WIDTHxHEIGHT"));
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The default scene waits for the user: nothing is cut until C, which cuts at the Blade
@@ -380,5 +380,4 @@ fn reset_flags_a_blade_facing_away_flips_it_zooms_and_quits_with_ctrl_q() {
         outside,
         "the camera at {eye} went inside the object: {context}"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -152,6 +152,9 @@ pub fn view(args: &ViewArgs) -> CliResult {
             required_limits: adapter.limits(),
             ..wgpu::DeviceDescriptor::default()
         });
+    // A scripted run keeps its settings in a file of its own, removed when it ends.
+    let scratch_settings = scripted
+        .then(|| std::env::temp_dir().join(format!("sectio-view-{}.ron", std::process::id())));
     let native = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_inner_size([w as f32, h as f32])
@@ -161,15 +164,14 @@ pub fn view(args: &ViewArgs) -> CliResult {
         // A size given on the command line is the size wanted, not the one remembered.
         persist_window: !scripted && args.window_size.is_none(),
         // Scripted runs must not depend on, or change, what a person saved.
-        persistence_path: scripted
-            .then(|| std::env::temp_dir().join(format!("sectio-view-{}.ron", std::process::id()))),
+        persistence_path: scratch_settings.clone(),
         wgpu_options: egui_wgpu::WgpuConfiguration {
             wgpu_setup: egui_wgpu::WgpuSetup::CreateNew(setup),
             ..Default::default()
         },
         ..Default::default()
     };
-    eframe::run_native(
+    let ran = eframe::run_native(
         "sectio",
         native,
         Box::new(move |cc| {
@@ -177,7 +179,11 @@ pub fn view(args: &ViewArgs) -> CliResult {
             Ok(Box::new(app))
         }),
     )
-    .map_err(|e| format!("the viewer could not run: {e}"))?;
+    .map_err(|e| format!("the viewer could not run: {e}"));
+    if let Some(path) = scratch_settings {
+        let _ = std::fs::remove_file(path);
+    }
+    ran?;
     if write_failed.load(std::sync::atomic::Ordering::Relaxed) {
         return Err("the viewer could not write its screenshot or state dump (above)".into());
     }
