@@ -445,7 +445,27 @@ fn bad_mesh_files_get_clear_errors() {
                 "index.obj",
                 b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 9\n",
             ),
-            "not a valid OBJ",
+            "line 5: a face names vertex 9, but the file has 4 vertices",
+        ),
+        (
+            write("vertex-0.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 0 1 2\n"),
+            "line 4: a face names vertex 0",
+        ),
+        (
+            write("back.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf -1 -2 -4\n"),
+            "line 4: a face names vertex -4, counting back past the first: 3 vertices",
+        ),
+        (
+            write("word.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 three\n"),
+            "line 4: face corner \"three\" is not a vertex number",
+        ),
+        (
+            write("short.obj", b"v 0 0 0\nv 1 0\nv 0 1 0\nf 1 2 3\n"),
+            "line 2: vertex 2 (\"v 1 0\") is not three numbers",
+        ),
+        (
+            write("binary.obj", b"solid\x00\x9f\x92\x01\x02\n\xff\xfe"),
+            "line 1 is not text",
         ),
     ];
     if cfg!(unix) {

@@ -386,58 +386,130 @@ pub fn rotation(degrees: DVec3) -> DMat3 {
     DMat3::from_rotation_z(r.z) * DMat3::from_rotation_y(r.y) * DMat3::from_rotation_x(r.x)
 }
 
-/// An OBJ file with what the voxeliser does not use left out: texture coordinates,
-/// normals and their indices in the faces (`f 1/4/2 …` becomes `f 1 …`). tobj checks
+/// An OBJ file with what the voxeliser does not use left out: all but its vertices and
+/// faces, and the texture and normal indices in the faces (`f 1/4/2 …` becomes `f 1 …`). tobj checks
 /// those indices with unchecked arithmetic (a face's `1/-3` overflowed), and only the
-/// positions matter here.
+/// positions matter here. The lines tobj would refuse with no line named ("position
+/// parse error", "face vertex index out of bounds") are checked here, where the file's
+/// own line and vertex numbers are known, and faces reach tobj with their vertex
+/// numbers counted from the start (a negative one counts back from the line it is on).
 fn positions_only(reader: &mut impl std::io::BufRead) -> Result<Vec<u8>, String> {
+    use std::io::Write;
     let mut text = Vec::new();
     let mut line = Vec::new();
     let (mut number, mut vertices) = (0usize, 0usize);
+    // The first face corner naming a vertex not yet given, checked once all are known:
+    // (line, vertex number).
+    let mut ahead: Option<(usize, u64)> = None;
     loop {
         line.clear();
         let n = reader
             .read_until(b'\n', &mut line)
             .map_err(|e| e.to_string())?;
         if n == 0 {
-            return Ok(text);
+            return match ahead {
+                Some((at, v)) if v > vertices as u64 => Err(format!(
+                    "line {at}: a face names vertex {v}, but the file has {vertices} vertices"
+                )),
+                _ => Ok(text),
+            };
         }
         number += 1;
+        if line.first() == Some(&b'#') {
+            // A comment, in whatever encoding its author's tool wrote.
+            continue;
+        }
         let mut words = line
             .split(u8::is_ascii_whitespace)
             .filter(|w| !w.is_empty());
-        match words.next() {
-            Some(b"vt" | b"vn" | b"vp") => {}
+        let statement = words.next();
+        // Names (of objects, groups, materials) may come in any encoding; anything else
+        // that is not text is not an OBJ file.
+        let named = matches!(statement, Some(b"o" | b"g" | b"usemtl" | b"mtllib"));
+        if !named && std::str::from_utf8(&line).is_err() {
+            return Err(format!(
+                "line {number} is not text (an OBJ file is; a binary mesh needs the .stl or .ply its format has)"
+            ));
+        }
+        match statement {
             Some(b"v") => {
-                // Checked here, where the file's own numbers are known: past tobj, which
-                // reads f32, 1e39 is inf and a vertex is counted among the used ones.
                 vertices += 1;
-                let outside = words.take(3).any(|w| {
-                    std::str::from_utf8(w)
-                        .ok()
-                        .and_then(|w| w.parse::<f64>().ok())
-                        .is_some_and(|c| c.is_nan() || c.abs() > f64::from(f32::MAX))
-                });
-                if outside {
-                    return Err(format!(
-                        "line {number}: vertex {vertices} ({:?}) is not a finite point within ±{:e}",
-                        String::from_utf8_lossy(&line).trim(),
-                        f32::MAX
-                    ));
-                }
+                vertex_line(words, number, vertices, &line)?;
                 text.extend_from_slice(&line);
             }
             Some(b"f") => {
                 text.push(b'f');
                 for w in words {
                     let index = w.split(|&c| c == b'/').next().unwrap_or(w);
-                    text.push(b' ');
-                    text.extend_from_slice(index);
+                    let v = face_corner(index, number, vertices)?;
+                    if v > vertices as u64 && ahead.is_none() {
+                        ahead = Some((number, v));
+                    }
+                    // Writing into a Vec cannot fail.
+                    let _ = write!(text, " {v}");
                 }
                 text.push(b'\n');
             }
-            _ => text.extend_from_slice(&line),
+            // Texture coordinates, normals, names, groups, materials, lines: not used.
+            _ => {}
         }
+    }
+}
+
+/// Vertex `vertex` (the words after `v` on line `number`): three numbers, each a finite
+/// f32. Checked here: past tobj, which reads f32, 1e39 is inf.
+fn vertex_line<'a>(
+    words: impl Iterator<Item = &'a [u8]>,
+    number: usize,
+    vertex: usize,
+    line: &[u8],
+) -> Result<(), String> {
+    let shown = || String::from_utf8_lossy(line).trim().to_string();
+    let coords: Vec<Option<f64>> = words
+        .take(3)
+        .map(|w| {
+            std::str::from_utf8(w)
+                .ok()
+                .and_then(|w| w.parse::<f64>().ok())
+        })
+        .collect();
+    if coords.len() < 3 || coords.iter().any(Option::is_none) {
+        return Err(format!(
+            "line {number}: vertex {vertex} ({:?}) is not three numbers x y z",
+            shown()
+        ));
+    }
+    if coords
+        .iter()
+        .flatten()
+        .any(|c| c.is_nan() || c.abs() > f64::from(f32::MAX))
+    {
+        return Err(format!(
+            "line {number}: vertex {vertex} ({:?}) is not a finite point within ±{:e}",
+            shown(),
+            f32::MAX
+        ));
+    }
+    Ok(())
+}
+
+/// A face corner's vertex number (`word`, on line `number`, after `before` vertices),
+/// counted from the file's first vertex (1); a negative one counts back from the line.
+fn face_corner(word: &[u8], number: usize, before: usize) -> Result<u64, String> {
+    let shown = String::from_utf8_lossy(word);
+    let index: i64 = std::str::from_utf8(word)
+        .ok()
+        .and_then(|w| w.parse().ok())
+        .ok_or_else(|| format!("line {number}: face corner {shown:?} is not a vertex number"))?;
+    match index {
+        0 => Err(format!(
+            "line {number}: a face names vertex 0; vertices are numbered from 1 (or from -1 counting back)"
+        )),
+        i if i > 0 => Ok(i as u64),
+        i if i.unsigned_abs() <= before as u64 => Ok(before as u64 + 1 - i.unsigned_abs()),
+        i => Err(format!(
+            "line {number}: a face names vertex {i}, counting back past the first: {before} vertices come before it"
+        )),
     }
 }
 
@@ -613,6 +685,26 @@ mod tests {
         let mesh = read_obj(&mut text.as_slice()).expect("texture and normal indices are ignored");
         assert_eq!(mesh.vertices.len(), 3);
         assert_eq!(mesh.triangles, vec![[0, 1, 2], [0, 1, 2]]);
+    }
+
+    #[test]
+    fn an_obj_as_tools_write_it_reads_as_its_triangles() {
+        // A Latin-1 comment and names, groups and materials, a line element, negative
+        // vertex numbers, a face before the vertices it names, and a quad.
+        let text = b"# Cr\xe9\xe9 par un outil\nf 1 2 3\no t\xeate\nmtllib a.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\ng dessus\nusemtl m\ns 1\nf -4/1 -2/2 -1/3 -3/4\nl 1 2\n";
+        let mesh = read_obj(&mut text.as_slice()).expect("read");
+        assert_eq!(mesh.vertices.len(), 4);
+        assert_eq!(mesh.triangles.len(), 3, "{:?}", mesh.triangles);
+        let corners: Vec<DVec3> = mesh
+            .triangles
+            .iter()
+            .flat_map(|t| t.map(|v| mesh.vertices[v as usize]))
+            .collect();
+        assert_eq!(corners[..3], [DVec3::ZERO, DVec3::X, DVec3::Y]);
+        assert_eq!(
+            corners[3..6],
+            [DVec3::ZERO, DVec3::Y, DVec3::ONE.with_z(0.0)]
+        );
     }
 
     #[test]
