@@ -464,6 +464,20 @@ fn bad_mesh_files_get_clear_errors() {
             "line 2: vertex 2 (\"v 1 0\") is not three numbers",
         ),
         (
+            write(
+                "typo.stl",
+                b"solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 q\nvertex 0 1 0\nendloop\nendfacet\nendsolid t\n",
+            ),
+            "line 5: \"vertex 1 0 q\" is not vertex x y z",
+        ),
+        (
+            write(
+                "two-corners.stl",
+                b"solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nendloop\nendfacet\nendsolid t\n",
+            ),
+            "line 6: a loop ends after 2 vertices",
+        ),
+        (
             write("binary.obj", b"solid\x00\x9f\x92\x01\x02\n\xff\xfe"),
             "line 1 is not text",
         ),

@@ -555,9 +555,60 @@ fn ended_early(e: &std::io::Error) -> String {
     }
 }
 
+/// The first line of an ASCII STL file (`text`) that is not what its first word says
+/// it is (`facet normal x y z`, `vertex x y z`), or that ends a loop of other than three
+/// vertices.
+fn ascii_stl_fault(text: &[u8]) -> Option<String> {
+    let mut corners = 0;
+    for (k, line) in text.split(|&c| c == b'\n').enumerate() {
+        let line = String::from_utf8_lossy(line);
+        let mut words = line.split_ascii_whitespace();
+        let (expected, numbers) = match words.next() {
+            Some("vertex") => {
+                corners += 1;
+                ("vertex x y z", words)
+            }
+            Some("facet") if words.next() == Some("normal") => ("facet normal x y z", words),
+            Some("outer") => {
+                corners = 0;
+                continue;
+            }
+            Some("endloop") if corners != 3 => {
+                return Some(format!(
+                    "line {}: a loop ends after {corners} vertices; a facet has 3",
+                    k + 1
+                ));
+            }
+            _ => continue,
+        };
+        let numbers: Vec<&str> = numbers.collect();
+        if numbers.len() != 3 || numbers.iter().any(|w| w.parse::<f32>().is_err()) {
+            return Some(format!(
+                "line {}: {:?} is not {expected}, three numbers",
+                k + 1,
+                line.trim()
+            ));
+        }
+    }
+    None
+}
+
 fn read_stl(reader: &mut (impl std::io::Read + std::io::Seek)) -> Result<TriMesh, String> {
     use std::io::SeekFrom;
-    let stl = stl_io::read_stl(reader).map_err(|e| ended_early(&e))?;
+    let stl = match stl_io::read_stl(reader) {
+        Ok(stl) => stl,
+        Err(e) => {
+            // The ASCII reader's words name no line ("invalid float literal"): find it.
+            let mut text = Vec::new();
+            let ascii = reader.seek(SeekFrom::Start(0)).is_ok()
+                && reader.read_to_end(&mut text).is_ok()
+                && text.starts_with(b"solid");
+            return Err(match ascii.then(|| ascii_stl_fault(&text)).flatten() {
+                Some(fault) => fault,
+                None => ended_early(&e),
+            });
+        }
+    };
     // A binary STL says in its header how many 50-byte triangles follow; the reader
     // trusts it, so a file holding more (or fewer) than it says would lose them unseen.
     let bytes = reader.seek(SeekFrom::End(0)).map_err(|e| e.to_string())?;
