@@ -507,6 +507,11 @@ impl Lattice {
     /// The neighbour of `i` through bit `b`, if it lies inside the same body.
     pub fn neighbour(&self, i: usize, b: usize) -> Option<usize> {
         let (k, c) = self.body_coords(i)?;
+        self.neighbour_in(k, c, b)
+    }
+
+    /// [`Lattice::neighbour`] of body `k`'s particle at body coordinates `c`.
+    fn neighbour_in(&self, k: usize, c: [usize; 3], b: usize) -> Option<usize> {
         let body = &self.bodies[k];
         let c = IVec3::from_array(c.map(|v| v as i32)) + IVec3::from_array(OFFSETS[b]);
         let d = IVec3::from_array(body.dims.map(|v| v as i32));
@@ -570,9 +575,23 @@ impl Lattice {
     /// stores the same energy in every cell: a bar is as stiff as its cross-section,
     /// however thin (module docs of `params.rs`).
     pub fn spring_share(&self, i: usize, b: usize) -> f32 {
-        let Some((k, c)) = self.body_coords(i) else {
-            return 0.0;
-        };
+        match self.body_coords(i) {
+            Some((k, c)) => self.spring_share_in(k, c, b),
+            None => 0.0,
+        }
+    }
+
+    /// The shares of particle `i`'s springs of the even bits 0, 2, …, 22
+    /// ([`Lattice::spring_share`]), its coordinates decoded once.
+    pub fn even_spring_shares(&self, i: usize) -> [f32; 12] {
+        match self.body_coords(i) {
+            Some((k, c)) => std::array::from_fn(|e| self.spring_share_in(k, c, 2 * e)),
+            None => [0.0; 12],
+        }
+    }
+
+    /// [`Lattice::spring_share`] of body `k`'s particle at body coordinates `c`.
+    fn spring_share_in(&self, k: usize, c: [usize; 3], b: usize) -> f32 {
         let body = &self.bodies[k];
         if body.shape.is_some() {
             return shape_spring_share(body, c, b);
@@ -592,15 +611,14 @@ impl Lattice {
     /// Mask with every spring whose neighbour exists (the uncut lattice); in a shape,
     /// every spring that borders a cell with material.
     pub fn full_mask(&self, i: usize) -> u32 {
-        let shaped = self
-            .body_coords(i)
-            .is_some_and(|(k, _)| self.bodies[k].shape.is_some());
+        let Some((k, c)) = self.body_coords(i) else {
+            return 0;
+        };
+        let shaped = self.bodies[k].shape.is_some();
         (0..BITS).fold(0u32, |m, b| {
-            if self.neighbour(i, b).is_some() && (!shaped || self.spring_share(i, b) > 0.0) {
-                m | (1 << b)
-            } else {
-                m
-            }
+            let exists = self.neighbour_in(k, c, b).is_some()
+                && (!shaped || self.spring_share_in(k, c, b) > 0.0);
+            m | (u32::from(exists) << b)
         })
     }
 }

@@ -19,6 +19,7 @@
 //! them as a contiguous run.
 
 use glam::Vec3;
+use rayon::prelude::*;
 
 use crate::lattice::{BITS, Lattice};
 
@@ -52,18 +53,35 @@ impl SpringShares {
 
     /// The shares of a lattice's springs ([`Lattice::spring_share`]).
     pub fn of_lattice(lattice: &Lattice) -> Self {
+        const CHUNK: usize = 4096;
         let n = lattice.len();
         let mut units = vec![0u8; 12 * n];
-        for e in 0..12 {
-            for i in 0..n {
-                let share = lattice.spring_share(i, 2 * e);
-                // Rounded down, never stiffer than its cells (a box's shares are exact);
-                // a spring that exists keeps at least one unit.
-                let least = if share > 0.0 { 1.0 } else { 0.0 };
-                units[e * n + i] = (share * f32::from(Self::ONE)).floor().max(least) as u8;
+        // Runs of particles in parallel, each particle's coordinates decoded once: run c
+        // writes its stretch of each bit's plane.
+        let mut runs: Vec<Vec<&mut [u8]>> = (0..n.div_ceil(CHUNK)).map(|_| Vec::new()).collect();
+        for plane in units.chunks_exact_mut(n.max(1)) {
+            for (run, stretch) in runs.iter_mut().zip(plane.chunks_mut(CHUNK)) {
+                run.push(stretch);
             }
         }
+        runs.into_par_iter()
+            .enumerate()
+            .for_each(|(c, mut planes)| {
+                for k in 0..planes[0].len() {
+                    let shares = lattice.even_spring_shares(c * CHUNK + k);
+                    for (plane, share) in planes.iter_mut().zip(shares) {
+                        plane[k] = Self::units_of(share);
+                    }
+                }
+            });
         SpringShares { n, units }
+    }
+
+    /// A share as units: rounded down, never stiffer than its cells (a box's shares are
+    /// exact); a spring that exists keeps at least one unit.
+    fn units_of(share: f32) -> u8 {
+        let least = if share > 0.0 { 1.0 } else { 0.0 };
+        (share * f32::from(Self::ONE)).floor().max(least) as u8
     }
 
     /// The shares of the springs of even bit `b` of every particle, in particle order.
@@ -227,7 +245,10 @@ impl State {
         let mut s = State {
             pos: Vec3s::from_fn(n, |i| lattice.rest_position(i)),
             vel: Vec3s::zeros(n),
-            alive: (0..n).map(|i| lattice.full_mask(i)).collect(),
+            alive: (0..n)
+                .into_par_iter()
+                .map(|i| lattice.full_mask(i))
+                .collect(),
             flags: (0..n)
                 .map(|i| {
                     if lattice.is_absent(i) {
@@ -306,6 +327,7 @@ impl State {
     pub fn refresh_bounds(&mut self, lattice: &Lattice) {
         let nz = lattice.row_len();
         self.row_bounds = (0..lattice.rows())
+            .into_par_iter()
             .map(|r| {
                 let mut b = RowBounds {
                     min: Vec3::splat(f32::INFINITY),
@@ -319,17 +341,20 @@ impl State {
                 b
             })
             .collect();
-        let mut reach = 0.0f32;
-        for i in 0..self.len() {
-            let m = self.alive[i];
-            for b in 0..BITS {
-                if m & (1 << b) != 0 {
-                    let j = (i as isize + lattice.index_offset(b)) as usize;
-                    reach = reach.max(self.pos.get(i).distance(self.pos.get(j)));
-                }
-            }
-        }
-        self.reach = reach;
+        let offsets: [isize; BITS] = std::array::from_fn(|b| lattice.index_offset(b));
+        self.reach = (0..self.len())
+            .into_par_iter()
+            .map(|i| {
+                let m = self.alive[i];
+                (0..BITS)
+                    .filter(|b| m & (1 << b) != 0)
+                    .map(|b| {
+                        let j = (i as isize + offsets[b]) as usize;
+                        self.pos.get(i).distance(self.pos.get(j))
+                    })
+                    .fold(0.0f32, f32::max)
+            })
+            .reduce(|| 0.0, f32::max);
     }
 
     pub fn is_pinned(&self, i: usize) -> bool {
