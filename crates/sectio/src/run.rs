@@ -495,14 +495,7 @@ pub fn simulate(
         Ok(ExitCode::SUCCESS)
     };
     picture(&mut sim)?;
-    let bar = match args.quiet {
-        false => ProgressBar::with_draw_target(Some(steps), ProgressDrawTarget::stderr()),
-        true => ProgressBar::hidden(),
-    };
-    bar.set_style(
-        ProgressStyle::with_template("{bar:40} {pos}/{len} steps  {per_sec}  eta {eta}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = steps_bar(steps, args.quiet);
     let started = Instant::now();
     let mut error = None;
     let cancelled = || {
@@ -595,6 +588,22 @@ pub struct ExportArgs {
     /// Backend: cpu, gpu or auto (default: the scene's `solver.backend`, else auto).
     #[arg(long)]
     pub backend: Option<String>,
+    /// Print nothing but warnings and errors: no progress bar, no closing line.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+/// A progress bar of `steps` steps on stderr (none when `quiet`), set every 64 steps.
+fn steps_bar(steps: u64, quiet: bool) -> ProgressBar {
+    let bar = match quiet {
+        false => ProgressBar::with_draw_target(Some(steps), ProgressDrawTarget::stderr()),
+        true => ProgressBar::hidden(),
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} steps  {per_sec}  eta {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar
 }
 
 /// `sectio export`: simulate the scene to `--at` and write its surface.
@@ -614,12 +623,20 @@ pub fn export(args: &ExportArgs) -> CliResult {
     }
     sectio_gpu::install_engine(&mut sim, sectio_gpu::engine_for(backend)?)?;
     let steps = (args.at / f64::from(sim.params.solver.dt)).round() as u64;
-    for _ in 0..steps {
+    let bar = steps_bar(steps, args.quiet);
+    for k in 1..=steps {
         sim.step()?;
+        if k % 64 == 0 {
+            bar.set_position(k);
+        }
     }
+    bar.finish_and_clear();
     sim.sync()?;
     let frame = SurfaceFrame::of_simulation(&sim, &mut SurfaceBuilder::new());
     frame.write(&args.out, format)?;
+    if args.quiet {
+        return Ok(ExitCode::SUCCESS);
+    }
     say!(
         "{}: surface at t = {:.4} s ({} steps): {} triangles, {} piece(s), {}",
         scene.name,

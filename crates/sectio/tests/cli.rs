@@ -1038,11 +1038,15 @@ fn a_rerun_replaces_the_earlier_series_and_gltf_is_text() {
     let o = sectio()
         .arg("export")
         .arg(scene("default.toml"))
-        .args(["--at", "0.01", "--out"])
+        .args(["--quiet", "--at", "0.01", "--out"])
         .arg(&gltf)
         .output()
         .expect("export");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.stdout.is_empty() && o.stderr.is_empty(),
+        "--quiet says nothing"
+    );
     let doc: serde_json::Value =
         serde_json::from_slice(&std::fs::read(&gltf).expect("gltf")).expect("a JSON glTF");
     let uri = doc["buffers"][0]["uri"].as_str().expect("uri");
