@@ -766,8 +766,13 @@ pub fn info(path: &Path) -> CliResult {
         if bodies.len() > 1 {
             say!("object {k}     \"{}\"", object.name);
         }
+        // A shape's box is the grid around its mesh.
+        let (label, of) = match body.shape {
+            None => ("box         ", ""),
+            Some(_) => ("grid box    ", " around the mesh"),
+        };
         say!(
-            "box          L = {} m, h = {} m, l = {} m, spacing p = {} m, from ({}, {}, {})",
+            "{label} L = {} m, h = {} m, l = {} m{of}, spacing p = {} m, from ({}, {}, {})",
             short(size.x),
             short(size.y),
             short(size.z),

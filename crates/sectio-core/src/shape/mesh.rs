@@ -641,7 +641,13 @@ fn read_stl(reader: &mut (impl std::io::Read + std::io::Seek)) -> Result<TriMesh
 fn read_ply(reader: &mut impl std::io::Read) -> Result<TriMesh, String> {
     use ply_rs_bw::ply::Property;
     let parser = ply_rs_bw::parser::Parser::<ply_rs_bw::ply::DefaultElement>::new();
-    let ply = parser.read_ply(reader).map_err(|e| e.to_string())?;
+    // The reader's words on one line (it puts a cause on a second, indented).
+    let ply = parser.read_ply(reader).map_err(|e| {
+        e.to_string()
+            .split_whitespace()
+            .collect::<Vec<_>>()
+            .join(" ")
+    })?;
     let number = |p: &Property| -> Option<f64> {
         Some(match *p {
             Property::Char(v) => f64::from(v),
