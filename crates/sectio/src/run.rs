@@ -745,8 +745,9 @@ fn sig(v: f64) -> String {
     }
 }
 
+/// `v` to 6 significant digits, in plain notation (f32 holds about 7).
 fn short(v: f32) -> String {
-    format!("{v:.6e}")
+    format!("{v:.5e}")
         .parse::<f64>()
         .unwrap_or(f64::from(v))
         .to_string()
