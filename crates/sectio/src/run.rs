@@ -726,15 +726,19 @@ fn info_material(p: &sectio_core::Params, spacing: f32, object: &SceneObject, vo
     }
 }
 
-/// `v` to 7 significant digits: a size of 12 spacings of 0.025 m is 0.29999998 in f32,
-/// and reads 0.3.
+/// `v` rounded to six significant digits: a size of 12 spacings of 0.025 m is
+/// 0.29999998 in f32, and reads 0.3.
+fn six_digits(v: f64) -> f64 {
+    format!("{v:.5e}").parse().unwrap_or(v)
+}
+
 /// `v` to six significant digits, in plain decimals from 0.001 to a million and with an
 /// exponent beyond, so that a small scene's figures do not print as 0.000000.
 fn sig(v: f64) -> String {
     if v == 0.0 || !v.is_finite() {
         return v.to_string();
     }
-    let rounded: f64 = format!("{v:.5e}").parse().unwrap_or(v);
+    let rounded = six_digits(v);
     if (1e-3..1e6).contains(&rounded.abs()) {
         rounded.to_string()
     } else {
@@ -745,12 +749,9 @@ fn sig(v: f64) -> String {
     }
 }
 
-/// `v` to 6 significant digits, in plain notation (f32 holds about 7).
+/// `v` to six significant digits, in plain notation (f32 holds about 7).
 fn short(v: f32) -> String {
-    format!("{v:.5e}")
-        .parse::<f64>()
-        .unwrap_or(f64::from(v))
-        .to_string()
+    six_digits(v.into()).to_string()
 }
 
 pub fn info(path: &Path) -> CliResult {

@@ -398,8 +398,8 @@ fn positions_only(reader: &mut impl std::io::BufRead) -> Result<Vec<u8>, String>
     let mut text = Vec::new();
     let mut line = Vec::new();
     let (mut number, mut vertices) = (0usize, 0usize);
-    // The first face corner naming a vertex not yet given, checked once all are known:
-    // (line, vertex number).
+    // The face corner naming the highest vertex not yet given, checked once all are
+    // known: (line, vertex number).
     let mut ahead: Option<(usize, u64)> = None;
     loop {
         line.clear();
@@ -442,7 +442,7 @@ fn positions_only(reader: &mut impl std::io::BufRead) -> Result<Vec<u8>, String>
                 for w in words {
                     let index = w.split(|&c| c == b'/').next().unwrap_or(w);
                     let v = face_corner(index, number, vertices)?;
-                    if v > vertices as u64 && ahead.is_none() {
+                    if v > vertices as u64 && ahead.is_none_or(|(_, most)| v > most) {
                         ahead = Some((number, v));
                     }
                     // Writing into a Vec cannot fail.
@@ -761,6 +761,16 @@ mod tests {
         assert_eq!(
             corners[3..6],
             [DVec3::ZERO, DVec3::Y, DVec3::ONE.with_z(0.0)]
+        );
+    }
+
+    #[test]
+    fn a_face_past_the_vertices_is_named_after_one_naming_a_later_vertex() {
+        let text = b"f 1 2 3\nf 1 2 9\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\n";
+        let e = read_obj(&mut text.as_slice()).expect_err("vertex 9 is not there");
+        assert!(
+            e.contains("line 2: a face names vertex 9, but the file has 4 vertices"),
+            "{e}"
         );
     }
 
