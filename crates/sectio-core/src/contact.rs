@@ -380,6 +380,29 @@ struct Partner {
     limit: f32,
 }
 
+/// The candidates as a step sees them: by their lattice indices, with where their data
+/// lies in the arrays the step works on (the CPU engine steps a shape packed,
+/// `step/layout.rs`) and whose pieces say which of them belong together.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Placed<'a> {
+    pub candidates: &'a Candidates,
+    /// Per candidate, its index in the state's arrays; None: its lattice index.
+    pub at: Option<&'a [u32]>,
+    /// Every particle's piece, by lattice index; None: the state's own.
+    pub piece: Option<&'a [u32]>,
+}
+
+impl<'a> Placed<'a> {
+    /// Candidates of a state stored in the lattice's order.
+    pub fn in_lattice_order(candidates: &'a Candidates) -> Self {
+        Placed {
+            candidates,
+            at: None,
+            piece: None,
+        }
+    }
+}
+
 /// Scratch of the CPU contact solve, kept between integrations.
 #[derive(Clone, Debug, Default)]
 pub struct ContactSolver {
@@ -417,11 +440,11 @@ impl ContactSolver {
     /// since they were made, then solved `iterations` times (module docs). Returns the
     /// particles it moved and the largest total move \[m\].
     #[allow(clippy::too_many_arguments)]
-    pub fn solve(
+    pub(crate) fn solve(
         &mut self,
         lattice: &Lattice,
         contacts: &Contacts,
-        candidates: &Candidates,
+        placed: Placed<'_>,
         state: &State,
         pos: &mut Vec3s,
         vel: &mut Vec3s,
@@ -429,7 +452,12 @@ impl ContactSolver {
         room: Room,
         moved: f32,
     ) -> (Vec<u32>, f32) {
+        let candidates = placed.candidates;
+        // `cand` names the candidates in the lattice (its coordinates, pieces); `at` where
+        // their positions, velocities and masses lie.
         let cand = candidates.list();
+        let at = placed.at.unwrap_or(cand);
+        let piece = placed.piece.unwrap_or(&state.piece);
         let n = cand.len();
         if n < 2 {
             return (Vec::new(), 0.0);
@@ -443,8 +471,8 @@ impl ContactSolver {
             || self.partners.len() != n
             || 2.0 * self.drift >= k.reach - k.distance
         {
-            self.build(lattice, cand, state, pos, k.inv_cell);
-            self.find_partners(lattice, cand, pos, &k);
+            self.build(lattice, cand, at, piece, pos, k.inv_cell);
+            self.find_partners(lattice, cand, at, pos, &k);
             self.built = current;
             self.drift = 0.0;
         }
@@ -457,7 +485,7 @@ impl ContactSolver {
         }
         let start: Vec<Vec3> = active
             .iter()
-            .map(|&a| pos.get(cand[a as usize] as usize))
+            .map(|&a| pos.get(at[a as usize] as usize))
             .collect();
         self.count.clear();
         self.count.resize(n, 0);
@@ -469,7 +497,7 @@ impl ContactSolver {
         }
         let mut touched = vec![false; active.len()];
         for _ in 0..contacts.iterations.max(1) {
-            if !self.iterate(cand, &active, state, pos, vel, &k, room, &mut touched) {
+            if !self.iterate(at, &active, state, pos, vel, &k, room, &mut touched) {
                 break;
             }
         }
@@ -477,17 +505,16 @@ impl ContactSolver {
         let mut largest = 0.0f32;
         for (t, &a) in active.iter().enumerate() {
             if touched[t] {
-                let i = cand[a as usize];
-                largest = largest.max(pos.get(i as usize).distance(start[t]));
-                pushed.push(i);
+                largest = largest.max(pos.get(at[a as usize] as usize).distance(start[t]));
+                pushed.push(cand[a as usize]);
             }
         }
         self.drift += largest;
         (pushed, largest)
     }
 
-    /// One Jacobi pass over the partners of the `active` candidates (those with any);
-    /// false if nothing overlapped.
+    /// One Jacobi pass over the partners of the `active` candidates (those with any),
+    /// whose data lies at `cand` in the arrays; false if nothing overlapped.
     #[allow(clippy::too_many_arguments)]
     fn iterate(
         &mut self,
@@ -612,16 +639,26 @@ impl ContactSolver {
     }
 
     /// The sorted spatial hash of the candidates at `pos` (module docs).
-    fn build(&mut self, lattice: &Lattice, cand: &[u32], state: &State, pos: &Vec3s, inv: f32) {
+    /// (`cand`: the candidates' lattice indices, `at`: where their positions lie in `pos`,
+    /// `piece`: every particle's piece by lattice index.)
+    fn build(
+        &mut self,
+        lattice: &Lattice,
+        cand: &[u32],
+        at: &[u32],
+        piece: &[u32],
+        pos: &Vec3s,
+        inv: f32,
+    ) {
         let n = cand.len();
         let size = table_size(n);
         let mask = (size - 1) as u32;
         self.cells = if n < PARALLEL_MIN {
-            cand.iter()
+            at.iter()
                 .map(|&i| cell_of(pos.get(i as usize), inv))
                 .collect()
         } else {
-            cand.par_iter()
+            at.par_iter()
                 .map(|&i| cell_of(pos.get(i as usize), inv))
                 .collect()
         };
@@ -629,7 +666,7 @@ impl ContactSolver {
             .iter()
             .map(|&i| lattice.body_of_slab(lattice.coords(i as usize)[0]) as u8)
             .collect();
-        self.piece = cand.iter().map(|&i| state.piece[i as usize]).collect();
+        self.piece = cand.iter().map(|&i| piece[i as usize]).collect();
         self.start.clear();
         self.start.resize(size + 1, 0);
         let buckets: Vec<u32> = self.cells.iter().map(|&c| cell_hash(c, mask)).collect();
@@ -655,6 +692,7 @@ impl ContactSolver {
         &mut self,
         lattice: &Lattice,
         cand: &[u32],
+        at: &[u32],
         pos: &Vec3s,
         k: &ContactConstants,
     ) {
@@ -662,7 +700,8 @@ impl ContactSolver {
         let mut partner = std::mem::take(&mut self.partner);
         partner.resize(n * MAX_PARTNERS, Partner::default());
         let this = &*self;
-        let search = |(a, out): (usize, &mut [Partner])| this.search(lattice, cand, pos, k, a, out);
+        let search =
+            |(a, out): (usize, &mut [Partner])| this.search(lattice, cand, at, pos, k, a, out);
         let counts: Vec<u32> = if n < PARALLEL_MIN {
             partner
                 .chunks_mut(MAX_PARTNERS)
@@ -681,10 +720,12 @@ impl ContactSolver {
     }
 
     /// The partners of candidate `a` into `out`; returns how many.
+    #[allow(clippy::too_many_arguments)]
     fn search(
         &self,
         lattice: &Lattice,
         cand: &[u32],
+        at: &[u32],
         pos: &Vec3s,
         k: &ContactConstants,
         a: usize,
@@ -692,7 +733,7 @@ impl ContactSolver {
     ) -> u32 {
         let mask = (self.start.len() - 2) as u32;
         let i = cand[a] as usize;
-        let xi = pos.get(i);
+        let xi = pos.get(at[a] as usize);
         let home = self.cells[a];
         let d2 = k.reach * k.reach;
         let ci = IVec3::from_array(lattice.coords(i).map(|v| v as i32));
@@ -708,7 +749,7 @@ impl ContactSolver {
                             continue;
                         }
                         let j = cand[s] as usize;
-                        if xi.distance_squared(pos.get(j)) >= d2 {
+                        if xi.distance_squared(pos.get(at[s] as usize)) >= d2 {
                             continue;
                         }
                         let mut limit = k.distance;

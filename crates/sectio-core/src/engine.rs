@@ -1,14 +1,15 @@
 //! One contract, two backends: where the physics step and the cut run.
 //!
 //! An [`Engine`] advances a [`State`] and breaks the springs a blade move cuts. The CPU
-//! engine ([`CpuEngine`], here) works on the `State` itself. The GPU engine
-//! (`sectio-gpu`) keeps positions, velocities and masks resident on the device and treats
+//! engine ([`CpuEngine`], here) works on the `State` itself, except that it steps a
+//! shape's particles in a packed copy of its own (`step/layout.rs`). The GPU engine
+//! (`sectio-gpu`) keeps positions, velocities and masks resident on the device. Both treat
 //! the `State` as a mirror:
 //!
 //! - the alive masks, flags, piece ids, `time` and `steps` of the mirror are always
 //!   current (the cut reports every broken spring and the engine clears it in the mirror);
 //! - positions and velocities are current only after [`Engine::sync`], which reads them
-//!   back. Nothing is read back per step.
+//!   back (or writes a packed copy back). Nothing is read back per step.
 //!
 //! # Decision: the mirror, not an abstract state handle
 //!
@@ -24,12 +25,13 @@ pub use rayon::ThreadPoolBuildError;
 use serde::{Deserialize, Serialize};
 
 use crate::contact::Candidates;
+use crate::contact::Placed;
 use crate::cut::{BladeMove, CutAlgorithm, CutReport, SideLabels, cut};
 use crate::lattice::Lattice;
 use crate::obstacle::Obstacle;
 use crate::params::Params;
 use crate::state::State;
-use crate::step::{BlowUp, ExternalForce, Stepper};
+use crate::step::{BlowUp, ExternalForce, Layout, PackedState, Stepper};
 
 /// Which backend runs a simulation.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -116,8 +118,9 @@ pub trait Engine: Send {
     }
 
     /// Advance by one step of `params.solver.dt` (all its integrations), with particle
-    /// contacts among `contacts` (None: none). `state.time` and `state.steps` advance; on
-    /// the CPU everything else does too.
+    /// contacts among `contacts` (None: none). `state.time`, `state.steps` and (CPU) the
+    /// rows' bounds and the reach advance; the positions and velocities as [`Engine::sync`]
+    /// says.
     fn step(
         &mut self,
         lattice: &Lattice,
@@ -139,8 +142,9 @@ pub trait Engine: Send {
         algorithm: CutAlgorithm,
     ) -> Result<CutReport, EngineError>;
 
-    /// Make `state.pos` and `state.vel` current (a read-back on the GPU; nothing on the
-    /// CPU). Reports a blow-up that happened since the last check.
+    /// Make `state.pos` and `state.vel` current (a read-back on the GPU; on the CPU a
+    /// write-back of a shape's packed copy, nothing for a box). Reports a blow-up that
+    /// happened since the last check.
     fn sync(&mut self, state: &mut State) -> Result<(), EngineError>;
 
     /// The whole state was replaced or edited by hand (positions, masks, flags): take it.
@@ -163,9 +167,18 @@ pub trait Engine: Send {
 }
 
 /// The CPU backend: [`Stepper`] and [`cut`] on a rayon pool it shares with its owner.
+///
+/// A shape's particles (a lattice whose rows leave a tenth of its grid or more absent)
+/// are stepped packed: the engine keeps them in a [`PackedState`] (`step/layout.rs`),
+/// rows without the absent places around them, and writes positions and velocities back
+/// into the caller's `State` at [`Engine::sync`] and before a cut, as the GPU engine reads
+/// them back. A step with blades inside the body, particle contacts, position stages or
+/// the implicit solver looks at particles by their lattice index, so it writes them back
+/// and steps the `State` itself.
 pub struct CpuEngine {
     stepper: Stepper,
     pool: Option<Arc<rayon::ThreadPool>>,
+    packed: Option<PackedState>,
 }
 
 impl CpuEngine {
@@ -174,6 +187,14 @@ impl CpuEngine {
         CpuEngine {
             stepper: Stepper::new(),
             pool,
+            packed: None,
+        }
+    }
+
+    /// Positions and velocities back into `state` from the packed copy, if it is newer.
+    fn write_back(&mut self, state: &mut State) {
+        if let Some(p) = &mut self.packed {
+            install(self.pool.as_deref(), || p.write_back(state));
         }
     }
 
@@ -222,6 +243,55 @@ impl Engine for CpuEngine {
         obstacles: &[Obstacle<'_>],
         contacts: Option<&Candidates>,
     ) -> Result<(), EngineError> {
+        let packs = obstacles.is_empty()
+            && self.stepper.can_step_packed(params)
+            && (self.packed.as_ref().is_some_and(|p| p.fits(lattice))
+                || Layout::worth_packing(lattice));
+        if packs {
+            let (stepper, slot) = (&mut self.stepper, &mut self.packed);
+            let stepped = install(self.pool.as_deref(), || {
+                if !slot.as_ref().is_some_and(|p| p.fits(lattice)) {
+                    *slot = Some(PackedState::of(lattice, state));
+                }
+                let p = slot.as_mut()?;
+                let PackedState {
+                    layout,
+                    state: packed,
+                    ahead,
+                    candidates_at,
+                } = p;
+                let contacts = match contacts {
+                    None => None,
+                    // A candidate the layout does not store (none is absent): the lattice's order.
+                    Some(c) => Some(Placed {
+                        candidates: c,
+                        at: Some(place_candidates(layout, c, candidates_at)?),
+                        piece: Some(&state.piece),
+                    }),
+                };
+                // The grab tool's particles by their packed index (an absent one is held).
+                let external: Vec<ExternalForce> = external
+                    .iter()
+                    .filter_map(|e| {
+                        let k = layout.index_of(e.particle as usize)?;
+                        Some(ExternalForce {
+                            particle: k as u32,
+                            ..*e
+                        })
+                    })
+                    .collect();
+                let result =
+                    stepper.step_packed(layout, lattice, params, packed, &external, contacts);
+                *ahead = true;
+                p.report_to(state);
+                Some(result)
+            });
+            if let Some(result) = stepped {
+                return result.map_err(EngineError::from);
+            }
+        }
+        self.write_back(state);
+        self.packed = None;
         let stepper = &mut self.stepper;
         install(self.pool.as_deref(), || {
             stepper.step_with(lattice, params, state, external, obstacles, contacts)
@@ -237,20 +307,51 @@ impl Engine for CpuEngine {
         sides: &mut SideLabels,
         algorithm: CutAlgorithm,
     ) -> Result<CutReport, EngineError> {
-        Ok(self.install(|| cut(lattice, state, blade_move, sides, algorithm)))
+        // The cut reads the positions.
+        self.write_back(state);
+        let report = self.install(|| cut(lattice, state, blade_move, sides, algorithm));
+        if let Some(p) = &mut self.packed {
+            let ends = report.broken.iter().flat_map(|&(a, b)| [a, b]);
+            p.take_alive(state, ends.map(|i| i as usize));
+        }
+        Ok(report)
     }
 
-    fn sync(&mut self, _state: &mut State) -> Result<(), EngineError> {
+    fn sync(&mut self, state: &mut State) -> Result<(), EngineError> {
+        self.write_back(state);
         Ok(())
     }
 
     fn upload(&mut self, _state: &State) -> Result<(), EngineError> {
-        // The state is the caller's own; only what the stepper keeps about it goes stale.
+        // The state is the caller's own; what the engine keeps about it goes stale.
         self.stepper.state_replaced();
+        self.packed = None;
         Ok(())
     }
 
-    fn upload_flags(&mut self, _state: &State) -> Result<(), EngineError> {
+    fn upload_flags(&mut self, state: &State) -> Result<(), EngineError> {
+        if let Some(p) = &mut self.packed {
+            install(self.pool.as_deref(), || p.take_flags(state));
+        }
         Ok(())
     }
+}
+
+/// The packed index of every contact candidate, made again when the candidates change
+/// (`cache`: their generation and those indices); None if one is not stored.
+fn place_candidates<'a>(
+    layout: &Layout,
+    candidates: &Candidates,
+    cache: &'a mut Option<(u64, Vec<u32>)>,
+) -> Option<&'a [u32]> {
+    let generation = candidates.generation();
+    if cache.as_ref().is_none_or(|(g, _)| *g != generation) {
+        let at: Option<Vec<u32>> = candidates
+            .list()
+            .iter()
+            .map(|&i| layout.index_of(i as usize).map(|k| k as u32))
+            .collect();
+        *cache = Some((generation, at?));
+    }
+    cache.as_ref().map(|(_, at)| at.as_slice())
 }

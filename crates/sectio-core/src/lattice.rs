@@ -145,38 +145,6 @@ impl Body {
         }
     }
 
-    /// The places of the body's slab x that hold particles, as runs of indices in the
-    /// lattice's slab (y · `nz` + z, `nz` the lattice's row length): each row's
-    /// [`Body::row_span`] widened to whole multiples of `align` places (so that a SIMD
-    /// loop over a run has no ragged ends) and joined where they meet; ascending,
-    /// disjoint, within the slab. A box as wide as the grid is one run. Into `runs`,
-    /// cleared first.
-    pub fn slab_runs(
-        &self,
-        x: usize,
-        nz: usize,
-        align: usize,
-        runs: &mut Vec<std::ops::Range<usize>>,
-    ) {
-        runs.clear();
-        for y in 0..self.dims[1] {
-            let span = self.row_span(x, y);
-            if span.is_empty() {
-                continue;
-            }
-            let start = (y * nz + span.start) / align * align;
-            let end = (y * nz + span.end).div_ceil(align) * align;
-            match runs.last_mut() {
-                Some(last) if last.end >= start => last.end = last.end.max(end),
-                _ => runs.push(start..end),
-            }
-        }
-        if let Some(last) = runs.last_mut() {
-            // The lattice's slab may be padded beyond the body's rows: at most its end.
-            last.end = last.end.min(self.dims[1] * nz);
-        }
-    }
-
     /// Size of the box \[m\]: (L, h, l).
     pub fn size(&self) -> Vec3 {
         Vec3::new(

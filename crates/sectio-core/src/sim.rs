@@ -10,9 +10,10 @@
 //!    at a speed in simulated time ([`Pace`]);
 //! 4. pieces are recomputed if a spring broke.
 //!
-//! The step and the cut run on an [`Engine`] (CPU or GPU, see `engine.rs`). With the GPU
-//! engine, `state.pos` and `state.vel` are current only after [`Simulation::sync`]; the
-//! masks, flags and pieces always are.
+//! The step and the cut run on an [`Engine`] (CPU or GPU, see `engine.rs`). With either
+//! engine, `state.pos` and `state.vel` are current only after [`Simulation::sync`] (the
+//! GPU keeps them on the device, the CPU engine a shape's packed); the masks, flags,
+//! pieces, time and step count always are.
 //!
 //! # Decision: one owner for threads and strokes
 //!

@@ -51,6 +51,12 @@ impl SpringShares {
         }
     }
 
+    /// Shares from their units, `units[(b / 2) * n + i]` for spring (i, b), b even.
+    pub(crate) fn from_units(n: usize, units: Vec<u8>) -> Self {
+        assert_eq!(units.len(), 12 * n, "twelve shares per particle");
+        SpringShares { n, units }
+    }
+
     /// The shares of a lattice's springs ([`Lattice::spring_share`]).
     pub fn of_lattice(lattice: &Lattice) -> Self {
         const CHUNK: usize = 4096;
@@ -203,8 +209,8 @@ pub struct State {
     /// An upper bound of the length of every alive spring \[m\]; the cut's reach.
     pub reach: f32,
     /// Each particle's mass [kg] and its reciprocal, kept together ([`State::set_masses`]).
-    mass: Vec<f32>,
-    inv_mass: Vec<f32>,
+    pub(crate) mass: Vec<f32>,
+    pub(crate) inv_mass: Vec<f32>,
     /// Each spring's share of the cells it borders: its constants are the material's
     /// times this share.
     pub shares: SpringShares,

@@ -84,7 +84,8 @@
 //! In a shape (`crate::shape`, and the padding of a box narrower than the grid), only the
 //! places that hold particles are stepped: the spring loop runs over each slab's runs of
 //! them (each row's span from its first particle to its last, widened to whole chunks of
-//! `LANES` and joined where they meet: [`crate::lattice::Body::slab_runs`]), and the
+//! `LANES`, paired with its neighbour row's and joined where both go on: `runs_of_bit` in
+//! `step/layout.rs`), and the
 //! per-row stages over the row's span likewise widened (`row_places`); the absent
 //! places beyond are copied into the back buffer as they are. The kernel
 //! (`spring_lanes`) takes the runs of one bit in one call, with each slice it writes a
@@ -152,7 +153,27 @@
 //! `sectio bench --shapes --size 100 --threads 1` gave 1.54 / 1.43 / 1.44× the box
 //! against 1.46 / 1.46 / 1.44× before (skipping the shares' gather, for timing only:
 //! ~1.3×). Not kept: the cost is reading rows scattered through the lattice, wherever it
-//! is paid, so the particles must be stored packed (the shared index changes) for 1×.
+//! is paid, so the particles must be stored packed for 1×.
+//!
+//! # Decision: a shape stepped packed, by the engine
+//!
+//! So the step runs over a [`Layout`] (`step/layout.rs`): for every row, the stretch of
+//! the arrays it owns and the z of its places there. The lattice's own order is one layout;
+//! the other packs each row's places one after the other, and the CPU engine keeps a
+//! shape's particles so between steps, written back into the `State` at `sync` and before
+//! a cut (the GPU engine's mirror rule), while the cut, pieces, surfaces, outputs and the
+//! GPU keep the lattice's index. A step with blades inside the body, position stages or
+//! VBD runs in the lattice's order. Tiles count the rows' spans, not the memory they
+//! cover, so both layouts give every particle its terms in the same order: the same
+//! numbers (tested, `tests/packed.rs`). Measured on 25 December 2026 (2-core Zen 2,
+//! `sectio bench --shapes --size 100`, the binaries taking turns): one thread 1.42 / 1.37
+//! / 1.44× a box per present particle before, 1.13 / 1.11 / 1.15× packed (the sphere
+//! 26.3-29.3 → 32.6-33.7 M particle-steps/s); two threads 1.37 / 1.36× → 1.09 / 1.14×.
+//! Each slab's runs made once with the packed layout (`SlabRuns`; finding them each step
+//! was a tenth of the organ's step in perf): 1.07-1.12× → 1.05-1.08× on a noisy day (4
+//! rounds). Rows packed to their exact spans, not widened to `LANES`: no faster (1.19 /
+//! 1.33× in two rounds against 1.14 / 1.14×), and the rows' bounds would then differ
+//! between the layouts, so not kept.
 //! Work is split into chunks of whole x-slabs. A chunk walks its slabs in order with the
 //! forces of three slabs in a ring: the springs of slab s finish slab s's forces and
 //! start those of s + 1 and s + 2, so slab s is integrated and written out (to the back
@@ -169,14 +190,17 @@
 use glam::Vec3;
 use rayon::prelude::*;
 
-use crate::contact::{Candidates, ContactSolver};
+use crate::contact::{Candidates, ContactSolver, Placed};
 use crate::cut::reach_bound;
 use crate::lattice::{BITS, Lattice, OFFSETS, SpringKind, kind_of_bit, rest_factor};
 use crate::obstacle::{Obstacle, apply_obstacles};
 use crate::params::{Integrator, Params, Room};
 use crate::state::{RowBounds, SpringShares, State, Vec3s, flags};
 
+mod layout;
 mod vbd;
+pub(crate) use layout::{Layout, PackedState};
+use layout::{RowSlot, Run, row_places, runs_of_bit, tile_of};
 pub use vbd::{VBD_MAX_SPEED, vbd_scratch_bytes, vbd_travel_bound};
 
 /// A force on one particle during the next step: a constant part plus, for the grab tool,
@@ -754,7 +778,52 @@ impl Stepper {
         obstacles: &[Obstacle<'_>],
         contacts: Option<&Candidates>,
     ) -> Result<(), BlowUp> {
-        let n = lattice.len();
+        let layout = Layout::dense(lattice);
+        let contacts = contacts.map(Placed::in_lattice_order);
+        self.step_in(
+            &layout, lattice, params, state, external, obstacles, contacts,
+        )
+    }
+
+    /// [`Stepper::step`] on a state stored in a packed [`Layout`] (`step/layout.rs`):
+    /// `external` names particles by their packed index, `contacts` places its candidates
+    /// there. Only the fused explicit step with no blades inside the body runs so
+    /// ([`Stepper::can_step_packed`]).
+    pub(crate) fn step_packed(
+        &mut self,
+        layout: &Layout,
+        lattice: &Lattice,
+        params: &Params,
+        state: &mut State,
+        external: &[ExternalForce],
+        contacts: Option<Placed<'_>>,
+    ) -> Result<(), BlowUp> {
+        debug_assert!(
+            self.can_step_packed(params),
+            "only the fused explicit step packs"
+        );
+        self.step_in(layout, lattice, params, state, external, &[], contacts)
+    }
+
+    /// Whether a step with `params` (and no blades inside the body) can run on a packed
+    /// state: the fused explicit step, whose stages look at rows (and the contacts at
+    /// their candidates) only.
+    pub(crate) fn can_step_packed(&self, params: &Params) -> bool {
+        self.is_fused() && params.solver.integrator.is_explicit()
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn step_in(
+        &mut self,
+        layout: &Layout,
+        lattice: &Lattice,
+        params: &Params,
+        state: &mut State,
+        external: &[ExternalForce],
+        obstacles: &[Obstacle<'_>],
+        contacts: Option<Placed<'_>>,
+    ) -> Result<(), BlowUp> {
+        let n = layout.len();
         if self.next_pos.len() != n {
             self.next_pos = Vec3s::zeros(n);
             self.next_vel = Vec3s::zeros(n);
@@ -769,18 +838,26 @@ impl Stepper {
                 self.contacts.forget();
             }
             if self.is_fused() {
-                self.integrate_once::<true>(lattice, &table, &motion, state, &specials);
+                self.integrate_once::<true>(layout, lattice, &table, &motion, state, &specials);
                 last = self.extremes();
                 if let Some(c) = contacts.filter(|_| last.finite) {
                     // The contacts move particles after the fused pass measured the moves
                     // (not after a pass that blew up: its NaN move would poison the
                     // contacts' drift; the step reports the blow-up below).
-                    last.largest_move +=
-                        self.push_apart(lattice, params, c, state, motion.h, last.largest_move);
+                    last.largest_move += self.push_apart(
+                        layout,
+                        lattice,
+                        params,
+                        c,
+                        state,
+                        motion.h,
+                        last.largest_move,
+                    );
                 }
                 // The blades only take particles back: the measures stay bounds.
                 if !obstacles.is_empty() && last.finite {
-                    self.hold_back(lattice, obstacles, state, motion.h);
+                    debug_assert!(layout.dense, "blades hold back particles by lattice index");
+                    self.hold_back(layout, obstacles, state, motion.h);
                 }
             } else {
                 self.integrate_in_stages(
@@ -814,11 +891,13 @@ impl Stepper {
     /// The particle contacts after the fused pass ([`crate::contact`]), no particle having
     /// moved farther than `moved` in it: the rows of the particles they moved have their
     /// bounds grown to hold them. Returns the largest correction.
+    #[allow(clippy::too_many_arguments)]
     fn push_apart(
         &mut self,
+        layout: &Layout,
         lattice: &Lattice,
         params: &Params,
-        candidates: &Candidates,
+        candidates: Placed<'_>,
         state: &State,
         h: f32,
         moved: f32,
@@ -834,16 +913,20 @@ impl Stepper {
             params.world.room,
             moved,
         );
-        self.grow_bounds(lattice, pushed.into_iter().map(|i| i as usize));
+        self.grow_bounds(layout, pushed.into_iter().map(|i| i as usize));
         largest
     }
 
-    /// Grow the bounds of the rows of particles `moved` to hold their new positions.
-    fn grow_bounds(&mut self, lattice: &Lattice, moved: impl IntoIterator<Item = usize>) {
-        let nz = lattice.row_len();
+    /// Grow the bounds of the rows of particles `moved` (lattice indices) to hold their
+    /// new positions.
+    fn grow_bounds(&mut self, layout: &Layout, moved: impl IntoIterator<Item = usize>) {
+        let nz = layout.dims[2];
         for i in moved {
+            let Some(k) = layout.index_of(i) else {
+                continue;
+            };
             let b = &mut self.stats[i / nz].bounds;
-            let p = self.next_pos.get(i);
+            let p = self.next_pos.get(k);
             b.min = b.min.min(p);
             b.max = b.max.max(p);
         }
@@ -852,10 +935,10 @@ impl Stepper {
     /// The blades as obstacles after the fused pass: only the particles they passed are
     /// looked at, and the rows of those corrected have their bounds grown to hold them
     /// (a correction never lengthens a particle's move, so the reach stays a bound).
-    fn hold_back(&mut self, lattice: &Lattice, obstacles: &[Obstacle<'_>], state: &State, h: f32) {
+    fn hold_back(&mut self, layout: &Layout, obstacles: &[Obstacle<'_>], state: &State, h: f32) {
         let corrected =
             apply_obstacles(obstacles, state, h, &mut self.next_pos, &mut self.next_vel);
-        self.grow_bounds(lattice, corrected);
+        self.grow_bounds(layout, corrected);
     }
 
     /// The unfused order: stages 1-2 over every row, then the constraint stages, the walls,
@@ -870,9 +953,10 @@ impl Stepper {
         state: &State,
         specials: &[Special],
         obstacles: &[Obstacle<'_>],
-        contacts: Option<&Candidates>,
+        contacts: Option<Placed<'_>>,
     ) {
-        self.integrate_once::<false>(lattice, table, motion, state, specials);
+        let layout = Layout::dense(lattice);
+        self.integrate_once::<false>(&layout, lattice, table, motion, state, specials);
         let springs: Vec<SpringExtremes> = self.stats.iter().map(|s| s.springs).collect();
         let run = |stages: &[Box<dyn PositionStage>], np: &mut Vec3s, nv: &mut Vec3s| {
             for stage in stages {
@@ -939,6 +1023,7 @@ impl Stepper {
     /// parameter, so that the fused fast path compiles to exactly the loop it was.
     fn integrate_once<const FUSED: bool>(
         &mut self,
+        layout: &Layout,
         lattice: &Lattice,
         table: &SpringTables,
         motion: &Motion,
@@ -959,20 +1044,27 @@ impl Stepper {
             );
             return;
         }
-        let [nx, ny, nz] = lattice.dims;
-        let slab = ny * nz;
+        let nx = lattice.dims[0];
         // Chunks of whole slabs; each recomputes the springs of the two slabs before it.
         // Two chunks per thread balance the load while keeping that overhead small. The
         // chunking does not change the result (see the module docs).
-        let chunks = (2 * rayon::current_num_threads()).clamp(1, nx);
-        let chunk_slabs = nx.div_ceil(chunks);
-        let len = chunk_slabs * slab;
-        let stats: Vec<Vec<RowStats>> = chunks_of(&mut self.next_pos, &mut self.next_vel, len)
-            .enumerate()
-            .map(|(c, out)| {
-                let first = c * chunk_slabs;
-                let last = (first + chunk_slabs).min(nx);
-                integrate_slabs::<FUSED>(lattice, first..last, table, motion, state, out, specials)
+        let chunks = (2 * rayon::current_num_threads()).clamp(1, nx.max(1));
+        let chunk_slabs = nx.div_ceil(chunks).max(1);
+        let firsts: Vec<usize> = (0..nx).step_by(chunk_slabs).collect();
+        let mut outs = Vec::with_capacity(firsts.len());
+        let mut rest = RowOut::of(&mut self.next_pos, &mut self.next_vel);
+        for &first in &firsts {
+            let last = (first + chunk_slabs).min(nx);
+            let (chunk, tail) = rest.split_at(layout.slab_start[last] - layout.slab_start[first]);
+            outs.push((first..last, chunk));
+            rest = tail;
+        }
+        let stats: Vec<Vec<RowStats>> = outs
+            .into_par_iter()
+            .map(|(slabs, out)| {
+                integrate_slabs::<FUSED>(
+                    layout, lattice, slabs, table, motion, state, out, specials,
+                )
             })
             .collect();
         self.stats.clear();
@@ -1028,6 +1120,46 @@ struct RowOut<'a> {
 }
 
 impl<'a> RowOut<'a> {
+    /// The whole back buffer.
+    fn of(pos: &'a mut Vec3s, vel: &'a mut Vec3s) -> Self {
+        RowOut {
+            x: &mut pos.x,
+            y: &mut pos.y,
+            z: &mut pos.z,
+            vx: &mut vel.x,
+            vy: &mut vel.y,
+            vz: &mut vel.z,
+        }
+    }
+
+    /// The first `k` places, and the rest.
+    fn split_at(self, k: usize) -> (RowOut<'a>, RowOut<'a>) {
+        let (x, x1) = self.x.split_at_mut(k);
+        let (y, y1) = self.y.split_at_mut(k);
+        let (z, z1) = self.z.split_at_mut(k);
+        let (vx, vx1) = self.vx.split_at_mut(k);
+        let (vy, vy1) = self.vy.split_at_mut(k);
+        let (vz, vz1) = self.vz.split_at_mut(k);
+        (
+            RowOut {
+                x,
+                y,
+                z,
+                vx,
+                vy,
+                vz,
+            },
+            RowOut {
+                x: x1,
+                y: y1,
+                z: z1,
+                vx: vx1,
+                vy: vy1,
+                vz: vz1,
+            },
+        )
+    }
+
     /// The places `r` of the row.
     fn within(self, r: std::ops::Range<usize>) -> RowOut<'a> {
         RowOut {
@@ -1043,16 +1175,15 @@ impl<'a> RowOut<'a> {
 
 /// Spring forces on three consecutive slabs (ix = s, s + 1, s + 2, in slots s mod 3, …):
 /// while the springs of slab s are evaluated, slab s's forces get their last terms and
-/// slabs s + 1 and s + 2 their first.
+/// slabs s + 1 and s + 2 their first. A slot holds its slab's forces in the order of the
+/// state's [`Layout`], from the slab's first array index.
 struct SlabForces {
     slab: usize,
     f: [Vec<f32>; 3],
-    /// One slab-long run's spring forces, before they are added to both ends.
+    /// One bit's spring forces over a tile, before they are added to their other ends.
     run: [Vec<f32>; 3],
-    /// The current slab's runs of places with particles ([`crate::lattice::Body::slab_runs`]).
-    places: Vec<std::ops::Range<usize>>,
-    /// Those runs within the range one bit's springs can start in.
-    runs: Vec<std::ops::Range<usize>>,
+    /// One bit's runs within the current tile.
+    runs: Vec<Run>,
     /// Longest alive spring starting in the current slab.
     slab_springs: SpringExtremes,
     /// Normal impulses of the wall stage, per axis, for one row.
@@ -1066,7 +1197,6 @@ impl SlabForces {
             slab,
             f: std::array::from_fn(|_| vec![0.0; 3 * slab]),
             run: std::array::from_fn(|_| vec![0.0; slab]),
-            places: Vec::new(),
             runs: Vec::new(),
             slab_springs: SpringExtremes::default(),
             impulse: Self::impulse_scratch(nz),
@@ -1085,7 +1215,7 @@ impl SlabForces {
     }
 }
 
-/// The spring loop's SIMD width in particles: a shaped slab's runs are widened to it.
+/// The spring loop's SIMD width in particles: a shaped row's places are widened to it.
 const LANES: usize = 8;
 
 /// The springs with an even bit: each spring once, every one pointing to a later row.
@@ -1094,41 +1224,32 @@ const EVEN_BITS: [usize; 12] = [0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22];
 /// Stages 1, 2 and (`FUSED`) the walls for the slabs `slabs` (ix range), writing the back
 /// buffer `out` which covers exactly those slabs. Returns the stats of their rows, in
 /// order (unfused: only the longest spring is known yet).
+#[allow(clippy::too_many_arguments)]
 fn integrate_slabs<const FUSED: bool>(
+    layout: &Layout,
     lattice: &Lattice,
     slabs: std::ops::Range<usize>,
     table: &SpringTables,
     motion: &Motion,
     state: &State,
-    out: RowOut<'_>,
+    mut out: RowOut<'_>,
     specials: &[Special],
 ) -> Vec<RowStats> {
-    let dims = lattice.dims;
-    let [_, ny, nz] = dims;
+    let [_, ny, nz] = lattice.dims;
     let mut w = SlabForces::new(ny, nz);
     let mut stats = Vec::with_capacity(slabs.len() * ny);
     for s in slabs.start.saturating_sub(2)..slabs.end {
-        accumulate_springs(lattice, s, table.of_slab(lattice, s), state, &mut w);
+        accumulate_springs(layout, lattice, s, table.of_slab(lattice, s), state, &mut w);
         if s >= slabs.start {
-            for iy in 0..ny {
-                let row = s * ny + iy;
-                let local = (s - slabs.start) * w.slab + iy * nz;
-                let row_out = RowOut {
-                    x: &mut out.x[local..local + nz],
-                    y: &mut out.y[local..local + nz],
-                    z: &mut out.z[local..local + nz],
-                    vx: &mut out.vx[local..local + nz],
-                    vy: &mut out.vy[local..local + nz],
-                    vz: &mut out.vz[local..local + nz],
-                };
-                let base = row * nz;
-                let lo = specials.partition_point(|p| p.particle < base);
-                let hi = specials.partition_point(|p| p.particle < base + nz);
+            for row in layout.slab_rows(s) {
+                // The rows' slots follow each other through the chunk's back buffer.
+                let (row_out, rest) = out.split_at(row.slot.len());
+                out = rest;
+                let lo = specials.partition_point(|p| p.particle < row.slot.start);
+                let hi = specials.partition_point(|p| p.particle < row.slot.end);
                 stats.push(finish_row::<FUSED>(
                     row,
-                    iy,
-                    nz,
-                    row_places(lattice, s, iy),
+                    layout.slab_start[s],
                     motion,
                     state,
                     row_out,
@@ -1147,122 +1268,92 @@ fn integrate_slabs<const FUSED: bool>(
     stats
 }
 
-/// The most places a tile of a slab's runs spans ([`tile_of`]): its particles' positions,
-/// velocities, bits, shares and forces (~90 bytes each) stay within half of a 512 KiB L2
-/// cache.
-const TILE_PLACES: usize = 2048;
-
-/// The runs from `first` on that span at most [`TILE_PLACES`] places (at least one run,
-/// however long: a box's slab is one tile).
-fn tile_of(runs: &[std::ops::Range<usize>], first: usize) -> std::ops::Range<usize> {
-    let start = runs[first].start;
-    let mut end = first + 1;
-    while end < runs.len() && runs[end].end - start <= TILE_PLACES {
-        end += 1;
-    }
-    first..end
-}
-
 /// Stage 1 for one slab: every spring with an even bit that starts in slab `s`, added to
 /// both of its ends.
 fn accumulate_springs(
+    layout: &Layout,
     lattice: &Lattice,
     s: usize,
     table: &SpringTable,
     state: &State,
     w: &mut SlabForces,
 ) {
-    let [nx, _, nz] = lattice.dims;
-    let slab = w.slab as isize;
+    let [nx, ny, _] = lattice.dims;
     // Bits of the longest length and the fastest closing: non-negative floats order like
     // their bits.
     let (mut longest, mut fastest) = (0u32, 0u32);
-    // The slab's runs of places with particles: a box's whole slab; in a shape (or the
-    // padding of a narrower box) an absent particle has no springs, so the places
-    // between add nothing.
-    let mut places = std::mem::take(&mut w.places);
-    let body = &lattice.bodies()[lattice.body_of_slab(s)];
-    body.slab_runs(s - body.slabs.start, nz, LANES, &mut places);
+    // Tile by tile: all bits over a few rows before the next rows, so that their
+    // particles are still in cache for the next bit (a box's slab is one tile).
+    if let Some(cached) = &layout.runs {
+        // A packed layout made its runs once.
+        for bits in cached.tiles_of(s) {
+            for (e, &b) in EVEN_BITS.iter().enumerate() {
+                let runs = cached.runs(&bits[e]);
+                if runs.is_empty() {
+                    continue;
+                }
+                let (l, v) = spring_range(layout, state, table, w, s, b, runs);
+                longest = longest.max(l);
+                fastest = fastest.max(v);
+            }
+        }
+        w.slab_springs = SpringExtremes {
+            longest: f32::from_bits(longest),
+            fastest: f32::from_bits(fastest),
+        };
+        return;
+    }
     let mut runs = std::mem::take(&mut w.runs);
-    // Tile by tile: all bits over a few rows' runs before the next rows, so that their
-    // particles are still in cache for the next bit (a box's slab is one run, one tile).
     let mut first = 0;
-    while first < places.len() {
-        let tile = tile_of(&places, first);
+    while first < ny {
+        let tile = tile_of(layout, s, first);
         for b in EVEN_BITS {
             let ox = OFFSETS[b][0] as usize;
             if s + ox >= nx {
                 continue;
             }
-            // One call over the tile's runs: the neighbour of slab index q through b is
-            // q + shift in slab s + ox. Pairs that wrap across a row edge are not
-            // neighbours, but their bit is never set, so they add zero.
-            let shift = table.index_offset[b] - (ox * w.slab) as isize;
-            // Where the bit's springs can start, within the tile.
-            let lo = (-shift).max(0).max(places[first].start as isize);
-            let hi = (slab - shift)
-                .min(slab)
-                .min(places[tile.end - 1].end as isize);
-            if lo >= hi {
-                continue;
-            }
-            let (lo, hi) = (lo as usize, hi as usize);
-            runs.clear();
-            runs.extend(
-                places[tile.clone()]
-                    .iter()
-                    .map(|r| r.start.max(lo)..r.end.min(hi))
-                    .filter(|r| r.start < r.end)
-                    .map(|r| r.start - lo..r.end - lo),
-            );
+            runs_of_bit(layout, b, s, tile.clone(), &mut runs);
             if runs.is_empty() {
                 continue;
             }
-            let (l, v) = spring_range(state, table, w, s, b, shift, lo, hi - lo, &runs);
+            let (l, v) = spring_range(layout, state, table, w, s, b, &runs);
             longest = longest.max(l);
             fastest = fastest.max(v);
         }
         first = tile.end;
     }
-    (w.places, w.runs) = (places, runs);
+    w.runs = runs;
     w.slab_springs = SpringExtremes {
         longest: f32::from_bits(longest),
         fastest: f32::from_bits(fastest),
     };
 }
 
-/// The springs of even bit `b` from the `n` particles at slab index `lo` on of slab `s`
-/// (their other ends `shift` further, in slab s + ox), over the `runs` of them (from
-/// `lo`) that can have springs: their forces into `w`; returns the bits of the longest
-/// length and the fastest closing among them.
-#[allow(clippy::too_many_arguments)]
+/// The springs of even bit `b` that start in slab `s`, over `runs` ([`runs_of_bit`]):
+/// their forces into `w`; returns the bits of the longest length and the fastest closing
+/// among them.
 fn spring_range(
+    layout: &Layout,
     state: &State,
     table: &SpringTable,
     w: &mut SlabForces,
     s: usize,
     b: usize,
-    shift: isize,
-    lo: usize,
-    n: usize,
-    runs: &[std::ops::Range<usize>],
+    runs: &[Run],
 ) -> (u32, u32) {
     let ox = OFFSETS[b][0] as usize;
-    let base = s * w.slab;
     let (pos, vel) = (&state.pos, &state.vel);
-    let i = base + lo..base + lo + n;
-    let j0 = (i.start as isize + table.index_offset[b]) as usize;
-    let j = j0..j0 + n;
+    let (i, j) = (layout.slab(s), layout.slab(s + ox));
     let run = SpringRun {
         xi: [&pos.x[i.clone()], &pos.y[i.clone()], &pos.z[i.clone()]],
         vi: [&vel.x[i.clone()], &vel.y[i.clone()], &vel.z[i.clone()]],
         xj: [&pos.x[j.clone()], &pos.y[j.clone()], &pos.z[j.clone()]],
-        vj: [&vel.x[j.clone()], &vel.y[j.clone()], &vel.z[j]],
+        vj: [&vel.x[j.clone()], &vel.y[j.clone()], &vel.z[j.clone()]],
         alive: &state.alive[i.clone()],
-        share: &state.shares.of_bit(b)[i],
+        share: &state.shares.of_bit(b)[i.clone()],
     };
-    let own = w.at(s, lo, n);
-    let other = w.at(s + ox, (lo as isize + shift) as usize, n);
+    let own = w.at(s, 0, i.len());
+    let other = w.at(s + ox, 0, j.len());
     let constants = (table.stiffness[b], table.damping[b], table.rest[b]);
     // The closing rate is watched on the structural springs, the nearest
     // neighbours (an unstable mode shows there first); the others skip that work.
@@ -1278,6 +1369,7 @@ fn spring_range(
             false => spring_run::<false, true>(&run, runs, b as u32, constants, own, other),
         }
     } else {
+        let n = i.len();
         let [rx, ry, rz] = &mut w.run;
         let [fx, fy, fz] = &mut w.f;
         let own = [&mut fx[own.clone()], &mut fy[own.clone()], &mut fz[own]];
@@ -1288,9 +1380,9 @@ fn spring_range(
         };
         // A pass of its own: along z and y both ends can lie in the same stretch.
         for (f, r) in w.f.iter_mut().zip(&w.run) {
-            let (f, r) = (&mut f[other.clone()], &r[..n]);
+            let f = &mut f[other.clone()];
             for run in runs {
-                subtract(&mut f[run.clone()], &r[run.clone()]);
+                subtract(&mut f[run.j..run.j + run.len], &r[run.i..run.i + run.len]);
             }
         }
         lv
@@ -1323,14 +1415,12 @@ fn subtract(into: &mut [f32], v: &[f32]) {
 }
 
 /// The rest of stage 1 (external forces), stage 2 and (`FUSED`) the walls for one row
-/// whose spring forces are complete, over its `places` ([`row_places`]); the absent
-/// particles beyond them are held where they are.
+/// whose spring forces are complete (its slab `s` starting at array index `slab_start`),
+/// over its places; the absent particles beyond them are held where they are.
 #[allow(clippy::too_many_arguments)]
 fn finish_row<const FUSED: bool>(
-    row: usize,
-    iy: usize,
-    nz: usize,
-    places: std::ops::Range<usize>,
+    row: &RowSlot,
+    slab_start: usize,
     motion: &Motion,
     state: &State,
     mut out: RowOut<'_>,
@@ -1338,25 +1428,31 @@ fn finish_row<const FUSED: bool>(
     specials: &[Special],
     s: usize,
 ) -> RowStats {
-    let base = row * nz;
-    let forces = w.at(s, iy * nz, nz);
+    let base = row.slot.start;
+    let forces = w.at(s, base - slab_start, row.slot.len());
+    // The row's places, counted from its slot's start.
+    let places = row.places().start - base..row.places().end - base;
     for p in specials {
-        let k = forces.start + p.particle - base;
+        let k = p.particle - base;
+        if !places.contains(&k) {
+            // Absent: held where it is, whatever pushes it.
+            continue;
+        }
         let e = &p.force;
         let (x, v) = (state.pos.get(p.particle), state.vel.get(p.particle));
         let f = e.at(x, v);
-        w.f[0][k] += f.x;
-        w.f[1][k] += f.y;
-        w.f[2][k] += f.z;
+        w.f[0][forces.start + k] += f.x;
+        w.f[1][forces.start + k] += f.y;
+        w.f[2][forces.start + k] += f.z;
     }
     let (pos, vel) = (&state.pos, &state.vel);
     hold_beyond(
         &mut out,
-        [&pos.x, &pos.y, &pos.z].map(|a| &a[base..base + nz]),
+        [&pos.x, &pos.y, &pos.z].map(|a| &a[row.slot.clone()]),
         &places,
     );
     let mut out = out.within(places.clone());
-    let r = base + places.start..base + places.end;
+    let r = row.places();
     let forces = forces.start + places.start..forces.start + places.end;
     let inv_mass = &state.inv_mass()[r.clone()];
     let [fx, fy, fz] = &w.f;
@@ -1408,20 +1504,6 @@ fn finish_row<const FUSED: bool>(
         [&pos.x[r.clone()], &pos.y[r.clone()], &pos.z[r]],
         w.slab_springs,
     )
-}
-
-/// The places of row `iy` of slab `s` that the per-row stages run over: the span of its
-/// particles ([`crate::lattice::Body::row_span`]) widened to whole chunks of [`LANES`]
-/// within the row (so that their loops have no ragged ends); every place beyond it is
-/// absent.
-fn row_places(lattice: &Lattice, s: usize, iy: usize) -> std::ops::Range<usize> {
-    let body = &lattice.bodies()[lattice.body_of_slab(s)];
-    let span = body.row_span(s - body.slabs.start, iy);
-    if span.is_empty() {
-        return 0..0;
-    }
-    let (start, end) = (span.start / LANES * LANES, span.end.div_ceil(LANES) * LANES);
-    start..end.min(lattice.row_len())
 }
 
 /// The absent particles of a row beyond its `places`, held where they are (`at`), at
@@ -1489,7 +1571,7 @@ struct SpringRun<'a> {
 #[inline(always)]
 fn spring_run<const RATE: bool, const BOTH_ENDS: bool>(
     r: &SpringRun<'_>,
-    runs: &[std::ops::Range<usize>],
+    runs: &[Run],
     bit: u32,
     (k, c, rest): (f32, f32, f32),
     [fx, fy, fz]: [&mut [f32]; 3],
@@ -1504,7 +1586,7 @@ fn spring_run<const RATE: bool, const BOTH_ENDS: bool>(
 #[inline(never)]
 fn spring_lanes<const RATE: bool, const BOTH_ENDS: bool>(
     r: &SpringRun<'_>,
-    runs: &[std::ops::Range<usize>],
+    runs: &[Run],
     bit: u32,
     (k, c, rest): (f32, f32, f32),
     fx: &mut [f32],
@@ -1514,23 +1596,28 @@ fn spring_lanes<const RATE: bool, const BOTH_ENDS: bool>(
     ry: &mut [f32],
     rz: &mut [f32],
 ) -> (u32, u32) {
-    let n = r.alive.len();
-    let [xi, yi, zi] = r.xi.map(|a| &a[..n]);
-    let [vxi, vyi, vzi] = r.vi.map(|a| &a[..n]);
-    let [xj, yj, zj] = r.xj.map(|a| &a[..n]);
-    let [vxj, vyj, vzj] = r.vj.map(|a| &a[..n]);
-    let (fx, fy, fz) = (&mut fx[..n], &mut fy[..n], &mut fz[..n]);
-    let (rx, ry, rz) = (&mut rx[..n], &mut ry[..n], &mut rz[..n]);
-    let share = &r.share[..n];
     let (mut longest, mut fastest) = (0u32, 0u32);
     for run in runs {
-        let run = run.start..run.end.min(n);
-        for t in run {
+        let (n, i, j) = (run.len, run.i..run.i + run.len, run.j..run.j + run.len);
+        let [xi, yi, zi] = r.xi.map(|a| &a[i.clone()]);
+        let [vxi, vyi, vzi] = r.vi.map(|a| &a[i.clone()]);
+        let [xj, yj, zj] = r.xj.map(|a| &a[j.clone()]);
+        let [vxj, vyj, vzj] = r.vj.map(|a| &a[j.clone()]);
+        let (alive, share) = (&r.alive[i.clone()], &r.share[i.clone()]);
+        let (fx, fy, fz) = (&mut fx[i.clone()], &mut fy[i.clone()], &mut fz[i.clone()]);
+        // The other ends: at j in another slab's slot, or stored at i for the caller.
+        let other = if BOTH_ENDS { j } else { i };
+        let (rx, ry, rz) = (
+            &mut rx[other.clone()],
+            &mut ry[other.clone()],
+            &mut rz[other],
+        );
+        for t in 0..n {
             let dx = xj[t] - xi[t];
             let dy = yj[t] - yi[t];
             let dz = zj[t] - zi[t];
             let len = (dx * dx + dy * dy + dz * dz).sqrt();
-            let alive = (r.alive[t] >> bit) & 1 != 0;
+            let alive = (alive[t] >> bit) & 1 != 0;
             let inv = if alive && len > 0.0 { 1.0 / len } else { 0.0 };
             let weighted = inv * SpringShares::factor(share[t]);
             let closing = (vxj[t] - vxi[t]) * dx + (vyj[t] - vyi[t]) * dy + (vzj[t] - vzi[t]) * dz;

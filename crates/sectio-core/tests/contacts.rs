@@ -27,7 +27,9 @@ fn parse(text: &str) -> Scene {
 
 /// The closest two particles that belong to different pieces (objects are pieces of
 /// their own) [m], over every pair (the scenes here are small).
-fn closest_between_pieces(sim: &Simulation) -> f32 {
+fn closest_between_pieces(sim: &mut Simulation) -> f32 {
+    // The engine may hold the positions (a packed CPU copy, the GPU): read them back.
+    sim.sync().expect("sync");
     let s = &sim.state;
     let live: Vec<usize> = (0..s.len()).filter(|&i| s.piece[i] != NO_PIECE).collect();
     let mut best = f32::INFINITY;
@@ -67,7 +69,8 @@ fn closest_within_a_piece(sim: &Simulation) -> f32 {
 }
 
 /// Potential energy of the bodies' weight above the floor [J].
-fn potential_energy(sim: &Simulation) -> f64 {
+fn potential_energy(sim: &mut Simulation) -> f64 {
+    sim.sync().expect("sync");
     let s = &sim.state;
     let g = f64::from(-sim.params.world.gravity.y);
     let floor = f64::from(sim.params.world.room.min.y);
@@ -85,16 +88,16 @@ fn the_stack_scene_lists_its_objects_and_keeps_them_apart() {
     let mut sim = scene.simulation(Some(2)).expect("pool");
     assert_eq!(sim.pieces().len(), 3, "each object is a piece");
     let d = 2.0 * sim.params.contacts.radius_on(&sim.lattice);
-    let start = potential_energy(&sim);
+    let start = potential_energy(&mut sim);
     let mut closest = f32::INFINITY;
     let steps = (1.4 / sim.params.solver.dt) as usize;
     for k in 0..steps {
         sim.step().expect("stable");
         if k % 10 == 0 {
-            closest = closest.min(closest_between_pieces(&sim));
+            closest = closest.min(closest_between_pieces(&mut sim));
         }
     }
-    let settled = potential_energy(&sim);
+    let settled = potential_energy(&mut sim);
     let fall = start - settled;
     let kinetic = sim.state.kinetic_energy();
     println!(
@@ -127,7 +130,7 @@ fn cut_after_settling(name: &str, within: f32) {
         if k % 50 == 0 {
             inside = inside.min(closest_within_a_piece(&sim));
             if sim.pieces().len() > 1 {
-                apart = apart.min(closest_between_pieces(&sim));
+                apart = apart.min(closest_between_pieces(&mut sim));
             }
         }
     }
@@ -183,16 +186,17 @@ fn a_box_resting_on_another_keeps_its_energy_bounded() {
     let mut sim = parse(&TWO_BOXES.replace("HEIGHT", "0.13"))
         .simulation(Some(2))
         .expect("pool");
-    let start = potential_energy(&sim);
+    let start = potential_energy(&mut sim);
     let mut largest = 0.0f64;
     let steps = (2.0 / sim.params.solver.dt) as usize;
     for k in 0..steps {
         sim.step().expect("stable");
         if k > steps / 2 {
+            sim.sync().expect("sync");
             largest = largest.max(sim.state.kinetic_energy());
         }
     }
-    let lost = start - potential_energy(&sim);
+    let lost = start - potential_energy(&mut sim);
     println!(
         "resting box: potential energy lost settling {lost:.4} J; largest kinetic energy in the second second {largest:.3e} J"
     );
@@ -226,18 +230,21 @@ fn a_fall_onto_a_box_conserves_momentum_through_the_impact() {
         }
     }
     sim.state_changed().expect("cpu");
-    let momentum = |sim: &Simulation| -> DVec3 { sim.state.momentum() };
-    let before = momentum(&sim);
+    let momentum = |sim: &mut Simulation| -> DVec3 {
+        sim.sync().expect("sync");
+        sim.state.momentum()
+    };
+    let before = momentum(&mut sim);
     let mut touched = false;
     // Contact at 0.1 s; the floor box, pushed down at a ninth of the speed, stays above
     // the floor.
     let steps = (0.25 / sim.params.solver.dt) as usize;
     for _ in 0..steps {
         sim.step().expect("stable");
-        touched |=
-            closest_between_pieces(&sim) < 1.01 * 2.0 * sim.params.contacts.radius_on(&sim.lattice);
+        touched |= closest_between_pieces(&mut sim)
+            < 1.01 * 2.0 * sim.params.contacts.radius_on(&sim.lattice);
     }
-    let after = momentum(&sim);
+    let after = momentum(&mut sim);
     let error = (after - before).length() / before.length();
     println!("impact: momentum before {before:?}, after {after:?}: relative change {error:.2e}");
     assert!(touched, "the boxes never met");
@@ -252,6 +259,7 @@ fn a_stack_with_contacts_is_bit_identical_on_one_and_two_threads() {
         for _ in 0..600 {
             sim.step().expect("stable");
         }
+        sim.sync().expect("sync");
         (
             sim.state.pos.x.clone(),
             sim.state.pos.y.clone(),
@@ -345,6 +353,7 @@ fn several_objects_keep_their_own_box_mass_material_and_pins() {
     for _ in 0..50 {
         sim.step().expect("stable");
     }
+    sim.sync().expect("sync");
     let after: Vec<Vec3> = (0..l.len())
         .filter(|&i| l.is_absent(i))
         .map(|i| sim.state.pos.get(i))
@@ -419,19 +428,20 @@ fn a_compliant_contact_gives_way_and_settles() {
         scene.params.contacts.compliance = compliance;
         scene.params.contacts.damping = damping;
         let mut sim = scene.simulation(Some(2)).expect("pool");
-        let start = potential_energy(&sim);
+        let start = potential_energy(&mut sim);
         let steps = (2.0 / sim.params.solver.dt) as usize;
         let mut late = 0.0f64;
         for k in 0..steps {
             sim.step().expect("stable");
             if k > 3 * steps / 4 {
+                sim.sync().expect("sync");
                 late = late.max(sim.state.kinetic_energy());
             }
         }
         let d = 2.0 * sim.params.contacts.radius_on(&sim.lattice);
         (
-            closest_between_pieces(&sim) / d,
-            late / (start - potential_energy(&sim)),
+            closest_between_pieces(&mut sim) / d,
+            late / (start - potential_energy(&mut sim)),
         )
     };
     let (rigid_gap, rigid_ke) = run(0.0, 0.0);
@@ -457,7 +467,7 @@ fn contacts_switched_back_on_see_what_moved_meanwhile() {
         sim.step().expect("stable");
     }
     sim.params.contacts.enabled = false;
-    while closest_between_pieces(&sim) > 0.95 * d {
+    while closest_between_pieces(&mut sim) > 0.95 * d {
         sim.step().expect("stable");
     }
     sim.params.contacts.enabled = true;
@@ -465,7 +475,7 @@ fn contacts_switched_back_on_see_what_moved_meanwhile() {
     for k in 0..(0.5 / sim.params.solver.dt) as usize {
         sim.step().expect("stable");
         if k % 10 == 0 {
-            closest = closest.min(closest_between_pieces(&sim));
+            closest = closest.min(closest_between_pieces(&mut sim));
         }
     }
     assert!(

@@ -629,6 +629,7 @@ fn two_spheres_dropped_on_each_other_stay_apart() {
     for step in 0..4000 {
         sim.step().expect("step");
         if step % 100 == 99 {
+            sim.sync().expect("sync");
             for &i in &high {
                 for &j in &low {
                     closest = closest.min(sim.state.pos.get(i).distance(sim.state.pos.get(j)));

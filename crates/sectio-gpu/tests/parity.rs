@@ -167,6 +167,8 @@ fn step_side_by_side(
         g.step().expect("gpu step");
     }
     g.sync().expect("read-back");
+    // The CPU engine may hold them too (a shape, packed).
+    cpu.sync().expect("write-back");
     let gap = relative_gap(&cpu.state, &g.state, size);
     let moved = relative_gap(&cpu.state, &State::at_rest(&cpu.lattice, 1.0), size);
     eprintln!(

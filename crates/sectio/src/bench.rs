@@ -804,6 +804,10 @@ fn bench_render(args: &BenchArgs, n: usize, size: [u32; 2], backend: Backend) ->
     let mut frame = |sim: &mut sectio_core::sim::Simulation| -> CliResult {
         sim.step()?;
         let gpu = feed.as_ref().and_then(sectio_gpu::PositionFeed::current);
+        if gpu.is_none() {
+            // As the viewer does: the engine may hold the positions (a packed shape).
+            sim.sync()?;
+        }
         let positions = match &gpu {
             Some(b) => Positions::Device(b),
             None => Positions::Cpu(&sim.state.pos),
