@@ -169,7 +169,7 @@ pub trait Engine: Send {
 /// The CPU backend: [`Stepper`] and [`cut`] on a rayon pool it shares with its owner.
 ///
 /// A shape's particles (a lattice whose rows leave a tenth of its grid or more absent)
-/// are stepped packed: the engine keeps them in a [`PackedState`] (`step/layout.rs`),
+/// are stepped packed: the engine keeps them in a `PackedState` (`step/layout.rs`),
 /// rows without the absent places around them, and writes positions and velocities back
 /// into the caller's `State` at [`Engine::sync`] and before a cut, as the GPU engine reads
 /// them back. A step with blades inside the body, particle contacts, position stages or

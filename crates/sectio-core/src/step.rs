@@ -157,7 +157,7 @@
 //!
 //! # Decision: a shape stepped packed, by the engine
 //!
-//! So the step runs over a [`Layout`] (`step/layout.rs`): for every row, the stretch of
+//! So the step runs over a `Layout` (`step/layout.rs`): for every row, the stretch of
 //! the arrays it owns and the z of its places there. The lattice's own order is one layout;
 //! the other packs each row's places one after the other, and the CPU engine keeps a
 //! shape's particles so between steps, written back into the `State` at `sync` and before
