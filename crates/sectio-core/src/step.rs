@@ -1282,47 +1282,37 @@ fn accumulate_springs(
     // Bits of the longest length and the fastest closing: non-negative floats order like
     // their bits.
     let (mut longest, mut fastest) = (0u32, 0u32);
+    let mut add = |w: &mut SlabForces, b: usize, runs: &[Run]| {
+        if !runs.is_empty() {
+            let (l, v) = spring_range(layout, state, table, w, s, b, runs);
+            longest = longest.max(l);
+            fastest = fastest.max(v);
+        }
+    };
     // Tile by tile: all bits over a few rows before the next rows, so that their
     // particles are still in cache for the next bit (a box's slab is one tile).
     if let Some(cached) = &layout.runs {
         // A packed layout made its runs once.
         for bits in cached.tiles_of(s) {
             for (e, &b) in EVEN_BITS.iter().enumerate() {
-                let runs = cached.runs(&bits[e]);
-                if runs.is_empty() {
-                    continue;
+                add(w, b, cached.runs(&bits[e]));
+            }
+        }
+    } else {
+        let mut runs = std::mem::take(&mut w.runs);
+        let mut first = 0;
+        while first < ny {
+            let tile = tile_of(layout, s, first);
+            for b in EVEN_BITS {
+                if s + (OFFSETS[b][0] as usize) < nx {
+                    runs_of_bit(layout, b, s, tile.clone(), &mut runs);
+                    add(w, b, &runs);
                 }
-                let (l, v) = spring_range(layout, state, table, w, s, b, runs);
-                longest = longest.max(l);
-                fastest = fastest.max(v);
             }
+            first = tile.end;
         }
-        w.slab_springs = SpringExtremes {
-            longest: f32::from_bits(longest),
-            fastest: f32::from_bits(fastest),
-        };
-        return;
+        w.runs = runs;
     }
-    let mut runs = std::mem::take(&mut w.runs);
-    let mut first = 0;
-    while first < ny {
-        let tile = tile_of(layout, s, first);
-        for b in EVEN_BITS {
-            let ox = OFFSETS[b][0] as usize;
-            if s + ox >= nx {
-                continue;
-            }
-            runs_of_bit(layout, b, s, tile.clone(), &mut runs);
-            if runs.is_empty() {
-                continue;
-            }
-            let (l, v) = spring_range(layout, state, table, w, s, b, &runs);
-            longest = longest.max(l);
-            fastest = fastest.max(v);
-        }
-        first = tile.end;
-    }
-    w.runs = runs;
     w.slab_springs = SpringExtremes {
         longest: f32::from_bits(longest),
         fastest: f32::from_bits(fastest),

@@ -168,12 +168,13 @@ impl Layout {
 
     /// The array index of the lattice's particle `i`, where this layout stores it.
     pub fn index_of(&self, i: usize) -> Option<usize> {
+        if self.dense {
+            return (i < self.len()).then_some(i);
+        }
         let nz = self.dims[2];
         let row = self.rows.get(i / nz)?;
         let z = i % nz;
-        (row.slot.start + z >= row.z0 && row.index(z) < row.slot.end)
-            .then(|| row.index(z))
-            .filter(|_| self.dense || row.z.contains(&z))
+        row.z.contains(&z).then(|| row.index(z))
     }
 
     /// `dense` (in the lattice's order) in this layout's order, into `to` (resized).
