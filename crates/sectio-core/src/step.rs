@@ -174,6 +174,19 @@
 //! rounds). Rows packed to their exact spans, not widened to `LANES`: no faster (1.19 /
 //! 1.33× in two rounds against 1.14 / 1.14×), and the rows' bounds would then differ
 //! between the layouts, so not kept.
+//! Probes of 25 December 2026, later (one thread, the box and the sphere each stepped alone
+//! in turn, 4 rounds of 5 repetitions, the median and best of each; the sphere's cost per
+//! present particle over the box's): a row's places now start at its first particle
+//! (`row_places`), so only its last chunk is widened: 556,349 places for the sphere's
+//! 531,118 particles, where chunks aligned in z had 580,340; 1.060 (best 1.063) against
+//! 1.084 (1.083), within the noise, kept for the memory and the tighter row bounds.
+//! Dropped: runs over the exact spans with the last chunk done again under a mask (the
+//! lanes done already adding nothing): 2.2×, not understood (loads of lines just stored
+//! by the overlapping chunk are the suspect);
+//! the same with the per-row stages over exact spans too, their scalar ends: 1.17×; the
+//! kernel written as fixed chunks of eight: 1.09× against 1.06×; each run's 24 bounds
+//! checks hoisted to two: no change (1.07 against 1.05×). Under perf the two cost the same
+//! per present particle (1.01×, the stepping thread's samples), unprofiled 1.05-1.09×.
 //! Work is split into chunks of whole x-slabs. A chunk walks its slabs in order with the
 //! forces of three slabs in a ring: the springs of slab s finish slab s's forces and
 //! start those of s + 1 and s + 2, so slab s is integrated and written out (to the back

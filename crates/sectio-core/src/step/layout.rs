@@ -156,12 +156,12 @@ impl Layout {
     }
 
     /// Whether packing `lattice` leaves out enough places to be worth a copy of its
-    /// particles: a tenth of its grid.
+    /// particles: a tenth of its grid, counting the places the packed copy holds.
     pub fn worth_packing(lattice: &Lattice) -> bool {
         let [nx, ny, _] = lattice.dims;
         let places: usize = (0..nx)
             .flat_map(|s| (0..ny).map(move |iy| (s, iy)))
-            .map(|(s, iy)| row_span(lattice, s, iy).len())
+            .map(|(s, iy)| row_places(lattice, s, iy).len())
             .sum();
         10 * places < 9 * lattice.len()
     }
@@ -466,15 +466,22 @@ impl PackedState {
 
 /// The places of row `iy` of slab `s` that the per-row stages run over: the span of its
 /// particles ([`crate::lattice::Body::row_span`]) widened to whole chunks of [`LANES`]
-/// within the row (so that their loops have no ragged ends); every place beyond it is
-/// absent.
+/// within the row (so that their loops have no ragged ends), counted from its first
+/// particle (or, near the row's end, back from the row's end); every place beyond it is
+/// absent. Chunks aligned to multiples of `LANES` in z had widened both ends: the sphere
+/// of `sectio bench --shapes --size 100` stepped 580,340 places for its 531,118
+/// particles, 556,349 so.
 pub(crate) fn row_places(lattice: &Lattice, s: usize, iy: usize) -> Range<usize> {
     let span = row_span(lattice, s, iy);
     if span.is_empty() {
         return 0..0;
     }
-    let (start, end) = (span.start / LANES * LANES, span.end.div_ceil(LANES) * LANES);
-    start..end.min(lattice.row_len())
+    // Whole chunks from the first particle on (memory has no alignment to keep: a packed
+    // row starts where the one before ends); near the row's end, the chunks end there.
+    let nz = lattice.row_len();
+    let len = (span.len().div_ceil(LANES) * LANES).min(nz);
+    let start = span.start.min(nz - len);
+    start..start + len
 }
 
 /// The z of the first particle of row `iy` of slab `s` and one past its last
