@@ -171,7 +171,7 @@ pub fn bench(args: &BenchArgs) -> CliResult {
             return Err(format!("{flag} {value}: allowed {least} to {max}").into());
         }
     }
-    crate::run::check_threads(args.threads)?;
+    crate::run::use_threads(args.threads)?;
     let backend = crate::run::parse_backend(&args.backend)?;
     if let Some(&n) = args.size.iter().max() {
         crate::run::check_memory_for(n * n * n, 0, "a smaller --size")?;
@@ -498,6 +498,8 @@ struct ShapeBench {
     particles: usize,
     voxelise_ms: Vec<f64>,
     voxelise_median_ms: f64,
+    /// Threads that voxelised (the process's pool: `--threads`, else one per core).
+    voxelise_threads: usize,
     steps: usize,
     /// Particle-steps per second counting only the particles present.
     box_particle_steps_per_s: f64,
@@ -558,6 +560,7 @@ fn bench_shapes(args: &BenchArgs, n: usize, steps: usize, engine: &mut dyn Engin
         grid: shape.dims,
         particles: sphere.present(),
         voxelise_median_ms: median(&voxelise),
+        voxelise_threads: rayon::current_num_threads(),
         voxelise_ms: voxelise,
         steps,
         box_particle_steps_per_s: rate(0),
@@ -568,7 +571,7 @@ fn bench_shapes(args: &BenchArgs, n: usize, steps: usize, engine: &mut dyn Engin
         say!("{}", serde_json::to_string(&r)?);
     } else {
         say!(
-            "shapes  a sphere of {} triangles voxelised into {} × {} × {} = {} places, {} particles: {:.0} ms (median of {}); step on {}: box {:.1}, sphere {:.1} M particle-steps/s per present particle: the sphere costs {:.2}× the box per particle",
+            "shapes  a sphere of {} triangles voxelised into {} × {} × {} = {} places, {} particles: {:.0} ms (median of {}, {} thread(s)); step on {}: box {:.1}, sphere {:.1} M particle-steps/s per present particle: the sphere costs {:.2}× the box per particle",
             r.triangles,
             r.grid[0],
             r.grid[1],
@@ -577,6 +580,7 @@ fn bench_shapes(args: &BenchArgs, n: usize, steps: usize, engine: &mut dyn Engin
             r.particles,
             r.voxelise_median_ms,
             args.reps,
+            r.voxelise_threads,
             r.engine,
             r.box_particle_steps_per_s / 1e6,
             r.shape_particle_steps_per_s / 1e6,

@@ -156,6 +156,21 @@ pub fn check_threads(threads: Option<usize>) -> Result<(), String> {
     )
 }
 
+/// `--threads` of a command: checked ([`check_threads`]), then the size of the process's
+/// own rayon pool too, so that loading the scene (voxelising its meshes, building its
+/// state) uses no more threads than the simulation's pool, which it sizes alike. Called
+/// once, at a command's start (a second call leaves the pool as the first made it).
+pub fn use_threads(threads: Option<usize>) -> Result<(), String> {
+    check_threads(threads)?;
+    if let Some(t) = threads {
+        // Fails only when the pool exists already: a second command in one process.
+        let _ = rayon::ThreadPoolBuilder::new()
+            .num_threads(t)
+            .build_global();
+    }
+    Ok(())
+}
+
 /// What to say about a scene whose integration step lies outside the stability estimate.
 pub fn stability_warning(lattice: &Lattice, p: &sectio_core::Params) -> Option<String> {
     let (max_h, h) = (lattice.stable_h(p), p.solver.h());
@@ -325,7 +340,7 @@ pub fn simulate(
     args: &RunArgs,
 ) -> Result<Summary, Box<dyn std::error::Error + Send + Sync>> {
     check_flag("--duration", args.duration, &ranges::OUTPUT_DURATION)?;
-    check_threads(args.threads)?;
+    use_threads(args.threads)?;
     check_flag(
         "--steps",
         args.steps.map(|v| v as f64),
@@ -609,7 +624,7 @@ fn steps_bar(steps: u64, quiet: bool) -> ProgressBar {
 /// `sectio export`: simulate the scene to `--at` and write its surface.
 pub fn export(args: &ExportArgs) -> CliResult {
     let format = MeshFormat::choose(args.format.as_deref(), &args.out, "--format", "--out")?;
-    check_threads(args.threads)?;
+    use_threads(args.threads)?;
     check_flag("--at", Some(args.at), &ranges::EXPORT_AT)?;
     let scene = Scene::load(&args.scene)?;
     let backend = match &args.backend {

@@ -199,6 +199,35 @@ fn bench_reports_json() {
     assert!(cut[2] > 0);
 }
 
+#[test]
+fn threads_size_the_loading_too() {
+    // Three, more or fewer than this machine's cores: the flag, not the machine, decides.
+    for threads in ["1", "3"] {
+        let o = sectio()
+            .args([
+                "bench",
+                "--shapes",
+                "--size",
+                "12",
+                "--triangles",
+                "500",
+                "--steps",
+                "2",
+                "--reps",
+                "1",
+                "--threads",
+                threads,
+                "--json",
+            ])
+            .output()
+            .expect("runs");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+        assert_eq!(v["voxelise_threads"].to_string(), threads);
+        assert!(v["engine"].as_str().expect("engine").contains(threads));
+    }
+}
+
 /// Whether `--backend gpu` has an adapter here; with `SECTIO_REQUIRE_GPU=1` it must.
 fn gpu_available() -> bool {
     let o = sectio()

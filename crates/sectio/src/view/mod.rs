@@ -101,7 +101,7 @@ pub fn view(args: &ViewArgs) -> CliResult {
         None => scene.backend,
         Some(b) => sectio::run::parse_backend(b)?,
     };
-    sectio::run::check_threads(args.threads)?;
+    sectio::run::use_threads(args.threads)?;
     let script = match &args.script {
         Some(p) => {
             // A script is as short a text as a scene, and read the same way.
