@@ -417,6 +417,21 @@ fn bad_mesh_files_get_clear_errors() {
             "not a valid STL file: the file ends before",
         ),
         (write("empty.obj", b"# nothing\n"), "no triangles"),
+        // The element and what the header says it holds, not only the reader's line.
+        (
+            write(
+                "word.ply",
+                b"ply\nformat ascii 1.0\ncomment a tetrahedron\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\nelement face 4\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 x\n0 0 1\n3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n",
+            ),
+            "line 13: vertex 2 of 4, counting from 0 (\"0 1 x\"), is not what the header says a vertex holds: float x, float y, float z",
+        ),
+        (
+            write(
+                "short.ply",
+                b"ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\nelement face 4\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 2 1\n3 0 1\n3 0 3 2\n3 1 2 3\n",
+            ),
+            "line 15: face 1 of 4, counting from 0 (\"3 0 1\"), is not what the header says a face holds: a list of int vertex_indices",
+        ),
         (write("notes.txt", b"v 0 0 0\n"), "not a mesh format"),
         (write("mesh", b"v 0 0 0\n"), "no extension"),
         (dir.join("folder.obj"), "is a directory"),

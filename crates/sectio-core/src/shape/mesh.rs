@@ -641,12 +641,22 @@ fn read_stl(reader: &mut (impl std::io::Read + std::io::Seek)) -> Result<TriMesh
 fn read_ply(reader: &mut impl std::io::Read) -> Result<TriMesh, String> {
     use ply_rs_bw::ply::Property;
     let parser = ply_rs_bw::parser::Parser::<ply_rs_bw::ply::DefaultElement>::new();
-    // The reader's words on one line (it puts a cause on a second, indented).
-    let ply = parser.read_ply(reader).map_err(|e| {
-        e.to_string()
+    let mut bytes = Vec::new();
+    reader.read_to_end(&mut bytes).map_err(|e| e.to_string())?;
+    let ply = parser.read_ply(&mut bytes.as_slice()).map_err(|e| {
+        // The reader's words on one line (it puts a cause on a second, indented).
+        let words = e
+            .to_string()
             .split_whitespace()
             .collect::<Vec<_>>()
-            .join(" ")
+            .join(" ");
+        // They name the file's line; say which element it is, and what it should hold.
+        let line = words
+            .strip_prefix("Line ")
+            .and_then(|rest| rest.split(':').next())
+            .and_then(|n| n.parse().ok());
+        line.and_then(|n| ply_line_fault(&bytes, n))
+            .unwrap_or(words)
     })?;
     let number = |p: &Property| -> Option<f64> {
         Some(match *p {
@@ -714,6 +724,44 @@ fn read_ply(reader: &mut impl std::io::Read) -> Result<TriMesh, String> {
         }
     }
     Ok(mesh)
+}
+
+/// What is wrong with line `number` (from 1) of the ASCII PLY file `bytes`, as its
+/// header tells: which element it is (counted from 0, as the faces count vertices) and
+/// what that element holds. None if the header does not place the line.
+fn ply_line_fault(bytes: &[u8], number: usize) -> Option<String> {
+    let text = String::from_utf8_lossy(bytes);
+    let lines: Vec<&str> = text.lines().collect();
+    let end = lines.iter().position(|l| l.trim() == "end_header")?;
+    // (name, count, properties) of each element, in the header's order.
+    let mut elements: Vec<(&str, usize, Vec<String>)> = Vec::new();
+    for line in &lines[..end] {
+        let words: Vec<&str> = line.split_whitespace().collect();
+        match words.as_slice() {
+            ["format", format, ..] if *format != "ascii" => return None,
+            ["element", name, count] => elements.push((name, count.parse().ok()?, Vec::new())),
+            ["property", "list", _, item, name] => elements
+                .last_mut()?
+                .2
+                .push(format!("a list of {item} {name}")),
+            ["property", kind, name] => elements.last_mut()?.2.push(format!("{kind} {name}")),
+            _ => {}
+        }
+    }
+    let mut first = end + 2;
+    for (name, count, properties) in &elements {
+        // A header's count is the file's word: no sum of them may overflow.
+        if (first..first.saturating_add(*count)).contains(&number) {
+            return Some(format!(
+                "line {number}: {name} {} of {count}, counting from 0 (\"{}\"), is not what the header says a {name} holds: {}",
+                number - first,
+                lines.get(number - 1)?.trim(),
+                properties.join(", ")
+            ));
+        }
+        first = first.saturating_add(*count);
+    }
+    None
 }
 
 #[cfg(test)]
