@@ -427,6 +427,13 @@ fn bad_mesh_files_get_clear_errors() {
         ),
         (
             write(
+                "header.ply",
+                b"ply\nformat ascii 1.0\nelement vertex 3\nproperty flaot x\nend_header\n0\n1\n2\n",
+            ),
+            "line 4 (\"property flaot x\") is not a PLY header line: allowed",
+        ),
+        (
+            write(
                 "short.ply",
                 b"ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\nelement face 4\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 2 1\n3 0 1\n3 0 3 2\n3 1 2 3\n",
             ),

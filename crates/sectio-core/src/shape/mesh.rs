@@ -726,18 +726,27 @@ fn read_ply(reader: &mut impl std::io::Read) -> Result<TriMesh, String> {
     Ok(mesh)
 }
 
-/// What is wrong with line `number` (from 1) of the ASCII PLY file `bytes`, as its
-/// header tells: which element it is (counted from 0, as the faces count vertices) and
-/// what that element holds. None if the header does not place the line.
+/// What is wrong with line `number` (from 1) of the PLY file `bytes`, as its header
+/// tells: a header line that is none of the header's forms, or (ASCII) which element a
+/// data line is (counted from 0, as the faces count vertices) and what that element
+/// holds. None if the header does not place the line.
 fn ply_line_fault(bytes: &[u8], number: usize) -> Option<String> {
     let text = String::from_utf8_lossy(bytes);
     let lines: Vec<&str> = text.lines().collect();
-    let end = lines.iter().position(|l| l.trim() == "end_header")?;
+    let end = lines.iter().position(|l| l.trim() == "end_header");
+    let line = lines.get(number.checked_sub(1)?)?.trim();
+    if end.is_none_or(|end| number <= end) {
+        return Some(format!(
+            "line {number} (\"{line}\") is not a PLY header line: allowed \"ply\", \"format ascii 1.0\" (or binary_little_endian, binary_big_endian), \"comment TEXT\", \"obj_info TEXT\", \"element NAME COUNT\", \"property TYPE NAME\", \"property list COUNT_TYPE TYPE NAME\", \"end_header\"; a TYPE is char, uchar, short, ushort, int, uint, float or double (or int8, uint8, int16, uint16, int32, uint32, float32, float64)"
+        ));
+    }
+    let end = end?;
     // (name, count, properties) of each element, in the header's order.
     let mut elements: Vec<(&str, usize, Vec<String>)> = Vec::new();
     for line in &lines[..end] {
         let words: Vec<&str> = line.split_whitespace().collect();
         match words.as_slice() {
+            // A binary file's data has no lines.
             ["format", format, ..] if *format != "ascii" => return None,
             ["element", name, count] => elements.push((name, count.parse().ok()?, Vec::new())),
             ["property", "list", _, item, name] => elements
@@ -753,9 +762,8 @@ fn ply_line_fault(bytes: &[u8], number: usize) -> Option<String> {
         // A header's count is the file's word: no sum of them may overflow.
         if (first..first.saturating_add(*count)).contains(&number) {
             return Some(format!(
-                "line {number}: {name} {} of {count}, counting from 0 (\"{}\"), is not what the header says a {name} holds: {}",
+                "line {number}: {name} {} of {count}, counting from 0 (\"{line}\"), is not what the header says a {name} holds: {}",
                 number - first,
-                lines.get(number - 1)?.trim(),
                 properties.join(", ")
             ));
         }
