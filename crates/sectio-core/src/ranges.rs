@@ -239,7 +239,7 @@ pub const SOLVER_ITERATIONS: FieldRange = FieldRange::int("solver.iterations", 1
     .typical(1.0, 100.0)
     .doc("Gauss-Seidel sweeps per integration of the \"vbd\" integrator; default 10");
 pub const SOLVER_THREADS: FieldRange = FieldRange::int("solver.threads", 1.0, 1024.0)
-    .doc("CPU worker threads (`--threads`); 0 or absent in a scene: one per core");
+    .doc("CPU worker threads (`--threads` on the command line, which sizes the loading too: voxelising meshes, building the state; the scene's field sizes the simulation); 0 or absent in a scene: one per core");
 pub const OUTPUT_DURATION: FieldRange = FieldRange::real("output.duration", 0.0, true, 1e6)
     .unit("s")
     .doc("simulated time of `sectio run` (`--duration`)");

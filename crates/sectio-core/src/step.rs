@@ -179,7 +179,10 @@
 //! present particle over the box's): a row's places now start at its first particle
 //! (`row_places`), so only its last chunk is widened: 556,349 places for the sphere's
 //! 531,118 particles, where chunks aligned in z had 580,340; 1.060 (best 1.063) against
-//! 1.084 (1.083), within the noise, kept for the memory and the tighter row bounds.
+//! 1.084 (1.083), within the noise, kept for the memory and the tighter row bounds
+//! (`sectio bench --shapes --size 100` itself, taking turns, 5 repetitions: 1.089 / 1.082
+//! / 1.092× against 1.094 / 1.087 / 1.103× on one thread, 1.071 / 1.059× against 1.094 /
+//! 1.079× on two).
 //! Dropped: runs over the exact spans with the last chunk done again under a mask (the
 //! lanes done already adding nothing): 2.2×, not understood (loads of lines just stored
 //! by the overlapping chunk are the suspect);

@@ -159,7 +159,9 @@ pub fn check_threads(threads: Option<usize>) -> Result<(), String> {
 /// `--threads` of a command: checked ([`check_threads`]), then the size of the process's
 /// own rayon pool too, so that loading the scene (voxelising its meshes, building its
 /// state) uses no more threads than the simulation's pool, which it sizes alike. Called
-/// once, at a command's start (a second call leaves the pool as the first made it).
+/// once, at a command's start, before the scene is read (the pool is made at its first
+/// use, and a second call leaves it as it was). Not for Python: the process is the
+/// interpreter's.
 pub fn use_threads(threads: Option<usize>) -> Result<(), String> {
     check_threads(threads)?;
     if let Some(t) = threads {
@@ -311,6 +313,8 @@ pub fn parse_size(s: &str, option: &str) -> Result<[u32; 2], String> {
 }
 
 pub fn run(args: &RunArgs) -> CliResult {
+    // Before the scene is read: loading it voxelises its meshes on rayon's pool.
+    use_threads(args.threads)?;
     let scene = Scene::load(&args.scene)?;
     exit_code(simulate(&scene, args)?)
 }
@@ -340,7 +344,8 @@ pub fn simulate(
     args: &RunArgs,
 ) -> Result<Summary, Box<dyn std::error::Error + Send + Sync>> {
     check_flag("--duration", args.duration, &ranges::OUTPUT_DURATION)?;
-    use_threads(args.threads)?;
+    // Checked only: Python calls this too, and its process's pool is not ours to size.
+    check_threads(args.threads)?;
     check_flag(
         "--steps",
         args.steps.map(|v| v as f64),

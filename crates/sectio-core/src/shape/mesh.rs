@@ -655,7 +655,7 @@ fn read_ply(reader: &mut impl std::io::Read) -> Result<TriMesh, String> {
             .strip_prefix("Line ")
             .and_then(|rest| rest.split(':').next())
             .and_then(|n| n.parse().ok());
-        line.and_then(|n| ply_line_fault(&bytes, n))
+        line.and_then(|n| ply_line_fault(&bytes, n, &words))
             .unwrap_or(words)
     })?;
     let number = |p: &Property| -> Option<f64> {
@@ -727,20 +727,29 @@ fn read_ply(reader: &mut impl std::io::Read) -> Result<TriMesh, String> {
 }
 
 /// What is wrong with line `number` (from 1) of the PLY file `bytes`, as its header
-/// tells: a header line that is none of the header's forms, or (ASCII) which element a
-/// data line is (counted from 0, as the faces count vertices) and what that element
-/// holds. None if the header does not place the line.
-fn ply_line_fault(bytes: &[u8], number: usize) -> Option<String> {
+/// tells, where the reader's `words` name only the line: a header line of none of the
+/// header's forms, or (ASCII) which element a data line is (counted from 0, as the faces
+/// count vertices) and what that element holds. None if the header does not place the
+/// line, or the reader said something else (its words then stand).
+fn ply_line_fault(bytes: &[u8], number: usize, words: &str) -> Option<String> {
     let text = String::from_utf8_lossy(bytes);
     let lines: Vec<&str> = text.lines().collect();
     let end = lines.iter().position(|l| l.trim() == "end_header");
     let line = lines.get(number.checked_sub(1)?)?.trim();
     if end.is_none_or(|end| number <= end) {
+        // A line of a known form that the reader refused for another reason (a property
+        // before any element, a count too large) has the reader's own words.
+        if !words.contains("Couldn't parse line") {
+            return None;
+        }
         return Some(format!(
             "line {number} (\"{line}\") is not a PLY header line: allowed \"ply\", \"format ascii 1.0\" (or binary_little_endian, binary_big_endian), \"comment TEXT\", \"obj_info TEXT\", \"element NAME COUNT\", \"property TYPE NAME\", \"property list COUNT_TYPE TYPE NAME\", \"end_header\"; a TYPE is char, uchar, short, ushort, int, uint, float or double (or int8, uint8, int16, uint16, int32, uint32, float32, float64)"
         ));
     }
     let end = end?;
+    if !words.contains("Couldn't read element line") {
+        return None;
+    }
     // (name, count, properties) of each element, in the header's order.
     let mut elements: Vec<(&str, usize, Vec<String>)> = Vec::new();
     for line in &lines[..end] {

@@ -86,6 +86,8 @@ fn writable_place(flag: &str, file: &Path) -> Result<(), String> {
 }
 
 pub fn view(args: &ViewArgs) -> CliResult {
+    // Before the scene is read: parsing it voxelises its meshes on rayon's pool.
+    sectio::run::use_threads(args.threads)?;
     let (path, text) = match &args.scene {
         Some(p) => (p.clone(), sectio_core::scene::read_text(p)?),
         None => (
@@ -101,7 +103,6 @@ pub fn view(args: &ViewArgs) -> CliResult {
         None => scene.backend,
         Some(b) => sectio::run::parse_backend(b)?,
     };
-    sectio::run::use_threads(args.threads)?;
     let script = match &args.script {
         Some(p) => {
             // A script is as short a text as a scene, and read the same way.
