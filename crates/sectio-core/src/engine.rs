@@ -179,6 +179,9 @@ pub struct CpuEngine {
     stepper: Stepper,
     pool: Option<Arc<rayon::ThreadPool>>,
     packed: Option<PackedState>,
+    /// Whether the state's lattice (of these dims) is worth packing: decided once per state
+    /// taken, not at every step ([`Layout::worth_packing`] walks every row).
+    worth_packing: Option<([usize; 3], bool)>,
 }
 
 impl CpuEngine {
@@ -188,6 +191,19 @@ impl CpuEngine {
             stepper: Stepper::new(),
             pool,
             packed: None,
+            worth_packing: None,
+        }
+    }
+
+    /// Whether `lattice` is worth packing, as decided when this state was first stepped.
+    fn worth_packing(&mut self, lattice: &Lattice) -> bool {
+        match self.worth_packing {
+            Some((dims, worth)) if dims == lattice.dims => worth,
+            _ => {
+                let worth = Layout::worth_packing(lattice);
+                self.worth_packing = Some((lattice.dims, worth));
+                worth
+            }
         }
     }
 
@@ -245,8 +261,7 @@ impl Engine for CpuEngine {
     ) -> Result<(), EngineError> {
         let packs = obstacles.is_empty()
             && self.stepper.can_step_packed(params)
-            && (self.packed.as_ref().is_some_and(|p| p.fits(lattice))
-                || Layout::worth_packing(lattice));
+            && self.worth_packing(lattice);
         if packs {
             let (stepper, slot) = (&mut self.stepper, &mut self.packed);
             let stepped = install(self.pool.as_deref(), || {
@@ -326,6 +341,7 @@ impl Engine for CpuEngine {
         // The state is the caller's own; what the engine keeps about it goes stale.
         self.stepper.state_replaced();
         self.packed = None;
+        self.worth_packing = None;
         Ok(())
     }
 

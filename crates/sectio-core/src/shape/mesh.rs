@@ -753,8 +753,8 @@ fn ply_line_fault(bytes: &[u8], number: usize, words: &str) -> Option<String> {
     // (name, count, properties) of each element, in the header's order.
     let mut elements: Vec<(&str, usize, Vec<String>)> = Vec::new();
     for line in &lines[..end] {
-        let words: Vec<&str> = line.split_whitespace().collect();
-        match words.as_slice() {
+        let fields: Vec<&str> = line.split_whitespace().collect();
+        match fields.as_slice() {
             // A binary file's data has no lines.
             ["format", format, ..] if *format != "ascii" => return None,
             ["element", name, count] => elements.push((name, count.parse().ok()?, Vec::new())),
