@@ -50,9 +50,12 @@
 //! root and the division are most of the cost, so this halves it (measured with `sectio
 //! bench --threads 1` at 100³: 25 M particle-steps/s gathering all 24 springs per
 //! particle, 34 M evaluating each once, 43 M with slab-long runs and the own end added
-//! inside the spring loop). Springs to a later slab (half of them) add to both ends in the
-//! one loop, as the two ends' slots never overlap; the others keep the separate subtracting
-//! pass. Measured on a 2-core AMD EPYC (Zen 2), `sectio bench --size 100`, alternating
+//! inside the spring loop). Both ends are added in the one loop: springs to a later slab
+//! (half of them) into the two slabs' slots, which never overlap; the springs within a
+//! slab (the y and z bits, whose two ends can lie in one stretch) into their own buffer
+//! for the other ends, added to the slab's forces once all its bits are done (before
+//! 25 December 2026 they were stored per bit and subtracted in a pass of their own, per
+//! run: see the probes of that day). Measured on a 2-core AMD EPYC (Zen 2), `sectio bench --size 100`, alternating
 //! binaries (4 rounds, README "Speed"): that fusion, the walls' loop written with `&`/`|`
 //! (its `&&` had compiled to masked loads and stores, microcoded on Zen 2) and the row
 //! bounds on integer keys (`min_max`) took 2 threads from a median of 30.9 to 38.4 M
@@ -1196,8 +1199,10 @@ impl<'a> RowOut<'a> {
 struct SlabForces {
     slab: usize,
     f: [Vec<f32>; 3],
-    /// One bit's spring forces over a tile, before they are added to their other ends.
-    run: [Vec<f32>; 3],
+    /// The other ends' forces of the springs within the current slab (the y and z bits),
+    /// summed over its bits and added to its forces once its springs are done: a buffer
+    /// of their own, as both ends of such a spring can lie in the same stretch.
+    in_slab: [Vec<f32>; 3],
     /// One bit's runs within the current tile.
     runs: Vec<Run>,
     /// Longest alive spring starting in the current slab.
@@ -1212,7 +1217,7 @@ impl SlabForces {
         SlabForces {
             slab,
             f: std::array::from_fn(|_| vec![0.0; 3 * slab]),
-            run: std::array::from_fn(|_| vec![0.0; slab]),
+            in_slab: std::array::from_fn(|_| vec![0.0; slab]),
             runs: Vec::new(),
             slab_springs: SpringExtremes::default(),
             impulse: Self::impulse_scratch(nz),
@@ -1275,8 +1280,9 @@ fn integrate_slabs<const FUSED: bool>(
                 ));
             }
         }
-        // Slab s is finished; its slot is reused for slab s + 3.
-        let slot = w.at(s, 0, w.slab);
+        // Slab s is finished; its slot is reused for slab s + 3. Only its places were
+        // written (a packed slab is shorter than the grid's).
+        let slot = w.at(s, 0, layout.slab(s).len());
         for f in &mut w.f {
             f[slot.clone()].fill(0.0);
         }
@@ -1333,6 +1339,11 @@ fn accumulate_springs(
         longest: f32::from_bits(longest),
         fastest: f32::from_bits(fastest),
     };
+    // The in-slab springs' other ends, all bits at once.
+    let own = w.at(s, 0, layout.slab(s).len());
+    for (f, g) in w.f.iter_mut().zip(&mut w.in_slab) {
+        add_and_clear(&mut f[own.clone()], &mut g[..own.len()]);
+    }
 }
 
 /// The springs of even bit `b` that start in slab `s`, over `runs` ([`runs_of_bit`]):
@@ -1364,34 +1375,22 @@ fn spring_range(
     // The closing rate is watched on the structural springs, the nearest
     // neighbours (an unstable mode shows there first); the others skip that work.
     let rate = kind_of_bit(b) == SpringKind::Structural;
-    if ox > 0 {
-        // The other ends lie in another slab's slot: both ends in one pass.
-        let [fx, fy, fz] = &mut w.f;
+    let [fx, fy, fz] = &mut w.f;
+    let [own, other] = if ox > 0 {
+        // The other ends lie in another slab's slot.
         let [(own_x, other_x), (own_y, other_y), (own_z, other_z)] =
             [fx, fy, fz].map(|f| two_mut(f, own.clone(), other.clone()));
-        let (own, other) = ([own_x, own_y, own_z], [other_x, other_y, other_z]);
-        match rate {
-            true => spring_run::<true, true>(&run, runs, b as u32, constants, own, other),
-            false => spring_run::<false, true>(&run, runs, b as u32, constants, own, other),
-        }
+        [[own_x, own_y, own_z], [other_x, other_y, other_z]]
     } else {
-        let n = i.len();
-        let [rx, ry, rz] = &mut w.run;
-        let [fx, fy, fz] = &mut w.f;
-        let own = [&mut fx[own.clone()], &mut fy[own.clone()], &mut fz[own]];
-        let out = [&mut rx[..n], &mut ry[..n], &mut rz[..n]];
-        let lv = match rate {
-            true => spring_run::<true, false>(&run, runs, b as u32, constants, own, out),
-            false => spring_run::<false, false>(&run, runs, b as u32, constants, own, out),
-        };
-        // A pass of its own: along z and y both ends can lie in the same stretch.
-        for (f, r) in w.f.iter_mut().zip(&w.run) {
-            let f = &mut f[other.clone()];
-            for run in runs {
-                subtract(&mut f[run.j..run.j + run.len], &r[run.i..run.i + run.len]);
-            }
-        }
-        lv
+        let [gx, gy, gz] = &mut w.in_slab;
+        [
+            [fx, fy, fz].map(|f| &mut f[own.clone()]),
+            [gx, gy, gz].map(|g| &mut g[..j.len()]),
+        ]
+    };
+    match rate {
+        true => spring_run::<true>(&run, runs, b as u32, constants, own, other),
+        false => spring_run::<false>(&run, runs, b as u32, constants, own, other),
     }
 }
 
@@ -1414,9 +1413,11 @@ fn two_mut(
     }
 }
 
-fn subtract(into: &mut [f32], v: &[f32]) {
-    for (a, b) in into.iter_mut().zip(v) {
-        *a -= *b;
+/// `from` added to `into`, and cleared.
+fn add_and_clear(into: &mut [f32], from: &mut [f32]) {
+    for (a, b) in into.iter_mut().zip(from) {
+        *a += *b;
+        *b = 0.0;
     }
 }
 
@@ -1568,14 +1569,13 @@ struct SpringRun<'a> {
 
 /// The innermost loop: the force on `i` of each spring of one direction over `runs` (the
 /// material's constants times the spring's share of its cells), added
-/// to `own` and, for the other end, subtracted from `run` (`BOTH_ENDS`: the other ends lie
-/// in another slab, so both ends are done in this one pass) or stored in it (the caller
-/// subtracts it, as both ends can lie in the same stretch of one slab); returns the
+/// to `own` and, for the other end, subtracted from `other` (another slab's slot, or the
+/// in-slab springs' buffer: never the slice `own` lies in); returns the
 /// bits of the longest alive spring and (`RATE`) of the fastest rate at which one's ends
 /// close in or separate (non-negative floats order like their bits, and an integer maximum
 /// vectorizes). Written branch-free over equal length slices so that it vectorizes.
 #[inline(always)]
-fn spring_run<const RATE: bool, const BOTH_ENDS: bool>(
+fn spring_run<const RATE: bool>(
     r: &SpringRun<'_>,
     runs: &[Run],
     bit: u32,
@@ -1583,14 +1583,14 @@ fn spring_run<const RATE: bool, const BOTH_ENDS: bool>(
     [fx, fy, fz]: [&mut [f32]; 3],
     [rx, ry, rz]: [&mut [f32]; 3],
 ) -> (u32, u32) {
-    spring_lanes::<RATE, BOTH_ENDS>(r, runs, bit, (k, c, rest), fx, fy, fz, rx, ry, rz)
+    spring_lanes::<RATE>(r, runs, bit, (k, c, rest), fx, fy, fz, rx, ry, rz)
 }
 
 /// [`spring_run`] with each slice it writes an argument of its own, so that the compiler
 /// knows they overlap nothing else (no run-time overlap checks at every run).
 #[allow(clippy::too_many_arguments)]
 #[inline(never)]
-fn spring_lanes<const RATE: bool, const BOTH_ENDS: bool>(
+fn spring_lanes<const RATE: bool>(
     r: &SpringRun<'_>,
     runs: &[Run],
     bit: u32,
@@ -1611,13 +1611,7 @@ fn spring_lanes<const RATE: bool, const BOTH_ENDS: bool>(
         let [vxj, vyj, vzj] = r.vj.map(|a| &a[j.clone()]);
         let (alive, share) = (&r.alive[i.clone()], &r.share[i.clone()]);
         let (fx, fy, fz) = (&mut fx[i.clone()], &mut fy[i.clone()], &mut fz[i.clone()]);
-        // The other ends: at j in another slab's slot, or stored at i for the caller.
-        let other = if BOTH_ENDS { j } else { i };
-        let (rx, ry, rz) = (
-            &mut rx[other.clone()],
-            &mut ry[other.clone()],
-            &mut rz[other],
-        );
+        let (rx, ry, rz) = (&mut rx[j.clone()], &mut ry[j.clone()], &mut rz[j]);
         for t in 0..n {
             let dx = xj[t] - xi[t];
             let dy = yj[t] - yi[t];
@@ -1634,15 +1628,9 @@ fn spring_lanes<const RATE: bool, const BOTH_ENDS: bool>(
             fx[t] += gx;
             fy[t] += gy;
             fz[t] += gz;
-            if BOTH_ENDS {
-                rx[t] -= gx;
-                ry[t] -= gy;
-                rz[t] -= gz;
-            } else {
-                rx[t] = gx;
-                ry[t] = gy;
-                rz[t] = gz;
-            }
+            rx[t] -= gx;
+            ry[t] -= gy;
+            rz[t] -= gz;
             longest = longest.max(if alive { len.to_bits() } else { 0 });
             if RATE {
                 fastest = fastest.max(rate.abs().to_bits());

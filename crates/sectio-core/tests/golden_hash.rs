@@ -12,7 +12,7 @@
 use sectio_core::scene::Scene;
 
 /// The hash of `paper-soft.toml` after `STEPS` steps (it cuts from t = 0.02 s on).
-const GOLDEN: u64 = 0xc046_3854_806a_5417;
+const GOLDEN: u64 = 0xcf50_e495_6bd0_ffc3;
 const STEPS: usize = 400;
 
 /// The same scene under the large-step solver (`integrator = "vbd"`, 1/60 s, 10 sweeps)
