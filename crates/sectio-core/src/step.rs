@@ -193,6 +193,18 @@
 //! kernel written as fixed chunks of eight: 1.09× against 1.06×; each run's 24 bounds
 //! checks hoisted to two: no change (1.07 against 1.05×). Under perf the two cost the same
 //! per present particle (1.01×, the stepping thread's samples), unprofiled 1.05-1.09×.
+//! Then (same day) the in-slab springs' other ends into a buffer of their own, added once
+//! per slab, where they had been stored per bit and subtracted per run, and the force
+//! ring cleared over a slab's places only (not the grid's): `sectio bench --shapes --size
+//! 100 --threads 1`, 8 rounds taking turns, medians: sphere 33.3 → 34.9 M particle-steps/s,
+//! box 35.1 → 35.6, the sphere 1.081 → 1.058× the box per present particle (its ratios
+//! 0.98-1.09). The other ends' terms are summed in another order: the results changed
+//! in their rounding (the golden hash re-minted). What is left is about the widening:
+//! the sphere steps 4.75 % more places than it has particles, the kernel's whole chunks
+//! of eight at the rows' ends; per place stepped it costs what the box does. Rows widened
+//! to chunks of four instead (their ends then done one by one, scalar): 1.17× against
+//! 1.09× in 6 rounds, so a narrower tail would need a kernel of its own for the last four
+//! places, which could at best halve the widening's cost (≈1.03×).
 //! Work is split into chunks of whole x-slabs. A chunk walks its slabs in order with the
 //! forces of three slabs in a ring: the springs of slab s finish slab s's forces and
 //! start those of s + 1 and s + 2, so slab s is integrated and written out (to the back
