@@ -114,7 +114,8 @@
 //! spring loop costs the sphere 29.6 ns against the box's 22.0 (9.4 % of its places are
 //! widening, and its 6,038 runs cost ~85 cycles each per bit), the per-row and per-slab
 //! work (the runs' lists, the force ring's clearing, the absent places' copy) ~6 ns more.
-//! Clearing only the slab's runs in the force ring and holding the widened ends without
+//! Clearing only the slab's runs in the force ring (in the lattice's order then; a packed
+//! slab's places alone are cleared since, below) and holding the widened ends without
 //! scanning their flags: sphere 26.0 / 26.4 / 27.6 against 22.4 / 27.3 / 27.5 M/s, within
 //! the noise, not kept.
 //! Measured on 24 December 2026 with grids that isolate the cost (a 100³ grid with every
@@ -211,8 +212,8 @@
 //! buffer: Jacobi style) as soon as its springs are done, while it is still in cache. A
 //! chunk first evaluates the springs of the two slabs before it, keeping only what they
 //! push into its own slabs. Every particle thus receives its terms in the same order
-//! (slabs, tiles, bits, rows ascending) whatever the chunking, so the result is
-//! bit-identical for any number of threads.
+//! (slabs, tiles, bits, rows ascending, then the sum of its in-slab springs' other ends)
+//! whatever the chunking, so the result is bit-identical for any number of threads.
 //!
 //! The same pass records, per row, the bounds of the new positions, the longest alive
 //! spring and the largest displacement; from these the cut finds the rows near the blade
