@@ -1581,9 +1581,9 @@ struct SpringRun<'a> {
 }
 
 /// The innermost loop: the force on `i` of each spring of one direction over `runs` (the
-/// material's constants times the spring's share of its cells), added
-/// to `own` and, for the other end, subtracted from `other` (another slab's slot, or the
-/// in-slab springs' buffer: never the slice `own` lies in); returns the
+/// material's constants times the spring's share of its cells), added to its own end
+/// (`fx`, `fy`, `fz`) and subtracted from the other (`rx`, `ry`, `rz`: another slab's
+/// slot, or the in-slab springs' buffer, never the slice of the own ends); returns the
 /// bits of the longest alive spring and (`RATE`) of the fastest rate at which one's ends
 /// close in or separate (non-negative floats order like their bits, and an integer maximum
 /// vectorizes). Written branch-free over equal length slices so that it vectorizes.
