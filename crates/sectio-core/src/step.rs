@@ -206,6 +206,16 @@
 //! to chunks of four instead (their ends then done one by one, scalar): 1.17× against
 //! 1.09× in 6 rounds, so a narrower tail would need a kernel of its own for the last four
 //! places, which could at best halve the widening's cost (≈1.03×).
+//! Both tried on 25 December 2026, later, and dropped (`sectio bench --shapes --size 100`,
+//! the binaries taking turns, medians): that kernel for the last four places (rows
+//! stored as before, the springs run to their span widened to fours only, the last four
+//! done as one call of known length, which LLVM compiled to 128-bit vectors) made the
+//! sphere slower, 1.16× the box against 1.04× in 10 rounds on one thread (34.5 → 24.9 M
+//! particle-steps/s; half-width stores read back by the next bit's full-width loads are
+//! the suspect, as for the overlapping chunks above); and the chunks of slabs below cut
+//! at equal places rather than equal slabs: two threads, 8 rounds, 1.124× against
+//! 1.087× (a sphere's load is symmetric, so the halves were balanced already, and the
+//! cuts moved to fuller slabs, whose springs each chunk evaluates again).
 //! Work is split into chunks of whole x-slabs. A chunk walks its slabs in order with the
 //! forces of three slabs in a ring: the springs of slab s finish slab s's forces and
 //! start those of s + 1 and s + 2, so slab s is integrated and written out (to the back
