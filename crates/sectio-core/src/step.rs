@@ -220,10 +220,19 @@
 //! forces of three slabs in a ring: the springs of slab s finish slab s's forces and
 //! start those of s + 1 and s + 2, so slab s is integrated and written out (to the back
 //! buffer: Jacobi style) as soon as its springs are done, while it is still in cache. A
-//! chunk first evaluates the springs of the two slabs before it, keeping only what they
-//! push into its own slabs. Every particle thus receives its terms in the same order
-//! (slabs, tiles, bits, rows ascending, then the sum of its in-slab springs' other ends)
-//! whatever the chunking, so the result is bit-identical for any number of threads.
+//! chunk first evaluates, of the two slabs before it, the springs that reach into its own
+//! slabs (`reach` in `accumulate_springs`: six of the twelve even bits of the slab just
+//! before, one of the slab before that), keeping only what they push into its own slabs.
+//! Every particle thus receives its terms in the same order (slabs, tiles, bits, rows
+//! ascending, then the sum of its in-slab springs' other ends) whatever the chunking, so
+//! the result is bit-identical for any number of threads. Until 25 December 2026 a chunk
+//! evaluated all the springs of those two slabs: 24 slab-bits for each chunk after the
+//! first, now 7, which with two threads (four chunks) was 6 % of a 100³ box's springs
+//! and is now 1.75 %, and on 16 threads (32 chunks of three slabs or four) had been 62 %
+//! and is now 18 %. Measured on the 2-core Zen 2, `sectio bench --size 100`, the binaries
+//! taking turns, 8 rounds: two threads 47.8 → 51.0 M particle-steps/s (medians; best 51.7
+//! → 54.5), one thread 27.9 → 28.5 (a noisy day: 24-36); the same bits (tested on 1, 2
+//! and 3 threads).
 //!
 //! The same pass records, per row, the bounds of the new positions, the longest alive
 //! spring and the largest displacement; from these the cut finds the rows near the blade
@@ -1087,7 +1096,8 @@ impl Stepper {
             return;
         }
         let nx = lattice.dims[0];
-        // Chunks of whole slabs; each recomputes the springs of the two slabs before it.
+        // Chunks of whole slabs; each recomputes the springs of the two slabs before it that
+        // reach into it.
         // Two chunks per thread balance the load while keeping that overhead small. The
         // chunking does not change the result (see the module docs).
         let chunks = (2 * rayon::current_num_threads()).clamp(1, nx.max(1));
@@ -1283,7 +1293,10 @@ fn integrate_slabs<const FUSED: bool>(
     let mut w = SlabForces::new(ny, nz);
     let mut stats = Vec::with_capacity(slabs.len() * ny);
     for s in slabs.start.saturating_sub(2)..slabs.end {
-        accumulate_springs(layout, lattice, s, table.of_slab(lattice, s), state, &mut w);
+        // The two slabs before the chunk, only for their springs that reach into it.
+        let reach = slabs.start.saturating_sub(s);
+        let table = table.of_slab(lattice, s);
+        accumulate_springs(layout, lattice, s, reach, table, state, &mut w);
         if s >= slabs.start {
             for row in layout.slab_rows(s) {
                 // The rows' slots follow each other through the chunk's back buffer.
@@ -1313,12 +1326,14 @@ fn integrate_slabs<const FUSED: bool>(
     stats
 }
 
-/// Stage 1 for one slab: every spring with an even bit that starts in slab `s`, added to
-/// both of its ends.
+/// Stage 1 for one slab: every spring with an even bit that starts in slab `s` and ends
+/// `reach` slabs or more after it, added to both of its ends. The others add nothing to
+/// the slabs from `s + reach` on, so their terms arrive there in the same order.
 fn accumulate_springs(
     layout: &Layout,
     lattice: &Lattice,
     s: usize,
+    reach: usize,
     table: &SpringTable,
     state: &State,
     w: &mut SlabForces,
@@ -1340,7 +1355,9 @@ fn accumulate_springs(
         // A packed layout made its runs once.
         for bits in cached.tiles_of(s) {
             for (e, &b) in EVEN_BITS.iter().enumerate() {
-                add(w, b, cached.runs(&bits[e]));
+                if OFFSETS[b][0] as usize >= reach {
+                    add(w, b, cached.runs(&bits[e]));
+                }
             }
         }
     } else {
@@ -1349,7 +1366,8 @@ fn accumulate_springs(
         while first < ny {
             let tile = tile_of(layout, s, first);
             for b in EVEN_BITS {
-                if s + (OFFSETS[b][0] as usize) < nx {
+                let ox = OFFSETS[b][0] as usize;
+                if ox >= reach && s + ox < nx {
                     runs_of_bit(layout, b, s, tile.clone(), &mut runs);
                     add(w, b, &runs);
                 }
@@ -1362,6 +1380,10 @@ fn accumulate_springs(
         longest: f32::from_bits(longest),
         fastest: f32::from_bits(fastest),
     };
+    if reach > 0 {
+        // No in-slab spring ran, and the slab's own forces are not wanted.
+        return;
+    }
     // The in-slab springs' other ends, all bits at once.
     let own = w.at(s, 0, layout.slab(s).len());
     for (f, g) in w.f.iter_mut().zip(&mut w.in_slab) {
