@@ -55,12 +55,13 @@
 //! slab (the y and z bits, whose two ends can lie in one stretch) into their own buffer
 //! for the other ends, added to the slab's forces once all its bits are done (before
 //! 25 December 2026 they were stored per bit and subtracted in a pass of their own, per
-//! run: see the probes of that day). Measured on a 2-core AMD EPYC (Zen 2), `sectio bench --size 100`, alternating
-//! binaries (4 rounds, README "Speed"): that fusion, the walls' loop written with `&`/`|`
-//! (its `&&` had compiled to masked loads and stores, microcoded on Zen 2) and the row
-//! bounds on integer keys (`min_max`) took 2 threads from a median of 30.9 to 38.4 M
-//! particle-steps/s. Tried and dropped there: tiling the slab runs to fit L1/L2 (no change:
-//! 30³ runs as fast per particle as 100³, so the loop is not bound by memory) and 1/√x by
+//! run: see the probes of that day). Measured on a 2-core AMD EPYC (Zen 2), `sectio
+//! bench --size 100`, alternating binaries (4 rounds, README "Speed"): that fusion, the
+//! walls' loop written with `&`/`|` (its `&&` had compiled to masked loads and stores,
+//! microcoded on Zen 2) and the row bounds on integer keys (`min_max`) took 2 threads
+//! from a median of 30.9 to 38.4 M particle-steps/s. Tried and dropped there: tiling the
+//! slab runs to fit L1/L2 (no change: 30³ runs as fast per particle as 100³, so the loop
+//! is not bound by memory) and 1/√x by
 //! Newton steps in place of the square root and the division (13 % slower; removing the
 //! square root altogether changed nothing, so the loop is bound by its loads and stores).
 //! Measured again on 2026-12-22 with the lattice at 100³, one thread, taking turns: the
